@@ -1,0 +1,270 @@
+"""``HoloDrivingEnv``: the multi-scenario driving env of the paper, on highway-env.
+
+Observation ``Dict`` (frames as in ``holo_env.geometry``: world x right, y down):
+
+- ``kinematics`` ``Box(-1, 1, (10, 7), float32)``, rows ``[presence, x, y, vx, vy, cos psi, sin psi]``.
+  Row 0 is the ego: ``[1, 0, 0, v / 20, 0, cos psi, sin psi]`` with its *world* heading, so a
+  network can relate the world-aligned image to the ego frame. Rows 1-9 are the other vehicles
+  (and fixed obstacles) within 100 m, nearest first, in the **ego frame** (x forward, y to the
+  ego's right): position relative to the ego / 100 m, velocity relative to the ego / 20 m/s,
+  heading relative to the ego's. Absent rows are all zero. Values are clipped to [-1, 1].
+- ``image`` ``Box(0, 255, (1, 80, 80), uint8)``: the bird's-eye view of ``holo_env.bev``
+  (1 m/px, ego-centred on its pixel, world-axis aligned).
+- ``goal`` ``Box(-10, 10, (2,), float32)``: the goal in the ego frame / 100 m (a goal straight
+  ahead has y = 0, one to the left y < 0).
+
+Action: ``Box([-5, -pi/3], [5, pi/3])`` ``[a, delta]`` in [m/s^2, rad]. Values outside the box are
+clipped to it (the clipped value is what is executed and what the control reward sees); NaN,
+inf or a shape other than ``(2,)`` raise ``ValueError``. The ego then moves by one step of the
+bicycle model of ``holo_env.geometry.bicycle_step`` (it is highway-env's ``Vehicle.step``) with
+dt = 0.2 s; traffic moves with the same step.
+
+Reward (paper): ``10*1{arrived} - 5*1{accident} + 0.02*r_speed - 0.01*(r_lane + r_control)``.
+Termination: arrival (the goal within 1.5 m of the segment the ego swept during the step),
+collision, or leaving the road (ego centre farther than half a lane width from every lane
+centre-line). Truncation: ``EnvConfig.time_limit`` per scenario (20 / 30 / 35 / 25 s for
+straight / merge / roundabout / intersection).
+
+Planner-facing access (not in the observation): ``lane_graph``, ``ego_state()``,
+``neighbour_states()``, ``goal`` (world), ``scenario``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from holo_env.bev import EGO, OTHER, BirdsEyeView
+from holo_env.config import EnvConfig
+from holo_env.geometry import point_segment_distance
+from holo_env.lane_graph import LaneGraph
+from holo_env.reward import REWARD_TERMS, reward_terms
+from holo_env.scenarios import BUILDERS, Scenario
+
+KINEMATICS_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
+GOAL_BOUND = 10.0  # the goal observation is clipped to +-10 (1 km at the default scale)
+
+
+class HoloDrivingEnv(gym.Env):
+    """Multi-scenario driving; each ``reset`` draws one of ``config.scenarios``.
+
+    :param render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+    :param config: an ``EnvConfig``; keyword arguments override its fields and unknown keys
+        raise ``ValueError``. ``scenarios`` may be a name, a list, or a mapping name -> weight.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 5}
+
+    def __init__(self, render_mode: str | None = None, config: EnvConfig | None = None, **overrides: Any):
+        self.config = EnvConfig.from_kwargs(config, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
+        self.render_mode = render_mode
+        cfg = self.config
+        n = cfg.image_size
+        self.observation_space = spaces.Dict({
+            "kinematics": spaces.Box(-1.0, 1.0, (cfg.max_vehicles, len(KINEMATICS_FEATURES)), np.float32),
+            "image": spaces.Box(0, 255, (1, n, n), np.uint8),
+            "goal": spaces.Box(-GOAL_BOUND, GOAL_BOUND, (2,), np.float32),
+        })
+        self.action_space = spaces.Box(np.array([-cfg.max_accel, -cfg.max_steer], np.float32),
+                                       np.array([cfg.max_accel, cfg.max_steer], np.float32))
+        weights = np.asarray(cfg.scenario_weights or [1.0] * len(cfg.scenarios), dtype=float)
+        self._scenario_probs = weights / weights.sum()
+        self._scenario: Scenario | None = None
+        self._bev: BirdsEyeView | None = None
+        self._viewer = None
+        self.steps = 0
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Draw a scenario and an episode. ``options={"scenario": name}`` forces the scenario."""
+        super().reset(seed=seed)
+        name = (options or {}).get("scenario")
+        if name is None:
+            name = self.config.scenarios[self.np_random.choice(len(self.config.scenarios), p=self._scenario_probs)]
+        elif name not in BUILDERS:
+            raise ValueError(f"reset: unknown scenario {name!r}; valid names are {list(BUILDERS)}")
+        self._scenario = BUILDERS[name](self.np_random, self.config)
+        self._bev = BirdsEyeView(self.lane_graph, self.config.image_size, self.config.image_scale)
+        self._render_view = None
+        self.steps = 0
+        self._last_action = np.zeros(2)
+        return self._observation(), self._info(arrived=False, crashed=False, offroad=False, terms=None)
+
+    def step(self, action):
+        if self._scenario is None:
+            raise RuntimeError("step: call reset() before step()")
+        control = self._validate_action(action)
+        ego = self.ego
+        start = ego.position.copy()
+        ego.act({"acceleration": float(control[0]), "steering": float(control[1])})
+        road = self._scenario.road
+        road.act()
+        road.step(self.config.dt)
+        self.steps += 1
+        self._last_action = control
+
+        arrived = bool(point_segment_distance(self.goal, start, ego.position) <= self.config.arrival_radius)
+        crashed = bool(ego.crashed)
+        offroad = not bool(self.lane_graph.on_road(ego.position[None])[0])
+        terms = reward_terms(ego.speed, ego.projection.d[0], control, arrived, crashed or offroad,
+                             self.config)
+        reward = sum(terms.values())
+        terminated = arrived or crashed or offroad
+        truncated = not terminated and self.steps >= self.max_steps
+        obs = self._observation()
+        info = self._info(arrived, crashed, offroad, terms)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), terminated, truncated, info
+
+    def _validate_action(self, action) -> np.ndarray:
+        array = np.asarray(action, dtype=np.float64)
+        if array.shape != (2,):
+            raise ValueError(f"step: expected an action of shape (2,) [a, delta], got shape {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"step: the action must be finite, got {array.tolist()}")
+        return np.clip(array, self.action_space.low, self.action_space.high)
+
+    # ------------------------------------------------------------------ planner access
+    @property
+    def scenario(self) -> str:
+        """Name of the current scenario."""
+        return self._require().name
+
+    @property
+    def manoeuvre(self) -> str:
+        """What the goal asks of the ego (``Scenario.manoeuvre``)."""
+        return self._require().manoeuvre
+
+    @property
+    def lane_graph(self) -> LaneGraph:
+        """The local lane graph of the current episode (``holo_env.lane_graph.LaneGraph``)."""
+        return self._require().lane_graph
+
+    @property
+    def goal(self) -> np.ndarray:
+        """``(2,)`` goal position in the world frame [m]."""
+        return self._require().goal
+
+    @property
+    def ego(self):
+        return self._require().ego
+
+    @property
+    def road(self):
+        """The highway-env ``Road`` (vehicles, network) of the current episode."""
+        return self._require().road
+
+    @property
+    def max_steps(self) -> int:
+        return int(round(self.config.time_limit[self.scenario] * self.config.policy_frequency))
+
+    def ego_state(self) -> np.ndarray:
+        """``(4,)`` ``[px, py, psi, v]`` in [m, m, rad, m/s]."""
+        ego = self.ego
+        return np.array([ego.position[0], ego.position[1], ego.heading, ego.speed])
+
+    def neighbour_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every other vehicle and obstacle: states ``(M, 4)`` ``[px, py, psi, v]`` and sizes
+        ``(M, 2)`` ``[length, width]`` [m]. Obstacles have speed 0."""
+        others = self._others()
+        if not others:
+            return np.zeros((0, 4)), np.zeros((0, 2))
+        states = np.array([[o.position[0], o.position[1], o.heading, o.speed] for o in others])
+        sizes = np.array([[o.LENGTH, o.WIDTH] for o in others])
+        return states, sizes
+
+    def _require(self) -> Scenario:
+        if self._scenario is None:
+            raise RuntimeError("call reset() first: no episode is running")
+        return self._scenario
+
+    def _others(self):
+        road = self._scenario.road
+        ego = self._scenario.ego
+        return [v for v in road.vehicles if v is not ego] + [o for o in road.objects if o.solid]
+
+    # ------------------------------------------------------------------ observation
+    def _observation(self) -> dict[str, np.ndarray]:
+        cfg = self.config
+        ego = self.ego
+        psi = ego.heading
+        c, s = np.cos(psi), np.sin(psi)
+        kin = np.zeros((cfg.max_vehicles, len(KINEMATICS_FEATURES)), np.float32)
+        kin[0] = [1.0, 0.0, 0.0, ego.speed / cfg.speed_scale, 0.0, c, s]
+
+        states, sizes = self.neighbour_states()
+        positions = [ego.position]
+        headings = [psi]
+        draw_sizes = [[ego.LENGTH, ego.WIDTH]]
+        if len(states):
+            rel = states[:, :2] - ego.position
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+            near = np.nonzero(dist <= cfg.perception_range)[0]
+            near = near[np.argsort(dist[near], kind="stable")][: cfg.max_vehicles - 1]
+            if len(near):
+                ego_velocity = ego.speed * np.array([c, s])
+                other_velocity = states[near, 3:4] * np.stack([np.cos(states[near, 2]), np.sin(states[near, 2])], -1)
+                rel_v = other_velocity - ego_velocity
+                dpsi = states[near, 2] - psi
+                rows = np.stack([
+                    np.ones(len(near)),
+                    (c * rel[near, 0] + s * rel[near, 1]) / cfg.position_scale,
+                    (-s * rel[near, 0] + c * rel[near, 1]) / cfg.position_scale,
+                    (c * rel_v[:, 0] + s * rel_v[:, 1]) / cfg.speed_scale,
+                    (-s * rel_v[:, 0] + c * rel_v[:, 1]) / cfg.speed_scale,
+                    np.cos(dpsi), np.sin(dpsi)], -1)
+                kin[1:1 + len(near)] = np.clip(rows, -1.0, 1.0)
+            positions.extend(states[:, :2])
+            headings.extend(states[:, 2])
+            draw_sizes.extend(sizes)
+        values = np.array([EGO] + [OTHER] * len(states), dtype=np.uint8)
+        # Draw others first and the ego last, so the ego stays visible where they overlap.
+        order = np.r_[np.arange(1, len(values)), 0]
+        image = self._bev.render(ego.position, np.asarray(positions)[order], np.asarray(headings)[order],
+                                 np.asarray(draw_sizes)[order], values[order])
+        g = self.goal - ego.position
+        goal = np.array([c * g[0] + s * g[1], -s * g[0] + c * g[1]]) / cfg.position_scale
+        return {"kinematics": kin, "image": image,
+                "goal": np.clip(goal, -GOAL_BOUND, GOAL_BOUND).astype(np.float32)}
+
+    def _info(self, arrived: bool, crashed: bool, offroad: bool, terms: dict | None) -> dict:
+        sc = self._scenario
+        return {
+            "scenario": sc.name,
+            "manoeuvre": sc.manoeuvre,
+            "is_success": bool(arrived and not crashed and not offroad),
+            "arrived": arrived,
+            "crashed": crashed,
+            "offroad": offroad,
+            "reward_terms": terms if terms is not None else dict.fromkeys(REWARD_TERMS, 0.0),
+            "action": self._last_action.copy(),
+        }
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from holo_env.render import render_frame
+
+        frame = render_frame(self)
+        if self.render_mode == "rgb_array":
+            return frame
+        from holo_env.render import show_frame
+
+        self._viewer = show_frame(frame, self._viewer)
+        return None
+
+    def close(self):
+        if self._viewer is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._viewer[0])
+            self._viewer = None

@@ -1,0 +1,144 @@
+"""The analytic models shared by the simulator and the planner: bicycle dynamics and SAT collision.
+
+Every function is a pure, batched function over leading dimensions and accepts numpy arrays or
+torch tensors (the output has the input's type). Letters in shapes: ``...`` any batch dimensions
+(for the planner ``(K, H)`` or ``(K, H, N)``).
+
+Frames: highway-env's world frame (x right, y down, so a positive heading turns clockwise on
+screen and lane ids increase to the right).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+try:  # torch is a dependency of the package, but the env itself runs without it
+    import torch
+except ImportError:  # pragma: no cover
+    torch = None
+
+VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH
+VEHICLE_WIDTH = 2.0  # [m] highway-env's Vehicle.WIDTH
+HALF_WHEELBASE = VEHICLE_LENGTH / 2  # [m] the paper's l: highway-env divides by LENGTH / 2
+
+
+def is_torch(x: Any) -> bool:
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
+def array_module(x: Any):
+    """``torch`` for a tensor, ``numpy`` otherwise: lets one formula serve both."""
+    return torch if is_torch(x) else np
+
+
+def wrap_to_pi(angle):
+    """Wrap angles to [-pi, pi). Shape preserved."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def bicycle_step(state, control, dt: float = 0.2, half_wheelbase: float = HALF_WHEELBASE):
+    """One explicit-Euler step of the paper's kinematic bicycle model (highway-env's ``Vehicle.step``).
+
+    ``beta = arctan(tan(delta) / 2)``; position moves along ``psi + beta`` at the *current* speed,
+    then ``psi += v sin(beta) / l * dt`` and ``v += a * dt``.
+
+    :param state: ``(..., 4)`` rows ``[px, py, psi, v]`` in [m, m, rad, m/s].
+    :param control: ``(..., 2)`` rows ``[a, delta]`` in [m/s^2, rad]; broadcast against ``state``.
+    :param dt: integration step [s]; the env's control period is 0.2 s.
+    :return: ``(..., 4)`` the next state.
+    """
+    xp = array_module(state)
+    px, py, psi, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
+    accel, steer = control[..., 0], control[..., 1]
+    beta = xp.arctan(0.5 * xp.tan(steer))
+    next_state = [
+        px + v * xp.cos(psi + beta) * dt,
+        py + v * xp.sin(psi + beta) * dt,
+        psi + v * xp.sin(beta) / half_wheelbase * dt,
+        v + accel * dt,
+    ]
+    if xp is np:
+        return np.stack(np.broadcast_arrays(*next_state), axis=-1)
+    return torch.stack(torch.broadcast_tensors(*next_state), dim=-1)
+
+
+def rectangle_axes(heading):
+    """Unit body axes of oriented rectangles.
+
+    :param heading: ``(...)`` [rad].
+    :return: ``(longitudinal, lateral)``, each ``(..., 2)``.
+    """
+    xp = array_module(heading)
+    c, s = xp.cos(heading), xp.sin(heading)
+    stack = np.stack if xp is np else torch.stack
+    return stack([c, s], -1), stack([-s, c], -1)
+
+
+def rectangles_overlap(center_a, heading_a, size_a, center_b, heading_b, size_b):
+    """Separating-axis test between oriented rectangles (the paper's collision check).
+
+    Two rectangles are separated iff, on one of the four body axes ``a`` (two per rectangle),
+    ``|T . a| > r_a(a) + r_b(a)``, with ``T`` the centre displacement and ``r(a)`` the projected
+    half-extent. All arguments broadcast against each other.
+
+    :param center_a: ``(..., 2)`` [m].
+    :param heading_a: ``(...)`` [rad].
+    :param size_a: ``(..., 2)`` ``[length, width]`` [m].
+    :param center_b, heading_b, size_b: the same for the other rectangle.
+    :return: ``(...)`` bool, True where the rectangles intersect (touching counts as overlap).
+    """
+    xp = array_module(center_a)
+    long_a, lat_a = rectangle_axes(heading_a)
+    long_b, lat_b = rectangle_axes(heading_b)
+    half_a = 0.5 * size_a
+    half_b = 0.5 * size_b
+    delta = center_b - center_a
+    separated = None
+    for axis in (long_a, lat_a, long_b, lat_b):
+        radius_a = half_a[..., 0] * xp.abs((long_a * axis).sum(-1)) + half_a[..., 1] * xp.abs(
+            (lat_a * axis).sum(-1)
+        )
+        radius_b = half_b[..., 0] * xp.abs((long_b * axis).sum(-1)) + half_b[..., 1] * xp.abs(
+            (lat_b * axis).sum(-1)
+        )
+        gap = xp.abs((delta * axis).sum(-1)) > radius_a + radius_b
+        separated = gap if separated is None else separated | gap
+    return ~separated
+
+
+def rectangle_corners(center, heading, size):
+    """Corners of oriented rectangles, counter-clockwise in the body frame.
+
+    :param center: ``(..., 2)``; ``heading``: ``(...)``; ``size``: ``(..., 2)`` ``[length, width]``.
+    :return: ``(..., 4, 2)``.
+    """
+    xp = array_module(center)
+    long_axis, lat_axis = rectangle_axes(heading)
+    half_l = 0.5 * size[..., 0:1]
+    half_w = 0.5 * size[..., 1:2]
+    corners = [
+        center + half_l * long_axis + half_w * lat_axis,
+        center - half_l * long_axis + half_w * lat_axis,
+        center - half_l * long_axis - half_w * lat_axis,
+        center + half_l * long_axis - half_w * lat_axis,
+    ]
+    stack = np.stack if xp is np else torch.stack
+    return stack(corners, -2)
+
+
+def point_segment_distance(points, seg_start, seg_end):
+    """Euclidean distance from points to segments.
+
+    :param points: ``(..., 2)``; ``seg_start``, ``seg_end``: ``(..., 2)``, broadcast together.
+    :return: ``(...)`` [m].
+    """
+    xp = array_module(points)
+    direction = seg_end - seg_start
+    length_sq = (direction * direction).sum(-1)
+    safe = xp.where(length_sq > 0, length_sq, xp.ones_like(length_sq))
+    t = xp.clip(((points - seg_start) * direction).sum(-1) / safe, 0.0, 1.0)
+    closest = seg_start + t[..., None] * direction
+    return xp.sqrt(((points - closest) ** 2).sum(-1))

@@ -1,0 +1,101 @@
+"""What every scenario builder returns, and the spawning helpers they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from highway_env.road.road import RoadNetwork
+
+from holo_env.config import EnvConfig
+from holo_env.geometry import VEHICLE_LENGTH
+from holo_env.lane_graph import LaneGraph, LaneIndex
+from holo_env.traffic import EgoVehicle, FastRoad, TrafficVehicle
+
+SPEED_LIMIT = 10.0  # [m/s] urban roads: the paper's speed grid tops at 9 m/s
+LANE_WIDTH = 4.0  # [m] highway-env's default
+
+
+@dataclass
+class Scenario:
+    """One randomised episode layout.
+
+    :param name: scenario name (one of ``holo_env.config.SCENARIOS``).
+    :param manoeuvre: what the goal asks of the ego, e.g. ``"lane_change_left"``, ``"merge"``,
+        ``"exit_2"``, ``"left"``; the test suite checks every kind is drawn.
+    :param goal: ``(2,)`` world goal position [m] (on a lane centre-line).
+    :param goal_region: ``(lane_number, s_min, s_max)``: the marked region the goal was drawn in.
+    """
+
+    name: str
+    road: FastRoad
+    lane_graph: LaneGraph
+    ego: EgoVehicle
+    goal: np.ndarray
+    goal_region: tuple[int, float, float]
+    manoeuvre: str
+    layout: dict
+
+
+def make_road(network: RoadNetwork, rng: np.random.Generator, regulate: bool = False) -> FastRoad:
+    graph = LaneGraph(network)
+    return FastRoad(network, graph, rng, regulate=regulate)
+
+
+def place_ego(road: FastRoad, lane_index: LaneIndex, s: float, speed: float) -> EgoVehicle:
+    lane = road.network.get_lane(lane_index)
+    ego = EgoVehicle(road, lane.position(s, 0.0), lane.heading_at(s), speed)
+    ego.on_state_update()
+    road.vehicles.append(ego)
+    return ego
+
+
+def draw_goal(road: FastRoad, rng: np.random.Generator, lane_index: LaneIndex,
+              s_min: float, s_max: float) -> tuple[np.ndarray, tuple[int, float, float]]:
+    """A goal drawn uniformly in ``[s_min, s_max]`` of a lane (highway-env coordinates)."""
+    lane = road.network.get_lane(lane_index)
+    s = rng.uniform(s_min, s_max)
+    graph = road.lane_graph
+    region = (graph.lane_number[lane_index], s_min, s_max)
+    return np.asarray(lane.position(s, 0.0), dtype=float), region
+
+
+def traffic_count(rng: np.random.Generator, low: int, high: int, config: EnvConfig) -> int:
+    """Random vehicle count in ``[low, high]`` scaled by ``config.traffic_density``."""
+    return int(round(rng.integers(low, high + 1) * config.traffic_density))
+
+
+def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
+                  slots: list[tuple[LaneIndex, float, float]], count: int,
+                  destinations: list[str] | None = None, min_gap: float = 12.0,
+                  keep_clear: np.ndarray | None = None, clear_radius: float = 15.0) -> None:
+    """Spawn ``count`` IDM vehicles, each on a random slot ``(lane, s_min, s_max)``.
+
+    Vehicles keep ``min_gap`` [m] from each other and ``clear_radius`` from ``keep_clear`` (the
+    ego) so that no episode starts in a collision; a draw that cannot satisfy it is skipped.
+    """
+    for _ in range(count):
+        for _attempt in range(10):
+            lane_index, s_min, s_max = slots[rng.integers(len(slots))]
+            lane = road.network.get_lane(lane_index)
+            s = rng.uniform(s_min, s_max)
+            position = lane.position(s, 0.0)
+            others = [v.position for v in road.vehicles]
+            if others and np.min(np.linalg.norm(np.asarray(others) - position, axis=1)) < min_gap:
+                continue
+            if keep_clear is not None and np.linalg.norm(position - keep_clear) < clear_radius:
+                continue
+            vehicle = TrafficVehicle(road, position, lane.heading_at(s), 0.0)
+            vehicle.set_behaviour(rng, config.behaviour)
+            vehicle.speed = rng.uniform(0.6, 1.0) * vehicle.target_speed
+            vehicle.lane_index = lane_index
+            vehicle.lane = lane
+            vehicle.target_lane_index = lane_index
+            if destinations:
+                vehicle.plan_route_to(destinations[rng.integers(len(destinations))])
+            road.vehicles.append(vehicle)
+            break
+
+
+__all__ = ["Scenario", "make_road", "place_ego", "draw_goal", "spawn_traffic", "traffic_count",
+           "SPEED_LIMIT", "LANE_WIDTH", "VEHICLE_LENGTH"]

@@ -1,0 +1,73 @@
+"""Intersection: highway-env's four-way crossing with priorities; the goal is left, straight or right."""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.lane import CircularLane, LineType, StraightLane
+from highway_env.road.road import RoadNetwork
+
+from holo_env.config import EnvConfig
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goal, make_road,
+                                     place_ego, spawn_traffic, traffic_count)
+
+RIGHT_TURN_RADIUS = LANE_WIDTH + 5.0  # [m]
+LEFT_TURN_RADIUS = RIGHT_TURN_RADIUS + LANE_WIDTH  # [m]
+OUTER_DISTANCE = RIGHT_TURN_RADIUS + LANE_WIDTH / 2  # [m] from the centre to the stop line
+TURNS = {"right": -1, "left": 1, "straight": 2}  # exit corner = (entry corner + shift) % 4
+
+
+def _network(access_length: float) -> RoadNetwork:
+    """highway-env's intersection (one lane per direction); the east-west road has priority.
+
+    Nodes: ``o{k}`` map edge, ``ir{k}`` entry stop line, ``il{k}`` exit, for corners k = 0..3
+    (0 south, 1 west, 2 north, 3 east).
+    """
+    n, c, s = LineType.NONE, LineType.CONTINUOUS, LineType.STRIPED
+    net = RoadNetwork()
+    for corner in range(4):
+        angle = np.radians(90 * corner)
+        priority = 3 if corner % 2 else 1
+        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        kw = dict(priority=priority, speed_limit=SPEED_LIMIT)
+        net.add_lane(f"o{corner}", f"ir{corner}", StraightLane(
+            rot @ [LANE_WIDTH / 2, access_length + OUTER_DISTANCE], rot @ [LANE_WIDTH / 2, OUTER_DISTANCE],
+            line_types=[s, c], **kw))
+        net.add_lane(f"ir{corner}", f"il{(corner - 1) % 4}", CircularLane(
+            rot @ [OUTER_DISTANCE, OUTER_DISTANCE], RIGHT_TURN_RADIUS, angle + np.radians(180),
+            angle + np.radians(270), line_types=[n, c], **kw))
+        net.add_lane(f"ir{corner}", f"il{(corner + 1) % 4}", CircularLane(
+            rot @ [-LEFT_TURN_RADIUS + LANE_WIDTH / 2, LEFT_TURN_RADIUS - LANE_WIDTH / 2],
+            LEFT_TURN_RADIUS, angle, angle + np.radians(-90), clockwise=False,
+            line_types=[n, n], priority=priority - 1, speed_limit=SPEED_LIMIT))
+        net.add_lane(f"ir{corner}", f"il{(corner + 2) % 4}", StraightLane(
+            rot @ [LANE_WIDTH / 2, OUTER_DISTANCE], rot @ [LANE_WIDTH / 2, -OUTER_DISTANCE],
+            line_types=[s, n], **kw))
+        net.add_lane(f"il{(corner - 1) % 4}", f"o{(corner - 1) % 4}", StraightLane(
+            rot @ np.flip([LANE_WIDTH / 2, OUTER_DISTANCE]),
+            rot @ np.flip([LANE_WIDTH / 2, access_length + OUTER_DISTANCE]), line_types=[n, c], **kw))
+    return net
+
+
+def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """Ego 10-40 m before the stop line of a random corner; goal 10-35 m down the chosen exit."""
+    access_length = float(rng.uniform(70.0, 100.0))
+    road = make_road(_network(access_length), rng, regulate=True)
+    corner = int(rng.integers(4))
+    turn = str(rng.choice(list(TURNS)))
+    exit_corner = (corner + TURNS[turn]) % 4
+    ego = place_ego(road, (f"o{corner}", f"ir{corner}", 0), access_length - rng.uniform(10.0, 40.0),
+                    rng.uniform(3.0, 9.0))
+    goal, region = draw_goal(road, rng, (f"il{exit_corner}", f"o{exit_corner}", 0), 10.0, 35.0)
+
+    # Approaching traffic gets a route to another corner; traffic on the exits just leaves.
+    count = traffic_count(rng, 3, 10, config)
+    for k, share in enumerate(rng.multinomial(count, [0.22] * 4 + [0.12])):
+        if k == 4:
+            slots = [((f"il{j}", f"o{j}", 0), 0.0, 30.0) for j in range(4)]
+            spawn_traffic(road, rng, config, slots, share, keep_clear=ego.position, clear_radius=20.0)
+        else:
+            spawn_traffic(road, rng, config, [((f"o{k}", f"ir{k}", 0), 0.0, access_length - 2.0)],
+                          share, destinations=[f"o{j}" for j in range(4) if j != k],
+                          keep_clear=ego.position, clear_radius=20.0)
+    return Scenario("intersection", road, road.lane_graph, ego, goal, region, turn,
+                    {"access_length": access_length, "corner": corner})

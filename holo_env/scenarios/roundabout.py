@@ -1,0 +1,73 @@
+"""Roundabout: highway-env's four-way roundabout with 1-2 ring lanes; the goal is on any exit."""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.lane import CircularLane, LineType, SineLane, StraightLane
+from highway_env.road.road import RoadNetwork
+
+from holo_env.config import EnvConfig
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goal, make_road,
+                                     place_ego, spawn_traffic, traffic_count)
+
+RADIUS = 20.0  # [m] inner ring lane
+ALPHA = 24.0  # [deg] half-angle of an entry / exit on the ring
+ACCESS = 110.0  # [m] distance of the map's edge from the centre
+DEV, SINE_AMPLITUDE = 85.0, 5.0  # [m] highway-env's entry/exit sine geometry
+DIRECTIONS = ("s", "e", "n", "w")  # in the ring's driving order
+# Ring nodes in driving order; the angles at which each ring arc starts [deg]
+RING_NODES = ("se", "ex", "ee", "nx", "ne", "wx", "we", "sx")
+RING_ANGLES = (90 - ALPHA, ALPHA, -ALPHA, -90 + ALPHA, -90 - ALPHA, -180 + ALPHA, -180 - ALPHA,
+               -270 + ALPHA, -270 - ALPHA)
+# (x, y) -> rotated (x, y) taking the south approach to each direction
+ROTATIONS = {"s": np.array([[1, 0], [0, 1]]), "e": np.array([[0, 1], [-1, 0]]),
+             "n": np.array([[-1, 0], [0, -1]]), "w": np.array([[0, -1], [1, 0]])}
+
+
+def _network(n_ring: int) -> RoadNetwork:
+    c, s, n = LineType.CONTINUOUS, LineType.STRIPED, LineType.NONE
+    ring_lines = [[c, c]] if n_ring == 1 else [[c, s], [n, c]]
+    net = RoadNetwork()
+    for lane in range(n_ring):
+        for k in range(8):
+            net.add_lane(RING_NODES[k], RING_NODES[(k + 1) % 8], CircularLane(
+                [0.0, 0.0], RADIUS + LANE_WIDTH * lane, np.deg2rad(RING_ANGLES[k]),
+                np.deg2rad(RING_ANGLES[k + 1]), clockwise=False, line_types=ring_lines[lane],
+                speed_limit=SPEED_LIMIT))
+    delta_st = 0.2 * DEV
+    delta_en = DEV - delta_st
+    a, w = SINE_AMPLITUDE, 2 * np.pi / DEV
+    for d in DIRECTIONS:
+        rot = ROTATIONS[d]
+        kw = dict(speed_limit=SPEED_LIMIT)
+        net.add_lane(f"{d}er", f"{d}es", StraightLane(rot @ [2, ACCESS], rot @ [2, DEV / 2],
+                                                      line_types=(s, c), **kw))
+        net.add_lane(f"{d}es", f"{d}e", SineLane(rot @ [2 + a, DEV / 2], rot @ [2 + a, DEV / 2 - delta_st],
+                                                 a, w, -np.pi / 2, line_types=(c, c), **kw))
+        net.add_lane(f"{d}x", f"{d}xs", SineLane(rot @ [-2 - a, -DEV / 2 + delta_en], rot @ [-2 - a, DEV / 2],
+                                                 a, w, -np.pi / 2 + w * delta_en, line_types=(c, c), **kw))
+        net.add_lane(f"{d}xs", f"{d}xr", StraightLane(rot @ [-2, DEV / 2], rot @ [-2, ACCESS],
+                                                      line_types=(n, c), **kw))
+    return net
+
+
+def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """Ego on a random approach 15-45 m before the entry sine; goal 5-30 m down exit 1, 2 or 3."""
+    n_ring = int(rng.integers(1, 3))
+    road = make_road(_network(n_ring), rng, regulate=True)
+    entry = int(rng.integers(4))
+    exit_number = int(rng.integers(1, 4))
+    d_in, d_out = DIRECTIONS[entry], DIRECTIONS[(entry + exit_number) % 4]
+    entry_length = road.network.get_lane((f"{d_in}er", f"{d_in}es", 0)).length
+    ego = place_ego(road, (f"{d_in}er", f"{d_in}es", 0),
+                    entry_length - rng.uniform(15.0, 45.0), rng.uniform(3.0, 9.0))
+    goal, region = draw_goal(road, rng, (f"{d_out}xs", f"{d_out}xr", 0), 5.0, 30.0)
+
+    ring = [((RING_NODES[k], RING_NODES[(k + 1) % 8], lane), 0.0, 10.0)
+            for k in range(8) for lane in range(n_ring)]
+    approaches = [((f"{d}er", f"{d}es", 0), 0.0, entry_length - 5.0) for d in DIRECTIONS if d != d_in]
+    exits = [f"{d}xr" for d in DIRECTIONS]
+    spawn_traffic(road, rng, config, ring + approaches, traffic_count(rng, 2, 8, config),
+                  destinations=exits, keep_clear=ego.position, clear_radius=20.0)
+    return Scenario("roundabout", road, road.lane_graph, ego, goal, region, f"exit_{exit_number}",
+                    {"ring_lanes": n_ring, "entry": d_in, "exit": d_out})
