@@ -59,6 +59,7 @@ class LaneGraph:
     - ``left_neighbour (L,)``, ``right_neighbour (L,)``: lane number of the adjacent lane on the
       same road (highway-env's side lanes, id - 1 / id + 1), ``-1`` where there is none;
     - ``line_types (L, 2)``: highway-env ``LineType`` of the left and right lane borders;
+    - ``after_fork (L,)``: the lane starts where several roads branch (intersection, ring exits);
     - ``seg_start (S, 2)``, ``seg_end (S, 2)``, ``seg_lane (S,)``, ``seg_s0 (S,)``: the polylines.
     """
 
@@ -119,11 +120,17 @@ class LaneGraph:
             right.append(self.lane_number[(_from, _to, _id + 1)] if _id + 1 < n_road else -1)
         self.left_neighbour = np.asarray(left)
         self.right_neighbour = np.asarray(right)
-        # Lanes a lane-following vehicle can be on one step later: its lane, side lanes, successors
+        # Lanes that start at a fork (a node where several roads leave): a vehicle on one has
+        # chosen its branch, e.g. it is inside the intersection or on the ring past an exit.
+        self.after_fork = np.asarray([len(network.graph[index[0]]) > 1 for index in lane_ids])
+        # Lanes a lane-following vehicle can be on one step later: its lane, side lanes, the other
+        # branches leaving the same node (it may have been matched to the wrong branch at a fork),
+        # and the successors of all these.
+        siblings = [[j for j, other in enumerate(lane_ids) if other[0] == index[0]] for index in lane_ids]
+        near = [list(dict.fromkeys([i, *[n for n in (left[i], right[i]) if n >= 0], *siblings[i]]))
+                for i in range(len(lane_ids))]
         self.local_candidates = tuple(
-            tuple(dict.fromkeys(
-                [i, *[n for n in (left[i], right[i]) if n >= 0], *self.successors[i],
-                 *[c for n in (left[i], right[i]) if n >= 0 for c in self.successors[n]]]))
+            tuple(dict.fromkeys([*near[i], *[c for n in near[i] for c in self.successors[n]]]))
             for i in range(len(lane_ids))
         )
         self._tensor_cache: dict = {}
@@ -273,6 +280,9 @@ class LaneGraph:
 
 def _centre_line(lane: AbstractLane) -> np.ndarray:
     """``(P, 2)`` centre-line samples of a highway-env lane, endpoints included."""
+    if not lane.length > 0:
+        # e.g. a CircularLane whose end phase lies on the wrong side of its start phase
+        raise ValueError(f"LaneGraph: lane {lane} has non-positive length {lane.length}")
     if isinstance(lane, StraightLane):
         return np.stack([lane.position(0.0, 0.0), lane.position(lane.length, 0.0)])
     n = max(2, int(np.ceil(lane.length / SAMPLE_SPACING)) + 1)

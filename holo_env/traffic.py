@@ -22,7 +22,7 @@ from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from holo_env.geometry import VEHICLE_LENGTH, VEHICLE_WIDTH, rectangles_overlap
+from holo_env.geometry import VEHICLE_LENGTH, VEHICLE_WIDTH, bicycle_step, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
 
 
@@ -41,6 +41,9 @@ class BehaviourRanges:
     delta: tuple[float, float] = (3.5, 4.5)  # IDM velocity exponent
     politeness: tuple[float, float] = (0.0, 0.5)  # MOBIL
     lane_change_min_acc_gain: tuple[float, float] = (0.1, 0.3)  # [m/s^2] MOBIL
+
+
+LOCAL_SEARCH_LIMIT = 4.0  # [m] beyond this lane distance a vehicle's lane is searched map-wide
 
 
 class EgoVehicle(Vehicle):
@@ -71,6 +74,47 @@ class TrafficVehicle(IDMVehicle):
         self.LANE_CHANGE_MIN_ACC_GAIN = rng.uniform(*ranges.lane_change_min_acc_gain)
         self.cruise_speed = self.target_speed
 
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        # IDM asked to stop (yielding, target speed 0) brakes at up to ACC_MAX and highway-env lets
+        # the speed go negative: traffic would reverse into the vehicles behind it.
+        self.speed = max(self.speed, 0.0)
+
+    def change_lane_policy(self) -> None:
+        """MOBIL, plus one route rule highway-env lacks: move to a side lane that connects to the
+        next road of the route when the current lane does not (e.g. exit a 2-lane ring from its
+        outer lane instead of cutting across it)."""
+        super().change_lane_policy()
+        graph: LaneGraph = self.road.lane_graph
+        next_road = self._next_road()
+        if next_road is None or self.lane_index != self.target_lane_index:
+            return
+        lane = graph.lane_number[self.lane_index]
+        if any(graph.lane_ids[j][:2] == next_road for j in graph.successors[lane]):
+            return
+        for side in (graph.left_neighbour[lane], graph.right_neighbour[lane]):
+            if side >= 0 and any(graph.lane_ids[j][:2] == next_road for j in graph.successors[side]):
+                self.target_lane_index = graph.lane_ids[side]
+                return
+
+    def next_lane_number(self) -> int:
+        """Lane-graph number of the lane this vehicle takes after its current one (-1: none)."""
+        graph: LaneGraph = self.road.lane_graph
+        successors = graph.successors[graph.lane_number[self.lane_index]]
+        if not successors:
+            return -1
+        next_road = self._next_road()
+        on_route = [j for j in successors if graph.lane_ids[j][:2] == next_road]
+        return (on_route or list(successors))[0]
+
+    def _next_road(self) -> tuple[str, str] | None:
+        """``(from, to)`` of the road the route takes after the current one, if planned."""
+        _, to, _ = self.lane_index
+        for _from, _to, _ in self.route or ():
+            if _from == to:
+                return _from, _to
+        return None
+
     def on_state_update(self) -> None:
         road = self.road
         if road is None:
@@ -83,7 +127,11 @@ class TrafficVehicle(IDMVehicle):
             candidates = graph.local_candidates[lane]
             distances = [graph.lanes[c].distance_with_heading(self.position, self.heading)
                          for c in candidates]
-            lane = candidates[int(np.argmin(distances))]
+            best = int(np.argmin(distances))
+            if distances[best] < LOCAL_SEARCH_LIMIT:
+                lane = candidates[best]
+            else:  # lost its lane (pushed by a crash, teleported by a user): search the whole map
+                lane = int(graph.closest_lane(self.position[None], np.array([self.heading]))[0])
         self.lane_index = graph.lane_ids[lane]
         self.lane = graph.lanes[lane]
 
@@ -96,8 +144,9 @@ class FastRoad(Road):
         (intersection, roundabout), as highway-env's ``RegulatedRoad`` but vectorised.
     """
 
-    YIELD_HORIZON = np.arange(0.25, 3.0, 0.25)  # [s] constant-velocity prediction times
-    REGULATION_PERIOD = 2  # [steps] between conflict checks (0.4 s at 5 Hz, as highway-env's 2 Hz)
+    YIELD_STEP = 0.25  # [s] prediction step of the conflict check
+    YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
+    REGULATION_PERIOD = 1  # [steps] between conflict checks (0.4 s at 5 Hz, as highway-env's 2 Hz)
 
     def __init__(self, network, lane_graph: LaneGraph, np_random, regulate: bool = False):
         super().__init__(network=network, np_random=np_random)
@@ -143,7 +192,9 @@ class FastRoad(Road):
         for v in self.vehicles:
             if isinstance(v, TrafficVehicle):
                 lane = graph.lane_number[v.lane_index]
-                if not graph.successors[lane] and v.lane.local_coordinates(v.position)[0] > v.lane.length:
+                # highway-env's follow_road retargets at LENGTH/2 before a lane's end, which at a
+                # map exit would steer the vehicle towards an unrelated lane: leave just before.
+                if not graph.successors[lane] and v.lane.after_end(v.position):
                     continue
             kept.append(v)
         self.vehicles = kept
@@ -157,24 +208,57 @@ class FastRoad(Road):
                 v.is_yielding = False
         if len(vehicles) < 2:
             return
-        position, heading, _ = self._poses(vehicles)
-        velocity = np.array([v.velocity for v in vehicles])
-        future = position[:, None, :] + velocity[:, None, :] * self.YIELD_HORIZON[None, :, None]  # (N, T, 2)
-        close = np.linalg.norm(future[:, None] - future[None], axis=-1) < VEHICLE_LENGTH  # (N, N, T)
+        xy, heading_t = self._predict(vehicles)
+        close = np.linalg.norm(xy[:, None] - xy[None], axis=-1) < VEHICLE_LENGTH  # (N, N, T)
         size = np.array([1.5 * VEHICLE_LENGTH, 0.9 * VEHICLE_WIDTH])
         i, j = np.nonzero(np.triu(close.any(-1), k=1))
         if len(i) == 0:
             return
-        heading_t = heading[:, None] + 0.0 * self.YIELD_HORIZON[None]
-        overlap = rectangles_overlap(future[i], heading_t[i], size, future[j], heading_t[j], size).any(-1)
+        overlap = rectangles_overlap(xy[i], heading_t[i], size, xy[j], heading_t[j], size).any(-1)
         for a, b in zip(i[overlap], j[overlap]):
             yielding = self._yielding_vehicle(vehicles[a], vehicles[b])
             if isinstance(yielding, TrafficVehicle):
                 yielding.target_speed = 0.0
                 yielding.is_yielding = True
 
-    @staticmethod
-    def _yielding_vehicle(v1: Vehicle, v2: Vehicle) -> Vehicle:
+    def _predict(self, vehicles) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(N, T, 2)`` and headings ``(N, T)`` at ``YIELD_HORIZON``, at constant speed.
+
+        Traffic is predicted along its lane and the next lane of its route (highway-env predicts
+        at constant steering, which misses every turn that has not started yet); other vehicles
+        (the ego) at constant speed and steering with the bicycle model.
+        """
+        graph = self.lane_graph
+        n, times = len(vehicles), self.YIELD_HORIZON
+        state = np.array([[v.position[0], v.position[1], v.heading, v.speed] for v in vehicles])
+        control = np.array([[0.0, v.action["steering"]] for v in vehicles])
+        xy = np.empty((n, len(times), 2))
+        heading = np.empty((n, len(times)))
+        for t in range(len(times)):
+            state = bicycle_step(state, control, self.YIELD_STEP)
+            xy[:, t], heading[:, t] = state[:, :2], state[:, 2]
+        follows = [i for i, v in enumerate(vehicles) if isinstance(v, TrafficVehicle)]
+        if follows:
+            lane = np.array([graph.lane_number[vehicles[i].lane_index] for i in follows])
+            nxt = np.array([vehicles[i].next_lane_number() for i in follows])
+            s0 = np.array([graph.project_on_lane(vehicles[i].position[None], l).s[0] for i, l in zip(follows, lane)])
+            speed = np.array([max(vehicles[i].speed, 0.0) for i in follows])
+            s = s0[:, None] + speed[:, None] * times[None]  # (F, T)
+            beyond = (s > graph.lengths[lane][:, None]) & (nxt[:, None] >= 0)
+            lanes = np.where(beyond, nxt[:, None], lane[:, None]).ravel()
+            s = np.where(beyond, s - graph.lengths[lane][:, None], s).ravel()
+            xy[follows] = graph.position(lanes, s).reshape(len(follows), len(times), 2)
+            heading[follows] = graph.lane_heading(lanes, s).reshape(len(follows), len(times))
+        return xy, heading
+
+    def _yielding_vehicle(self, v1: Vehicle, v2: Vehicle) -> Vehicle:
+        """A vehicle past a fork (inside the intersection, on the ring past an exit) is committed:
+        the other yields. Otherwise lane priority decides, then the one behind yields."""
+        graph = self.lane_graph
+        c1 = graph.after_fork[graph.lane_number[v1.lane_index]]
+        c2 = graph.after_fork[graph.lane_number[v2.lane_index]]
+        if c1 != c2:
+            return v2 if c1 else v1
         p1, p2 = v1.lane.priority, v2.lane.priority
         if p1 != p2:
             return v2 if p1 > p2 else v1

@@ -1,9 +1,9 @@
-"""Roundabout: highway-env's four-way roundabout with 1-2 ring lanes; the goal is on any exit."""
+"""Roundabout: highway-env's four-way ring (1-2 lanes) with tangent entry/exit arcs; the goal is on any exit."""
 
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import CircularLane, LineType, SineLane, StraightLane
+from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
@@ -13,7 +13,6 @@ from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goa
 RADIUS = 20.0  # [m] inner ring lane
 ALPHA = 24.0  # [deg] half-angle of an entry / exit on the ring
 ACCESS = 110.0  # [m] distance of the map's edge from the centre
-DEV, SINE_AMPLITUDE = 85.0, 5.0  # [m] highway-env's entry/exit sine geometry
 DIRECTIONS = ("s", "e", "n", "w")  # in the ring's driving order
 # Ring nodes in driving order; the angles at which each ring arc starts [deg]
 RING_NODES = ("se", "ex", "ee", "nx", "ne", "wx", "we", "sx")
@@ -22,6 +21,16 @@ RING_ANGLES = (90 - ALPHA, ALPHA, -ALPHA, -90 + ALPHA, -90 - ALPHA, -180 + ALPHA
 # (x, y) -> rotated (x, y) taking the south approach to each direction
 ROTATIONS = {"s": np.array([[1, 0], [0, 1]]), "e": np.array([[0, 1], [-1, 0]]),
              "n": np.array([[-1, 0], [0, -1]]), "w": np.array([[0, -1], [1, 0]])}
+
+
+def _connector_radius(ring_radius: float) -> float:
+    """Radius [m] of the arc tangent to the ring at an entry/exit node and to the access road.
+
+    highway-env joins its ring to the access roads with sine lanes that start ~6 m away from the
+    ring (a gap that is neither lane); here a circular arc leaves the outer ring tangentially at
+    the node and meets the access road (x = -2 m) tangentially: ``R (1 - sin(alpha)) = x_node - 2``.
+    """
+    return (ring_radius * np.sin(np.deg2rad(ALPHA)) - 2.0) / (1.0 - np.sin(np.deg2rad(ALPHA)))
 
 
 def _network(n_ring: int) -> RoadNetwork:
@@ -34,25 +43,31 @@ def _network(n_ring: int) -> RoadNetwork:
                 [0.0, 0.0], RADIUS + LANE_WIDTH * lane, np.deg2rad(RING_ANGLES[k]),
                 np.deg2rad(RING_ANGLES[k + 1]), clockwise=False, line_types=ring_lines[lane],
                 speed_limit=SPEED_LIMIT))
-    delta_st = 0.2 * DEV
-    delta_en = DEV - delta_st
-    a, w = SINE_AMPLITUDE, 2 * np.pi / DEV
-    for d in DIRECTIONS:
-        rot = ROTATIONS[d]
-        kw = dict(speed_limit=SPEED_LIMIT)
-        net.add_lane(f"{d}er", f"{d}es", StraightLane(rot @ [2, ACCESS], rot @ [2, DEV / 2],
+    outer = RADIUS + LANE_WIDTH * (n_ring - 1)
+    radius = _connector_radius(outer)
+    alpha = np.deg2rad(ALPHA)
+    # South approach; the others are rotations of it. Exit node at 90 + alpha, entry at 90 - alpha.
+    exit_node = outer * np.array([np.cos(np.pi / 2 + alpha), np.sin(np.pi / 2 + alpha)])
+    join_y = exit_node[1] + radius * np.cos(alpha)  # [m] where the arcs meet the access road
+    exit_centre = np.array([-2.0 - radius, join_y])
+    entry_centre = np.array([2.0 + radius, join_y])
+    kw = dict(speed_limit=SPEED_LIMIT)
+    for d, angle in zip(DIRECTIONS, (0.0, -90.0, 180.0, 90.0)):
+        rot, phase = ROTATIONS[d], np.deg2rad(angle)
+        net.add_lane(f"{d}er", f"{d}es", StraightLane(rot @ [2, ACCESS], rot @ [2, join_y],
                                                       line_types=(s, c), **kw))
-        net.add_lane(f"{d}es", f"{d}e", SineLane(rot @ [2 + a, DEV / 2], rot @ [2 + a, DEV / 2 - delta_st],
-                                                 a, w, -np.pi / 2, line_types=(c, c), **kw))
-        net.add_lane(f"{d}x", f"{d}xs", SineLane(rot @ [-2 - a, -DEV / 2 + delta_en], rot @ [-2 - a, DEV / 2],
-                                                 a, w, -np.pi / 2 + w * delta_en, line_types=(c, c), **kw))
-        net.add_lane(f"{d}xs", f"{d}xr", StraightLane(rot @ [-2, DEV / 2], rot @ [-2, ACCESS],
+        net.add_lane(f"{d}es", f"{d}e", CircularLane(rot @ entry_centre, radius, np.pi + phase,
+                                                     1.5 * np.pi - alpha + phase, clockwise=True,
+                                                     line_types=(n, c), **kw))
+        net.add_lane(f"{d}x", f"{d}xs", CircularLane(rot @ exit_centre, radius, alpha - np.pi / 2 + phase,
+                                                     phase, clockwise=True, line_types=(n, c), **kw))
+        net.add_lane(f"{d}xs", f"{d}xr", StraightLane(rot @ [-2, join_y], rot @ [-2, ACCESS],
                                                       line_types=(n, c), **kw))
     return net
 
 
 def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
-    """Ego on a random approach 15-45 m before the entry sine; goal 5-30 m down exit 1, 2 or 3."""
+    """Ego on a random approach 15-45 m before the entry arc; goal 5-30 m down exit 1, 2 or 3."""
     n_ring = int(rng.integers(1, 3))
     road = make_road(_network(n_ring), rng, regulate=True)
     entry = int(rng.integers(4))
