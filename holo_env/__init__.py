@@ -32,7 +32,24 @@ def _register() -> None:
         register(id=env_id, entry_point="holo_env.env:HoloDrivingEnv", kwargs=kwargs)
 
 
+def _preload_in_forkserver() -> None:
+    """Make SB3's ``SubprocVecEnv`` (forkserver workers) see the IDs without the user importing us.
+
+    Its workers call ``gym.make(env_id)`` in a fresh process where nothing registered ``holo/``;
+    forkserver children inherit the modules the server preloaded. Under the ``spawn`` start
+    method use the module-qualified ID instead: ``gym.make("holo_env:holo/Merge-v0")``.
+    """
+    try:
+        from multiprocessing import forkserver
+    except ImportError:  # pragma: no cover  (no forkserver on this platform)
+        return
+    modules = list(getattr(forkserver._forkserver, "_preload_modules", ["__main__"]))
+    if __name__ not in modules:
+        forkserver.set_forkserver_preload(modules + [__name__])
+
+
 _register()
+_preload_in_forkserver()
 
 __all__ = ["ENV_IDS", "SCENARIOS", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
            "LaneProjection"]

@@ -34,6 +34,14 @@ def array_module(x: Any):
     return torch if is_torch(x) else np
 
 
+def clamp(x, low, high):
+    """Elementwise clip of ``x`` to ``[low, high]``; the bounds may be scalars or arrays of ``x``'s type."""
+    if is_torch(x):
+        as_tensor = lambda b: torch.as_tensor(b, dtype=x.dtype, device=x.device)  # noqa: E731
+        return torch.clamp(x, as_tensor(low), as_tensor(high))
+    return np.clip(x, low, high)
+
+
 def wrap_to_pi(angle):
     """Wrap angles to [-pi, pi). Shape preserved."""
     return (angle + math.pi) % (2 * math.pi) - math.pi

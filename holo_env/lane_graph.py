@@ -23,7 +23,7 @@ import numpy as np
 from highway_env.road.lane import AbstractLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from holo_env.geometry import array_module, is_torch, wrap_to_pi
+from holo_env.geometry import array_module, clamp, is_torch, wrap_to_pi
 
 try:
     import torch
@@ -78,12 +78,13 @@ class LaneGraph:
         self.lane_number = {index: i for i, index in enumerate(lane_ids)}
         self.lanes = tuple(lanes)
 
-        starts, ends, seg_lane, seg_s0, lengths = [], [], [], [], []
+        starts, ends, seg_lane, seg_s0, lengths, vertex_heading = [], [], [], [], [], []
         for i, lane in enumerate(lanes):
-            points = _centre_line(lane)
+            points, headings = _centre_line(lane)
             seg_len = np.linalg.norm(np.diff(points, axis=0), axis=1)
             starts.append(points[:-1])
             ends.append(points[1:])
+            vertex_heading.append(np.stack([headings[:-1], headings[1:]], -1))
             seg_lane.append(np.full(len(seg_len), i))
             seg_s0.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
             lengths.append(seg_len.sum())
@@ -97,7 +98,11 @@ class LaneGraph:
         seg_vec = self.seg_end - self.seg_start
         self.seg_len = np.linalg.norm(seg_vec, axis=1)
         self.seg_dir = seg_vec / np.maximum(self.seg_len, 1e-9)[:, None]
-        self.seg_heading = np.arctan2(self.seg_dir[:, 1], self.seg_dir[:, 0])
+        # The lane's true heading at both ends of each segment, interpolated along it: a chord's
+        # own direction would be off by half the turn of a segment (1.4 deg on a 20 m radius).
+        vertex_heading = np.concatenate(vertex_heading)
+        self.seg_heading = vertex_heading[:, 0]
+        self.seg_heading_change = wrap_to_pi(vertex_heading[:, 1] - vertex_heading[:, 0])
         # Global, strictly increasing coordinate for batched "which segment holds s on lane l"
         self.lane_offset = np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
         self.seg_global_s0 = self.lane_offset[self.seg_lane] + self.seg_s0
@@ -150,7 +155,7 @@ class LaneGraph:
     def _arrays(self, like):
         """The segment arrays in the type (and device, dtype) of ``like``."""
         names = ("seg_start", "seg_dir", "seg_len", "seg_lane", "seg_s0", "seg_heading",
-                 "widths", "lengths", "lane_offset", "seg_global_s0")
+                 "seg_heading_change", "widths", "lengths", "lane_offset", "seg_global_s0")
         if not is_torch(like):
             return {n: getattr(self, n) for n in names}
         key = (like.device, like.dtype)
@@ -168,7 +173,7 @@ class LaneGraph:
         rel = points[:, None, :] - arrays["seg_start"][None, :, :]
         along = (rel * arrays["seg_dir"][None]).sum(-1)
         lateral = arrays["seg_dir"][None, :, 0] * rel[..., 1] - arrays["seg_dir"][None, :, 1] * rel[..., 0]
-        t = xp.clip(along, 0.0, arrays["seg_len"][None, :])
+        t = clamp(along, 0.0, arrays["seg_len"][None, :])
         overshoot = along - t
         distance = xp.sqrt(lateral**2 + overshoot**2)
         return t, lateral, distance
@@ -198,18 +203,20 @@ class LaneGraph:
         t, lateral, distance = self._segment_coordinates(points, arr)
         score = distance
         if heading is not None:
-            score = score + HEADING_WEIGHT * xp.abs(wrap_to_pi(heading[:, None] - arr["seg_heading"][None]))
+            lane_heading = arr["seg_heading"][None] + arr["seg_heading_change"][None] * t / arr["seg_len"][None]
+            score = score + HEADING_WEIGHT * xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
         if lanes is not None:
             mismatch = arr["seg_lane"][None, :] != lanes[:, None]
             score = xp.where(mismatch, xp.full_like(score, np.inf), score)
         seg = score.argmin(-1)
         rows = xp.arange(points.shape[0])
         lane = arr["seg_lane"][seg]
+        t_seg = t[rows, seg]
         return LaneProjection(
             lane=lane,
-            s=arr["seg_s0"][seg] + t[rows, seg],
+            s=arr["seg_s0"][seg] + t_seg,
             d=lateral[rows, seg],
-            heading=arr["seg_heading"][seg],
+            heading=arr["seg_heading"][seg] + arr["seg_heading_change"][seg] * t_seg / arr["seg_len"][seg],
             distance=distance[rows, seg],
         )
 
@@ -219,15 +226,17 @@ class LaneGraph:
         xp = array_module(points)
         arr = self._arrays(points)
         lo, hi = int(self.seg_first[lane]), int(self.seg_first[lane + 1])
-        sub = {k: arr[k][lo:hi] for k in ("seg_start", "seg_dir", "seg_len", "seg_s0", "seg_heading")}
+        sub = {k: arr[k][lo:hi] for k in ("seg_start", "seg_dir", "seg_len", "seg_s0", "seg_heading",
+                                            "seg_heading_change")}
         t, lateral, distance = self._segment_coordinates(points, sub)
         seg = distance.argmin(-1)
         rows = xp.arange(points.shape[0])
+        t_seg = t[rows, seg]
         return LaneProjection(
             lane=xp.full_like(seg, lane),
-            s=sub["seg_s0"][seg] + t[rows, seg],
+            s=sub["seg_s0"][seg] + t_seg,
             d=lateral[rows, seg],
-            heading=sub["seg_heading"][seg],
+            heading=sub["seg_heading"][seg] + sub["seg_heading_change"][seg] * t_seg / sub["seg_len"][seg],
             distance=distance[rows, seg],
         )
 
@@ -243,13 +252,15 @@ class LaneGraph:
         """Lane heading [rad] at arc length ``s`` (clamped to the lane), ``(N,)`` each."""
         xp = array_module(s)
         arr = self._arrays(s)
+        s = clamp(s, 0.0, arr["lengths"][lanes])
         seg = self._segment_at(lanes, s, arr)
-        return arr["seg_heading"][seg]
+        along = clamp(s - arr["seg_s0"][seg], 0.0, arr["seg_len"][seg])
+        return arr["seg_heading"][seg] + arr["seg_heading_change"][seg] * along / arr["seg_len"][seg]
 
     def _segment_at(self, lanes, s, arr):
         """Segment numbers ``(N,)`` holding arc length ``s`` on ``lanes`` (s clamped to the lane)."""
         xp = array_module(s)
-        s = xp.clip(s, xp.zeros_like(s), arr["lengths"][lanes] - 1e-6)
+        s = clamp(s, 0.0, arr["lengths"][lanes] - 1e-6)
         global_s = arr["lane_offset"][lanes] + s
         if xp is np:
             return np.searchsorted(arr["seg_global_s0"], global_s, side="right") - 1
@@ -259,7 +270,7 @@ class LaneGraph:
         """World position ``(N, 2)`` of lane coordinates ``(s, d)`` (``s`` clamped to the lane)."""
         xp = array_module(s)
         arr = self._arrays(s)
-        s = xp.clip(s, xp.zeros_like(s), arr["lengths"][lanes])
+        s = clamp(s, 0.0, arr["lengths"][lanes])
         seg = self._segment_at(lanes, s, arr)
         u = arr["seg_dir"][seg]
         along = (s - arr["seg_s0"][seg])[:, None]
@@ -278,15 +289,17 @@ class LaneGraph:
         return margin.amin(-1) <= 0.0 if is_torch(points) else margin.min(-1) <= 0.0
 
 
-def _centre_line(lane: AbstractLane) -> np.ndarray:
-    """``(P, 2)`` centre-line samples of a highway-env lane, endpoints included."""
+def _centre_line(lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
+    """Centre-line samples ``(P, 2)`` of a highway-env lane, endpoints included, and the lane
+    heading ``(P,)`` at each."""
     if not lane.length > 0:
         # e.g. a CircularLane whose end phase lies on the wrong side of its start phase
         raise ValueError(f"LaneGraph: lane {lane} has non-positive length {lane.length}")
-    if isinstance(lane, StraightLane):
-        return np.stack([lane.position(0.0, 0.0), lane.position(lane.length, 0.0)])
-    n = max(2, int(np.ceil(lane.length / SAMPLE_SPACING)) + 1)
-    return np.stack([lane.position(s, 0.0) for s in np.linspace(0.0, lane.length, n)])
+    samples = [0.0, lane.length] if isinstance(lane, StraightLane) else \
+        np.linspace(0.0, lane.length, max(2, int(np.ceil(lane.length / SAMPLE_SPACING)) + 1))
+    points = np.stack([lane.position(s, 0.0) for s in samples])
+    headings = np.unwrap([lane.heading_at(s) for s in samples])
+    return points, headings
 
 
 __all__ = ["LaneGraph", "LaneProjection", "LineType"]

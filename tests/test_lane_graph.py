@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+import torch
+from highway_env.road.lane import CircularLane, StraightLane
+from highway_env.road.road import RoadNetwork
+
+from holo_env.lane_graph import LaneGraph
+
+
+@pytest.fixture
+def graph():
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0, 0], [100, 0]))
+    net.add_lane("a", "b", StraightLane([0, 4], [100, 4]))
+    # a quarter turn to the right (clockwise on screen) starting where lane 0 ends
+    net.add_lane("b", "c", CircularLane([100, 20], 20, -np.pi / 2, 0.0, clockwise=True))
+    return LaneGraph(net)
+
+
+def test_structure(graph):
+    assert graph.lane_ids == (("a", "b", 0), ("a", "b", 1), ("b", "c", 0))
+    assert graph.left_neighbour.tolist() == [-1, 0, -1]
+    assert graph.right_neighbour.tolist() == [1, -1, -1]
+    assert graph.successors == ((2,), (), ())  # lane 1 ends 4 m away from the arc: not connected
+    np.testing.assert_allclose(graph.lengths, [100, 100, 20 * np.pi / 2], rtol=1e-3)
+    np.testing.assert_allclose(graph.widths, [4, 4, 4])
+
+
+def test_projection_on_straight_and_curved_lanes(graph):
+    points = np.array([[30.0, 1.0], [30.0, 3.5], [100 + 22 * np.cos(np.pi / 4), 20 - 22 * np.sin(np.pi / 4)]])
+    p = graph.project(points)
+    assert p.lane.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(p.s[:2], [30, 30])
+    np.testing.assert_allclose(p.d, [1.0, -0.5, -2.0], atol=2e-3)  # outside of a right turn is to the left
+    np.testing.assert_allclose(p.heading, [0, 0, np.pi / 4], atol=2e-2)
+    np.testing.assert_allclose(graph.lateral_offset(points), p.d)
+
+
+def test_heading_selects_the_valid_lane():
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0, 0], [100, 0]))
+    net.add_lane("c", "d", StraightLane([100, 1], [0, 1]))  # opposite direction, 1 m away
+    g = LaneGraph(net)
+    point = np.array([[50.0, 0.8]])
+    assert g.closest_lane(point).tolist() == [1]
+    assert g.closest_lane(point, heading=np.array([0.0])).tolist() == [0]
+
+
+def test_on_road_and_lane_queries(graph):
+    points = np.array([[50, 5.9], [50, 6.1], [50, -2.1], [110, 50], [100 + 19, 20.0]])
+    assert graph.on_road(points).tolist() == [True, False, False, False, True]
+    lanes = np.array([2, 2])
+    np.testing.assert_allclose(graph.lane_heading(lanes, np.array([0.0, 1e9])), [0.0, np.pi / 2], atol=2e-2)
+    np.testing.assert_allclose(graph.position(np.array([0, 1]), np.array([10.0, 20.0]), np.array([1.0, 0.0])),
+                               [[10, 1], [20, 4]])
+
+
+def test_numpy_and_torch_agree(graph):
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-10, -10], [130, 30], size=(500, 2))
+    heading = rng.uniform(-np.pi, np.pi, size=500)
+    p_np = graph.project(points, heading)
+    p_t = graph.project(torch.as_tensor(points), torch.as_tensor(heading))
+    for name in ("lane", "s", "d", "heading", "distance"):
+        np.testing.assert_allclose(getattr(p_t, name).numpy(), getattr(p_np, name), atol=1e-9)
+    assert torch.equal(graph.on_road(torch.as_tensor(points)), torch.as_tensor(graph.on_road(points)))
+    lanes, s = p_np.lane, p_np.s
+    np.testing.assert_allclose(graph.lane_heading(torch.as_tensor(lanes), torch.as_tensor(s)).numpy(),
+                               graph.lane_heading(lanes, s))
+
+
+def test_bad_points_raise(graph):
+    with pytest.raises(ValueError, match=r"shape \(N, 2\), got \(3,\)"):
+        graph.project(np.zeros(3))
