@@ -20,9 +20,9 @@ Envs:
    default (15 Hz, but 5 Hz for ``highway-fast-v0``), so one env step is 3 simulator sub-steps
    (1 for ``highway-fast-v0``); the table lists it.
 
-The process is pinned to one core (``--cpu``) and BLAS/OpenMP/torch are limited to one thread.
-``holo_env`` imports torch (``holo_env.geometry``), so ``torch.set_num_threads(1)`` is called after
-the import; this script itself does not import torch.
+The process is pinned to one core (``--cpu``) and BLAS/OpenMP/torch are limited to one thread
+(``torch.set_num_threads(1)`` is called if anything imported torch; neither ``holo_env`` nor this
+script does).
 
 Headless rendering: ``GrayscaleObservation`` always draws on an offscreen pygame surface, and we also
 pass ``"offscreen_rendering": True``. With ``SDL_VIDEODRIVER=dummy`` highway-env's ``EnvViewer``
@@ -363,7 +363,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     import highway_env  # noqa: F401  (registers the stock envs)
 
-    import holo_env  # noqa: F401  (registers ours; imports torch)
+    import holo_env  # noqa: F401  (registers our env IDs)
 
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)

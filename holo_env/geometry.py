@@ -11,14 +11,10 @@ screen and lane ids increase to the right).
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
-
-try:  # torch is a dependency of the package, but the env itself runs without it
-    import torch
-except ImportError:  # pragma: no cover
-    torch = None
 
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH
 VEHICLE_WIDTH = 2.0  # [m] highway-env's Vehicle.WIDTH
@@ -26,17 +22,20 @@ HALF_WHEELBASE = VEHICLE_LENGTH / 2  # [m] the paper's l: highway-env divides by
 
 
 def is_torch(x: Any) -> bool:
+    """Whether ``x`` is a torch tensor, without importing torch (the env itself never needs it)."""
+    torch = sys.modules.get("torch")
     return torch is not None and isinstance(x, torch.Tensor)
 
 
 def array_module(x: Any):
     """``torch`` for a tensor, ``numpy`` otherwise: lets one formula serve both."""
-    return torch if is_torch(x) else np
+    return sys.modules["torch"] if is_torch(x) else np
 
 
 def clamp(x, low, high):
     """Elementwise clip of ``x`` to ``[low, high]``; the bounds may be scalars or arrays of ``x``'s type."""
     if is_torch(x):
+        torch = array_module(x)
         as_tensor = lambda b: torch.as_tensor(b, dtype=x.dtype, device=x.device)  # noqa: E731
         return torch.clamp(x, as_tensor(low), as_tensor(high))
     return np.clip(x, low, high)
@@ -68,9 +67,8 @@ def bicycle_step(state, control, dt: float = 0.2, half_wheelbase: float = HALF_W
         psi + v * xp.sin(beta) / half_wheelbase * dt,
         v + accel * dt,
     ]
-    if xp is np:
-        return np.stack(np.broadcast_arrays(*next_state), axis=-1)
-    return torch.stack(torch.broadcast_tensors(*next_state), dim=-1)
+    broadcast = np.broadcast_arrays if xp is np else xp.broadcast_tensors
+    return xp.stack(broadcast(*next_state), -1)
 
 
 def rectangle_axes(heading):
@@ -81,8 +79,7 @@ def rectangle_axes(heading):
     """
     xp = array_module(heading)
     c, s = xp.cos(heading), xp.sin(heading)
-    stack = np.stack if xp is np else torch.stack
-    return stack([c, s], -1), stack([-s, c], -1)
+    return xp.stack([c, s], -1), xp.stack([-s, c], -1)
 
 
 def rectangles_overlap(center_a, heading_a, size_a, center_b, heading_b, size_b):
@@ -133,8 +130,7 @@ def rectangle_corners(center, heading, size):
         center - half_l * long_axis - half_w * lat_axis,
         center + half_l * long_axis - half_w * lat_axis,
     ]
-    stack = np.stack if xp is np else torch.stack
-    return stack(corners, -2)
+    return xp.stack(corners, -2)
 
 
 def point_segment_distance(points, seg_start, seg_end):

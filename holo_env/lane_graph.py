@@ -25,11 +25,6 @@ from highway_env.road.road import RoadNetwork
 
 from holo_env.geometry import array_module, clamp, is_torch, wrap_to_pi
 
-try:
-    import torch
-except ImportError:  # pragma: no cover
-    torch = None
-
 LaneIndex = tuple[str, str, int]
 
 SAMPLE_SPACING = 1.0  # [m] polyline resolution of curved lanes
@@ -158,6 +153,7 @@ class LaneGraph:
                  "seg_heading_change", "widths", "lengths", "lane_offset", "seg_global_s0")
         if not is_torch(like):
             return {n: getattr(self, n) for n in names}
+        torch = array_module(like)
         key = (like.device, like.dtype)
         if key not in self._tensor_cache:
             self._tensor_cache[key] = {
@@ -264,7 +260,7 @@ class LaneGraph:
         global_s = arr["lane_offset"][lanes] + s
         if xp is np:
             return np.searchsorted(arr["seg_global_s0"], global_s, side="right") - 1
-        return torch.searchsorted(arr["seg_global_s0"], global_s.contiguous(), right=True) - 1
+        return xp.searchsorted(arr["seg_global_s0"], global_s.contiguous(), right=True) - 1
 
     def position(self, lanes, s, d=None):
         """World position ``(N, 2)`` of lane coordinates ``(s, d)`` (``s`` clamped to the lane)."""
@@ -276,7 +272,7 @@ class LaneGraph:
         along = (s - arr["seg_s0"][seg])[:, None]
         point = arr["seg_start"][seg] + along * u
         if d is not None:
-            normal = xp.stack([-u[:, 1], u[:, 0]], -1) if xp is np else torch.stack([-u[:, 1], u[:, 0]], -1)
+            normal = xp.stack([-u[:, 1], u[:, 0]], -1)
             point = point + d[:, None] * normal
         return point
 

@@ -146,7 +146,7 @@ class FastRoad(Road):
 
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
-    REGULATION_PERIOD = 1  # [steps] between conflict checks (0.4 s at 5 Hz, as highway-env's 2 Hz)
+    REGULATION_PERIOD = 2  # [steps] between conflict checks (0.4 s at 5 Hz, as highway-env's 2 Hz)
 
     def __init__(self, network, lane_graph: LaneGraph, np_random, regulate: bool = False):
         super().__init__(network=network, np_random=np_random)
@@ -230,18 +230,23 @@ class FastRoad(Road):
         """
         graph = self.lane_graph
         n, times = len(vehicles), self.YIELD_HORIZON
-        state = np.array([[v.position[0], v.position[1], v.heading, v.speed] for v in vehicles])
-        control = np.array([[0.0, v.action["steering"]] for v in vehicles])
         xy = np.empty((n, len(times), 2))
         heading = np.empty((n, len(times)))
-        for t in range(len(times)):
-            state = bicycle_step(state, control, self.YIELD_STEP)
-            xy[:, t], heading[:, t] = state[:, :2], state[:, 2]
         follows = [i for i, v in enumerate(vehicles) if isinstance(v, TrafficVehicle)]
+        others = [i for i, v in enumerate(vehicles) if not isinstance(v, TrafficVehicle)]
+        if others:
+            state = np.array([[vehicles[i].position[0], vehicles[i].position[1], vehicles[i].heading,
+                               vehicles[i].speed] for i in others])
+            control = np.array([[0.0, vehicles[i].action["steering"]] for i in others])
+            for t in range(len(times)):
+                state = bicycle_step(state, control, self.YIELD_STEP)
+                xy[others, t], heading[others, t] = state[:, :2], state[:, 2]
         if follows:
             lane = np.array([graph.lane_number[vehicles[i].lane_index] for i in follows])
             nxt = np.array([vehicles[i].next_lane_number() for i in follows])
-            s0 = np.array([graph.project_on_lane(vehicles[i].position[None], l).s[0] for i, l in zip(follows, lane)])
+            # highway-env's own longitudinal coordinate: equal to the polyline's for straight and
+            # circular lanes, the only kinds where traffic yields
+            s0 = np.array([vehicles[i].lane.local_coordinates(vehicles[i].position)[0] for i in follows])
             speed = np.array([max(vehicles[i].speed, 0.0) for i in follows])
             s = s0[:, None] + speed[:, None] * times[None]  # (F, T)
             beyond = (s > graph.lengths[lane][:, None]) & (nxt[:, None] >= 0)

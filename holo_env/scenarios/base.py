@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 from highway_env.road.road import RoadNetwork
@@ -37,8 +39,21 @@ class Scenario:
     layout: dict
 
 
-def make_road(network: RoadNetwork, rng: np.random.Generator, regulate: bool = False) -> FastRoad:
-    graph = LaneGraph(network)
+@lru_cache(maxsize=64)
+def cached_layout(build_network: Callable[..., RoadNetwork], *args) -> tuple[RoadNetwork, LaneGraph]:
+    """The road network and lane graph of a layout, built once per process and shared.
+
+    Lanes and networks are immutable geometry (no vehicle state lives in them), so episodes and
+    env instances can share them; this keeps resets cheap and the BEV static layer cached.
+    """
+    network = build_network(*args)
+    return network, LaneGraph(network)
+
+
+def make_road(layout: tuple[RoadNetwork, LaneGraph], rng: np.random.Generator,
+              regulate: bool = False) -> FastRoad:
+    """A fresh road (no vehicles) on a layout from ``cached_layout``."""
+    network, graph = layout
     return FastRoad(network, graph, rng, regulate=regulate)
 
 
@@ -97,5 +112,5 @@ def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
             break
 
 
-__all__ = ["Scenario", "make_road", "place_ego", "draw_goal", "spawn_traffic", "traffic_count",
+__all__ = ["Scenario", "cached_layout", "make_road", "place_ego", "draw_goal", "spawn_traffic", "traffic_count",
            "SPEED_LIMIT", "LANE_WIDTH", "VEHICLE_LENGTH"]

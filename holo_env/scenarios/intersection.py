@@ -7,12 +7,13 @@ from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
-from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goal, make_road,
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
 RIGHT_TURN_RADIUS = LANE_WIDTH + 5.0  # [m]
 LEFT_TURN_RADIUS = RIGHT_TURN_RADIUS + LANE_WIDTH  # [m]
 OUTER_DISTANCE = RIGHT_TURN_RADIUS + LANE_WIDTH / 2  # [m] from the centre to the stop line
+ACCESS_LENGTHS = (70.0, 80.0, 90.0, 100.0)  # [m] approach lengths drawn per episode
 TURNS = {"right": -1, "left": 1, "straight": 2}  # exit corner = (entry corner + shift) % 4
 
 
@@ -50,8 +51,8 @@ def _network(access_length: float) -> RoadNetwork:
 
 def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     """Ego 10-40 m before the stop line of a random corner; goal 10-35 m down the chosen exit."""
-    access_length = float(rng.uniform(70.0, 100.0))
-    road = make_road(_network(access_length), rng, regulate=True)
+    access_length = float(rng.choice(ACCESS_LENGTHS))
+    road = make_road(cached_layout(_network, access_length), rng, regulate=True)
     corner = int(rng.integers(4))
     turn = str(rng.choice(list(TURNS)))
     exit_corner = (corner + TURNS[turn]) % 4

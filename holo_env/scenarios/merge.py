@@ -8,23 +8,17 @@ from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.objects import Obstacle
 
 from holo_env.config import EnvConfig
-from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goal, make_road,
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
 RAMP, CONVERGE, MERGE, AFTER = 100.0, 60.0, 60.0, 100.0  # [m] section lengths, as highway-env's
 RAMP_OFFSET = 6.5  # [m] lateral distance of the ramp's straight part from the merge lane
+X_B, X_C, X_D = RAMP + CONVERGE, RAMP + CONVERGE + MERGE, RAMP + CONVERGE + MERGE + AFTER  # [m] nodes
 
 
-def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
-    """Highway a->b->c->d; ramp j->k (straight) -> b (sine) -> c (merge lane, ends at c).
-
-    Half of the episodes spawn the ego on the ramp (manoeuvre ``merge``), half on the highway
-    before the merge zone with ramp traffic timed to merge in front of it (``yield``). The goal
-    lies on a highway lane 15-50 m after the merge zone.
-    """
-    n_lanes = int(rng.integers(1, 4))
+def _network(n_lanes: int) -> RoadNetwork:
     c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
-    x_b, x_c, x_d = RAMP + CONVERGE, RAMP + CONVERGE + MERGE, RAMP + CONVERGE + MERGE + AFTER
+    x_b, x_c, x_d = X_B, X_C, X_D
     net = RoadNetwork()
     for i in range(n_lanes):
         y = i * LANE_WIDTH
@@ -46,7 +40,19 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     net.add_lane("j", "k", ramp)
     net.add_lane("k", "b", converge)
     net.add_lane("b", "c", merge_lane)
-    road = make_road(net, rng)
+    return net
+
+
+def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """Highway a->b->c->d; ramp j->k (straight) -> b (sine) -> c (merge lane, ends at c).
+
+    Half of the episodes spawn the ego on the ramp (manoeuvre ``merge``), half on the highway
+    before the merge zone with ramp traffic timed to merge in front of it (``yield``). The goal
+    lies on a highway lane 15-50 m after the merge zone.
+    """
+    n_lanes = int(rng.integers(1, 4))
+    road = make_road(cached_layout(_network, n_lanes), rng)
+    merge_lane = road.network.get_lane(("b", "c", n_lanes))
     # The merge lane ends at c: a fixed obstacle stops IDM traffic there, as in highway-env.
     road.objects.append(Obstacle(road, merge_lane.position(MERGE, 0)))
 
@@ -61,11 +67,11 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
         manoeuvre = "yield"
         ego = place_ego(road, ("a", "b", n_lanes - 1), rng.uniform(70.0, 120.0), speed)
         # A ramp vehicle about as far from the merge as the ego: the ego must let it in.
-        ego_to_merge = x_b - ego.position[0]
+        ego_to_merge = X_B - ego.position[0]
         ramp_slots = [(("k", "b", 0), max(0.0, CONVERGE - ego_to_merge - 10.0), CONVERGE - 5.0)]
         spawn_traffic(road, rng, config, ramp_slots, 1, keep_clear=ego.position)
 
-    highway_slots = [(("a", "b", i), 0.0, x_b) for i in range(n_lanes)]
+    highway_slots = [(("a", "b", i), 0.0, X_B) for i in range(n_lanes)]
     highway_slots += [(("c", "d", i), 0.0, AFTER - 40.0) for i in range(n_lanes)]
     spawn_traffic(road, rng, config, highway_slots, traffic_count(rng, n_lanes, 3 * n_lanes, config),
                   keep_clear=ego.position)

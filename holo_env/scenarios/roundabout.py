@@ -7,7 +7,7 @@ from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
-from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goal, make_road,
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
 RADIUS = 20.0  # [m] inner ring lane
@@ -69,7 +69,7 @@ def _network(n_ring: int) -> RoadNetwork:
 def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     """Ego on a random approach 15-45 m before the entry arc; goal 5-30 m down exit 1, 2 or 3."""
     n_ring = int(rng.integers(1, 3))
-    road = make_road(_network(n_ring), rng, regulate=True)
+    road = make_road(cached_layout(_network, n_ring), rng, regulate=True)
     entry = int(rng.integers(4))
     exit_number = int(rng.integers(1, 4))
     d_in, d_out = DIRECTIONS[entry], DIRECTIONS[(entry + exit_number) % 4]

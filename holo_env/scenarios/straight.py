@@ -7,22 +7,26 @@ from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
-from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, draw_goal, make_road,
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
 ROAD_LENGTH = 260.0  # [m]
 
 
-def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
-    """2-4 lanes; ego in a random lane 20-60 m from the start; goal 70-120 m ahead in another lane."""
-    n_lanes = int(rng.integers(2, 5))
+def _network(n_lanes: int) -> RoadNetwork:
     c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
     net = RoadNetwork()
     for i in range(n_lanes):
         line_types = [c if i == 0 else n, c if i == n_lanes - 1 else s]
         net.add_lane("a", "b", StraightLane([0.0, i * LANE_WIDTH], [ROAD_LENGTH, i * LANE_WIDTH],
                                             line_types=line_types, speed_limit=SPEED_LIMIT))
-    road = make_road(net, rng)
+    return net
+
+
+def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """2-4 lanes; ego in a random lane 20-60 m from the start; goal 70-120 m ahead in another lane."""
+    n_lanes = int(rng.integers(2, 5))
+    road = make_road(cached_layout(_network, n_lanes), rng)
 
     ego_lane = int(rng.integers(n_lanes))
     ego_s = rng.uniform(20.0, 60.0)
