@@ -4,6 +4,7 @@
 >>> env = gym.make("holo/MultiScenario-v0")              # one of four scenarios per episode
 >>> env = gym.make("holo/Intersection-v0")               # a single scenario
 >>> env = gym.make("holo/MultiScenario-v0", scenarios={"merge": 2, "roundabout": 1})
+>>> env = gym.make("holo/Merge-v0", action_type="high")   # Discrete(5) meta-actions
 """
 
 from gymnasium.envs.registration import register, registry
@@ -11,6 +12,7 @@ from gymnasium.envs.registration import register, registry
 from holo_env.config import SCENARIOS, EnvConfig, RewardConfig
 from holo_env.env import HoloDrivingEnv
 from holo_env.lane_graph import LaneGraph, LaneProjection
+from holo_env.meta_actions import MetaAction, MetaActionConfig, meta_action_control
 
 __version__ = "0.1.0"
 
@@ -29,7 +31,7 @@ def _register() -> None:
             continue
         kwargs = {} if scenario is None else {"scenarios": (scenario,)}
         # The per-scenario time limit is enforced inside the env (it depends on the scenario drawn).
-        register(id=env_id, entry_point="holo_env.env:HoloDrivingEnv", kwargs=kwargs)
+        register(id=env_id, entry_point="holo_env.env:make_env", kwargs=kwargs)
 
 
 def _preload_in_forkserver() -> None:
@@ -52,4 +54,4 @@ _register()
 _preload_in_forkserver()
 
 __all__ = ["ENV_IDS", "SCENARIOS", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
-           "LaneProjection"]
+           "LaneProjection", "MetaAction", "MetaActionConfig", "meta_action_control"]

@@ -52,11 +52,10 @@ class StaticLayer:
             self.pixels[rows, cols] = MARKING
 
     def _rasterise_lane(self, graph: LaneGraph, lane: int):
-        segs = np.nonzero(graph.seg_lane == lane)[0]
-        start, end = graph.seg_start[segs], graph.seg_end[segs]
+        outline = graph.outline[lane]
         half_width = 0.5 * graph.widths[lane]
-        lo = np.minimum(start.min(0), end.min(0)) - half_width - self.scale
-        hi = np.maximum(start.max(0), end.max(0)) + half_width + self.scale
+        lo = outline.min(0) - half_width - self.scale
+        hi = outline.max(0) + half_width + self.scale
         ix = np.arange(np.floor(lo[0] / self.scale), np.floor(hi[0] / self.scale) + 1).astype(np.int64)
         iy = np.arange(np.floor(lo[1] / self.scale), np.floor(hi[1] / self.scale) + 1).astype(np.int64)
         gx, gy = np.meshgrid(ix, iy)
@@ -84,7 +83,8 @@ class StaticLayer:
 def static_layer(graph: LaneGraph, scale: float, pad: int) -> StaticLayer:
     """The cached static layer of a layout (keyed by the exact lane geometry)."""
     digest = blake2b(digest_size=16)
-    for array in (graph.seg_start, graph.seg_end, graph.widths, graph.line_types.astype(np.int64)):
+    for array in (graph.seg_start, graph.seg_end, graph.seg_centre, graph.seg_radius, graph.widths,
+                  graph.line_types.astype(np.int64)):
         digest.update(np.ascontiguousarray(array).tobytes())
     key = (digest.hexdigest(), scale, pad)
     layer = _static_cache.get(key)

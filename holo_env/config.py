@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
 
+from holo_env.meta_actions import MetaActionConfig
 from holo_env.traffic import BehaviourRanges
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
@@ -58,6 +59,8 @@ class EnvConfig:
     max_accel: float = 5.0  # [m/s^2] |a| bound of the low-level action (paper's a_max)
     max_steer: float = math.pi / 3  # [rad] |delta| bound (paper's delta_max)
     reward: RewardConfig = RewardConfig()
+    meta_action: MetaActionConfig = MetaActionConfig()
+    """Gains of the meta-action model ``g`` (``holo_env.meta_actions``)."""
 
     def __post_init__(self):
         unknown = [s for s in self.scenarios if s not in SCENARIOS]
@@ -104,7 +107,8 @@ class EnvConfig:
             kwargs["scenario_weights"] = tuple(float(w) for w in scenarios.values())
         elif scenarios is not None:
             kwargs["scenarios"] = tuple(scenarios)
-        for key, sub in (("reward", RewardConfig), ("behaviour", BehaviourRanges)):
+        for key, sub in (("reward", RewardConfig), ("behaviour", BehaviourRanges),
+                         ("meta_action", MetaActionConfig)):
             if isinstance(kwargs.get(key), Mapping):
                 sub_valid = {f.name for f in fields(sub)}
                 bad = sorted(set(kwargs[key]) - sub_valid)

@@ -41,6 +41,7 @@ from holo_env.bev import EGO, OTHER, BirdsEyeView
 from holo_env.config import EnvConfig
 from holo_env.geometry import point_segment_distance
 from holo_env.lane_graph import LaneGraph
+from holo_env.meta_actions import meta_action_control
 from holo_env.reward import REWARD_TERMS, reward_terms
 from holo_env.scenarios import BUILDERS, Scenario
 
@@ -165,6 +166,17 @@ class HoloDrivingEnv(gym.Env):
     def max_steps(self) -> int:
         return int(round(self.config.time_limit[self.scenario] * self.config.policy_frequency))
 
+    def meta_action_control(self, action: int) -> np.ndarray:
+        """``g(x, o, h)``: the low-level ``[a, delta]`` that meta-action ``action`` (0..4) gives now."""
+        if isinstance(action, np.ndarray) and action.size == 1:
+            action = action.reshape(())
+        if not isinstance(action, (int, np.integer)) or not 0 <= int(action) <= 4:
+            raise ValueError(f"meta_action_control: expected a meta-action in 0..4 (LANE_LEFT, IDLE, "
+                             f"LANE_RIGHT, FASTER, SLOWER), got {action!r}")
+        control = meta_action_control(self.lane_graph, self.ego_state()[None], np.array([int(action)]),
+                                      self.config.meta_action)
+        return control[0].astype(np.float32)
+
     def ego_state(self) -> np.ndarray:
         """``(4,)`` ``[px, py, psi, v]`` in [m, m, rad, m/s]."""
         ego = self.ego
@@ -268,3 +280,27 @@ class HoloDrivingEnv(gym.Env):
 
             plt.close(self._viewer[0])
             self._viewer = None
+
+
+ACTION_TYPES = ("physical", "high", "low")
+
+
+def make_env(action_type: str = "physical", **kwargs: Any) -> gym.Env:
+    """The entry point of the registered IDs: ``gym.make(id, action_type=...)``.
+
+    :param action_type: ``"physical"`` (default): ``Box(2)`` ``[a, delta]`` in m/s^2 and rad;
+        ``"high"``: ``Discrete(5)`` meta-actions through ``g`` (``wrappers.HighLevelAction``);
+        ``"low"``: ``Box(-1, 1, (2,))`` scaled to the physical bounds (``wrappers.LowLevelAction``).
+    :param kwargs: ``render_mode`` and ``EnvConfig`` overrides, passed to ``HoloDrivingEnv``.
+    """
+    if action_type not in ACTION_TYPES:
+        raise ValueError(f"action_type must be one of {list(ACTION_TYPES)}, got {action_type!r}")
+    env = HoloDrivingEnv(**kwargs)
+    if action_type == "physical":
+        return env
+    from wrappers import HighLevelAction, LowLevelAction  # wrappers builds on holo_env
+
+    return HighLevelAction(env) if action_type == "high" else LowLevelAction(env)
+
+
+make_env.metadata = HoloDrivingEnv.metadata  # gym.make reads the render modes from the entry point

@@ -4,14 +4,15 @@ The planner and the meta-action model see the road only through this object (it 
 the observation). It is built once per reset from highway-env's ``RoadNetwork``. The scenario maps
 are small (every lane lies within ~250 m of the ego), so the graph holds the whole map.
 
-Every lane is stored as a polyline: ``StraightLane`` exactly (one segment), curved lanes
-(``CircularLane``, ``SineLane``, ``PolyLane``) sampled every ``SAMPLE_SPACING`` metres of
-longitudinal coordinate, which keeps the centre-line error below a centimetre for the radii used
-here. All queries then reduce to point-to-segment projections, vectorised over N points x S
-segments with no Python loop. ``s`` is the arc length along the polyline, ``d`` the signed lateral
+Every lane is stored as segments: ``StraightLane`` as one line, ``CircularLane`` as one exact
+arc, other curves (``SineLane``, ``PolyLane``) as a polyline sampled every ``SAMPLE_SPACING``
+metres (the merge ramp's sine curves at a >100 m radius: chord error < 2 mm). All queries then
+reduce to point-to-segment projections, vectorised over N points x C
+candidate segments with no Python loop: a spatial grid lists, per 10 m cell, the segments near it
+(so C is the local segment count, not the map's). ``s`` is the arc length along the polyline, ``d`` the signed lateral
 offset (highway-env's sign: positive to the right of the direction of travel).
 
-Letters in shapes: N query points, L lanes, S segments.
+Letters in shapes: N query points, L lanes, S segments, C candidate segments per point.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from highway_env.road.lane import AbstractLane, LineType, StraightLane
+from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.geometry import array_module, clamp, is_torch, wrap_to_pi
@@ -29,7 +30,10 @@ LaneIndex = tuple[str, str, int]
 
 SAMPLE_SPACING = 1.0  # [m] polyline resolution of curved lanes
 HEADING_WEIGHT = 1.0  # [m/rad] as highway-env's ``distance_with_heading``
+GRID_CELL = 5.0  # [m] side of a spatial-index cell
+GRID_MARGIN = 6.5  # [m] a cell lists every segment within this distance of it
 CONTINUITY_TOLERANCE = 1.0  # [m] a successor lane starts this close to the end of its predecessor
+BRANCH_LOOKAHEAD = 10.0  # [m] where branches leaving a fork are compared, left to right
 
 
 @dataclass
@@ -55,7 +59,11 @@ class LaneGraph:
       same road (highway-env's side lanes, id - 1 / id + 1), ``-1`` where there is none;
     - ``line_types (L, 2)``: highway-env ``LineType`` of the left and right lane borders;
     - ``after_fork (L,)``: the lane starts where several roads branch (intersection, ring exits);
-    - ``seg_start (S, 2)``, ``seg_end (S, 2)``, ``seg_lane (S,)``, ``seg_s0 (S,)``: the polylines.
+    - ``left_choice (L,)``, ``right_choice (L,)``: the lane LANE_LEFT / LANE_RIGHT target from
+      each lane (itself when there is none; see ``_lane_choices`` for the rule);
+    - ``seg_start (S, 2)``, ``seg_end (S, 2)``, ``seg_lane (S,)``, ``seg_s0 (S,)``, ``seg_is_arc (S,)``:
+      the segments (lines and arcs) of all lanes, lane after lane;
+    - ``outline``: per lane, ``(P, 2)`` centre-line samples (for drawing).
     """
 
     def __init__(self, network: RoadNetwork):
@@ -73,36 +81,32 @@ class LaneGraph:
         self.lane_number = {index: i for i, index in enumerate(lane_ids)}
         self.lanes = tuple(lanes)
 
-        starts, ends, seg_lane, seg_s0, lengths, vertex_heading = [], [], [], [], [], []
-        for i, lane in enumerate(lanes):
-            points, headings = _centre_line(lane)
-            seg_len = np.linalg.norm(np.diff(points, axis=0), axis=1)
-            starts.append(points[:-1])
-            ends.append(points[1:])
-            vertex_heading.append(np.stack([headings[:-1], headings[1:]], -1))
-            seg_lane.append(np.full(len(seg_len), i))
-            seg_s0.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
-            lengths.append(seg_len.sum())
-        self.seg_start = np.concatenate(starts)
-        self.seg_end = np.concatenate(ends)
-        self.seg_lane = np.concatenate(seg_lane)
-        self.seg_s0 = np.concatenate(seg_s0)
-        self.lengths = np.asarray(lengths)
+        segments = [_segments(lane) for lane in lanes]
+        seg_lane = np.concatenate([np.full(len(segs["length"]), i) for i, segs in enumerate(segments)])
+        cat = {k: np.concatenate([segs[k] for segs in segments]) for k in segments[0]}
+        self.seg_lane = seg_lane
+        self.seg_start, self.seg_end = cat["start"], cat["end"]
+        self.seg_len = cat["length"]
+        self.seg_dir = cat["direction"]  # unit direction of a line segment (tangent at start for arcs)
+        self.seg_heading, self.seg_heading_change = cat["heading"], cat["heading_change"]
+        # Arcs (CircularLane, exact): centre, radius, start phase, turn sense (+1 phase increasing)
+        self.seg_is_arc, self.seg_centre, self.seg_radius = cat["is_arc"], cat["centre"], cat["radius"]
+        self.seg_phase, self.seg_sense = cat["phase"], cat["sense"]
+        self.has_arcs = bool(self.seg_is_arc.any())
+        self.seg_s0 = np.concatenate([np.concatenate([[0.0], np.cumsum(segs["length"])[:-1]]) for segs in segments])
+        self.lengths = np.asarray([segs["length"].sum() for segs in segments])
         self.widths = np.asarray([lane.width_at(0.0) for lane in lanes])
         self.line_types = np.asarray([list(lane.line_types) for lane in lanes])
-        seg_vec = self.seg_end - self.seg_start
-        self.seg_len = np.linalg.norm(seg_vec, axis=1)
-        self.seg_dir = seg_vec / np.maximum(self.seg_len, 1e-9)[:, None]
-        # The lane's true heading at both ends of each segment, interpolated along it: a chord's
-        # own direction would be off by half the turn of a segment (1.4 deg on a 20 m radius).
-        vertex_heading = np.concatenate(vertex_heading)
-        self.seg_heading = vertex_heading[:, 0]
-        self.seg_heading_change = wrap_to_pi(vertex_heading[:, 1] - vertex_heading[:, 0])
+        self.outline = tuple(_centre_line(lane)[0] for lane in lanes)  # (P, 2) samples, for drawing
         # Global, strictly increasing coordinate for batched "which segment holds s on lane l"
         self.lane_offset = np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
         self.seg_global_s0 = self.lane_offset[self.seg_lane] + self.seg_s0
         # Segments of a lane are contiguous: lane i owns seg_first[i] : seg_first[i + 1]
         self.seg_first = np.searchsorted(self.seg_lane, np.arange(len(lanes) + 1))
+        counts = np.diff(self.seg_first)
+        # (L, max segments per lane), each row padded by repeating its lane's first segment
+        self.lane_segments = np.stack([np.resize(np.arange(self.seg_first[i], self.seg_first[i + 1]),
+                                                 counts.max()) for i in range(len(lanes))])
 
         # highway-env's node graph also links lanes that do not touch (the intersection's map-edge
         # nodes join each exit to the entry beside it): a successor must start where the lane ends.
@@ -123,6 +127,9 @@ class LaneGraph:
         # Lanes that start at a fork (a node where several roads leave): a vehicle on one has
         # chosen its branch, e.g. it is inside the intersection or on the ring past an exit.
         self.after_fork = np.asarray([len(network.graph[index[0]]) > 1 for index in lane_ids])
+        self._tensor_cache: dict = {}
+        self._build_grid()
+        self.left_choice, self.right_choice = self._lane_choices()
         # Lanes a lane-following vehicle can be on one step later: its lane, side lanes, the other
         # branches leaving the same node (it may have been matched to the wrong branch at a fork),
         # and the successors of all these.
@@ -133,7 +140,49 @@ class LaneGraph:
             tuple(dict.fromkeys([*near[i], *[c for n in near[i] for c in self.successors[n]]]))
             for i in range(len(lane_ids))
         )
-        self._tensor_cache: dict = {}
+
+    def _lane_choices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lane a LANE_LEFT / LANE_RIGHT command targets from each lane (the branch rule).
+
+        1. The lateral neighbour on the same road in that direction, if the border between them
+           may be crossed (not a continuous line).
+        2. Otherwise, on a lane that starts at a fork, the adjacent *branch* in that direction:
+           the branches leaving the same point are ordered by their lateral position 10 m in,
+           seen from the fork along the lane's initial heading (left of the straight branch is
+           the left turn, right of the ring is the exit). IDLE keeps whichever branch is the
+           closest valid lane (the straightest continuation when entering a fork).
+        3. Otherwise the lane itself: no feasible lane, no change.
+
+        :return: ``(left_choice (L,), right_choice (L,))`` lane numbers.
+        """
+        n = self.num_lanes
+        left = np.arange(n)
+        right = np.arange(n)
+        start = self.seg_start[self.seg_first[:-1]]
+        crossable = ~np.isin(self.line_types, [LineType.CONTINUOUS, LineType.CONTINUOUS_LINE])
+        for i in range(n):
+            if self.left_neighbour[i] >= 0 and crossable[i, 0]:
+                left[i] = self.left_neighbour[i]
+            if self.right_neighbour[i] >= 0 and crossable[i, 1]:
+                right[i] = self.right_neighbour[i]
+            if not self.after_fork[i]:
+                continue
+            branches = [j for j in range(n) if self.lane_ids[j][0] == self.lane_ids[i][0]
+                        and np.linalg.norm(start[j] - start[i]) < CONTINUITY_TOLERANCE]
+            if len(branches) < 2:
+                continue
+            heading = self.seg_heading[self.seg_first[i]]
+            normal = np.array([-np.sin(heading), np.cos(heading)])  # to the right of travel
+            ahead = [self.position(np.array([j]), np.array([min(BRANCH_LOOKAHEAD, self.lengths[j])]))[0]
+                     for j in branches]
+            offset = {j: float((p - start[i]) @ normal) for j, p in zip(branches, ahead)}
+            more_left = [j for j in branches if offset[j] < offset[i] - 0.5]
+            more_right = [j for j in branches if offset[j] > offset[i] + 0.5]
+            if left[i] == i and more_left:
+                left[i] = max(more_left, key=offset.get)
+            if right[i] == i and more_right:
+                right[i] = min(more_right, key=offset.get)
+        return left, right
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -143,36 +192,92 @@ class LaneGraph:
     @cached_property
     def bounds(self) -> np.ndarray:
         """``[[xmin, ymin], [xmax, ymax]]`` of the drivable area [m]."""
-        pts = np.concatenate([self.seg_start, self.seg_end])
+        pts = np.concatenate(self.outline)
         margin = self.widths.max()
         return np.stack([pts.min(0) - margin, pts.max(0) + margin])
 
     def _arrays(self, like):
-        """The segment arrays in the type (and device, dtype) of ``like``."""
+        """The query arrays in the type (and device, dtype) of ``like``."""
         names = ("seg_start", "seg_dir", "seg_len", "seg_lane", "seg_s0", "seg_heading",
-                 "seg_heading_change", "widths", "lengths", "lane_offset", "seg_global_s0")
-        if not is_torch(like):
-            return {n: getattr(self, n) for n in names}
+                 "seg_heading_change", "widths", "lengths", "lane_offset", "seg_global_s0",
+                 "lane_segments", "cell_segments", "left_choice", "right_choice", "seg_is_arc",
+                 "seg_centre", "seg_radius", "seg_phase", "seg_sense")
+        integer = {"seg_lane", "lane_segments", "cell_segments", "left_choice", "right_choice"}
+        if not is_torch(like):  # (during __init__, only the arrays built so far)
+            return {n: getattr(self, n) for n in names if hasattr(self, n)}
         torch = array_module(like)
         key = (like.device, like.dtype)
         if key not in self._tensor_cache:
             self._tensor_cache[key] = {
                 n: torch.as_tensor(getattr(self, n), device=like.device,
-                                   dtype=torch.long if n == "seg_lane" else like.dtype)
+                                   dtype=torch.long if n in integer else torch.bool if n == "seg_is_arc"
+                                   else like.dtype)
                 for n in names
             }
         return self._tensor_cache[key]
 
-    def _segment_coordinates(self, points, arrays):
-        """Per point and segment: clamped longitudinal t, lateral d, distance. Each ``(N, S)``."""
+    def _build_grid(self) -> None:
+        """Spatial index: for each ``GRID_CELL`` square, the segments within ``GRID_MARGIN`` of it.
+
+        Queries then look at ``C`` candidate segments per point instead of all ``S``. Padding
+        repeats a cell's first candidate (a duplicate cannot change an argmin). A cell far from
+        every lane holds its ``C`` nearest segments instead, so far-off points still get the
+        nearest lane among those (approximate there, and correctly off-road).
+        """
+        lo = self.bounds[0] - GRID_MARGIN
+        shape = np.ceil((self.bounds[1] + GRID_MARGIN - lo) / GRID_CELL).astype(np.int64)
+        ix, iy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+        centres = lo + (np.stack([ix.ravel(), iy.ravel()], -1) + 0.5) * GRID_CELL
+        reach = GRID_CELL / np.sqrt(2) + GRID_MARGIN
+        every = np.broadcast_to(np.arange(len(self.seg_len)), (len(centres), len(self.seg_len)))
+        distance = self._segment_coordinates(centres, self._arrays(centres), every)[2]
+        near = [np.nonzero(row <= reach)[0] for row in distance]
+        width = max(1, max(len(n) for n in near))
+        table = np.empty((len(centres), width), dtype=np.int64)
+        for cell, (row, segs) in enumerate(zip(distance, near)):
+            if len(segs) == 0:
+                segs = np.argsort(row)[:width]
+            table[cell] = np.resize(segs, width)
+        self.grid_origin, self.grid_shape, self.cell_segments = lo, shape, table
+
+    def _candidates(self, points, arr):
+        """``(N, C)`` candidate segment numbers for each point (the grid cell's list)."""
         xp = array_module(points)
-        rel = points[:, None, :] - arrays["seg_start"][None, :, :]
-        along = (rel * arrays["seg_dir"][None]).sum(-1)
-        lateral = arrays["seg_dir"][None, :, 0] * rel[..., 1] - arrays["seg_dir"][None, :, 1] * rel[..., 0]
-        t = clamp(along, 0.0, arrays["seg_len"][None, :])
-        overshoot = along - t
-        distance = xp.sqrt(lateral**2 + overshoot**2)
-        return t, lateral, distance
+        origin = self.grid_origin
+        ix = clamp(xp.floor((points[:, 0] - origin[0]) / GRID_CELL), 0, self.grid_shape[0] - 1)
+        iy = clamp(xp.floor((points[:, 1] - origin[1]) / GRID_CELL), 0, self.grid_shape[1] - 1)
+        cell = ix * self.grid_shape[1] + iy
+        cell = cell.astype(np.int64) if xp is np else cell.long()
+        return arr["cell_segments"][cell]
+
+    def _segment_coordinates(self, points, arr, seg):
+        """For points ``(N, 2)`` and gathered segments ``seg`` ``(N, C)``: the clamped arc length
+        ``t`` along each segment, the lateral offset ``d`` and the euclidean distance, each ``(N, C)``."""
+        xp = array_module(points)
+        rel = points[:, None, :] - arr["seg_start"][seg]
+        u = arr["seg_dir"][seg]
+        along = (rel * u).sum(-1)
+        lateral = u[..., 0] * rel[..., 1] - u[..., 1] * rel[..., 0]
+        length = arr["seg_len"][seg]
+        t = clamp(along, 0.0, length)
+        distance = xp.sqrt(lateral**2 + (along - t) ** 2)
+        if not self.has_arcs:
+            return t, lateral, distance
+        # Arcs: angle travelled from the start phase, measured about the arc's middle so that any
+        # arc shorter than a full turn is handled; then clamp to the arc.
+        radius, sense = arr["seg_radius"][seg], arr["seg_sense"][seg]
+        to_point = points[:, None, :] - arr["seg_centre"][seg]
+        r = xp.sqrt((to_point**2).sum(-1))
+        sweep = length / radius
+        travelled = sense * wrap_to_pi(xp.arctan2(to_point[..., 1], to_point[..., 0])
+                                       - (arr["seg_phase"][seg] + sense * sweep / 2)) + sweep / 2
+        travelled = clamp(travelled, 0.0, sweep)
+        phi = arr["seg_phase"][seg] + sense * travelled
+        nearest = arr["seg_centre"][seg] + radius[..., None] * xp.stack([xp.cos(phi), xp.sin(phi)], -1)
+        arc_distance = xp.sqrt(((points[:, None, :] - nearest) ** 2).sum(-1))
+        is_arc = arr["seg_is_arc"][seg]
+        return (xp.where(is_arc, radius * travelled, t), xp.where(is_arc, sense * (radius - r), lateral),
+                xp.where(is_arc, arc_distance, distance))
 
     @staticmethod
     def _check_points(points):
@@ -189,52 +294,38 @@ class LaneGraph:
             ``distance + HEADING_WEIGHT * |wrap(heading - lane heading)|`` (highway-env's rule), so
             lanes of the opposite direction or of another branch are not "closest" where roads
             overlap (intersection centre, roundabout entries). This is what "closest valid lane"
-            means throughout the project.
-        :param lanes: optional ``(N,)`` lane numbers: project each point on that lane instead.
+            means throughout the project. Exact for points within ``GRID_MARGIN - pi`` (~3.3 m)
+            of a lane; farther, the nearest among the lanes near its grid cell.
+        :param lanes: optional ``(N,)`` lane numbers: project each point on that lane instead
+            (exact at any distance).
         :return: a ``LaneProjection`` of ``(N,)`` arrays.
         """
         self._check_points(points)
         xp = array_module(points)
         arr = self._arrays(points)
-        t, lateral, distance = self._segment_coordinates(points, arr)
+        seg = arr["lane_segments"][lanes] if lanes is not None else self._candidates(points, arr)
+        t, lateral, distance = self._segment_coordinates(points, arr, seg)
+        lane_heading = arr["seg_heading"][seg] + arr["seg_heading_change"][seg] * t / arr["seg_len"][seg]
         score = distance
-        if heading is not None:
-            lane_heading = arr["seg_heading"][None] + arr["seg_heading_change"][None] * t / arr["seg_len"][None]
+        if heading is not None and lanes is None:
             score = score + HEADING_WEIGHT * xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
-        if lanes is not None:
-            mismatch = arr["seg_lane"][None, :] != lanes[:, None]
-            score = xp.where(mismatch, xp.full_like(score, np.inf), score)
-        seg = score.argmin(-1)
+        best = score.argmin(-1)
         rows = xp.arange(points.shape[0])
-        lane = arr["seg_lane"][seg]
-        t_seg = t[rows, seg]
+        chosen = seg[rows, best]
         return LaneProjection(
-            lane=lane,
-            s=arr["seg_s0"][seg] + t_seg,
-            d=lateral[rows, seg],
-            heading=arr["seg_heading"][seg] + arr["seg_heading_change"][seg] * t_seg / arr["seg_len"][seg],
-            distance=distance[rows, seg],
+            lane=arr["seg_lane"][chosen],
+            s=arr["seg_s0"][chosen] + t[rows, best],
+            d=lateral[rows, best],
+            heading=lane_heading[rows, best],
+            distance=distance[rows, best],
         )
 
     def project_on_lane(self, points, lane: int) -> LaneProjection:
-        """Project N points on one lane (only its segments are searched). ``points``: ``(N, 2)``."""
-        self._check_points(points)
+        """Project N points ``(N, 2)`` on one lane."""
         xp = array_module(points)
-        arr = self._arrays(points)
-        lo, hi = int(self.seg_first[lane]), int(self.seg_first[lane + 1])
-        sub = {k: arr[k][lo:hi] for k in ("seg_start", "seg_dir", "seg_len", "seg_s0", "seg_heading",
-                                            "seg_heading_change")}
-        t, lateral, distance = self._segment_coordinates(points, sub)
-        seg = distance.argmin(-1)
-        rows = xp.arange(points.shape[0])
-        t_seg = t[rows, seg]
-        return LaneProjection(
-            lane=xp.full_like(seg, lane),
-            s=sub["seg_s0"][seg] + t_seg,
-            d=lateral[rows, seg],
-            heading=sub["seg_heading"][seg] + sub["seg_heading_change"][seg] * t_seg / sub["seg_len"][seg],
-            distance=distance[rows, seg],
-        )
+        lanes = np.full(len(points), lane) if xp is np else xp.full((points.shape[0],), lane,
+                                                                     dtype=xp.long, device=points.device)
+        return self.project(points, lanes=lanes)
 
     def closest_lane(self, points, heading=None):
         """``(N,)`` lane numbers of the closest valid lane (see ``project``)."""
@@ -268,21 +359,56 @@ class LaneGraph:
         arr = self._arrays(s)
         s = clamp(s, 0.0, arr["lengths"][lanes])
         seg = self._segment_at(lanes, s, arr)
+        t = (s - arr["seg_s0"][seg])[:, None]
         u = arr["seg_dir"][seg]
-        along = (s - arr["seg_s0"][seg])[:, None]
-        point = arr["seg_start"][seg] + along * u
-        if d is not None:
-            normal = xp.stack([-u[:, 1], u[:, 0]], -1)
-            point = point + d[:, None] * normal
-        return point
+        normal = xp.stack([-u[:, 1], u[:, 0]], -1)
+        d = xp.zeros_like(s) if d is None else d
+        point = arr["seg_start"][seg] + t * u + d[:, None] * normal
+        if not self.has_arcs:
+            return point
+        radius, sense = arr["seg_radius"][seg], arr["seg_sense"][seg]
+        phi = arr["seg_phase"][seg] + sense * t[:, 0] / radius
+        on_arc = arr["seg_centre"][seg] + ((radius - sense * d)[:, None]
+                                             * xp.stack([xp.cos(phi), xp.sin(phi)], -1))
+        return xp.where(arr["seg_is_arc"][seg][:, None], on_arc, point)
 
     def on_road(self, points):
-        """``(N,)`` bool: the point lies within half a lane width of some lane centre-line."""
+        """``(N,)`` bool: the point lies within half a lane width of some lane centre-line (exact)."""
         self._check_points(points)
         arr = self._arrays(points)
-        _, _, distance = self._segment_coordinates(points, arr)
-        margin = distance - 0.5 * arr["widths"][arr["seg_lane"]][None, :]
+        seg = self._candidates(points, arr)
+        _, _, distance = self._segment_coordinates(points, arr, seg)
+        margin = distance - 0.5 * arr["widths"][arr["seg_lane"][seg]]
         return margin.amin(-1) <= 0.0 if is_torch(points) else margin.min(-1) <= 0.0
+
+
+def _segments(lane: AbstractLane) -> dict[str, np.ndarray]:
+    """The segments of one lane: one line (``StraightLane``), one exact arc (``CircularLane``),
+    or a polyline through samples every ``SAMPLE_SPACING`` (other curves: ``SineLane``...)."""
+    if type(lane) is CircularLane:
+        start, end = lane.position(0.0, 0.0), lane.position(lane.length, 0.0)
+        heading = lane.heading_at(0.0)
+        return {
+            "start": start[None], "end": end[None], "length": np.array([lane.length]),
+            "direction": np.array([[np.cos(heading), np.sin(heading)]]),
+            "heading": np.array([heading]), "heading_change": np.array([lane.direction * lane.length / lane.radius]),
+            "is_arc": np.array([True]), "centre": np.asarray(lane.center, float)[None],
+            "radius": np.array([float(lane.radius)]), "phase": np.array([float(lane.start_phase)]),
+            "sense": np.array([float(lane.direction)]),
+        }
+    points, headings = _centre_line(lane)
+    vec = np.diff(points, axis=0)
+    length = np.linalg.norm(vec, axis=1)
+    n = len(length)
+    return {
+        "start": points[:-1], "end": points[1:], "length": length,
+        "direction": vec / np.maximum(length, 1e-9)[:, None],
+        # the lane's true heading at both ends, interpolated: a chord's own direction would be off
+        # by half the turn of a segment
+        "heading": headings[:-1], "heading_change": wrap_to_pi(np.diff(headings)),
+        "is_arc": np.zeros(n, bool), "centre": np.zeros((n, 2)), "radius": np.ones(n),
+        "phase": np.zeros(n), "sense": np.ones(n),
+    }
 
 
 def _centre_line(lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
@@ -291,7 +417,8 @@ def _centre_line(lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
     if not lane.length > 0:
         # e.g. a CircularLane whose end phase lies on the wrong side of its start phase
         raise ValueError(f"LaneGraph: lane {lane} has non-positive length {lane.length}")
-    samples = [0.0, lane.length] if isinstance(lane, StraightLane) else \
+    # type(), not isinstance: SineLane subclasses StraightLane but is curved
+    samples = [0.0, lane.length] if type(lane) is StraightLane else \
         np.linspace(0.0, lane.length, max(2, int(np.ceil(lane.length / SAMPLE_SPACING)) + 1))
     points = np.stack([lane.position(s, 0.0) for s in samples])
     headings = np.unwrap([lane.heading_at(s) for s in samples])

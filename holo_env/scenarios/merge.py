@@ -69,7 +69,7 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
         # A ramp vehicle about as far from the merge as the ego: the ego must let it in.
         ego_to_merge = X_B - ego.position[0]
         ramp_slots = [(("k", "b", 0), max(0.0, CONVERGE - ego_to_merge - 10.0), CONVERGE - 5.0)]
-        spawn_traffic(road, rng, config, ramp_slots, 1, keep_clear=ego.position)
+        spawn_traffic(road, rng, config, ramp_slots, traffic_count(rng, 1, 1, config), keep_clear=ego.position)
 
     highway_slots = [(("a", "b", i), 0.0, X_B) for i in range(n_lanes)]
     highway_slots += [(("c", "d", i), 0.0, AFTER - 40.0) for i in range(n_lanes)]
