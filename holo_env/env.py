@@ -282,7 +282,7 @@ class HoloDrivingEnv(gym.Env):
             self._viewer = None
 
 
-ACTION_TYPES = ("physical", "high", "low")
+ACTION_TYPES = ("physical", "high", "low", "mppi", "mppi-high", "mppi-low")
 
 
 def make_env(action_type: str = "physical", **kwargs: Any) -> gym.Env:
@@ -291,6 +291,8 @@ def make_env(action_type: str = "physical", **kwargs: Any) -> gym.Env:
     :param action_type: ``"physical"`` (default): ``Box(2)`` ``[a, delta]`` in m/s^2 and rad;
         ``"high"``: ``Discrete(5)`` meta-actions through ``g`` (``wrappers.HighLevelAction``);
         ``"low"``: ``Box(-1, 1, (2,))`` scaled to the physical bounds (``wrappers.LowLevelAction``).
+        ``"mppi"``: vanilla MPPI drives (``Discrete(1)``); ``"mppi-high"`` / ``"mppi-low"``: the
+        agent's meta-action / normalised low-level action is MPPI's prior (``wrappers.MPPIAction``).
     :param kwargs: ``render_mode`` and ``EnvConfig`` overrides, passed to ``HoloDrivingEnv``.
     """
     if action_type not in ACTION_TYPES:
@@ -298,8 +300,10 @@ def make_env(action_type: str = "physical", **kwargs: Any) -> gym.Env:
     env = HoloDrivingEnv(**kwargs)
     if action_type == "physical":
         return env
-    from wrappers import HighLevelAction, LowLevelAction  # wrappers builds on holo_env
+    from wrappers import HighLevelAction, LowLevelAction, MPPIAction  # wrappers builds on holo_env
 
+    if action_type.startswith("mppi"):
+        return MPPIAction(env, {"mppi": "none", "mppi-high": "high", "mppi-low": "low"}[action_type])
     return HighLevelAction(env) if action_type == "high" else LowLevelAction(env)
 
 

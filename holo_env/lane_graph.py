@@ -300,6 +300,15 @@ class LaneGraph:
             (exact at any distance).
         :return: a ``LaneProjection`` of ``(N,)`` arrays.
         """
+        return self._project(points, heading, lanes)[0]
+
+    def project_with_on_road(self, points, heading=None) -> tuple[LaneProjection, object]:
+        """``project(points, heading)`` and ``on_road(points)`` from one pass over the candidates."""
+        projection, distance, seg, arr = self._project(points, heading, None)
+        margin = distance - 0.5 * arr["widths"][arr["seg_lane"][seg]]
+        return projection, (margin.amin(-1) if is_torch(points) else margin.min(-1)) <= 0.0
+
+    def _project(self, points, heading, lanes):
         self._check_points(points)
         xp = array_module(points)
         arr = self._arrays(points)
@@ -312,13 +321,14 @@ class LaneGraph:
         best = score.argmin(-1)
         rows = xp.arange(points.shape[0])
         chosen = seg[rows, best]
-        return LaneProjection(
+        projection = LaneProjection(
             lane=arr["seg_lane"][chosen],
             s=arr["seg_s0"][chosen] + t[rows, best],
             d=lateral[rows, best],
             heading=lane_heading[rows, best],
             distance=distance[rows, best],
         )
+        return projection, distance, seg, arr
 
     def project_on_lane(self, points, lane: int) -> LaneProjection:
         """Project N points ``(N, 2)`` on one lane."""
@@ -374,12 +384,7 @@ class LaneGraph:
 
     def on_road(self, points):
         """``(N,)`` bool: the point lies within half a lane width of some lane centre-line (exact)."""
-        self._check_points(points)
-        arr = self._arrays(points)
-        seg = self._candidates(points, arr)
-        _, _, distance = self._segment_coordinates(points, arr, seg)
-        margin = distance - 0.5 * arr["widths"][arr["seg_lane"][seg]]
-        return margin.amin(-1) <= 0.0 if is_torch(points) else margin.min(-1) <= 0.0
+        return self.project_with_on_road(points)[1]
 
 
 def _segments(lane: AbstractLane) -> dict[str, np.ndarray]:

@@ -28,7 +28,7 @@ def _chain(env):
 
 
 def test_unknown_action_type_raises():
-    with pytest.raises(ValueError, match=r"action_type must be one of \['physical', 'high', 'low'\]"):
+    with pytest.raises(ValueError, match=r"action_type must be one of \['physical', 'high', 'low', 'mppi'"):
         gym.make("holo/Straight-v0", action_type="meta")
 
 

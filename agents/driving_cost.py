@@ -1,0 +1,151 @@
+"""The paper's MPC cost for driving ("MPC formulation", "Collision evaluation"), batched in torch.
+
+Stage cost of step t (evaluated on the state ``x_{t+1}`` that control ``u_t`` leads to, so the
+last control is judged too; the paper's Algorithm 1 writes ``l(x_t, o_t, u_t)``):
+
+    w_v (v - v*)^2 + w_a a^2 + w_delta delta^2 + w_lat d_lat^2 + w_off 1[offroad] + w_col 1[collision]
+
+``d_lat`` is the lateral offset to the closest valid lane centre-line of the lane graph (with the
+heading, ``LaneGraph.project``), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
+rule), collision the SAT test of ``holo_env.geometry.rectangles_overlap`` against every neighbour
+predicted at constant velocity in the world frame.
+
+Early termination: a roll-out ends at the first step that reaches the goal (the 1.5 m swept check
+of the env), collides or leaves the road. After that it is frozen: a roll-out that ended by
+arrival pays nothing more; one that ended by collision or leaving the road pays that penalty
+again at every remaining step (so failing earlier costs more, never less). The terminal cost
+``Phi`` is taken at the last live state:
+
+    "linear":    w_term * ||g_H||              "saturated": w_term * 100 ||g_H|| / (10 + ||g_H||)
+
+with ``g_H`` the goal in the ego frame (its norm is the world distance to the goal).
+
+Letters: K samples, H horizon, N neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from holo_env.geometry import VEHICLE_LENGTH, VEHICLE_WIDTH, point_segment_distance, rectangles_overlap
+from holo_env.lane_graph import LaneGraph
+
+TERMINAL_COSTS = ("linear", "saturated")
+
+
+@dataclass(frozen=True)
+class DrivingCostConfig:
+    """Weights of the paper's cost (same for every scenario)."""
+
+    w_speed: float = 0.1  # w_v
+    target_speed: float = 9.0  # [m/s] v*
+    w_accel: float = 0.1  # w_a
+    w_steer: float = 0.1  # w_delta
+    w_lateral: float = 0.1  # w_lat
+    w_offroad: float = 100.0  # w_off
+    w_collision: float = 100.0  # w_col
+    terminal: str = "linear"  # or "saturated" (eq. terminal_cost)
+    w_terminal: float = 1.0  # the paper sweeps {1, 5, 10}
+    arrival_radius: float = 1.5  # [m]
+    dt: float = 0.2  # [s] for the neighbours' constant-velocity prediction
+
+    def __post_init__(self):
+        if self.terminal not in TERMINAL_COSTS:
+            raise ValueError(f"DrivingCostConfig.terminal must be one of {TERMINAL_COSTS}, got {self.terminal!r}")
+
+
+def terminal_cost(distance: torch.Tensor, config: DrivingCostConfig) -> torch.Tensor:
+    """``Phi`` from the distance to the goal ``||g_H||`` [m], any shape."""
+    if config.terminal == "linear":
+        return config.w_terminal * distance
+    return config.w_terminal * 100.0 * distance / (10.0 + distance)
+
+
+def predict_neighbours(states: torch.Tensor, steps: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Constant-velocity prediction in the world frame.
+
+    :param states: ``(N, 4)`` ``[px, py, psi, v]`` now; ``steps``: ``(T,)`` step indices (time ``steps * dt``).
+    :return: positions ``(T, N, 2)`` and headings ``(T, N)``.
+    """
+    t = steps.to(states.dtype)[:, None, None] * dt
+    velocity = states[:, 3:4] * torch.stack([torch.cos(states[:, 2]), torch.sin(states[:, 2])], -1)
+    return states[None, :, :2] + t * velocity[None], states[None, :, 2].expand(len(steps), -1)
+
+
+class DrivingCost:
+    """``J(states (K, H + 1, 4), controls (K, H, 2)) -> (K,)`` for one planning step.
+
+    :param lane_graph: the episode's lane graph.
+    :param goal: ``(2,)`` world goal [m].
+    :param neighbours: ``(N, 4)`` neighbour states ``[px, py, psi, v]`` now; ``sizes``: ``(N, 2)``.
+    :param ego_size: ``[length, width]`` [m].
+    """
+
+    def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
+                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32):
+        kw = dict(device=device, dtype=dtype)
+        self.graph, self.config = lane_graph, config
+        self.goal = torch.as_tensor(np.asarray(goal), **kw)
+        self.neighbours = torch.as_tensor(np.asarray(neighbours).reshape(-1, 4), **kw)
+        self.sizes = torch.as_tensor(np.asarray(sizes).reshape(-1, 2), **kw)
+        self.ego_size = torch.as_tensor(ego_size, **kw)
+
+    def terms(self, states: torch.Tensor, controls: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Every stage term ``(K, H)`` before termination, and the events ``(K, H)`` bool.
+
+        :param states: ``(K, H + 1, 4)`` roll-outs from now; ``controls``: ``(K, H, 2)``.
+        """
+        steps = torch.arange(1, states.shape[1], device=states.device)
+        return self.step_terms(states[:, 1:], controls, steps, previous_xy=states[:, :-1, :2])
+
+    def step_terms(self, states: torch.Tensor, controls: torch.Tensor, steps: torch.Tensor,
+                   previous_xy: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Stage terms of states ``(K, T, 4)`` reached at step indices ``steps`` ``(T,)`` by
+        ``controls`` ``(K, T, 2)``; each ``(K, T)``. ``previous_xy`` ``(K, T, 2)`` (the positions one
+        step earlier) enables the swept arrival check, else ``arrived`` is all False."""
+        cfg = self.config
+        k, t_count, _ = states.shape
+        flat = states.reshape(-1, 4)
+        projection, on_road = self.graph.project_with_on_road(flat[:, :2], flat[:, 2])
+        terms = {
+            "speed": cfg.w_speed * (states[..., 3] - cfg.target_speed) ** 2,
+            "accel": cfg.w_accel * controls[..., 0] ** 2,
+            "steer": cfg.w_steer * controls[..., 1] ** 2,
+            "lateral": cfg.w_lateral * projection.d.reshape(k, t_count) ** 2,
+        }
+        offroad = ~on_road.reshape(k, t_count)
+        collision = torch.zeros_like(offroad)
+        if len(self.neighbours):
+            positions, headings = predict_neighbours(self.neighbours, steps, cfg.dt)
+            hit = rectangles_overlap(states[:, :, None, :2], states[:, :, None, 2], self.ego_size,
+                                     positions[None], headings[None], self.sizes[None, None])
+            collision = hit.any(-1)
+        if previous_xy is None:
+            arrived = torch.zeros_like(offroad)
+        else:
+            arrived = point_segment_distance(self.goal, previous_xy, states[..., :2]) <= cfg.arrival_radius
+        return {**terms, "offroad": offroad, "collision": collision, "arrived": arrived}
+
+    def __call__(self, states: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        t = self.terms(states, controls)
+        failed = t["offroad"] | t["collision"]
+        penalty = cfg.w_offroad * t["offroad"] + cfg.w_collision * t["collision"]
+        # ended_before[:, s]: the roll-out ended at a step < s
+        ended = t["arrived"] | failed
+        ended_before = torch.cumsum(ended, 1) - ended.to(torch.long) > 0
+        live_cost = t["speed"] + t["accel"] + t["steer"] + t["lateral"] + penalty
+        # After a failure its penalty repeats: carry the penalty of the first failing step forward.
+        first_end = ended & ~ended_before
+        end_penalty = torch.where(first_end & failed, penalty, torch.zeros_like(penalty)).sum(1, keepdim=True)
+        ended_by_failure = (first_end & failed).any(1, keepdim=True)
+        frozen_cost = torch.where(ended_by_failure, end_penalty, torch.zeros_like(end_penalty))
+        stage = torch.where(ended_before, frozen_cost.expand_as(live_cost), live_cost).sum(1)
+        # Terminal cost at the last live state: the first ending step, else x_H.
+        last = torch.where(ended.any(1), first_end.to(torch.long).argmax(1), torch.full_like(stage, states.shape[1] - 2,
+                                                                                              dtype=torch.long))
+        final_xy = states[torch.arange(states.shape[0]), last + 1, :2]
+        return stage + terminal_cost(torch.linalg.norm(final_xy - self.goal, dim=-1), cfg)

@@ -1,0 +1,167 @@
+"""Model Predictive Path Integral control (the paper's Algorithm 1, phases 1.2-1.3), batched in torch.
+
+Generic over the dynamics and the cost: ``dynamics(state (K, D), control (K, A)) -> (K, D)`` and
+``cost(states (K, H + 1, D), controls (K, H, A)) -> (K,)`` (the whole trajectory at once, so a cost
+can vectorise over the horizon too). Names follow the paper: K samples, H horizon, ``Sigma`` the
+per-step sampling covariance (diagonal), ``lambda`` the temperature, ``U_prior`` the nominal
+sequence around which ``U^k ~ N(U_prior, I_H (x) Sigma)`` is sampled.
+
+Each call:
+
+1. ``U^k = clip(U_prior + eps^k, u_min, u_max)``, ``eps^k ~ N(0, Sigma)`` per step;
+2. roll out ``x_{t+1} = f(x_t, u^k_t)`` for all K at once (a loop over H only);
+3. ``J^k = cost(x^k, U^k) + lambda * sum_t U_prior_t^T Sigma^-1 u^k_t`` (the paper's control term);
+4. ``w_k = exp(-(J^k - min J) / lambda) / eta`` (infinite or NaN costs get weight 0; if every
+   cost is infinite the weights are uniform), ``U* = sum_k w_k U^k``, which stays inside the box
+   because it is a convex combination of samples inside it.
+
+Departure from the paper: the first sample is the prior itself (``include_prior``), so the
+update is never worse than the prior under the model's cost; with ``lambda = 0.01`` the
+effective sample size is a handful and MPPI is close to "keep the best sample".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+Cost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI hyperparameters; defaults are the paper's."""
+
+    horizon: int = 8  # H
+    samples: int = 1000  # K
+    noise_std: tuple[float, ...] = (0.8, 0.157)  # sqrt of diag(Sigma): [m/s^2], [rad]
+    temperature: float = 0.01  # lambda
+    control_low: tuple[float, ...] = (-5.0, -math.pi / 3)  # u_min
+    control_high: tuple[float, ...] = (5.0, math.pi / 3)  # u_max
+    include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
+    device: str = "cpu"  # "cuda" when asked for and available
+    dtype: torch.dtype = torch.float32
+
+    def __post_init__(self):
+        if self.horizon < 1 or self.samples < 1:
+            raise ValueError(f"MPPIConfig: horizon and samples must be >= 1, got {self.horizon}, {self.samples}")
+        if not self.temperature > 0:
+            raise ValueError(f"MPPIConfig.temperature must be > 0, got {self.temperature}")
+        if not (len(self.noise_std) == len(self.control_low) == len(self.control_high)):
+            raise ValueError("MPPIConfig: noise_std, control_low and control_high need one entry per "
+                             f"control dimension, got {self.noise_std}, {self.control_low}, {self.control_high}")
+        if any(s < 0 for s in self.noise_std) or any(lo > hi for lo, hi in zip(self.control_low, self.control_high)):
+            raise ValueError("MPPIConfig: noise_std must be >= 0 and control_low <= control_high")
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
+
+    @property
+    def control_dim(self) -> int:
+        return len(self.noise_std)
+
+
+@dataclass
+class MPPIResult:
+    """One planning call. Tensors on the solver's device.
+
+    :param action: ``(A,)`` the first control of ``plan``, to execute.
+    :param plan: ``(H, A)`` the updated sequence ``U*``.
+    :param samples: ``(K, H, A)`` the sampled sequences ``U^k``; ``states``: ``(K, H + 1, D)`` their roll-outs.
+    :param costs: ``(K,)`` ``J^k`` (control term included); ``weights``: ``(K,)``, summing to 1.
+    :param effective_sample_size: ``1 / sum w_k^2``.
+    """
+
+    action: torch.Tensor
+    plan: torch.Tensor
+    samples: torch.Tensor
+    states: torch.Tensor
+    costs: torch.Tensor
+    weights: torch.Tensor
+    effective_sample_size: float
+
+
+def importance_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
+    """``exp(-(J - min J) / lambda)`` normalised; NaN/inf costs get weight 0 (uniform if all are).
+
+    :param costs: ``(K,)``.
+    :return: ``(K,)`` non-negative, summing to 1, never NaN.
+    """
+    finite = torch.isfinite(costs)
+    if not bool(finite.any()):
+        return torch.full_like(costs, 1.0 / costs.numel())
+    shifted = torch.where(finite, costs - costs[finite].min(), torch.full_like(costs, math.inf))
+    weights = torch.exp(-shifted / temperature)
+    return weights / weights.sum()
+
+
+class MPPI:
+    """Batched MPPI over arbitrary dynamics and costs (see the module docstring).
+
+    :param dynamics: ``f(x (K, D), u (K, A)) -> (K, D)``.
+    :param cost: ``J(states (K, H + 1, D), controls (K, H, A)) -> (K,)`` without the control term.
+    :param config: ``MPPIConfig``.
+    :param seed: seed of the solver's own generator (sampling is reproducible per solver).
+    """
+
+    def __init__(self, dynamics: Dynamics, cost: Cost | None = None, config: MPPIConfig = MPPIConfig(),
+                 seed: int | None = None):
+        self.dynamics, self.cost, self.config = dynamics, cost, config
+        kw = dict(device=config.device, dtype=config.dtype)
+        self.noise_std = torch.tensor(config.noise_std, **kw)
+        self.low = torch.tensor(config.control_low, **kw)
+        self.high = torch.tensor(config.control_high, **kw)
+        # Sigma^-1 for the control term; a zero std (no noise on that input) contributes nothing.
+        variance = self.noise_std**2
+        self.inv_sigma = torch.where(variance > 0, 1.0 / torch.clamp(variance, min=1e-12), torch.zeros_like(variance))
+        self.generator = torch.Generator(device=config.device)
+        if seed is not None:
+            self.generator.manual_seed(seed)
+
+    def sample(self, prior: torch.Tensor) -> torch.Tensor:
+        """``(K, H, A)`` clipped samples around ``prior`` ``(H, A)``."""
+        cfg = self.config
+        noise = torch.randn((cfg.samples, cfg.horizon, cfg.control_dim), generator=self.generator,
+                            device=prior.device, dtype=prior.dtype) * self.noise_std
+        if cfg.include_prior:
+            noise[0] = 0.0
+        return torch.clamp(prior[None] + noise, self.low, self.high)
+
+    def rollout(self, state: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
+        """``(K, H + 1, D)`` states from ``state`` ``(D,)`` under ``controls`` ``(K, H, A)``."""
+        x = state.expand(controls.shape[0], -1)
+        states = [x]
+        for t in range(controls.shape[1]):
+            x = self.dynamics(x, controls[:, t])
+            states.append(x)
+        return torch.stack(states, 1)
+
+    def solve(self, state, prior=None, cost: Cost | None = None) -> MPPIResult:
+        """One MPPI update around ``prior`` ``(H, A)`` (zeros if ``None``) from ``state`` ``(D,)``.
+
+        ``cost`` replaces the solver's cost for this call (a planner builds one per time step).
+        """
+        cfg = self.config
+        kw = dict(device=cfg.device, dtype=cfg.dtype)
+        state = torch.as_tensor(state, **kw)
+        prior = torch.zeros((cfg.horizon, cfg.control_dim), **kw) if prior is None else torch.as_tensor(prior, **kw)
+        if tuple(prior.shape) != (cfg.horizon, cfg.control_dim):
+            raise ValueError(f"MPPI.solve: prior must have shape ({cfg.horizon}, {cfg.control_dim}), "
+                             f"got {tuple(prior.shape)}")
+        prior = torch.clamp(prior, self.low, self.high)
+        samples = self.sample(prior)
+        states = self.rollout(state, samples)
+        control_cost = cfg.temperature * torch.einsum("ha,kha->k", prior * self.inv_sigma, samples)
+        costs = (cost or self.cost)(states, samples) + control_cost
+        weights = importance_weights(costs, cfg.temperature)
+        plan = torch.einsum("k,kha->ha", weights, samples)
+        ess = float(1.0 / (weights**2).sum())
+        return MPPIResult(plan[0], plan, samples, states, costs, weights, ess)
+
+
+def shift_plan(plan: torch.Tensor) -> torch.Tensor:
+    """Vanilla MPPI's next prior: the plan without its first step, zero-padded. ``(H, A) -> (H, A)``."""
+    return torch.cat([plan[1:], torch.zeros_like(plan[:1])])

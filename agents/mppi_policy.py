@@ -1,0 +1,154 @@
+"""MPPI on the driving env: priors from any policy, vanilla MPPI, and an SB3-style ``MPPIPolicy``.
+
+The prior ``U_prior`` (H x 2) comes from the agent's action:
+
+- a meta-action ``h``: ``g`` rolled forward along the analytic model for H steps
+  (``u_t = g(x_t, h)``, ``x_{t+1} = f(x_t, u_t)``, traffic ignored), ``meta_action_prior``;
+- a low-level action: held over the horizon, ``held_prior``;
+- none (vanilla MPPI): the previous plan shifted by one step and zero-padded, zeros at the start.
+
+MPPI (``agents.mppi``) refines it under ``agents.driving_cost`` and the first refined control is
+executed. ``MPPIRefiner`` does that for one env; ``MPPIPolicy`` wraps a policy with it and the
+env wrapper ``wrappers.MPPIAction`` exposes it as an action interface.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from agents.driving_cost import DrivingCost, DrivingCostConfig
+from agents.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
+from holo_env.geometry import bicycle_step
+from holo_env.lane_graph import LaneGraph
+from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
+
+PRIOR_TYPES = ("none", "high", "low")
+
+
+def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon: int, dt: float = 0.2,
+                      config: MetaActionConfig = DEFAULT_META) -> np.ndarray:
+    """``(H, 2)`` controls of meta-action ``action`` held for H steps from ``state`` ``(4,)``."""
+    x = np.asarray(state, dtype=float)[None]
+    h = np.array([int(action)])
+    controls = []
+    for _ in range(horizon):
+        u = meta_action_control(graph, x, h, config)
+        controls.append(u[0])
+        x = bicycle_step(x, u, dt)
+    return np.stack(controls)
+
+
+def held_prior(control, horizon: int) -> np.ndarray:
+    """``(H, 2)``: one low-level control held over the horizon."""
+    return np.repeat(np.asarray(control, dtype=float).reshape(1, 2), horizon, axis=0)
+
+
+class MPPIRefiner:
+    """Plans one control per step for ``env`` (any wrapper of an ``HoloDrivingEnv``).
+
+    :param env: the env whose state, lane graph, neighbours and goal the planner reads.
+    :param prior_type: ``"none"`` (vanilla MPPI), ``"high"`` (meta-action priors) or ``"low"``
+        (low-level priors in physical units).
+    :param seed: seed of the MPPI sampler.
+    :param num_threads: torch threads for planning (process-wide; one is fastest on a busy
+        2-core machine); ``None`` leaves torch's setting alone.
+    """
+
+    def __init__(self, env: gym.Env, prior_type: str = "none", mppi_config: MPPIConfig = MPPIConfig(),
+                 cost_config: DrivingCostConfig = DrivingCostConfig(), seed: int | None = 0,
+                 num_threads: int | None = 1):
+        if prior_type not in PRIOR_TYPES:
+            raise ValueError(f"prior_type must be one of {PRIOR_TYPES}, got {prior_type!r}")
+        if num_threads is not None:
+            torch.set_num_threads(num_threads)
+        self.env, self.prior_type = env, prior_type
+        self.mppi_config, self.cost_config = mppi_config, cost_config
+        dt = cost_config.dt
+        self.solver = MPPI(lambda x, u: bicycle_step(x, u, dt), None, mppi_config, seed=seed)
+        self.last_result: MPPIResult | None = None
+        self.last_prior: np.ndarray | None = None
+        self._plan: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """Forget the previous plan (vanilla MPPI starts each episode from zeros)."""
+        self._plan = None
+
+    def prior(self, agent_action=None) -> np.ndarray:
+        """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI)."""
+        u = self.env.unwrapped
+        horizon = self.mppi_config.horizon
+        if self.prior_type == "high":
+            return meta_action_prior(u.lane_graph, u.ego_state(), int(np.asarray(agent_action).reshape(())),
+                                     horizon, self.cost_config.dt, u.config.meta_action)
+        if self.prior_type == "low":
+            return held_prior(agent_action, horizon)
+        if self._plan is None:
+            return np.zeros((horizon, 2))
+        return shift_plan(self._plan).cpu().numpy()
+
+    def cost(self) -> DrivingCost:
+        """The driving cost of the env's current state (neighbours, goal, lane graph)."""
+        u = self.env.unwrapped
+        neighbours, sizes = u.neighbour_states()
+        return DrivingCost(u.lane_graph, u.goal, neighbours, sizes, self.cost_config,
+                           device=self.mppi_config.device, dtype=self.mppi_config.dtype)
+
+    def __call__(self, agent_action=None) -> np.ndarray:
+        """The physical ``[a, delta]`` to execute now."""
+        prior = self.prior(agent_action)
+        result = self.solver.solve(self.env.unwrapped.ego_state(), prior, self.cost())
+        self.last_prior, self.last_result, self._plan = prior, result, result.plan
+        return result.action.cpu().numpy().astype(np.float32)
+
+
+class MPPIPolicy:
+    """``MPPIPolicy(policy, env)``: any SB3 model or callable becomes the prior of MPPI.
+
+    ``predict(obs, state, episode_start, deterministic)`` follows SB3 and returns the physical
+    ``[a, delta]`` for an env with the default ``action_type="physical"``. The prior type is
+    read from the policy's action space (``Discrete(5)``: meta-actions; ``Box``: low-level,
+    rescaled to physical units if the box is ``[-1, 1]``); ``policy=None`` is vanilla MPPI. A
+    plain callable ``obs -> action`` needs ``prior_type``.
+    """
+
+    def __init__(self, policy: Any, env: gym.Env, prior_type: str | None = None, **refiner_kwargs: Any):
+        self.policy = policy
+        if prior_type is None:
+            prior_type = "none" if policy is None else _prior_type_of(policy)
+        self.refiner = MPPIRefiner(env, prior_type, **refiner_kwargs)
+        self._scale = None
+        space = getattr(policy, "action_space", None)
+        if prior_type == "low" and isinstance(space, gym.spaces.Box) and np.allclose(space.high, 1.0):
+            self._scale = np.asarray(env.unwrapped.action_space.high, dtype=np.float32)
+
+    def _agent_action(self, obs, deterministic: bool):
+        if self.policy is None:
+            return None
+        if hasattr(self.policy, "predict"):
+            action = self.policy.predict(obs, deterministic=deterministic)[0]
+        else:
+            action = self.policy(obs)
+        action = np.asarray(action)
+        return action * self._scale if self._scale is not None else action
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        if episode_start is not None and bool(np.any(episode_start)) or self.refiner.env.unwrapped.steps == 0:
+            self.refiner.reset()
+        return self.refiner(self._agent_action(obs, deterministic)), state
+
+
+def _prior_type_of(policy: Any) -> str:
+    space = getattr(policy, "action_space", None)
+    if isinstance(space, gym.spaces.Discrete):
+        return "high"
+    if isinstance(space, gym.spaces.Box):
+        return "low"
+    raise ValueError("MPPIPolicy: cannot tell the prior type of this policy (no Discrete / Box "
+                     "action_space); pass prior_type='high' or 'low'")
+
+
+PolicyFn = Callable[[Any], Any]
