@@ -87,7 +87,8 @@ class DrivingCost:
     def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
                  ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32):
         kw = dict(device=device, dtype=dtype)
-        self.graph, self.config = lane_graph, config
+        self.config = config
+        self.graph = lane_graph
         self.goal = torch.as_tensor(np.asarray(goal), **kw)
         self.neighbours = torch.as_tensor(np.asarray(neighbours).reshape(-1, 4), **kw)
         self.sizes = torch.as_tensor(np.asarray(sizes).reshape(-1, 2), **kw)
@@ -119,15 +120,31 @@ class DrivingCost:
         offroad = ~on_road.reshape(k, t_count)
         collision = torch.zeros_like(offroad)
         if len(self.neighbours):
-            positions, headings = predict_neighbours(self.neighbours, steps, cfg.dt)
-            hit = rectangles_overlap(states[:, :, None, :2], states[:, :, None, 2], self.ego_size,
-                                     positions[None], headings[None], self.sizes[None, None])
-            collision = hit.any(-1)
+            collision = self.collisions(states, steps)
         if previous_xy is None:
             arrived = torch.zeros_like(offroad)
         else:
             arrived = point_segment_distance(self.goal, previous_xy, states[..., :2]) <= cfg.arrival_radius
         return {**terms, "offroad": offroad, "collision": collision, "arrived": arrived}
+
+    def collisions(self, states: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """``(K, T)`` bool: the ego at ``states`` ``(K, T, 4)`` overlaps a neighbour at ``steps``.
+
+        SAT runs only on the pairs whose bounding circles touch (a handful of the K x T x N), so
+        the cost is one distance per pair plus SAT on the close ones.
+        """
+        positions, headings = predict_neighbours(self.neighbours, steps, self.config.dt)  # (T, N, 2)
+        ego_radius = 0.5 * torch.linalg.norm(self.ego_size)
+        reach = ego_radius + 0.5 * torch.linalg.norm(self.sizes, dim=-1)  # (N,)
+        dx = states[:, :, None, 0] - positions[None, :, :, 0]
+        dy = states[:, :, None, 1] - positions[None, :, :, 1]
+        k, t, n = torch.nonzero(dx * dx + dy * dy <= reach * reach, as_tuple=True)
+        collision = torch.zeros(states.shape[:2], dtype=torch.bool, device=states.device)
+        if len(k):
+            hit = rectangles_overlap(states[k, t, :2], states[k, t, 2], self.ego_size,
+                                     positions[t, n], headings[t, n], self.sizes[n])
+            collision[k[hit], t[hit]] = True
+        return collision
 
     def __call__(self, states: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
         cfg = self.config

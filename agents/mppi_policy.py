@@ -42,6 +42,14 @@ def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon:
     return np.stack(controls)
 
 
+def planning_reach(speed: float, config: MPPIConfig, dt: float, margin: float = 10.0) -> float:
+    """[m] radius of the local lane graph a plan needs: as far as full throttle gets in H steps,
+    plus a margin for the lane width and the heading term of the lane search."""
+    horizon_time = config.horizon * dt
+    return abs(speed) * horizon_time + 0.5 * max(abs(np.asarray(config.control_low[0])),
+                                                 config.control_high[0]) * horizon_time**2 + margin
+
+
 def held_prior(control, horizon: int) -> np.ndarray:
     """``(H, 2)``: one low-level control held over the horizon."""
     return np.repeat(np.asarray(control, dtype=float).reshape(1, 2), horizon, axis=0)
@@ -94,7 +102,9 @@ class MPPIRefiner:
         """The driving cost of the env's current state (neighbours, goal, lane graph)."""
         u = self.env.unwrapped
         neighbours, sizes = u.neighbour_states()
-        return DrivingCost(u.lane_graph, u.goal, neighbours, sizes, self.cost_config,
+        state = u.ego_state()
+        graph = u.lane_graph.local(state[:2], planning_reach(state[3], self.mppi_config, self.cost_config.dt))
+        return DrivingCost(graph, u.goal, neighbours, sizes, self.cost_config,
                            device=self.mppi_config.device, dtype=self.mppi_config.dtype)
 
     def __call__(self, agent_action=None) -> np.ndarray:

@@ -42,8 +42,9 @@ def clamp(x, low, high):
 
 
 def wrap_to_pi(angle):
-    """Wrap angles to [-pi, pi). Shape preserved."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
+    """Wrap angles to [-pi, pi]. Shape preserved. (``round`` is much cheaper than ``%`` in torch.)"""
+    xp = array_module(angle)
+    return angle - (2 * math.pi) * xp.round(angle / (2 * math.pi))
 
 
 def bicycle_step(state, control, dt: float = 0.2, half_wheelbase: float = HALF_WHEELBASE):

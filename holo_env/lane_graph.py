@@ -6,10 +6,11 @@ are small (every lane lies within ~250 m of the ego), so the graph holds the who
 
 Every lane is stored as segments: ``StraightLane`` as one line, ``CircularLane`` as one exact
 arc, other curves (``SineLane``, ``PolyLane``) as a polyline sampled every ``SAMPLE_SPACING``
-metres (the merge ramp's sine curves at a >100 m radius: chord error < 2 mm). All queries then
+metres (the merge ramp's sine curves at a >100 m radius: chord error ~1 cm). All queries then
 reduce to point-to-segment projections, vectorised over N points x C
-candidate segments with no Python loop: a spatial grid lists, per 10 m cell, the segments near it
-(so C is the local segment count, not the map's). ``s`` is the arc length along the polyline, ``d`` the signed lateral
+candidate segments with no Python loop. Small maps (the four scenarios have 2-32 segments) score
+every segment by broadcasting; larger ones look up a spatial grid that lists, per 5 m cell, the
+segments near it (on CPU the gathers cost more than scoring a few dozen segments). ``s`` is the arc length along the polyline, ``d`` the signed lateral
 offset (highway-env's sign: positive to the right of the direction of travel).
 
 Letters in shapes: N query points, L lanes, S segments, C candidate segments per point.
@@ -17,6 +18,7 @@ Letters in shapes: N query points, L lanes, S segments, C candidate segments per
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -28,8 +30,9 @@ from holo_env.geometry import array_module, clamp, is_torch, wrap_to_pi
 
 LaneIndex = tuple[str, str, int]
 
-SAMPLE_SPACING = 1.0  # [m] polyline resolution of curved lanes
+SAMPLE_SPACING = 3.0  # [m] polyline resolution of non-circular curves (sine ramps: R > 100 m)
 HEADING_WEIGHT = 1.0  # [m/rad] as highway-env's ``distance_with_heading``
+BROADCAST_SEGMENTS = 64  # up to this many segments, queries score them all (no gathers)
 GRID_CELL = 5.0  # [m] side of a spatial-index cell
 GRID_MARGIN = 6.5  # [m] a cell lists every segment within this distance of it
 CONTINUITY_TOLERANCE = 1.0  # [m] a successor lane starts this close to the end of its predecessor
@@ -93,9 +96,12 @@ class LaneGraph:
         self.seg_is_arc, self.seg_centre, self.seg_radius = cat["is_arc"], cat["centre"], cat["radius"]
         self.seg_phase, self.seg_sense = cat["phase"], cat["sense"]
         self.has_arcs = bool(self.seg_is_arc.any())
+        mid_phase = self.seg_phase + self.seg_sense * self.seg_len / self.seg_radius / 2
+        self.seg_mid_cos, self.seg_mid_sin = np.cos(mid_phase), np.sin(mid_phase)
         self.seg_s0 = np.concatenate([np.concatenate([[0.0], np.cumsum(segs["length"])[:-1]]) for segs in segments])
         self.lengths = np.asarray([segs["length"].sum() for segs in segments])
         self.widths = np.asarray([lane.width_at(0.0) for lane in lanes])
+        self.seg_width = self.widths[self.seg_lane]
         self.line_types = np.asarray([list(lane.line_types) for lane in lanes])
         self.outline = tuple(_centre_line(lane)[0] for lane in lanes)  # (P, 2) samples, for drawing
         # Global, strictly increasing coordinate for batched "which segment holds s on lane l"
@@ -128,6 +134,9 @@ class LaneGraph:
         # chosen its branch, e.g. it is inside the intersection or on the ring past an exit.
         self.after_fork = np.asarray([len(network.graph[index[0]]) > 1 for index in lane_ids])
         self._tensor_cache: dict = {}
+        self._local_index: np.ndarray | None = None  # set on views made by ``local``
+        self._local_cache: dict = {}
+        self._query_has_arcs = self.has_arcs
         self._build_grid()
         self.left_choice, self.right_choice = self._lane_choices()
         # Lanes a lane-following vehicle can be on one step later: its lane, side lanes, the other
@@ -201,7 +210,7 @@ class LaneGraph:
         names = ("seg_start", "seg_dir", "seg_len", "seg_lane", "seg_s0", "seg_heading",
                  "seg_heading_change", "widths", "lengths", "lane_offset", "seg_global_s0",
                  "lane_segments", "cell_segments", "left_choice", "right_choice", "seg_is_arc",
-                 "seg_centre", "seg_radius", "seg_phase", "seg_sense")
+                 "seg_centre", "seg_radius", "seg_phase", "seg_sense", "seg_mid_cos", "seg_mid_sin", "seg_width")
         integer = {"seg_lane", "lane_segments", "cell_segments", "left_choice", "right_choice"}
         if not is_torch(like):  # (during __init__, only the arrays built so far)
             return {n: getattr(self, n) for n in names if hasattr(self, n)}
@@ -216,6 +225,41 @@ class LaneGraph:
             }
         return self._tensor_cache[key]
 
+    def _query_arrays(self, like):
+        """The table that broadcast projections search: the local view's segments (all of them
+        for a full graph), lines first then arcs (``n_lines``). Grid queries use ``_arrays``."""
+        key = (getattr(like, "device", None), getattr(like, "dtype", None))
+        if key not in self._local_cache:
+            full = self._arrays(like)
+            index = np.arange(len(self.seg_len)) if self._local_index is None else self._local_index
+            index = np.concatenate([index[~self.seg_is_arc[index]], index[self.seg_is_arc[index]]])
+            n_lines = int((~self.seg_is_arc[index]).sum())
+            if is_torch(like):
+                index = array_module(like).as_tensor(index, device=like.device)
+            table = {n: full[n][index] for n in full if n.startswith("seg_")}
+            self._local_cache[key] = {**full, **table, "n_lines": n_lines}
+        return self._local_cache[key]
+
+    def local(self, center, radius: float) -> "LaneGraph":
+        """A view whose projections search only the segments within ``radius`` [m] of ``center``.
+
+        The planner's samples stay within a few tens of metres of the ego: searching the local
+        lane graph instead of the map's is what the paper's "local lane graph" means and cuts
+        the work of every query. Lane numbers, lane-coordinate queries (``position``,
+        ``lane_heading``) and the lane tables are the full graph's. Projections of points within
+        ``radius - GRID_MARGIN`` of ``center`` are exact; farther points may miss their lane.
+        """
+        centre = np.asarray(center, dtype=float).reshape(1, 2)
+        distance = self._segment_coordinates(centre, self._arrays(centre), None, arcs=self.has_arcs)[2][0]
+        index = np.nonzero(distance <= radius)[0]
+        if len(index) == 0:  # far from every lane: keep the nearest segment so queries stay defined
+            index = np.array([int(np.argmin(distance))])
+        view = copy.copy(self)
+        view._local_index = index
+        view._query_has_arcs = bool(self.seg_is_arc[index].any())
+        view._local_cache = {}  # the full arrays' cache stays shared with the parent
+        return view
+
     def _build_grid(self) -> None:
         """Spatial index: for each ``GRID_CELL`` square, the segments within ``GRID_MARGIN`` of it.
 
@@ -229,8 +273,7 @@ class LaneGraph:
         ix, iy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
         centres = lo + (np.stack([ix.ravel(), iy.ravel()], -1) + 0.5) * GRID_CELL
         reach = GRID_CELL / np.sqrt(2) + GRID_MARGIN
-        every = np.broadcast_to(np.arange(len(self.seg_len)), (len(centres), len(self.seg_len)))
-        distance = self._segment_coordinates(centres, self._arrays(centres), every)[2]
+        distance = self._segment_coordinates(centres, self._arrays(centres), None, arcs=self.has_arcs)[2]
         near = [np.nonzero(row <= reach)[0] for row in distance]
         width = max(1, max(len(n) for n in near))
         table = np.empty((len(centres), width), dtype=np.int64)
@@ -250,34 +293,38 @@ class LaneGraph:
         cell = cell.astype(np.int64) if xp is np else cell.long()
         return arr["cell_segments"][cell]
 
-    def _segment_coordinates(self, points, arr, seg):
-        """For points ``(N, 2)`` and gathered segments ``seg`` ``(N, C)``: the clamped arc length
-        ``t`` along each segment, the lateral offset ``d`` and the euclidean distance, each ``(N, C)``."""
+    @staticmethod
+    def _take(arr, name, seg):
+        """Segment field ``name`` for candidates ``seg`` ``(N, C)``, or as a ``(1, S)`` row to
+        broadcast when ``seg`` is None (every segment; no gather, which dominates on CPU)."""
+        return arr[name][None] if seg is None else arr[name][seg]
+
+    def _segment_coordinates(self, points, arr, seg, arcs: bool):
+        """For points ``(N, 2)`` and candidate segments ``seg`` ``(N, C)`` (``None``: all S of
+        ``arr``): the clamped arc length ``t`` along each segment, the lateral offset ``d`` and the
+        euclidean distance, each ``(N, C)`` (or ``(N, S)``).
+
+        A query table (``_query_arrays``) lists its lines before its arcs (``n_lines``), so each
+        formula runs on its own segments only; gathered candidates mix both and use ``where``.
+        """
         xp = array_module(points)
-        rel = points[:, None, :] - arr["seg_start"][seg]
-        u = arr["seg_dir"][seg]
-        along = (rel * u).sum(-1)
-        lateral = u[..., 0] * rel[..., 1] - u[..., 1] * rel[..., 0]
-        length = arr["seg_len"][seg]
-        t = clamp(along, 0.0, length)
-        distance = xp.sqrt(lateral**2 + (along - t) ** 2)
-        if not self.has_arcs:
-            return t, lateral, distance
-        # Arcs: angle travelled from the start phase, measured about the arc's middle so that any
-        # arc shorter than a full turn is handled; then clamp to the arc.
-        radius, sense = arr["seg_radius"][seg], arr["seg_sense"][seg]
-        to_point = points[:, None, :] - arr["seg_centre"][seg]
-        r = xp.sqrt((to_point**2).sum(-1))
-        sweep = length / radius
-        travelled = sense * wrap_to_pi(xp.arctan2(to_point[..., 1], to_point[..., 0])
-                                       - (arr["seg_phase"][seg] + sense * sweep / 2)) + sweep / 2
-        travelled = clamp(travelled, 0.0, sweep)
-        phi = arr["seg_phase"][seg] + sense * travelled
-        nearest = arr["seg_centre"][seg] + radius[..., None] * xp.stack([xp.cos(phi), xp.sin(phi)], -1)
-        arc_distance = xp.sqrt(((points[:, None, :] - nearest) ** 2).sum(-1))
-        is_arc = arr["seg_is_arc"][seg]
-        return (xp.where(is_arc, radius * travelled, t), xp.where(is_arc, sense * (radius - r), lateral),
-                xp.where(is_arc, arc_distance, distance))
+        if seg is None and "n_lines" in arr:
+            n = arr["n_lines"]
+            lines = {k: v[None, :n] for k, v in arr.items() if k.startswith("seg_")}
+            circles = {k: v[None, n:] for k, v in arr.items() if k.startswith("seg_")}
+            parts = [p for p in (_line_coordinates(points, lines) if n else None,
+                                 _arc_coordinates(points, circles) if n < len(arr["seg_len"]) else None) if p]
+            if len(parts) == 1:
+                return parts[0]
+            return tuple(xp.cat([a, b], 1) if xp is not np else np.concatenate([a, b], 1)
+                         for a, b in zip(*parts))
+        take = {k: self._take(arr, k, seg) for k in _SEGMENT_FIELDS}
+        line = _line_coordinates(points, take)
+        if not arcs:
+            return line
+        arc = _arc_coordinates(points, take)
+        is_arc = take["seg_is_arc"]
+        return tuple(xp.where(is_arc, a, b) for a, b in zip(arc, line))
 
     @staticmethod
     def _check_points(points):
@@ -305,22 +352,29 @@ class LaneGraph:
     def project_with_on_road(self, points, heading=None) -> tuple[LaneProjection, object]:
         """``project(points, heading)`` and ``on_road(points)`` from one pass over the candidates."""
         projection, distance, seg, arr = self._project(points, heading, None)
-        margin = distance - 0.5 * arr["widths"][arr["seg_lane"][seg]]
+        margin = distance - 0.5 * self._take(arr, "seg_width", seg)
         return projection, (margin.amin(-1) if is_torch(points) else margin.min(-1)) <= 0.0
 
     def _project(self, points, heading, lanes):
         self._check_points(points)
         xp = array_module(points)
-        arr = self._arrays(points)
-        seg = arr["lane_segments"][lanes] if lanes is not None else self._candidates(points, arr)
-        t, lateral, distance = self._segment_coordinates(points, arr, seg)
-        lane_heading = arr["seg_heading"][seg] + arr["seg_heading_change"][seg] * t / arr["seg_len"][seg]
+        broadcast = self._local_index is not None or len(self.seg_len) <= BROADCAST_SEGMENTS
+        if broadcast:
+            arr, seg = self._query_arrays(points), None
+        else:
+            arr = self._arrays(points)
+            seg = arr["lane_segments"][lanes] if lanes is not None else self._candidates(points, arr)
+        t, lateral, distance = self._segment_coordinates(points, arr, seg, arcs=self._query_has_arcs)
+        lane_heading = self._take(arr, "seg_heading", seg) + self._take(arr, "seg_heading_change", seg) \
+            * t / self._take(arr, "seg_len", seg)
         score = distance
+        if lanes is not None and broadcast:  # every segment is scored: mask other lanes out
+            score = xp.where(arr["seg_lane"][None] == lanes[:, None], score, xp.full_like(score, np.inf))
         if heading is not None and lanes is None:
             score = score + HEADING_WEIGHT * xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
         best = score.argmin(-1)
         rows = xp.arange(points.shape[0])
-        chosen = seg[rows, best]
+        chosen = best if seg is None else seg[rows, best]
         projection = LaneProjection(
             lane=arr["seg_lane"][chosen],
             s=arr["seg_s0"][chosen] + t[rows, best],
@@ -385,6 +439,37 @@ class LaneGraph:
     def on_road(self, points):
         """``(N,)`` bool: the point lies within half a lane width of some lane centre-line (exact)."""
         return self.project_with_on_road(points)[1]
+
+
+_SEGMENT_FIELDS = ("seg_start", "seg_dir", "seg_len", "seg_radius", "seg_sense", "seg_centre",
+                   "seg_mid_cos", "seg_mid_sin", "seg_phase", "seg_is_arc")
+
+
+def _line_coordinates(points, seg):
+    """``(t, d, distance)`` of points ``(N, 2)`` on line segments (fields ``(1 or N, C, ...)``)."""
+    xp = array_module(points)
+    start, u = seg["seg_start"], seg["seg_dir"]
+    rel_x, rel_y = points[:, 0:1] - start[..., 0], points[:, 1:2] - start[..., 1]
+    along = rel_x * u[..., 0] + rel_y * u[..., 1]
+    lateral = u[..., 0] * rel_y - u[..., 1] * rel_x
+    t = clamp(along, 0.0, seg["seg_len"])
+    return t, lateral, xp.sqrt(lateral**2 + (along - t) ** 2)
+
+
+def _arc_coordinates(points, seg):
+    """``(t, d, distance)`` of points ``(N, 2)`` on circular arcs: the angle from the arc's
+    middle (one atan2 after rotating by -mid_phase, so any arc shorter than a turn works),
+    clamped to the arc."""
+    xp = array_module(points)
+    radius, sense, centre = seg["seg_radius"], seg["seg_sense"], seg["seg_centre"]
+    to_x, to_y = points[:, 0:1] - centre[..., 0], points[:, 1:2] - centre[..., 1]
+    cos_mid, sin_mid = seg["seg_mid_cos"], seg["seg_mid_sin"]
+    sweep = seg["seg_len"] / radius
+    from_mid = xp.arctan2(to_y * cos_mid - to_x * sin_mid, to_x * cos_mid + to_y * sin_mid)
+    travelled = clamp(sense * from_mid + sweep / 2, 0.0, sweep)
+    phi = seg["seg_phase"] + sense * travelled
+    distance = xp.sqrt((to_x - radius * xp.cos(phi)) ** 2 + (to_y - radius * xp.sin(phi)) ** 2)
+    return radius * travelled, sense * (radius - xp.sqrt(to_x**2 + to_y**2)), distance
 
 
 def _segments(lane: AbstractLane) -> dict[str, np.ndarray]:
