@@ -43,14 +43,12 @@ import datetime
 import platform
 import shlex
 import statistics
-import subprocess
 import sys
 import time
 import warnings
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +56,8 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+from benchmarks._report import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
+
 DEFAULT_OUT = REPO_ROOT / "benchmarks" / "results" / "env_speed.md"
 REQUIRED_STEPS_PER_S = 300.0  # in every scenario, one core
 GOAL_MEAN_STEPS_PER_S = 1000.0  # averaged over the four scenarios
@@ -221,36 +220,6 @@ def time_env(label: str, env_id: str, make: Callable[[str], gym.Env], image_of: 
 
 
 # ---------------------------------------------------------------------------------------- report
-def _run_text(args: Sequence[str]) -> str:
-    try:
-        return subprocess.run(list(args), capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def git_commit() -> str:
-    commit = _run_text(["git", "rev-parse", "--short", "HEAD"])
-    dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no"])
-    return commit + ("+dirty" if dirty and dirty != "unknown" else "")
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def package_version(name: str) -> str:
-    try:
-        return version(name)
-    except PackageNotFoundError:
-        return "not installed"
-
-
 def machine_info(cpu: int | None) -> list[str]:
     import pygame
 
@@ -346,14 +315,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if min(args.steps, args.stock_steps, args.repeats) < 1 or args.warmup < 0:
         parser.error("--steps, --stock-steps and --repeats must be >= 1, --warmup >= 0")
     return args
-
-
-def pin_to_one_core(cpu: int | None) -> int | None:
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    core = min(os.sched_getaffinity(0)) if cpu is None else cpu
-    os.sched_setaffinity(0, {core})
-    return core
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -401,7 +401,6 @@ class LaneGraph:
 
     def lane_heading(self, lanes, s):
         """Lane heading [rad] at arc length ``s`` (clamped to the lane), ``(N,)`` each."""
-        xp = array_module(s)
         arr = self._arrays(s)
         s = clamp(s, 0.0, arr["lengths"][lanes])
         seg = self._segment_at(lanes, s, arr)

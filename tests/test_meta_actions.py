@@ -7,7 +7,7 @@ from agents import GoalSearchPolicy
 from holo_env import MetaAction, meta_action_control
 from holo_env.meta_actions import target_acceleration
 
-from conftest import SCENARIO_IDS, clear_traffic, place_ego
+from conftest import SCENARIO_IDS, place_ego
 
 
 @pytest.mark.parametrize("name", list(SCENARIO_IDS))

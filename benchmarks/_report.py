@@ -1,0 +1,52 @@
+"""What every benchmark report states: the commit, the machine, the versions; one-core pinning."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run_text(args: Sequence[str]) -> str:
+    try:
+        return subprocess.run(list(args), capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def git_commit() -> str:
+    """Short commit of the working tree, ``+dirty`` when tracked files differ from it."""
+    commit = _run_text(["git", "rev-parse", "--short", "HEAD"])
+    dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no"])
+    return commit + ("+dirty" if dirty and dirty != "unknown" else "")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def package_version(name: str) -> str:
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "not installed"
+
+
+def pin_to_one_core(cpu: int | None) -> int | None:
+    """Pin this process to one core (the lowest allowed one by default); returns it."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    core = min(os.sched_getaffinity(0)) if cpu is None else cpu
+    os.sched_setaffinity(0, {core})
+    return core
