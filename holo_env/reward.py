@@ -33,8 +33,8 @@ def reward_terms(speed: float, lateral_offset: float, control, arrived: bool, ac
     """
     w = config.reward
     return {
-        "arrival": w.arrival * float(arrived),
-        "accident": w.accident * float(accident),
+        "arrival": w.arrival if arrived else 0.0,
+        "accident": w.accident if accident else 0.0,
         "speed": w.speed * float(speed_term(speed, w.speed_reference)),
         "lane": w.lane * float(lane_term(lateral_offset, w.lane_scale)),
         "control": w.control * float(control_term(control, config.max_accel, config.max_steer)),

@@ -1,0 +1,88 @@
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from agents.networks import HoloFeaturesExtractor, NetworkConfig, policy_kwargs
+from agents.training import TrainConfig, latest_checkpoint, main
+
+
+@pytest.fixture(scope="module")
+def space():
+    env = gym.make("holo/MultiScenario-v0")
+    yield env.observation_space
+    env.close()
+
+
+def _batch(space, n=4, seed=0):
+    space.seed(seed)
+    obs = [space.sample() for _ in range(n)]
+    batch = {k: torch.as_tensor(np.stack([o[k] for o in obs]), dtype=torch.float32) for k in obs[0]}
+    batch["image"] = batch["image"] / 255.0
+    batch["kinematics"][:, :, 0] = (batch["kinematics"][:, :, 0] > 0).float()
+    batch["kinematics"][:, 0, 0] = 1.0
+    return batch
+
+
+def test_extractor_output_shape_and_config(space):
+    extractor = HoloFeaturesExtractor(space)
+    assert extractor.features_dim == 64 + 64 + 16
+    assert extractor(_batch(space)).shape == (4, 144)
+    small = HoloFeaturesExtractor(space, {"kinematics_features": 32, "image_features": 16, "goal_features": 8})
+    assert small(_batch(space)).shape == (4, 56)
+    with pytest.raises(ValueError, match="multiple of attention_heads"):
+        NetworkConfig(kinematics_features=33)
+    with pytest.raises(ValueError, match="Dict space with keys"):
+        HoloFeaturesExtractor(gym.spaces.Dict({"image": space["image"]}))
+    kwargs = policy_kwargs()
+    assert kwargs["net_arch"] == [128, 64]
+
+
+def test_extractor_is_invariant_to_vehicle_order_and_absent_rows(space):
+    torch.manual_seed(0)
+    extractor = HoloFeaturesExtractor(space).eval()
+    batch = _batch(space)
+    batch["kinematics"][:, 6:, 0] = 0.0  # rows 6-9 absent
+    out = extractor(batch)
+    permuted = {k: v.clone() for k, v in batch.items()}
+    order = torch.tensor([0, 3, 5, 1, 2, 4, 9, 7, 6, 8])  # others shuffled, absent ones too
+    permuted["kinematics"] = batch["kinematics"][:, order]
+    torch.testing.assert_close(extractor(permuted), out, atol=1e-5, rtol=1e-5)
+    garbage = {k: v.clone() for k, v in batch.items()}
+    garbage["kinematics"][:, 6:, 1:] = torch.randn(4, 4, 6)  # what absent rows hold does not matter
+    torch.testing.assert_close(extractor(garbage), out, atol=1e-5, rtol=1e-5)
+    moved = {k: v.clone() for k, v in batch.items()}
+    moved["kinematics"][:, 1, 1] += 0.3  # a present vehicle does matter
+    assert not torch.allclose(extractor(moved), out)
+
+
+def test_gradient_schedule_keeps_the_replay_ratio():
+    assert TrainConfig(n_envs=40, batch_size=1024).gradient_schedule() == (4, 1)  # the paper's setting
+    assert TrainConfig(n_envs=8, batch_size=256).gradient_schedule() == (5, 1)
+    assert TrainConfig(n_envs=8, batch_size=32).gradient_schedule() == (1, 2)
+    with pytest.raises(ValueError, match="algorithm must be"):
+        TrainConfig(algorithm="ppo")
+
+
+@pytest.mark.parametrize("module", ["prior", "sac"])
+def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
+    algorithm = "dqn" if module == "prior" else "sac"
+    out = tmp_path / module
+    args = ["--total-steps", "300", "--n-envs", "2", "--vec-env", "dummy", "--learning-starts", "50",
+            "--batch-size", "32", "--checkpoint-every", "150", "--eval-every", "300", "--eval-episodes", "1",
+            "--buffer-size", "2000", "--out-dir", str(out), "--no-progress-bar"]
+    main(algorithm, "test", args)
+    assert (out / "final_model.zip").exists() and (out / "learning_curves.png").exists()
+    rows = (out / "eval.csv").read_text().splitlines()
+    assert rows[0].startswith("timesteps,scenario,success_rate") and len(rows) == 5
+    checkpoint, steps = latest_checkpoint(out)
+    assert steps == 300
+    assert json.loads((out / "config.json").read_text())["algorithm"] == algorithm
+    main(algorithm, "test", [a if a != "300" else "450" for a in args] + ["--resume"])
+    from stable_baselines3 import DQN, SAC
+
+    model = (DQN if algorithm == "dqn" else SAC).load(out / "final_model.zip")
+    assert 450 <= model.num_timesteps <= 450 + 2 * 2  # SB3 stops at the end of a vec step
+    assert len((out / "sessions.csv").read_text().splitlines()) == 2
