@@ -104,7 +104,7 @@ class MPPI:
     :param dynamics: ``f(x (K, D), u (K, A)) -> (K, D)``.
     :param cost: ``J(states (K, H + 1, D), controls (K, H, A)) -> (K,)`` without the control term.
     :param config: ``MPPIConfig``.
-    :param seed: seed of the solver's own generator (sampling is reproducible per solver).
+    :param seed: seed of the solver's own generator (reproducible sampling); ``None`` draws one.
     """
 
     def __init__(self, dynamics: Dynamics, cost: Cost | None = None, config: MPPIConfig = MPPIConfig(),
@@ -118,7 +118,9 @@ class MPPI:
         variance = self.noise_std**2
         self.inv_sigma = torch.where(variance > 0, 1.0 / torch.clamp(variance, min=1e-12), torch.zeros_like(variance))
         self.generator = torch.Generator(device=config.device)
-        if seed is not None:
+        if seed is None:
+            self.generator.seed()  # an unseeded Generator would start from torch's fixed default
+        else:
             self.generator.manual_seed(seed)
 
     def sample(self, prior: torch.Tensor) -> torch.Tensor:
@@ -145,8 +147,13 @@ class MPPI:
         ``cost`` replaces the solver's cost for this call (a planner builds one per time step).
         """
         cfg = self.config
+        cost = cost or self.cost
+        if cost is None:
+            raise ValueError("MPPI.solve: no cost: pass cost= here or to MPPI(...)")
         kw = dict(device=cfg.device, dtype=cfg.dtype)
         state = torch.as_tensor(state, **kw)
+        if not bool(torch.isfinite(state).all()):
+            raise ValueError(f"MPPI.solve: the state must be finite, got {state.tolist()}")
         prior = torch.zeros((cfg.horizon, cfg.control_dim), **kw) if prior is None else torch.as_tensor(prior, **kw)
         if tuple(prior.shape) != (cfg.horizon, cfg.control_dim):
             raise ValueError(f"MPPI.solve: prior must have shape ({cfg.horizon}, {cfg.control_dim}), "
@@ -155,7 +162,7 @@ class MPPI:
         samples = self.sample(prior)
         states = self.rollout(state, samples)
         control_cost = cfg.temperature * torch.einsum("ha,kha->k", prior * self.inv_sigma, samples)
-        costs = (cost or self.cost)(states, samples) + control_cost
+        costs = cost(states, samples) + control_cost
         weights = importance_weights(costs, cfg.temperature)
         plan = torch.einsum("k,kha->ha", weights, samples)
         ess = float(1.0 / (weights**2).sum())

@@ -3,7 +3,9 @@
 The prior ``U_prior`` (H x 2) comes from the agent's action:
 
 - a meta-action ``h``: ``g`` rolled forward along the analytic model for H steps
-  (``u_t = g(x_t, h)``, ``x_{t+1} = f(x_t, u_t)``, traffic ignored), ``meta_action_prior``;
+  (``u_t = g(x_t, h)``, ``x_{t+1} = f(x_t, u_t)``, traffic ignored), ``meta_action_prior``. The
+  meta-action is held over the horizon: Algorithm 1 re-queries the policy at every predicted
+  step through the world model, which is the HOLO-MPPI policy's job (it needs the world model);
 - a low-level action: held over the horizon, ``held_prior``;
 - none (vanilla MPPI): the previous plan shifted by one step and zero-padded, zeros at the start.
 
@@ -14,6 +16,7 @@ env wrapper ``wrappers.MPPIAction`` exposes it as an action interface.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -74,6 +77,11 @@ class MPPIRefiner:
         if num_threads is not None:
             torch.set_num_threads(num_threads)
         self.env, self.prior_type = env, prior_type
+        # The planner's model is the simulator's: its step, arrival radius and control bounds.
+        u = env.unwrapped
+        cost_config = replace(cost_config, dt=u.config.dt, arrival_radius=u.config.arrival_radius)
+        mppi_config = replace(mppi_config, control_low=tuple(float(x) for x in u.action_space.low),
+                              control_high=tuple(float(x) for x in u.action_space.high))
         self.mppi_config, self.cost_config = mppi_config, cost_config
         dt = cost_config.dt
         self.solver = MPPI(lambda x, u: bicycle_step(x, u, dt), None, mppi_config, seed=seed)
@@ -146,7 +154,7 @@ class MPPIPolicy:
         return action * self._scale if self._scale is not None else action
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        if episode_start is not None and bool(np.any(episode_start)) or self.refiner.env.unwrapped.steps == 0:
+        if (episode_start is not None and bool(np.any(episode_start))) or self.refiner.env.unwrapped.steps == 0:
             self.refiner.reset()
         return self.refiner(self._agent_action(obs, deterministic)), state
 

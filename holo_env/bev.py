@@ -109,10 +109,17 @@ class BirdsEyeView:
     def __init__(self, graph: LaneGraph, size: int = 80, scale: float = 1.0):
         self.size, self.scale = size, scale
         self.layer = static_layer(graph, scale, pad=size // 2 + 2)
-        radius = int(np.ceil(0.5 * np.hypot(5.0, 2.0) / scale)) + 1
-        r = np.arange(-radius, radius + 1)
-        ox, oy = np.meshgrid(r, r)
-        self._stamp_offsets = np.stack([ox.ravel(), oy.ravel()], -1)  # (P, 2) pixel offsets
+        self._stamp_radius = -1
+        self._stamp_offsets = np.zeros((0, 2), dtype=np.int64)
+
+    def _offsets(self, sizes: np.ndarray) -> np.ndarray:
+        """``(P, 2)`` pixel offsets around an object's pixel that cover the largest object."""
+        radius = int(np.ceil(0.5 * np.hypot(*sizes.max(0)) / self.scale)) + 1
+        if radius > self._stamp_radius:
+            r = np.arange(-radius, radius + 1)
+            ox, oy = np.meshgrid(r, r)
+            self._stamp_radius, self._stamp_offsets = radius, np.stack([ox.ravel(), oy.ravel()], -1)
+        return self._stamp_offsets
 
     def static_view(self, center_pixel: np.ndarray) -> np.ndarray:
         """``(size, size)`` crop of the static layer centred on world pixel ``center_pixel``."""
@@ -148,12 +155,13 @@ class BirdsEyeView:
 
     def _stamp(self, view, center, positions, headings, sizes, values):
         n, half, scale = self.size, self.size // 2, self.scale
+        offsets = self._offsets(sizes)
         pix = ego_pixel(positions, scale)  # (N, 2)
-        visible = np.all(np.abs(pix - center) <= half + len(self._stamp_offsets), axis=1)
+        visible = np.all(np.abs(pix - center) <= half + self._stamp_radius, axis=1)
         if not visible.any():
             return
         pix, positions, headings, sizes, values = (a[visible] for a in (pix, positions, headings, sizes, values))
-        cells = pix[:, None, :] + self._stamp_offsets[None]  # (N, P, 2)
+        cells = pix[:, None, :] + offsets[None]  # (N, P, 2)
         rel = (cells + 0.5) * scale - positions[:, None, :]
         c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
         along = c * rel[..., 0] + s * rel[..., 1]

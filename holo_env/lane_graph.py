@@ -109,6 +109,7 @@ class LaneGraph:
         self.seg_global_s0 = self.lane_offset[self.seg_lane] + self.seg_s0
         # Segments of a lane are contiguous: lane i owns seg_first[i] : seg_first[i + 1]
         self.seg_first = np.searchsorted(self.seg_lane, np.arange(len(lanes) + 1))
+        self.lane_first_segment = self.seg_first  # (L + 1,) the name query tables know it by
         counts = np.diff(self.seg_first)
         # (L, max segments per lane), each row padded by repeating its lane's first segment
         self.lane_segments = np.stack([np.resize(np.arange(self.seg_first[i], self.seg_first[i + 1]),
@@ -139,6 +140,9 @@ class LaneGraph:
         self._query_has_arcs = self.has_arcs
         self._build_grid()
         self.left_choice, self.right_choice = self._lane_choices()
+        for value in vars(self).values():  # shared between envs (cached_layout): keep it immutable
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
         # Lanes a lane-following vehicle can be on one step later: its lane, side lanes, the other
         # branches leaving the same node (it may have been matched to the wrong branch at a fork),
         # and the successors of all these.
@@ -210,17 +214,19 @@ class LaneGraph:
         names = ("seg_start", "seg_dir", "seg_len", "seg_lane", "seg_s0", "seg_heading",
                  "seg_heading_change", "widths", "lengths", "lane_offset", "seg_global_s0",
                  "lane_segments", "cell_segments", "left_choice", "right_choice", "seg_is_arc",
-                 "seg_centre", "seg_radius", "seg_phase", "seg_sense", "seg_mid_cos", "seg_mid_sin", "seg_width")
-        integer = {"seg_lane", "lane_segments", "cell_segments", "left_choice", "right_choice"}
+                 "seg_centre", "seg_radius", "seg_phase", "seg_sense", "seg_mid_cos", "seg_mid_sin", "seg_width",
+                 "lane_first_segment")
+        integer = {"seg_lane", "lane_segments", "cell_segments", "left_choice", "right_choice", "lane_first_segment"}
         if not is_torch(like):  # (during __init__, only the arrays built so far)
             return {n: getattr(self, n) for n in names if hasattr(self, n)}
         torch = array_module(like)
-        key = (like.device, like.dtype)
+        # integer queries (lane numbers) get float tables in torch's default float type
+        dtype = like.dtype if like.is_floating_point() else torch.get_default_dtype()
+        key = (like.device, dtype)
         if key not in self._tensor_cache:
-            self._tensor_cache[key] = {
-                n: torch.as_tensor(getattr(self, n), device=like.device,
-                                   dtype=torch.long if n in integer else torch.bool if n == "seg_is_arc"
-                                   else like.dtype)
+            self._tensor_cache[key] = {  # torch.tensor copies: no tensor aliases the numpy tables
+                n: torch.tensor(getattr(self, n), device=like.device,
+                                dtype=torch.long if n in integer else torch.bool if n == "seg_is_arc" else dtype)
                 for n in names
             }
         return self._tensor_cache[key]
@@ -228,7 +234,8 @@ class LaneGraph:
     def _query_arrays(self, like):
         """The table that broadcast projections search: the local view's segments (all of them
         for a full graph), lines first then arcs (``n_lines``). Grid queries use ``_arrays``."""
-        key = (getattr(like, "device", None), getattr(like, "dtype", None))
+        key = (getattr(like, "device", None), getattr(like, "dtype", None)) if not is_torch(like) or \
+            like.is_floating_point() else (like.device, array_module(like).get_default_dtype())
         if key not in self._local_cache:
             full = self._arrays(like)
             index = np.arange(len(self.seg_len)) if self._local_index is None else self._local_index
@@ -358,18 +365,18 @@ class LaneGraph:
     def _project(self, points, heading, lanes):
         self._check_points(points)
         xp = array_module(points)
-        broadcast = self._local_index is not None or len(self.seg_len) <= BROADCAST_SEGMENTS
+        if heading is not None and is_torch(points) and not is_torch(heading):
+            heading = xp.as_tensor(heading, dtype=points.dtype, device=points.device)
+        broadcast = lanes is None and (self._local_index is not None or len(self.seg_len) <= BROADCAST_SEGMENTS)
         if broadcast:
             arr, seg = self._query_arrays(points), None
-        else:
+        else:  # a lane's own segments (exact on local views too), or the grid's candidates
             arr = self._arrays(points)
             seg = arr["lane_segments"][lanes] if lanes is not None else self._candidates(points, arr)
         t, lateral, distance = self._segment_coordinates(points, arr, seg, arcs=self._query_has_arcs)
         lane_heading = self._take(arr, "seg_heading", seg) + self._take(arr, "seg_heading_change", seg) \
             * t / self._take(arr, "seg_len", seg)
         score = distance
-        if lanes is not None and broadcast:  # every segment is scored: mask other lanes out
-            score = xp.where(arr["seg_lane"][None] == lanes[:, None], score, xp.full_like(score, np.inf))
         if heading is not None and lanes is None:
             score = score + HEADING_WEIGHT * xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
         best = score.argmin(-1)
@@ -410,11 +417,15 @@ class LaneGraph:
     def _segment_at(self, lanes, s, arr):
         """Segment numbers ``(N,)`` holding arc length ``s`` on ``lanes`` (s clamped to the lane)."""
         xp = array_module(s)
-        s = clamp(s, 0.0, arr["lengths"][lanes] - 1e-6)
+        s = clamp(s, 0.0, arr["lengths"][lanes])
         global_s = arr["lane_offset"][lanes] + s
         if xp is np:
-            return np.searchsorted(arr["seg_global_s0"], global_s, side="right") - 1
-        return xp.searchsorted(arr["seg_global_s0"], global_s.contiguous(), right=True) - 1
+            seg = np.searchsorted(arr["seg_global_s0"], global_s, side="right") - 1
+        else:
+            seg = xp.searchsorted(arr["seg_global_s0"], global_s.contiguous(), right=True) - 1
+        # The global coordinate cannot tell a lane's end from the next lane's start (in float32
+        # not even 1e-6 m before it): keep the segment inside the queried lane.
+        return clamp(seg, arr["lane_first_segment"][lanes], arr["lane_first_segment"][lanes + 1] - 1)
 
     def position(self, lanes, s, d=None):
         """World position ``(N, 2)`` of lane coordinates ``(s, d)`` (``s`` clamped to the lane)."""

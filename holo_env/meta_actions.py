@@ -151,9 +151,12 @@ def meta_action_control(graph: LaneGraph, states, actions, config: MetaActionCon
     if tuple(actions.shape) != tuple(states.shape[:1]):
         raise ValueError(f"meta_action_control: actions must have shape ({states.shape[0]},), "
                          f"got {tuple(actions.shape)}")
-    if bool((actions < 0).any()) or bool((actions > 4).any()):
-        raise ValueError("meta_action_control: meta-actions must be in 0..4 "
-                         "(LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER)")
+    integer = actions.dtype.kind in "iu" if xp is np else not (actions.is_floating_point() or actions.is_complex())
+    if not integer or bool((actions < 0).any()) or bool((actions > 4).any()):
+        raise ValueError("meta_action_control: meta-actions must be integers in 0..4 "
+                         f"(LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER), got dtype {actions.dtype}")
+    if not bool(xp.isfinite(states).all()):
+        raise ValueError("meta_action_control: states must be finite")
     accel = target_acceleration(states[:, 3], actions, config)
     steer = steering_to_lane(graph, states, target_lane(graph, states, actions), config)
     return xp.stack([accel, steer], -1)

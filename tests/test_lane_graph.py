@@ -72,3 +72,49 @@ def test_numpy_and_torch_agree(graph):
 def test_bad_points_raise(graph):
     with pytest.raises(ValueError, match=r"shape \(N, 2\), got \(3,\)"):
         graph.project(np.zeros(3))
+
+
+@pytest.mark.parametrize("scenario", ["roundabout", "intersection", "merge"])
+def test_float32_lane_ends_stay_on_their_lane(scenario):
+    import gymnasium as gym
+
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    env.reset(seed=0)
+    g = env.unwrapped.lane_graph
+    lanes = np.arange(g.num_lanes)
+    for s in (g.lengths, g.lengths - 0.3, g.lengths + 5.0):
+        expected_xy = g.position(lanes, s)
+        expected_heading = g.lane_heading(lanes, s)
+        t_lanes = torch.as_tensor(lanes)
+        xy = g.position(t_lanes, torch.as_tensor(s, dtype=torch.float32))
+        heading = g.lane_heading(t_lanes, torch.as_tensor(s, dtype=torch.float32))
+        np.testing.assert_allclose(xy.numpy(), expected_xy, atol=2e-3)
+        np.testing.assert_allclose(heading.numpy(), expected_heading, atol=1e-3)
+    # integer lane numbers with an integer s get float tables, not int64 ones
+    np.testing.assert_allclose(g.lane_heading(torch.tensor([3]), torch.tensor([5])).numpy(),
+                               g.lane_heading(np.array([3]), np.array([5.0])), atol=1e-6)
+    env.close()
+
+
+def test_local_view_projects_like_the_full_graph_nearby():
+    import gymnasium as gym
+
+    env = gym.make("holo/Roundabout-v0")
+    env.reset(seed=0)
+    g = env.unwrapped.lane_graph
+    centre = env.unwrapped.ego.position
+    view = g.local(centre, 30.0)
+    assert len(view._local_index) < len(g.seg_len)
+    rng = np.random.default_rng(0)
+    lanes = rng.integers(g.num_lanes, size=400)
+    points = g.position(lanes, rng.uniform(0, 40, 400), rng.uniform(-1.5, 1.5, 400))
+    near = np.linalg.norm(points - centre, axis=1) < 30.0 - 6.5
+    heading = g.lane_heading(lanes, rng.uniform(0, 40, 400))
+    full, local = g.project(points[near], heading[near]), view.project(points[near], heading[near])
+    np.testing.assert_array_equal(local.lane, full.lane)
+    np.testing.assert_allclose(local.d, full.d, atol=1e-9)
+    # lanes= stays exact even for lanes outside the view
+    np.testing.assert_allclose(view.project(points, lanes=lanes).d, g.project(points, lanes=lanes).d, atol=1e-9)
+    with pytest.raises(ValueError, match="read-only"):
+        g.seg_start[0, 0] = 1.0
+    env.close()

@@ -102,8 +102,12 @@ def test_g_rejects_bad_input(make_env):
     graph = env.unwrapped.lane_graph
     with pytest.raises(ValueError, match=r"states must have shape \(B, 4\)"):
         meta_action_control(graph, np.zeros((3, 3)), np.zeros(3, int))
-    with pytest.raises(ValueError, match="meta-actions must be in 0..4"):
+    with pytest.raises(ValueError, match="meta-actions must be integers in 0..4"):
         meta_action_control(graph, np.zeros((2, 4)), np.array([1, 7]))
+    with pytest.raises(ValueError, match="meta-actions must be integers"):
+        meta_action_control(graph, np.zeros((2, 4)), np.array([1.0, 3.7]))
+    with pytest.raises(ValueError, match="states must be finite"):
+        meta_action_control(graph, np.full((1, 4), np.nan), np.array([1]))
     with pytest.raises(ValueError, match="expected a meta-action in 0..4"):
         env.unwrapped.meta_action_control(5)
 

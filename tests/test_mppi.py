@@ -93,6 +93,12 @@ def test_mppi_keeps_bounds_and_is_reproducible():
         make().solve(torch.zeros(4), torch.zeros(3, 2))
     with pytest.raises(ValueError, match="temperature"):
         MPPIConfig(temperature=0.0)
+    with pytest.raises(ValueError, match="state must be finite"):
+        make().solve(torch.tensor([0.0, np.nan, 0.0, 1.0]))
+    with pytest.raises(ValueError, match="no cost"):
+        MPPI(lambda x, u: x, None, config).solve(torch.zeros(4))
+    unseeded = [MPPI(lambda x, u: x, None, config).sample(torch.zeros(8, 2)) for _ in range(2)]
+    assert not torch.equal(*unseeded)
 
 
 @pytest.fixture

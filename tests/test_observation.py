@@ -41,6 +41,22 @@ def test_kinematics_frame_and_ordering(make_env):
     del lane, ego
 
 
+def test_neighbours_rotate_into_the_ego_frame(make_env):
+    """Ego facing north (psi = -pi/2, y down): a car 10 m north is ahead, one 4 m east is right."""
+    env = make_env("holo/Intersection-v0")
+    env.reset(seed=0)
+    clear_traffic(env)
+    u = env.unwrapped
+    place_ego(env, [2.0, 40.0], -np.pi / 2, 5.0)
+    ahead = TrafficVehicle(u.road, [2.0, 30.0], -np.pi / 2, 7.0)   # same heading, 2 m/s faster
+    right = TrafficVehicle(u.road, [6.0, 40.0], 0.0, 0.0)          # parked, facing east
+    u.road.vehicles += [ahead, right]
+    kin = u._observation()["kinematics"]
+    # nearest first: `right` (4 m), then `ahead` (10 m)
+    np.testing.assert_allclose(kin[1], [1, 0, 0.04, -5 / 20, 0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(kin[2], [1, 0.1, 0, 2 / 20, 0, 1, 0], atol=1e-6)
+
+
 def test_ego_frame_rotates_with_heading(make_env):
     """Facing north (psi = -pi/2 in the y-down world), a goal to the west is on the ego's left."""
     env = make_env("holo/Intersection-v0")

@@ -98,6 +98,7 @@ def test_same_seed_same_episode_and_no_leak_between_instances(env_id):
     _rollout(other, seed=1)
     _assert_same(first, _rollout(b, seed=7))
     _assert_same(first, _rollout(a, seed=7))
-    assert not all(np.array_equal(x["image"], y["image"]) for x, y in zip(first[::2], _rollout(a, seed=8)[::2]))
+    other_seed = _rollout(a, seed=8)
+    assert not np.array_equal(first[0]["goal"], other_seed[0]["goal"])
     for env in (a, b, other):
         env.close()
