@@ -86,3 +86,11 @@ def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
     model = (DQN if algorithm == "dqn" else SAC).load(out / "final_model.zip")
     assert 450 <= model.num_timesteps <= 450 + 2 * 2  # SB3 stops at the end of a vec step
     assert len((out / "sessions.csv").read_text().splitlines()) == 2
+
+
+def test_evaluate_reference_policies_run_paired_episodes():
+    from agents.evaluate import run_episodes
+
+    idle = run_episodes(lambda obs, rng: 1, "intersection", episodes=2, seed=5)
+    again = run_episodes(lambda obs, rng: 1, "intersection", episodes=2, seed=5)
+    assert idle == again and 0.0 <= idle["success"] <= 1.0

@@ -1,0 +1,82 @@
+"""Success of high-level policies per scenario: ``python -m agents.evaluate --model models/prior_dqn.zip``.
+
+Runs the trained model and two reference meta-action policies, uniformly random and IDLE-only,
+on the same seeded episodes (``--episodes`` per scenario, seeds ``--seed`` onwards: a paired
+comparison), and prints a markdown table of success rate and mean return per scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import holo_env
+from holo_env.meta_actions import MetaAction
+
+
+def run_episodes(policy, scenario: str, episodes: int, seed: int, action_type: str = "high") -> dict[str, float]:
+    """``policy(obs, rng) -> action`` on ``episodes`` seeded episodes of one scenario."""
+    env = gym.make(f"holo/{scenario.capitalize()}-v0", action_type=action_type)
+    rng = np.random.default_rng(seed)
+    successes, returns = 0, []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done, total = False, 0.0
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs, rng))
+            total += reward
+            done = terminated or truncated
+        successes += info["is_success"]
+        returns.append(total)
+    env.close()
+    return {"success": successes / episodes, "return": float(np.mean(returns))}
+
+
+def reference_policies(model) -> dict:
+    return {
+        "trained prior (DQN)": lambda obs, rng: model.predict(obs, deterministic=True)[0],
+        "uniform random": lambda obs, rng: int(rng.integers(len(MetaAction))),
+        "IDLE only": lambda obs, rng: int(MetaAction.IDLE),
+    }
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, required=True)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=100_000, help="first episode seed (held out from training)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the table to this file")
+    args = parser.parse_args(argv)
+    from stable_baselines3 import DQN
+
+    import torch
+
+    torch.set_num_threads(1)
+    model = DQN.load(args.model, device="cpu")
+    results = {}
+    start = time.time()
+    jobs = [(name, s) for name in reference_policies(model) for s in holo_env.SCENARIOS]
+    policies = reference_policies(model)
+    for name, scenario in tqdm(jobs, file=sys.stderr):
+        results.setdefault(name, {})[scenario] = run_episodes(policies[name], scenario, args.episodes, args.seed)
+    lines = [f"| policy | {' | '.join(holo_env.SCENARIOS)} | overall |", "|---" * (len(holo_env.SCENARIOS) + 2) + "|"]
+    for name, per in results.items():
+        overall = np.mean([r["success"] for r in per.values()])
+        cells = [f"{100 * per[s]['success']:.0f}% ({per[s]['return']:+.2f})" for s in holo_env.SCENARIOS]
+        lines.append(f"| {name} | {' | '.join(cells)} | {100 * overall:.1f}% |")
+    table = "\n".join(lines)
+    note = (f"Success rate (mean return) over {args.episodes} episodes per scenario, seeds {args.seed}.."
+            f"{args.seed + args.episodes - 1}, model `{args.model}`, {time.time() - start:.0f} s.")
+    print(table + "\n\n" + note)
+    if args.out:
+        args.out.write_text(table + "\n\n" + note + "\n")
+
+
+if __name__ == "__main__":
+    main()
