@@ -14,6 +14,7 @@ import argparse
 import csv
 import json
 import re
+import sys
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -141,6 +142,8 @@ class TrainingCallback(BaseCallback):
         self.out = Path(config.out_dir)
         self._next_checkpoint = self._next_eval = 0
         self._start = time.time()
+        status = self.out / "status.json"
+        self._previous_wall = json.loads(status.read_text()).get("wall_time_s", 0.0) if status.exists() else 0.0
 
     def _on_training_start(self) -> None:
         done = self.model.num_timesteps
@@ -188,7 +191,8 @@ class TrainingCallback(BaseCallback):
 
     def _write_status(self, steps: int) -> None:
         status = {"timesteps": steps, "total_steps": self.config.total_steps,
-                  "wall_time_s_this_session": round(time.time() - self._start, 1)}
+                  "wall_time_s": round(self._previous_wall + time.time() - self._start, 1),
+                  "checkpoint": f"checkpoints/checkpoint_{steps}_steps.zip"}
         (self.out / "status.json").write_text(json.dumps(status, indent=2))
 
 
@@ -212,7 +216,8 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
         if resume:
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
-    (out / "config.json").write_text(json.dumps(asdict(config), indent=2, default=str))
+    record = {**asdict(config), "command": " ".join(["python -m", f"agents.train_{'prior' if config.algorithm == 'dqn' else 'sac'}", *sys.argv[1:]])}
+    (out / "config.json").write_text(json.dumps(record, indent=2, default=str))
     remaining = config.total_steps - model.num_timesteps
     start = time.time()
     if remaining > 0:

@@ -1,0 +1,64 @@
+"""Copy a run's latest checkpoint to ``models/`` with a record of how it was trained.
+
+``python -m agents.ship runs/prior_s0 --name prior_dqn`` writes ``models/prior_dqn.zip`` (the
+SB3 model, policy weights without the replay buffer) and ``models/prior_dqn.json``: the training
+command, the steps, the wall time, the config and the source checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import shutil
+from dataclasses import asdict, fields
+from pathlib import Path
+
+from agents.training import TrainConfig, latest_checkpoint
+from benchmarks._report import git_commit
+
+MAX_ARTIFACT_BYTES = 20 * 2**20
+
+
+def reconstructed_command(config: dict) -> str:
+    """The CLI call that gives ``config`` (for runs whose config.json predates the ``command`` key)."""
+    defaults = asdict(TrainConfig(algorithm=config["algorithm"],
+                                  out_dir=f"runs/{'prior' if config['algorithm'] == 'dqn' else 'sac'}"))
+    args = [f"--{f.name.replace('_', '-')} {config[f.name]}" for f in fields(TrainConfig)
+            if f.name not in ("algorithm", "network") and str(config[f.name]) != str(defaults[f.name])]
+    module = "agents.train_prior" if config["algorithm"] == "dqn" else "agents.train_sac"
+    return " ".join(["python -m", module, *args])
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--name", required=True)
+    parser.add_argument("--models-dir", type=Path, default=Path("models"))
+    args = parser.parse_args(argv)
+    found = latest_checkpoint(args.run_dir)
+    final = args.run_dir / "final_model.zip"
+    config = json.loads((args.run_dir / "config.json").read_text())
+    status = json.loads((args.run_dir / "status.json").read_text()) if (args.run_dir / "status.json").exists() else {}
+    if found is None and not final.exists():
+        raise SystemExit(f"no checkpoint or final model in {args.run_dir}")
+    source, steps = found if found is not None else (final, None)
+    if source.stat().st_size > MAX_ARTIFACT_BYTES:
+        raise SystemExit(f"{source} is {source.stat().st_size / 2**20:.1f} MB, over the 20 MB limit for shipped models")
+    args.models_dir.mkdir(parents=True, exist_ok=True)
+    target = args.models_dir / f"{args.name}.zip"
+    shutil.copyfile(source, target)
+    record = {
+        "model": str(target), "source": str(source), "timesteps": steps if steps is not None else status.get("timesteps"),
+        # (runs started before status.json had the cumulative figure recorded this session's only)
+        "wall_time_s": status.get("wall_time_s", status.get("wall_time_s_this_session")),
+        "command": config.get("command") or reconstructed_command(config),
+        "config": config, "shipped": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": git_commit(),
+    }
+    (args.models_dir / f"{args.name}.json").write_text(json.dumps(record, indent=2) + "\n")
+    print(json.dumps({k: record[k] for k in ("model", "timesteps", "wall_time_s", "command")}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
