@@ -42,11 +42,10 @@ from holo_env.config import EnvConfig
 from holo_env.geometry import point_segment_distance
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import meta_action_control
+from holo_env.observation import GOAL_BOUND, KINEMATICS_FEATURES, goal_observation, kinematics_observation
 from holo_env.reward import REWARD_TERMS, reward_terms
 from holo_env.scenarios import BUILDERS, Scenario
 
-KINEMATICS_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
-GOAL_BOUND = 10.0  # the goal observation is clipped to +-10 (1 km at the default scale)
 
 
 class HoloDrivingEnv(gym.Env):
@@ -206,45 +205,16 @@ class HoloDrivingEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         cfg = self.config
         ego = self.ego
-        psi = ego.heading
-        c, s = np.cos(psi), np.sin(psi)
-        kin = np.zeros((cfg.max_vehicles, len(KINEMATICS_FEATURES)), np.float32)
-        kin[0] = [1.0, 0.0, 0.0, ego.speed / cfg.speed_scale, 0.0, c, s]
-
-        states, sizes = self.neighbour_states()
-        positions = [ego.position]
-        headings = [psi]
-        draw_sizes = [[ego.LENGTH, ego.WIDTH]]
-        if len(states):
-            rel = states[:, :2] - ego.position
-            dist = np.hypot(rel[:, 0], rel[:, 1])
-            near = np.nonzero(dist <= cfg.perception_range)[0]
-            near = near[np.argsort(dist[near], kind="stable")][: cfg.max_vehicles - 1]
-            if len(near):
-                ego_velocity = ego.speed * np.array([c, s])
-                other_velocity = states[near, 3:4] * np.stack([np.cos(states[near, 2]), np.sin(states[near, 2])], -1)
-                rel_v = other_velocity - ego_velocity
-                dpsi = states[near, 2] - psi
-                rows = np.stack([
-                    np.ones(len(near)),
-                    (c * rel[near, 0] + s * rel[near, 1]) / cfg.position_scale,
-                    (-s * rel[near, 0] + c * rel[near, 1]) / cfg.position_scale,
-                    (c * rel_v[:, 0] + s * rel_v[:, 1]) / cfg.speed_scale,
-                    (-s * rel_v[:, 0] + c * rel_v[:, 1]) / cfg.speed_scale,
-                    np.cos(dpsi), np.sin(dpsi)], -1)
-                kin[1:1 + len(near)] = np.clip(rows, -1.0, 1.0)
-            positions.extend(states[:, :2])
-            headings.extend(states[:, 2])
-            draw_sizes.extend(sizes)
-        values = np.array([EGO] + [OTHER] * len(states), dtype=np.uint8)
+        state = self.ego_state()
+        others, sizes = self.neighbour_states()
         # Draw others first and the ego last, so the ego stays visible where they overlap.
-        order = np.r_[np.arange(1, len(values)), 0]
-        image = self._bev.render(ego.position, np.asarray(positions)[order], np.asarray(headings)[order],
-                                 np.asarray(draw_sizes)[order], values[order])
-        g = self.goal - ego.position
-        goal = np.array([c * g[0] + s * g[1], -s * g[0] + c * g[1]]) / cfg.position_scale
-        return {"kinematics": kin, "image": image,
-                "goal": np.clip(goal, -GOAL_BOUND, GOAL_BOUND).astype(np.float32)}
+        positions = np.vstack([others[:, :2], ego.position[None]])
+        headings = np.r_[others[:, 2], ego.heading]
+        draw_sizes = np.vstack([sizes, [[ego.LENGTH, ego.WIDTH]]])
+        values = np.r_[np.full(len(others), OTHER), EGO].astype(np.uint8)
+        return {"kinematics": kinematics_observation(state, others, cfg),
+                "image": self._bev.render(ego.position, positions, headings, draw_sizes, values),
+                "goal": goal_observation(state, self.goal, cfg)}
 
     def _info(self, arrived: bool, crashed: bool, offroad: bool, terms: dict | None) -> dict:
         sc = self._scenario

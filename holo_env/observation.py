@@ -1,0 +1,55 @@
+"""The kinematics and goal observations as pure functions of world states (env and world model).
+
+Frames and normalisation are documented in ``holo_env.env``: row 0 the ego with its speed and
+world heading, then up to ``max_vehicles - 1`` others within ``perception_range``, nearest first,
+relative to the ego and rotated into its frame (x forward, y to its right); the goal likewise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from holo_env.config import EnvConfig
+
+KINEMATICS_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
+GOAL_BOUND = 10.0  # the goal observation is clipped to +-10 (1 km at the default scale)
+
+
+def to_ego_frame(vectors: np.ndarray, heading: float) -> np.ndarray:
+    """World vectors ``(..., 2)`` expressed in a frame rotated by ``heading`` (x forward, y right)."""
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], -1)
+
+
+def kinematics_observation(ego: np.ndarray, others: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``(max_vehicles, 7)`` float32 rows ``[presence, x, y, vx, vy, cos psi, sin psi]``.
+
+    :param ego: ``(4,)`` ``[px, py, psi, v]``; ``others``: ``(M, 4)`` the other vehicles and obstacles.
+    """
+    px, py, psi, v = ego
+    kin = np.zeros((config.max_vehicles, len(KINEMATICS_FEATURES)), np.float32)
+    kin[0] = [1.0, 0.0, 0.0, v / config.speed_scale, 0.0, np.cos(psi), np.sin(psi)]
+    if len(others) == 0:
+        return kin
+    rel = others[:, :2] - np.array([px, py])
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    near = np.nonzero(dist <= config.perception_range)[0]
+    near = near[np.argsort(dist[near], kind="stable")][: config.max_vehicles - 1]
+    if len(near) == 0:
+        return kin
+    heading = others[near, 2]
+    velocity = others[near, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
+    rel_v = velocity - v * np.array([np.cos(psi), np.sin(psi)])
+    rows = np.concatenate([
+        np.ones((len(near), 1)),
+        to_ego_frame(rel[near], psi) / config.position_scale,
+        to_ego_frame(rel_v, psi) / config.speed_scale,
+        np.stack([np.cos(heading - psi), np.sin(heading - psi)], -1)], -1)
+    kin[1:1 + len(near)] = np.clip(rows, -1.0, 1.0)
+    return kin
+
+
+def goal_observation(ego: np.ndarray, goal: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``(2,)`` float32: the goal in the ego frame / ``position_scale``, clipped to +-``GOAL_BOUND``."""
+    vector = to_ego_frame(np.asarray(goal) - ego[:2], ego[2]) / config.position_scale
+    return np.clip(vector, -GOAL_BOUND, GOAL_BOUND).astype(np.float32)
