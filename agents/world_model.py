@@ -1,0 +1,157 @@
+"""The hybrid world model ``F_phi`` of the paper ("World model"): analytic states, learned image residual.
+
+- The ego moves by the bicycle model (``holo_env.geometry.bicycle_step``) and the neighbours at
+  constant velocity in the world frame; the kinematics and goal observations are recomputed
+  from those states (``holo_env.observation``), exactly as the env computes them.
+- The image is ``o_img[t+1] = T(x_t, o_t, u_t) + F_img(x_t, o_t, u_t)``: ``T`` (``shift_image``)
+  moves the current image by the ego's whole-pixel translation, which is exact for the env's
+  static road layer (``holo_env.bev``), and the network predicts only the residual (moving
+  vehicles, newly visible road).
+
+``ImageResidualNet`` reuses the policy's encoders (``agents.networks``), adds an action encoder
+and decodes the fused latent with a deconvolution decoder that has skip connections from the
+image encoder's feature maps. ``HybridWorldModel`` is the small verb API the planner uses:
+``reset(obs, ego, neighbours, goal)`` then ``step(action) -> obs``.
+
+Letters: B batch; images are ``(B, 1, 80, 80)`` in [0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.networks import EgoAttentionEncoder, GoalEncoder, ImageEncoder, NetworkConfig, mlp
+from holo_env.bev import ego_pixel
+from holo_env.config import EnvConfig
+from holo_env.geometry import bicycle_step
+from holo_env.observation import goal_observation, kinematics_observation
+
+
+def shift_image(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """``T``: the view after the ego moved by ``shift`` whole pixels; unseen pixels are 0.
+
+    :param image: ``(B, C, n, n)``; ``shift``: ``(B, 2)`` integer ``(dx, dy)`` [px] (columns, rows).
+    :return: ``(B, C, n, n)`` with ``out[..., r, c] = image[..., r + dy, c + dx]``.
+    """
+    b, _, h, w = image.shape
+    rows = torch.arange(h, device=image.device)[None, :] + shift[:, 1:2]  # (B, n)
+    cols = torch.arange(w, device=image.device)[None, :] + shift[:, 0:1]
+    valid = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]  # (B, n, n)
+    r = rows.clamp(0, h - 1)[:, :, None].expand(b, h, w)
+    c = cols.clamp(0, w - 1)[:, None, :].expand(b, h, w)
+    batch = torch.arange(b, device=image.device)[:, None, None].expand(b, h, w)
+    out = image[batch, :, r, c].permute(0, 3, 1, 2)  # (B, C, n, n)
+    return out * valid[:, None].to(image.dtype)
+
+
+def pixel_shift(position: np.ndarray, next_position: np.ndarray, scale: float) -> np.ndarray:
+    """``(..., 2)`` whole-pixel shift of the view between two ego positions (``holo_env.bev``)."""
+    return ego_pixel(next_position, scale) - ego_pixel(position, scale)
+
+
+@dataclass(frozen=True)
+class WorldModelLossConfig:
+    """The paper's weighted pixelwise L1 (images in [0, 1])."""
+
+    foreground_weight: float = 4.0  # lambda_fg
+    edge_weight: float = 2.0  # lambda_edge
+    foreground_threshold: float = 0.55  # tau_fg
+    edge_threshold: float = 0.08  # tau_edge
+
+
+def weighted_l1(predicted: torch.Tensor, target: torch.Tensor, config: WorldModelLossConfig = WorldModelLossConfig()):
+    """``sum w |o - o_true| / sum w`` with ``w = 1 + l_fg 1[o_true > t_fg] + l_edge 1[|grad o_true| > t_edge]``.
+
+    :param predicted, target: ``(..., H, W)``; the gradient is a central difference (zero at borders).
+    """
+    gy = torch.zeros_like(target)
+    gx = torch.zeros_like(target)
+    gy[..., 1:-1, :] = 0.5 * (target[..., 2:, :] - target[..., :-2, :])
+    gx[..., :, 1:-1] = 0.5 * (target[..., :, 2:] - target[..., :, :-2])
+    weight = 1.0 + config.foreground_weight * (target > config.foreground_threshold) \
+        + config.edge_weight * (torch.sqrt(gx**2 + gy**2) > config.edge_threshold)
+    return (weight * (predicted - target).abs()).sum() / weight.sum()
+
+
+class ImageResidualNet(nn.Module):
+    """``F_img``: (kinematics, image, goal, action) -> image residual ``(B, 1, 80, 80)``."""
+
+    def __init__(self, kinematics_shape=(10, 7), image_shape=(1, 80, 80), config: NetworkConfig = NetworkConfig(),
+                 action_features: int = 16):
+        super().__init__()
+        self.kinematics = EgoAttentionEncoder(kinematics_shape[-1], config.kinematics_features, config.attention_heads)
+        self.image = ImageEncoder(image_shape, config.image_features, config.image_channels)
+        self.goal = GoalEncoder(config.goal_features)
+        self.action = mlp([2, 32, action_features])
+        c1, c2, c3 = config.image_channels
+        with torch.no_grad():
+            maps = self.image.feature_maps(torch.zeros(1, *image_shape))
+        self._map_shapes = [tuple(m.shape[1:]) for m in maps]  # e.g. (16, 19, 19), (32, 8, 8), (32, 6, 6)
+        latent = config.kinematics_features + config.image_features + config.goal_features + action_features
+        self.project = nn.Sequential(nn.Linear(latent, int(np.prod(self._map_shapes[2]))), nn.ReLU())
+        size2, size1, size0 = self._map_shapes[1][1], self._map_shapes[0][1], image_shape[1]
+        self.up3 = nn.ConvTranspose2d(2 * c3, c2, 3, stride=1)  # 6 -> 8
+        self.up2 = nn.ConvTranspose2d(2 * c2, c1, 4, stride=2, output_padding=size1 - ((size2 - 1) * 2 + 4))
+        self.up1 = nn.ConvTranspose2d(2 * c1, image_shape[0], 8, stride=4,
+                                      output_padding=size0 - ((size1 - 1) * 4 + 8))
+        nn.init.zeros_(self.up1.weight)  # start as T alone: zero residual
+        nn.init.zeros_(self.up1.bias)
+
+    def forward(self, kinematics, image, goal, action) -> torch.Tensor:
+        m1, m2, m3 = self.image.feature_maps(image)
+        latent = torch.cat([self.kinematics(kinematics), self.image.linear(m3.flatten(1)), self.goal(goal),
+                            self.action(action)], -1)
+        x = self.project(latent).view(-1, *self._map_shapes[2])
+        x = torch.relu(self.up3(torch.cat([x, m3], 1)))
+        x = torch.relu(self.up2(torch.cat([x, m2], 1)))
+        return self.up1(torch.cat([x, m1], 1))
+
+    def predict_image(self, kinematics, image, goal, action, shift) -> torch.Tensor:
+        """``clip(T(image) + F_img(...), 0, 1)``; ``shift`` ``(B, 2)`` from ``pixel_shift``."""
+        return torch.clamp(shift_image(image, shift) + self(kinematics, image, goal, action), 0.0, 1.0)
+
+
+class HybridWorldModel:
+    """The planner's verbs over ``F_phi`` for one episode.
+
+    :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual).
+    :param config: the env's ``EnvConfig`` (observation scales, image scale, control period).
+    """
+
+    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig()):
+        self.net, self.config = net, config
+
+    def reset(self, obs: dict, ego: np.ndarray, neighbours: np.ndarray, goal: np.ndarray) -> None:
+        """Start from the env's observation and states (ego ``(4,)``, neighbours ``(M, 4)``, goal ``(2,)``)."""
+        self.ego = np.asarray(ego, dtype=float).copy()
+        self.neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 4).copy()
+        self.goal = np.asarray(goal, dtype=float)
+        self.obs = {k: np.array(v, copy=True) for k, v in obs.items()}
+
+    @torch.no_grad()
+    def step(self, action) -> dict:
+        """Advance by one control period under low-level ``action`` ``[a, delta]``; the predicted obs."""
+        cfg = self.config
+        action = np.asarray(action, dtype=float)
+        next_ego = bicycle_step(self.ego, action, cfg.dt)
+        heading = self.neighbours[:, 2]
+        velocity = self.neighbours[:, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
+        self.neighbours = self.neighbours.copy()
+        self.neighbours[:, :2] += velocity * cfg.dt
+        shift = torch.as_tensor(pixel_shift(self.ego[:2], next_ego[:2], cfg.image_scale))[None]
+        image = torch.as_tensor(self.obs["image"], dtype=torch.float32)[None] / 255.0
+        if self.net is None:
+            predicted = shift_image(image, shift)
+        else:
+            as_t = lambda x: torch.as_tensor(x, dtype=torch.float32)[None]  # noqa: E731
+            predicted = self.net.predict_image(as_t(self.obs["kinematics"]), image, as_t(self.obs["goal"]),
+                                               as_t(action), shift)
+        self.ego = next_ego
+        self.obs = {"kinematics": kinematics_observation(self.ego, self.neighbours, cfg),
+                    "image": (predicted[0] * 255.0).round().to(torch.uint8).numpy(),
+                    "goal": goal_observation(self.ego, self.goal, cfg)}
+        return self.obs

@@ -1,0 +1,94 @@
+import numpy as np
+import pytest
+import torch
+
+from agents.networks import HoloFeaturesExtractor
+from agents.world_model import HybridWorldModel, ImageResidualNet, pixel_shift, shift_image, weighted_l1
+from holo_env.bev import ego_pixel
+
+from conftest import clear_traffic
+
+
+def test_shift_image_moves_by_whole_pixels():
+    image = torch.arange(2 * 1 * 5 * 5, dtype=torch.float32).view(2, 1, 5, 5)
+    out = shift_image(image, torch.tensor([[1, 0], [-2, 1]]))
+    torch.testing.assert_close(out[0, 0, :, :4], image[0, 0, :, 1:])  # moved right: columns shift left
+    assert torch.all(out[0, 0, :, 4] == 0)
+    torch.testing.assert_close(out[1, 0, :4, 2:], image[1, 0, 1:, :3])
+    assert torch.all(out[1, 0, 4] == 0) and torch.all(out[1, 0, :, :2] == 0)
+    torch.testing.assert_close(shift_image(image, torch.zeros(2, 2, dtype=torch.long)), image)
+
+
+@pytest.mark.parametrize("env_id", ["holo/Roundabout-v0", "holo/Merge-v0"])
+def test_T_alone_reproduces_a_pure_translation_frame(make_env, env_id):
+    """On an empty road the next frame's road layer is exactly T(current frame)."""
+    env = make_env(env_id)
+    env.reset(seed=3)
+    clear_traffic(env)
+    u = env.unwrapped
+    before = u.ego.position.copy()
+    road_before = u._bev.static_view(ego_pixel(before, 1.0))
+    for _ in range(3):
+        env.step(np.array([1.0, 0.05], dtype=np.float32))
+    after = u.ego.position.copy()
+    road_after = u._bev.static_view(ego_pixel(after, 1.0))
+    shift = torch.as_tensor(pixel_shift(before, after, 1.0))[None]
+    predicted = shift_image(torch.as_tensor(road_before, dtype=torch.float32)[None, None], shift)[0, 0].numpy()
+    dx, dy = shift[0].tolist()
+    visible = np.ones((80, 80), bool)  # pixels T can know: those inside the previous view
+    visible[:, max(0, 80 - dx):] = visible[:, :max(0, -dx)] = False
+    visible[max(0, 80 - dy):, :] = visible[:max(0, -dy), :] = False
+    assert (dx, dy) != (0, 0)
+    np.testing.assert_array_equal(predicted[visible], road_after[visible])
+
+
+def test_residual_net_starts_as_T_and_has_the_right_shapes(make_env):
+    env = make_env("holo/Intersection-v0")
+    obs, _ = env.reset(seed=0)
+    net = ImageResidualNet()
+    batch = {k: torch.as_tensor(np.stack([v, v]), dtype=torch.float32) for k, v in obs.items()}
+    image = batch["image"] / 255.0
+    action = torch.tensor([[1.0, 0.1], [-2.0, 0.0]])
+    residual = net(batch["kinematics"], image, batch["goal"], action)
+    assert residual.shape == (2, 1, 80, 80)
+    shift = torch.tensor([[1, 2], [0, -1]])
+    torch.testing.assert_close(net.predict_image(batch["kinematics"], image, batch["goal"], action, shift),
+                               torch.clamp(shift_image(image, shift), 0, 1))
+    # the encoders are the policy's classes
+    assert type(net.image) is type(HoloFeaturesExtractor(env.observation_space).image)
+
+
+def test_weighted_l1_weights_foreground_and_edges():
+    target = torch.zeros(1, 1, 8, 8)
+    target[..., 3:5, 3:5] = 1.0
+    assert float(weighted_l1(target, target)) == 0.0
+    miss_fg = target.clone()
+    miss_fg[..., 3, 3] = 0.0
+    miss_bg = target.clone()
+    miss_bg[..., 0, 0] = 1.0
+    assert float(weighted_l1(miss_fg, target)) > float(weighted_l1(miss_bg, target)) > 0
+
+
+def test_hybrid_model_rollout_is_deterministic_and_follows_the_env_states(make_env):
+    env = make_env("holo/Straight-v0")
+    obs, _ = env.reset(seed=1)
+    u = env.unwrapped
+    neighbours, _ = u.neighbour_states()
+    models = [HybridWorldModel(ImageResidualNet().eval(), u.config), HybridWorldModel(None, u.config)]
+    actions = [np.array([1.0, 0.0]), np.array([0.0, 0.02]), np.array([-1.0, 0.0])]
+    rollouts = []
+    for model in models:
+        model.reset(obs, u.ego_state(), neighbours, u.goal)
+        rollouts.append([model.step(a) for a in actions])
+    for a, b in zip(*rollouts):  # a fresh net's residual is zero: both equal T
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+            assert a[key].shape == obs[key].shape and a[key].dtype == obs[key].dtype
+    clear_traffic(env)  # without traffic the analytic states are exact
+    model = HybridWorldModel(None, u.config)
+    model.reset(u._observation(), u.ego_state(), np.zeros((0, 4)), u.goal)
+    for a in actions:
+        predicted = model.step(a)
+        real, *_ = env.step(a.astype(np.float32))
+        np.testing.assert_allclose(predicted["kinematics"], real["kinematics"], atol=1e-5)
+        np.testing.assert_allclose(predicted["goal"], real["goal"], atol=1e-5)
