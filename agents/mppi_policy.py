@@ -117,7 +117,10 @@ class MPPIRefiner:
 
     def __call__(self, agent_action=None) -> np.ndarray:
         """The physical ``[a, delta]`` to execute now."""
-        prior = self.prior(agent_action)
+        return self.plan(self.prior(agent_action))
+
+    def plan(self, prior: np.ndarray) -> np.ndarray:
+        """MPPI around ``prior`` ``(H, 2)`` from the env's state; the first refined control."""
         result = self.solver.solve(self.env.unwrapped.ego_state(), prior, self.cost())
         self.last_prior, self.last_result, self._plan = prior, result, result.plan
         return result.action.cpu().numpy().astype(np.float32)

@@ -92,3 +92,39 @@ def test_hybrid_model_rollout_is_deterministic_and_follows_the_env_states(make_e
         real, *_ = env.step(a.astype(np.float32))
         np.testing.assert_allclose(predicted["kinematics"], real["kinematics"], atol=1e-5)
         np.testing.assert_allclose(predicted["goal"], real["goal"], atol=1e-5)
+
+
+def test_holo_prior_is_the_policy_rollout_and_zero_noise_keeps_it(make_env):
+    from agents.holo_mppi import HoloMPPI
+    from agents.mppi import MPPIConfig
+    from agents.mppi_policy import meta_action_prior
+
+    env = make_env("holo/Straight-v0", traffic_density=0.0)
+    obs, _ = env.reset(seed=2)
+    u = env.unwrapped
+    planner = HoloMPPI(lambda o: 3, env, prior_type="high", mppi_config=MPPIConfig(samples=16, noise_std=(0.0, 0.0)))
+    prior = planner.rollout_prior(obs)
+    # a constant meta-action through the world model is g rolled along the bicycle model
+    np.testing.assert_allclose(prior, meta_action_prior(u.lane_graph, u.ego_state(), 3, 8), atol=1e-6)
+    action, _ = planner.predict(obs)
+    np.testing.assert_allclose(action, prior[0], atol=1e-5)  # no noise: MPPI returns the prior
+
+
+@pytest.mark.parametrize("name", ["straight", "merge", "roundabout", "intersection"])
+def test_holo_policy_drives_a_full_episode(make_env, name):
+    from agents.holo_mppi import HoloMPPI
+    from agents.mppi import MPPIConfig
+
+    env = make_env(f"holo/{name.capitalize()}-v0")
+    obs, _ = env.reset(seed=0)
+    # a state-dependent prior: slow down when something is close ahead, else go
+    prior = lambda o: 4 if np.any((o["kinematics"][1:, 0] > 0) & (np.abs(o["kinematics"][1:, 2]) < 0.03)  # noqa: E731
+                                  & (o["kinematics"][1:, 1] > 0) & (o["kinematics"][1:, 1] < 0.12)) else 3
+    planner = HoloMPPI(prior, env, prior_type="high", mppi_config=MPPIConfig(samples=200))
+    terminated = truncated = False
+    steps = 0
+    while not (terminated or truncated):
+        action, _ = planner.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+    assert steps >= 5 and planner.refiner.last_result.weights.shape == (200,)

@@ -1,0 +1,59 @@
+"""The HOLO-MPPI policy (the paper's Algorithm 1): a learned prior rolled out through the world model, refined by MPPI.
+
+Phase 1.1: from the current observation, for t = 0..H-1: ``h_t = pi(o_t)``, ``u_t = g(x_t, h_t)``
+(a low-level policy gives ``u_t`` directly), ``o_{t+1} = F_phi(x_t, o_t, u_t)``; this gives
+``U_prior``. Phases 1.2-1.3: MPPI around ``U_prior`` with the analytic roll-outs of
+``agents.driving_cost`` (the image is not predicted for the samples, as in the paper). The first
+refined control is executed.
+
+One class serves every prior: a high-level SB3 model (``Discrete(5)``) is HOLO-MPPI, a
+low-level one (``Box``) is SAC + MPPI, ``None`` is vanilla MPPI. Without a trained world model
+(``world_model=None``) the image is predicted by the shift map ``T`` alone.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.mppi_policy import MPPIPolicy
+from agents.world_model import HybridWorldModel, ImageResidualNet
+from holo_env.meta_actions import meta_action_control
+
+
+class HoloMPPI(MPPIPolicy):
+    """SB3-style ``predict(obs, state, episode_start, deterministic)`` for one env.
+
+    :param policy: the prior (SB3 model or callable ``obs -> action``; see ``MPPIPolicy``), or ``None``.
+    :param env: the env (any wrapper of an ``HoloDrivingEnv`` with the physical action).
+    :param world_model: the learned image residual ``F_img``; ``None`` uses ``T`` alone.
+    :param refiner_kwargs: ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``.
+    """
+
+    def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None, **refiner_kwargs: Any):
+        super().__init__(policy, env, **refiner_kwargs)
+        self.world = HybridWorldModel(world_model, env.unwrapped.config)
+
+    def rollout_prior(self, obs: dict, deterministic: bool = True) -> np.ndarray:
+        """Phase 1.1: ``U_prior`` ``(H, 2)`` from the policy rolled out through the world model."""
+        u = self.refiner.env.unwrapped
+        neighbours, _ = u.neighbour_states()
+        self.world.reset(obs, u.ego_state(), neighbours, u.goal)
+        controls = []
+        for _ in range(self.refiner.mppi_config.horizon):
+            action = self._agent_action(obs, deterministic)
+            if self.refiner.prior_type == "high":
+                h = np.array([int(np.asarray(action).reshape(()))])
+                control = meta_action_control(u.lane_graph, self.world.ego[None], h, u.config.meta_action)[0]
+            else:
+                control = np.clip(np.asarray(action, dtype=float).reshape(2), u.action_space.low, u.action_space.high)
+            controls.append(control)
+            obs = self.world.step(control)
+        return np.stack(controls)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        if self.policy is None:
+            return super().predict(obs, state, episode_start, deterministic)
+        return self.refiner.plan(self.rollout_prior(obs, deterministic)), state
