@@ -128,3 +128,18 @@ def test_holo_policy_drives_a_full_episode(make_env, name):
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1
     assert steps >= 5 and planner.refiner.last_result.weights.shape == (200,)
+
+
+def test_world_model_cli_trains_and_resumes(tmp_path):
+    from agents.train_world_model import main, start_indices
+
+    assert start_indices(np.array([0, 0, 0, -1, 1, 1, -2]), 2).tolist() == [0, 1, 4]
+    args = ["--out-dir", str(tmp_path), "--episodes", "2", "--updates", "3", "--batch-size", "4",
+            "--checkpoint-every", "2"]
+    main(args)
+    assert (tmp_path / "world_model.pt").exists() and (tmp_path / "data.npz").exists()
+    main([a if a != "3" else "5" for a in args] + ["--resume"])
+    state = torch.load(tmp_path / "checkpoint.pt")
+    assert state["updates"] == 5
+    net = ImageResidualNet()
+    net.load_state_dict(torch.load(tmp_path / "world_model.pt"))
