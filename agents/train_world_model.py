@@ -47,11 +47,11 @@ class WorldModelTrainConfig:
     checkpoint_every: int = 1000
 
 
-def collect(config: WorldModelTrainConfig) -> dict[str, np.ndarray]:
+def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0") -> dict[str, np.ndarray]:
     """Roll out the data policy; per step: obs, executed action, pixel shift, episode id."""
     from agents.scripted import GoalSearchPolicy
 
-    env = gym.make("holo/MultiScenario-v0", action_type="high")
+    env = gym.make(env_id, action_type="high")
     rng = np.random.default_rng(config.seed)
     if config.prior:
         from stable_baselines3 import DQN
@@ -62,7 +62,7 @@ def collect(config: WorldModelTrainConfig) -> dict[str, np.ndarray]:
         oracle = GoalSearchPolicy(env, depth=2)
         choose = lambda obs: oracle()  # noqa: E731
     data = {k: [] for k in ("kinematics", "image", "goal", "action", "shift", "episode")}
-    for episode in tqdm(range(config.episodes), desc="collecting"):
+    for episode in tqdm(range(config.episodes), desc="collecting", leave=False):
         obs, _ = env.reset(seed=config.seed + episode)
         done = False
         while not done:

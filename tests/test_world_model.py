@@ -143,3 +143,14 @@ def test_world_model_cli_trains_and_resumes(tmp_path):
     assert state["updates"] == 5
     net = ImageResidualNet()
     net.load_state_dict(torch.load(tmp_path / "world_model.pt"))
+
+
+def test_world_model_evaluation_baselines():
+    from agents.evaluate_world_model import horizon_errors
+    from agents.train_world_model import WorldModelTrainConfig, collect
+
+    data = collect(WorldModelTrainConfig(episodes=2, seed=7), env_id="holo/Roundabout-v0")
+    errors = horizon_errors(ImageResidualNet().eval(), data, horizon=3)
+    assert set(errors) == {"model", "shift", "copy"} and errors["copy"].shape == (3,)
+    np.testing.assert_allclose(errors["model"], errors["shift"], atol=1e-6)  # an untrained net is T
+    assert np.all(errors["shift"] <= errors["copy"] + 1e-9)  # the shift map beats copying the frame
