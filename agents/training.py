@@ -19,7 +19,6 @@ import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -113,23 +112,12 @@ def latest_checkpoint(out_dir: Path) -> tuple[Path, int] | None:
 
 def evaluate(model, config: TrainConfig, episodes: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
     """Success rate and mean return per scenario over ``episodes`` seeded episodes each (deterministic)."""
-    results = {}
-    for name in holo_env.SCENARIOS:
-        env = gym.make(f"holo/{name.capitalize()}-v0", action_type=config.action_type)
-        successes, returns = 0, []
-        for episode in range(episodes):
-            obs, _ = env.reset(seed=seed + episode)
-            done, total = False, 0.0
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, reward, terminated, truncated, info = env.step(action)
-                total += reward
-                done = terminated or truncated
-            successes += info["is_success"]
-            returns.append(total)
-        env.close()
-        results[name] = {"success_rate": successes / episodes, "mean_return": float(np.mean(returns))}
-    return results
+    from agents.evaluate import run_episodes
+
+    policy = lambda obs, rng: model.predict(obs, deterministic=True)[0]  # noqa: E731
+    return {name: dict(zip(("success_rate", "mean_return"),
+                           run_episodes(policy, name, episodes, seed, config.action_type).values()))
+            for name in holo_env.SCENARIOS}
 
 
 class TrainingCallback(BaseCallback):
