@@ -94,3 +94,17 @@ def test_evaluate_reference_policies_run_paired_episodes():
     idle = run_episodes(lambda obs, rng: 1, "intersection", episodes=2, seed=5)
     again = run_episodes(lambda obs, rng: 1, "intersection", episodes=2, seed=5)
     assert idle == again and 0.0 <= idle["success"] <= 1.0
+
+
+def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
+    from stable_baselines3 import DQN
+
+    from agents.train_bc import main as bc_main
+
+    bc_main(["--out-dir", str(tmp_path), "--episodes", "2", "--epochs", "2", "--batch-size", "64"])
+    model = DQN.load(tmp_path / "final_model.zip")
+    env = gym.make("holo/Straight-v0", action_type="high")
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.contains(int(model.predict(obs, deterministic=True)[0]))
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["timesteps"] > 0 and len(status["history"]) == 2

@@ -1,0 +1,117 @@
+"""A high-level prior by imitation of the scripted goal search: ``python -m agents.train_bc --help``.
+
+A stated improvement over plain DQN (reported under its own name, "Prior (BC)"): the
+privileged ``agents.scripted.GoalSearchPolicy`` drives ``holo/MultiScenario-v0`` with traffic;
+with probability ``--noise`` a random meta-action is executed instead, so the data also covers
+recoveries, but every state is labelled with the oracle's choice (DAgger-style). The paper's
+network (``agents.networks``, as an SB3 DQN ``q_net``) is trained with cross-entropy on the
+labels, and saved as an SB3 DQN model, so ``DQN.load``, ``agents.evaluate``, ``MPPIPolicy`` and
+``HoloMPPI`` take it as they take the DQN prior. It can also initialise DQN (``--init`` of
+``train_prior`` is future work).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from agents.networks import policy_kwargs
+from agents.scripted import GoalSearchPolicy
+
+
+@dataclass
+class BCConfig:
+    out_dir: str = "runs/prior_bc"
+    episodes: int = 300  # demonstration episodes
+    noise: float = 0.2  # share of executed random meta-actions
+    seed: int = 0
+    epochs: int = 20
+    batch_size: int = 256
+    learning_rate: float = 3e-4
+
+
+def collect(config: BCConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    env = gym.make("holo/MultiScenario-v0", action_type="high")
+    oracle = GoalSearchPolicy(env)
+    rng = np.random.default_rng(config.seed)
+    observations, labels = {"kinematics": [], "image": [], "goal": []}, []
+    for episode in tqdm(range(config.episodes), desc="demonstrations", file=sys.stderr):
+        obs, _ = env.reset(seed=config.seed + episode)
+        done = False
+        while not done:
+            label = oracle()
+            for key in observations:
+                observations[key].append(obs[key])
+            labels.append(label)
+            action = int(rng.integers(5)) if rng.uniform() < config.noise else label
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+    env.close()
+    return {k: np.asarray(v) for k, v in observations.items()}, np.asarray(labels)
+
+
+def train(config: BCConfig):
+    from stable_baselines3 import DQN
+
+    torch.set_num_threads(1)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    observations, labels = collect(config)
+    env = gym.make("holo/MultiScenario-v0", action_type="high")
+    model = DQN("MultiInputPolicy", env, policy_kwargs=policy_kwargs(), learning_rate=config.learning_rate,
+                buffer_size=1, learning_starts=0, seed=config.seed, device="cpu")
+    q_net = model.policy.q_net
+    optimiser = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate)
+    data = {k: torch.as_tensor(v) for k, v in observations.items()}
+    target = torch.as_tensor(labels)
+    generator = torch.Generator().manual_seed(config.seed)
+    history = []
+    for epoch in tqdm(range(config.epochs), desc="epochs", file=sys.stderr):
+        order = torch.randperm(len(target), generator=generator)
+        correct, total_loss = 0, 0.0
+        for i in range(0, len(order), config.batch_size):
+            idx = order[i:i + config.batch_size]
+            batch = model.policy.obs_to_tensor({k: v[idx].numpy() for k, v in data.items()})[0]
+            logits = q_net(batch)
+            loss = torch.nn.functional.cross_entropy(logits, target[idx])
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            total_loss += float(loss) * len(idx)
+            correct += int((logits.argmax(-1) == target[idx]).sum())
+        history.append({"epoch": epoch, "loss": total_loss / len(target), "accuracy": correct / len(target)})
+    model.policy.q_net_target.load_state_dict(q_net.state_dict())
+    model.exploration_rate = 0.0
+    model.save(out / "final_model.zip")
+    elapsed = time.time() - start
+    record = {**asdict(config), "algorithm": "bc", "demonstrations": int(len(labels)),
+              "command": " ".join(["python -m agents.train_bc", *sys.argv[1:]])}
+    (out / "config.json").write_text(json.dumps(record, indent=2))
+    (out / "status.json").write_text(json.dumps({"timesteps": int(len(labels)), "wall_time_s": round(elapsed, 1),
+                                                 "history": history}, indent=2))
+    env.close()
+    return model, history
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    defaults = BCConfig()
+    for f in fields(BCConfig):
+        parser.add_argument("--" + f.name.replace("_", "-"), type=type(getattr(defaults, f.name)),
+                            default=getattr(defaults, f.name))
+    _, history = train(BCConfig(**vars(parser.parse_args(argv))))
+    print(json.dumps(history[-1]))
+
+
+if __name__ == "__main__":
+    main()
