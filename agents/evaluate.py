@@ -38,9 +38,9 @@ def run_episodes(policy, scenario: str, episodes: int, seed: int, action_type: s
     return {"success": successes / episodes, "return": float(np.mean(returns))}
 
 
-def reference_policies(model) -> dict:
+def reference_policies(model, label: str = "trained prior") -> dict:
     return {
-        "trained prior (DQN)": lambda obs, rng: model.predict(obs, deterministic=True)[0],
+        label: lambda obs, rng: model.predict(obs, deterministic=True)[0],
         "uniform random": lambda obs, rng: int(rng.integers(len(MetaAction))),
         "IDLE only": lambda obs, rng: int(MetaAction.IDLE),
     }
@@ -51,6 +51,7 @@ def main(argv=None) -> None:
     parser.add_argument("--model", type=Path, required=True)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=100_000, help="first episode seed (held out from training)")
+    parser.add_argument("--label", default="trained prior", help="the model's row name, e.g. 'Prior (DQN)'")
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     args = parser.parse_args(argv)
     from stable_baselines3 import DQN
@@ -61,8 +62,8 @@ def main(argv=None) -> None:
     model = DQN.load(args.model, device="cpu")
     results = {}
     start = time.time()
-    jobs = [(name, s) for name in reference_policies(model) for s in holo_env.SCENARIOS]
-    policies = reference_policies(model)
+    policies = reference_policies(model, args.label)
+    jobs = [(name, s) for name in policies for s in holo_env.SCENARIOS]
     for name, scenario in tqdm(jobs, file=sys.stderr):
         results.setdefault(name, {})[scenario] = run_episodes(policies[name], scenario, args.episodes, args.seed)
     lines = [f"| policy | {' | '.join(holo_env.SCENARIOS)} | overall |", "|---" * (len(holo_env.SCENARIOS) + 2) + "|"]
