@@ -8,6 +8,7 @@ comparison), and prints a markdown table of success rate and mean return per sce
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -53,6 +54,7 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=100_000, help="first episode seed (held out from training)")
     parser.add_argument("--label", default="trained prior", help="the model's row name, e.g. 'Prior (DQN)'")
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this file")
+    parser.add_argument("--append", action="store_true", help="append to --out instead of replacing it")
     args = parser.parse_args(argv)
     from stable_baselines3 import DQN
 
@@ -76,7 +78,28 @@ def main(argv=None) -> None:
             f"{args.seed + args.episodes - 1}, model `{args.model}`, {time.time() - start:.0f} s.")
     print(table + "\n\n" + note)
     if args.out:
-        args.out.write_text(table + "\n\n" + note + "\n")
+        section = report_section(args, table + "\n\n" + note)
+        mode = "a" if args.append else "w"
+        with args.out.open(mode) as f:
+            f.write(section)
+
+
+def report_section(args, body: str) -> str:
+    """A markdown section: the model's training record (``models/<name>.json``), how it was evaluated."""
+    from benchmarks._report import cpu_model, git_commit
+
+    lines = [f"## {args.label}: `{args.model}`", ""]
+    record_path = args.model.with_suffix(".json")
+    if record_path.exists():
+        record = json.loads(record_path.read_text())
+        wall = record.get("wall_time_s")
+        lines.append(f"- Trained by `{record['command']}`: {record['timesteps']} steps "
+                     f"({'demonstration transitions' if record['config'].get('algorithm') == 'bc' else 'env steps'}), "
+                     f"wall time {wall / 3600:.2f} h" if wall else f"- Trained by `{record['command']}`")
+    argv = " ".join(sys.argv[1:])
+    lines += [f"- Evaluated by `python -m agents.evaluate {argv}` at commit `{git_commit()}`, "
+              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {cpu_model()}", "", body, "", ""]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

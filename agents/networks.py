@@ -78,22 +78,24 @@ class ImageEncoder(nn.Module):
     def __init__(self, image_shape: tuple[int, int, int], dim: int = 64, channels=(16, 32, 32)):
         super().__init__()
         c1, c2, c3 = channels
-        self.convolutions = nn.ModuleList([
-            nn.Sequential(nn.Conv2d(image_shape[0], c1, 8, stride=4), nn.ReLU()),  # 80 -> 19
-            nn.Sequential(nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU()),  # 19 -> 8
-            nn.Sequential(nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU()),  # 8 -> 6
-        ])
+        # One flat Sequential (parameter names convolutions.0 / .2 / .4): trained models depend on them.
+        self.convolutions = nn.Sequential(
+            nn.Conv2d(image_shape[0], c1, 8, stride=4), nn.ReLU(),  # 80 -> 19
+            nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),  # 19 -> 8
+            nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU(),  # 8 -> 6
+        )
         with torch.no_grad():
             flat = self.feature_maps(torch.zeros(1, *image_shape))[-1].flatten(1).shape[1]
         self.linear = nn.Sequential(nn.Linear(flat, dim), nn.ReLU())
         self.out_dim = dim
 
     def feature_maps(self, image: torch.Tensor) -> list[torch.Tensor]:
-        """The three convolutions' outputs (the world model's decoder skips from them)."""
+        """The three convolutions' outputs after their ReLU (the world model's decoder skips from them)."""
         maps, x = [], image
         for layer in self.convolutions:
             x = layer(x)
-            maps.append(x)
+            if isinstance(layer, nn.ReLU):
+                maps.append(x)
         return maps
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
