@@ -38,6 +38,9 @@ def test_extractor_output_shape_and_config(space):
         HoloFeaturesExtractor(gym.spaces.Dict({"image": space["image"]}))
     kwargs = policy_kwargs()
     assert kwargs["net_arch"] == [128, 64]
+    # shipped models name their parameters so: renaming layers breaks loading them
+    assert {"image.convolutions.0.weight", "image.convolutions.4.weight",
+            "kinematics.attention.in_proj_weight"} <= set(extractor.state_dict())
 
 
 def test_extractor_is_invariant_to_vehicle_order_and_absent_rows(space):
