@@ -6,8 +6,7 @@ with probability ``--noise`` a random meta-action is executed instead, so the da
 recoveries, but every state is labelled with the oracle's choice (DAgger-style). The paper's
 network (``agents.networks``, as an SB3 DQN ``q_net``) is trained with cross-entropy on the
 labels, and saved as an SB3 DQN model, so ``DQN.load``, ``agents.evaluate``, ``MPPIPolicy`` and
-``HoloMPPI`` take it as they take the DQN prior. It can also initialise DQN (``--init`` of
-``train_prior`` is future work).
+``HoloMPPI`` take it as they take the DQN prior, and ``train_prior --init`` can start DQN from it.
 """
 
 from __future__ import annotations

@@ -56,6 +56,7 @@ class TrainConfig:
     eval_every: int = 50_000  # [env steps]
     eval_episodes: int = 10  # per scenario
     torch_threads: int = 1
+    init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.train_bc)
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self):
@@ -98,9 +99,14 @@ def make_model(config: TrainConfig, env):
                   policy_kwargs=policy_kwargs(config.network), tensorboard_log=str(Path(config.out_dir) / "tb"),
                   verbose=0)
     if config.algorithm == "dqn":
-        return DQN("MultiInputPolicy", env, exploration_fraction=config.exploration_fraction,
-                   exploration_final_eps=config.exploration_final_eps,
-                   target_update_interval=max(1, config.target_update_interval // config.n_envs), **common)
+        model = DQN("MultiInputPolicy", env, exploration_fraction=config.exploration_fraction,
+                    exploration_final_eps=config.exploration_final_eps,
+                    target_update_interval=max(1, config.target_update_interval // config.n_envs), **common)
+        if config.init:
+            model.policy.load_state_dict(DQN.load(config.init, device=config.device).policy.state_dict())
+        return model
+    if config.init:
+        raise ValueError("TrainConfig.init is for DQN priors only")
     return SAC("MultiInputPolicy", env, **common)
 
 
