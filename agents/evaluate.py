@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -96,7 +97,7 @@ def report_section(args, body: str) -> str:
         lines.append(f"- Trained by `{record['command']}`: {record['timesteps']} steps "
                      f"({'demonstration transitions' if record['config'].get('algorithm') == 'bc' else 'env steps'}), "
                      f"wall time {wall / 3600:.2f} h" if wall else f"- Trained by `{record['command']}`")
-    argv = " ".join(sys.argv[1:])
+    argv = shlex.join(sys.argv[1:])
     lines += [f"- Evaluated by `python -m agents.evaluate {argv}` at commit `{git_commit()}`, "
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {cpu_model()}", "", body, "", ""]
     return "\n".join(lines)
