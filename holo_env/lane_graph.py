@@ -485,7 +485,7 @@ def _arc_coordinates(points, seg):
 def _segments(lane: AbstractLane) -> dict[str, np.ndarray]:
     """The segments of one lane: one line (``StraightLane``), one exact arc (``CircularLane``),
     or a polyline through samples every ``SAMPLE_SPACING`` (other curves: ``SineLane``...)."""
-    if type(lane) is CircularLane:
+    if isinstance(lane, CircularLane):
         start, end = lane.position(0.0, 0.0), lane.position(lane.length, 0.0)
         heading = lane.heading_at(0.0)
         return {

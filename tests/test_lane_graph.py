@@ -118,3 +118,14 @@ def test_local_view_projects_like_the_full_graph_nearby():
     with pytest.raises(ValueError, match="read-only"):
         g.seg_start[0, 0] = 1.0
     env.close()
+
+
+def test_fast_circular_lane_matches_highway_env():
+    from holo_env.lanes import FastCircularLane
+
+    rng = np.random.default_rng(0)
+    for clockwise, start, end in ((True, -1.0, 0.5), (False, 2.0, -1.0), (True, 3.0, 5.5)):
+        slow = CircularLane([3.0, -2.0], 12.0, start, end, clockwise=clockwise)
+        fast = FastCircularLane([3.0, -2.0], 12.0, start, end, clockwise=clockwise)
+        for p in rng.uniform(-30, 30, (200, 2)):
+            np.testing.assert_allclose(fast.local_coordinates(p), slow.local_coordinates(p), atol=1e-9)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import CircularLane, LineType, StraightLane
+from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
+from holo_env.lanes import FastCircularLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
@@ -33,10 +34,10 @@ def _network(access_length: float) -> RoadNetwork:
         net.add_lane(f"o{corner}", f"ir{corner}", StraightLane(
             rot @ [LANE_WIDTH / 2, access_length + OUTER_DISTANCE], rot @ [LANE_WIDTH / 2, OUTER_DISTANCE],
             line_types=[s, c], **kw))
-        net.add_lane(f"ir{corner}", f"il{(corner - 1) % 4}", CircularLane(
+        net.add_lane(f"ir{corner}", f"il{(corner - 1) % 4}", FastCircularLane(
             rot @ [OUTER_DISTANCE, OUTER_DISTANCE], RIGHT_TURN_RADIUS, angle + np.radians(180),
             angle + np.radians(270), line_types=[n, c], **kw))
-        net.add_lane(f"ir{corner}", f"il{(corner + 1) % 4}", CircularLane(
+        net.add_lane(f"ir{corner}", f"il{(corner + 1) % 4}", FastCircularLane(
             rot @ [-LEFT_TURN_RADIUS + LANE_WIDTH / 2, LEFT_TURN_RADIUS - LANE_WIDTH / 2],
             LEFT_TURN_RADIUS, angle, angle + np.radians(-90), clockwise=False,
             line_types=[n, n], priority=priority - 1, speed_limit=SPEED_LIMIT))

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import CircularLane, LineType, StraightLane
+from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
+from holo_env.lanes import FastCircularLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
@@ -39,7 +40,7 @@ def _network(n_ring: int) -> RoadNetwork:
     net = RoadNetwork()
     for lane in range(n_ring):
         for k in range(8):
-            net.add_lane(RING_NODES[k], RING_NODES[(k + 1) % 8], CircularLane(
+            net.add_lane(RING_NODES[k], RING_NODES[(k + 1) % 8], FastCircularLane(
                 [0.0, 0.0], RADIUS + LANE_WIDTH * lane, np.deg2rad(RING_ANGLES[k]),
                 np.deg2rad(RING_ANGLES[k + 1]), clockwise=False, line_types=ring_lines[lane],
                 speed_limit=SPEED_LIMIT))
@@ -56,10 +57,10 @@ def _network(n_ring: int) -> RoadNetwork:
         rot, phase = ROTATIONS[d], np.deg2rad(angle)
         net.add_lane(f"{d}er", f"{d}es", StraightLane(rot @ [2, ACCESS], rot @ [2, join_y],
                                                       line_types=(s, c), **kw))
-        net.add_lane(f"{d}es", f"{d}e", CircularLane(rot @ entry_centre, radius, np.pi + phase,
+        net.add_lane(f"{d}es", f"{d}e", FastCircularLane(rot @ entry_centre, radius, np.pi + phase,
                                                      1.5 * np.pi - alpha + phase, clockwise=True,
                                                      line_types=(n, c), **kw))
-        net.add_lane(f"{d}x", f"{d}xs", CircularLane(rot @ exit_centre, radius, alpha - np.pi / 2 + phase,
+        net.add_lane(f"{d}x", f"{d}xs", FastCircularLane(rot @ exit_centre, radius, alpha - np.pi / 2 + phase,
                                                      phase, clockwise=True, line_types=(n, c), **kw))
         net.add_lane(f"{d}xs", f"{d}xr", StraightLane(rot @ [-2, join_y], rot @ [-2, ACCESS],
                                                       line_types=(n, c), **kw))
