@@ -22,7 +22,7 @@ from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from holo_env.geometry import VEHICLE_LENGTH, VEHICLE_WIDTH, bicycle_step, rectangles_overlap
+from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
 
 
@@ -235,12 +235,18 @@ class FastRoad(Road):
         follows = [i for i, v in enumerate(vehicles) if isinstance(v, TrafficVehicle)]
         others = [i for i, v in enumerate(vehicles) if not isinstance(v, TrafficVehicle)]
         if others:
+            # bicycle_step repeated at constant speed and steering, in closed form over the horizon:
+            # the heading grows linearly and the position is the cumulative sum of the moves.
             state = np.array([[vehicles[i].position[0], vehicles[i].position[1], vehicles[i].heading,
                                vehicles[i].speed] for i in others])
-            control = np.array([[0.0, vehicles[i].action["steering"]] for i in others])
-            for t in range(len(times)):
-                state = bicycle_step(state, control, self.YIELD_STEP)
-                xy[others, t], heading[others, t] = state[:, :2], state[:, 2]
+            beta = np.arctan(0.5 * np.tan(np.array([vehicles[i].action["steering"] for i in others])))
+            dt, speed = self.YIELD_STEP, state[:, 3:4]
+            k = np.arange(len(times) + 1)[None]
+            psi = state[:, 2:3] + k * (speed * np.sin(beta)[:, None] / HALF_WHEELBASE * dt)  # (O, T + 1)
+            moves = speed[..., None] * dt * np.stack([np.cos(psi[:, :-1] + beta[:, None]),
+                                                       np.sin(psi[:, :-1] + beta[:, None])], -1)
+            xy[others] = state[:, None, :2] + np.cumsum(moves, 1)
+            heading[others] = psi[:, 1:]
         if follows:
             lane = np.array([graph.lane_number[vehicles[i].lane_index] for i in follows])
             nxt = np.array([vehicles[i].next_lane_number() for i in follows])

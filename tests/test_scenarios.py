@@ -102,3 +102,23 @@ def test_same_seed_same_episode_and_no_leak_between_instances(env_id):
     assert not np.array_equal(first[0]["goal"], other_seed[0]["goal"])
     for env in (a, b, other):
         env.close()
+
+
+def test_yield_prediction_of_the_ego_is_the_bicycle_model(make_env):
+    """The conflict check predicts non-traffic vehicles by repeated bicycle steps (closed form)."""
+    from holo_env.geometry import bicycle_step
+    from holo_env.traffic import EgoVehicle
+
+    env = make_env("holo/Intersection-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    egos = [EgoVehicle(road, [float(x), 3.0], 0.3 * x, 4.0 + x) for x in range(3)]
+    for i, ego in enumerate(egos):
+        ego.action = {"steering": 0.2 * (i - 1), "acceleration": 0.0}
+    xy, heading = road._predict(egos)
+    state = np.array([[*e.position, e.heading, e.speed] for e in egos])
+    control = np.array([[0.0, e.action["steering"]] for e in egos])
+    for t in range(len(road.YIELD_HORIZON)):
+        state = bicycle_step(state, control, road.YIELD_STEP)
+        np.testing.assert_allclose(xy[:, t], state[:, :2], atol=1e-9)
+        np.testing.assert_allclose(heading[:, t], state[:, 2], atol=1e-9)
