@@ -15,6 +15,7 @@ highway-env is the base here, overridden only where it is slow or leaks state:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,20 @@ class TrafficVehicle(IDMVehicle):
         self.POLITENESS = rng.uniform(*ranges.politeness)
         self.LANE_CHANGE_MIN_ACC_GAIN = rng.uniform(*ranges.lane_change_min_acc_gain)
         self.cruise_speed = self.target_speed
+
+    def steering_control(self, target_lane_index) -> float:
+        """highway-env's ``ControlledVehicle.steering_control``, steps 1-4 unchanged, in scalar math
+        (its numpy calls on scalars were a tenth of the env step)."""
+        lane = self.road.network.get_lane(target_lane_index)
+        s, lateral = lane.local_coordinates(self.position)
+        heading_ahead = lane.heading_at(s + self.speed * self.TAU_PURSUIT)
+        speed = self.speed if abs(self.speed) > 1e-2 else (1e-2 if self.speed >= 0 else -1e-2)  # utils.not_zero
+        heading_command = math.asin(min(max(-self.KP_LATERAL * lateral / speed, -1.0), 1.0))
+        heading_ref = heading_ahead + min(max(heading_command, -math.pi / 4), math.pi / 4)
+        error = (heading_ref - self.heading + math.pi) % (2 * math.pi) - math.pi
+        slip = math.asin(min(max(self.LENGTH / 2 / speed * self.KP_HEADING * error, -1.0), 1.0))
+        steering = math.atan(2 * math.tan(slip))
+        return min(max(steering, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE)
 
     def step(self, dt: float) -> None:
         super().step(dt)

@@ -122,3 +122,19 @@ def test_yield_prediction_of_the_ego_is_the_bicycle_model(make_env):
         state = bicycle_step(state, control, road.YIELD_STEP)
         np.testing.assert_allclose(xy[:, t], state[:, :2], atol=1e-9)
         np.testing.assert_allclose(heading[:, t], state[:, 2], atol=1e-9)
+
+
+def test_traffic_steering_is_highway_envs_controller(make_env):
+    env = make_env("holo/Roundabout-v0")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    traffic = [v for v in env.unwrapped.road.vehicles if isinstance(v, TrafficVehicle)]
+    assert traffic
+    for vehicle in traffic:
+        for _ in range(100):
+            vehicle.position = vehicle.position + rng.normal(0, 1.0, 2)
+            vehicle.heading += rng.normal(0, 0.3)
+            vehicle.speed = rng.uniform(-2, 12)
+            ours = TrafficVehicle.steering_control(vehicle, vehicle.target_lane_index)
+            theirs = ControlledVehicle.steering_control(vehicle, vehicle.target_lane_index)
+            assert ours == pytest.approx(theirs, abs=1e-12)
