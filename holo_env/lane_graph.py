@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
+from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from holo_env.geometry import array_module, clamp, is_torch, wrap_to_pi
@@ -517,8 +517,9 @@ def _centre_line(lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
     if not lane.length > 0:
         # e.g. a CircularLane whose end phase lies on the wrong side of its start phase
         raise ValueError(f"LaneGraph: lane {lane} has non-positive length {lane.length}")
-    # type(), not isinstance: SineLane subclasses StraightLane but is curved
-    samples = [0.0, lane.length] if type(lane) is StraightLane else \
+    # SineLane subclasses StraightLane but is curved
+    straight = isinstance(lane, StraightLane) and not isinstance(lane, SineLane)
+    samples = [0.0, lane.length] if straight else \
         np.linspace(0.0, lane.length, max(2, int(np.ceil(lane.length / SAMPLE_SPACING)) + 1))
     points = np.stack([lane.position(s, 0.0) for s in samples])
     headings = np.unwrap([lane.heading_at(s) for s in samples])

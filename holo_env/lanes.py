@@ -1,15 +1,15 @@
-"""highway-env's ``CircularLane`` with a scalar ``local_coordinates``.
+"""highway-env's ``StraightLane`` and ``CircularLane`` with a scalar ``local_coordinates``.
 
 Traffic calls ``local_coordinates`` ~60 times per vehicle and step (neighbour search, MOBIL,
-lane tracking); highway-env's version spends most of that in ``np.linalg.norm`` and numpy scalar
-ufuncs on a 2-vector. Same formula, in ``math``.
+lane tracking); highway-env's versions spend most of that in numpy calls on 2-vectors
+(``np.dot``, ``np.linalg.norm``). Same formulas, in plain floats.
 """
 
 from __future__ import annotations
 
 import math
 
-from highway_env.road.lane import CircularLane
+from highway_env.road.lane import CircularLane, StraightLane
 
 
 class FastCircularLane(CircularLane):
@@ -19,3 +19,11 @@ class FastCircularLane(CircularLane):
         turned = math.atan2(dy, dx) - self.start_phase
         turned = (turned + math.pi) % (2 * math.pi) - math.pi  # highway-env's wrap_to_pi
         return self.direction * turned * self.radius, self.direction * (self.radius - math.hypot(dx, dy))
+
+
+class FastStraightLane(StraightLane):
+    def local_coordinates(self, position) -> tuple[float, float]:
+        dx = float(position[0]) - float(self.start[0])
+        dy = float(position[1]) - float(self.start[1])
+        ux, uy = float(self.direction[0]), float(self.direction[1])
+        return dx * ux + dy * uy, dx * -uy + dy * ux  # along direction, along direction_lateral

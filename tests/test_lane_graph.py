@@ -120,8 +120,13 @@ def test_local_view_projects_like_the_full_graph_nearby():
     env.close()
 
 
-def test_fast_circular_lane_matches_highway_env():
-    from holo_env.lanes import FastCircularLane
+def test_fast_lanes_match_highway_env():
+    from holo_env.lanes import FastCircularLane, FastStraightLane
+
+    rng = np.random.default_rng(1)
+    slow, fast = StraightLane([3.0, -2.0], [40.0, 17.0]), FastStraightLane([3.0, -2.0], [40.0, 17.0])
+    for p in rng.uniform(-30, 60, (200, 2)):
+        np.testing.assert_allclose(fast.local_coordinates(p), slow.local_coordinates(p), atol=1e-9)
 
     rng = np.random.default_rng(0)
     for clockwise, start, end in ((True, -1.0, 0.5), (False, 2.0, -1.0), (True, 3.0, 5.5)):

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import LineType, StraightLane
+from highway_env.road.lane import LineType
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
-from holo_env.lanes import FastCircularLane
+from holo_env.lanes import FastCircularLane, FastStraightLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
@@ -31,7 +31,7 @@ def _network(access_length: float) -> RoadNetwork:
         priority = 3 if corner % 2 else 1
         rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
         kw = dict(priority=priority, speed_limit=SPEED_LIMIT)
-        net.add_lane(f"o{corner}", f"ir{corner}", StraightLane(
+        net.add_lane(f"o{corner}", f"ir{corner}", FastStraightLane(
             rot @ [LANE_WIDTH / 2, access_length + OUTER_DISTANCE], rot @ [LANE_WIDTH / 2, OUTER_DISTANCE],
             line_types=[s, c], **kw))
         net.add_lane(f"ir{corner}", f"il{(corner - 1) % 4}", FastCircularLane(
@@ -41,10 +41,10 @@ def _network(access_length: float) -> RoadNetwork:
             rot @ [-LEFT_TURN_RADIUS + LANE_WIDTH / 2, LEFT_TURN_RADIUS - LANE_WIDTH / 2],
             LEFT_TURN_RADIUS, angle, angle + np.radians(-90), clockwise=False,
             line_types=[n, n], priority=priority - 1, speed_limit=SPEED_LIMIT))
-        net.add_lane(f"ir{corner}", f"il{(corner + 2) % 4}", StraightLane(
+        net.add_lane(f"ir{corner}", f"il{(corner + 2) % 4}", FastStraightLane(
             rot @ [LANE_WIDTH / 2, OUTER_DISTANCE], rot @ [LANE_WIDTH / 2, -OUTER_DISTANCE],
             line_types=[s, n], **kw))
-        net.add_lane(f"il{(corner - 1) % 4}", f"o{(corner - 1) % 4}", StraightLane(
+        net.add_lane(f"il{(corner - 1) % 4}", f"o{(corner - 1) % 4}", FastStraightLane(
             rot @ np.flip([LANE_WIDTH / 2, OUTER_DISTANCE]),
             rot @ np.flip([LANE_WIDTH / 2, access_length + OUTER_DISTANCE]), line_types=[n, c], **kw))
     return net

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import LineType, SineLane, StraightLane
+from highway_env.road.lane import LineType, SineLane
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.objects import Obstacle
 
 from holo_env.config import EnvConfig
+from holo_env.lanes import FastStraightLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
@@ -25,17 +26,17 @@ def _network(n_lanes: int) -> RoadNetwork:
         left = c if i == 0 else n
         right = c if i == n_lanes - 1 else s
         kw = dict(speed_limit=SPEED_LIMIT)
-        net.add_lane("a", "b", StraightLane([0, y], [x_b, y], line_types=[left, right], **kw))
-        net.add_lane("b", "c", StraightLane([x_b, y], [x_c, y], line_types=[left, s if i == n_lanes - 1 else right], **kw))
-        net.add_lane("c", "d", StraightLane([x_c, y], [x_d, y], line_types=[left, right], **kw))
+        net.add_lane("a", "b", FastStraightLane([0, y], [x_b, y], line_types=[left, right], **kw))
+        net.add_lane("b", "c", FastStraightLane([x_b, y], [x_c, y], line_types=[left, s if i == n_lanes - 1 else right], **kw))
+        net.add_lane("c", "d", FastStraightLane([x_c, y], [x_d, y], line_types=[left, right], **kw))
     y_merge = n_lanes * LANE_WIDTH
     amplitude = RAMP_OFFSET / 2
-    ramp = StraightLane([0, y_merge + RAMP_OFFSET], [RAMP, y_merge + RAMP_OFFSET],
+    ramp = FastStraightLane([0, y_merge + RAMP_OFFSET], [RAMP, y_merge + RAMP_OFFSET],
                         line_types=[c, c], forbidden=True, speed_limit=SPEED_LIMIT)
     converge = SineLane(ramp.position(RAMP, -amplitude), ramp.position(x_b, -amplitude), amplitude,
                         2 * np.pi / (2 * CONVERGE), np.pi / 2, line_types=[c, c], forbidden=True,
                         speed_limit=SPEED_LIMIT)
-    merge_lane = StraightLane(converge.position(CONVERGE, 0), [x_c, y_merge], line_types=[n, c],
+    merge_lane = FastStraightLane(converge.position(CONVERGE, 0), [x_c, y_merge], line_types=[n, c],
                               forbidden=True, speed_limit=SPEED_LIMIT)
     net.add_lane("j", "k", ramp)
     net.add_lane("k", "b", converge)

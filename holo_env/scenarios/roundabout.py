@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import LineType, StraightLane
+from highway_env.road.lane import LineType
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
-from holo_env.lanes import FastCircularLane
+from holo_env.lanes import FastCircularLane, FastStraightLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
@@ -55,14 +55,14 @@ def _network(n_ring: int) -> RoadNetwork:
     kw = dict(speed_limit=SPEED_LIMIT)
     for d, angle in zip(DIRECTIONS, (0.0, -90.0, 180.0, 90.0)):
         rot, phase = ROTATIONS[d], np.deg2rad(angle)
-        net.add_lane(f"{d}er", f"{d}es", StraightLane(rot @ [2, ACCESS], rot @ [2, join_y],
+        net.add_lane(f"{d}er", f"{d}es", FastStraightLane(rot @ [2, ACCESS], rot @ [2, join_y],
                                                       line_types=(s, c), **kw))
         net.add_lane(f"{d}es", f"{d}e", FastCircularLane(rot @ entry_centre, radius, np.pi + phase,
                                                      1.5 * np.pi - alpha + phase, clockwise=True,
                                                      line_types=(n, c), **kw))
         net.add_lane(f"{d}x", f"{d}xs", FastCircularLane(rot @ exit_centre, radius, alpha - np.pi / 2 + phase,
                                                      phase, clockwise=True, line_types=(n, c), **kw))
-        net.add_lane(f"{d}xs", f"{d}xr", StraightLane(rot @ [-2, join_y], rot @ [-2, ACCESS],
+        net.add_lane(f"{d}xs", f"{d}xr", FastStraightLane(rot @ [-2, join_y], rot @ [-2, ACCESS],
                                                       line_types=(n, c), **kw))
     return net
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import LineType, StraightLane
+from highway_env.road.lane import LineType
 from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
+from holo_env.lanes import FastStraightLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
                                      place_ego, spawn_traffic, traffic_count)
 
@@ -18,7 +19,7 @@ def _network(n_lanes: int) -> RoadNetwork:
     net = RoadNetwork()
     for i in range(n_lanes):
         line_types = [c if i == 0 else n, c if i == n_lanes - 1 else s]
-        net.add_lane("a", "b", StraightLane([0.0, i * LANE_WIDTH], [ROAD_LENGTH, i * LANE_WIDTH],
+        net.add_lane("a", "b", FastStraightLane([0.0, i * LANE_WIDTH], [ROAD_LENGTH, i * LANE_WIDTH],
                                             line_types=line_types, speed_limit=SPEED_LIMIT))
     return net
 
