@@ -111,7 +111,7 @@ class HoloDrivingEnv(gym.Env):
 
         arrived = bool(point_segment_distance(self.goal, start, ego.position) <= self.config.arrival_radius)
         crashed = bool(ego.crashed)
-        offroad = not bool(self.lane_graph.on_road(ego.position[None])[0])
+        offroad = not ego.is_on_road
         terms = reward_terms(ego.speed, ego.projection.d[0], control, arrived, crashed or offroad,
                              self.config)
         reward = sum(terms.values())

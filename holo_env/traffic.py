@@ -54,7 +54,8 @@ class EgoVehicle(Vehicle):
         if self.road is None:
             return
         graph: LaneGraph = self.road.lane_graph
-        self.projection = graph.project(self.position[None], np.array([self.heading]))
+        self.projection, on_road = graph.project_with_on_road(self.position[None], np.array([self.heading]))
+        self.is_on_road = bool(on_road[0])  # the env's off-road rule, from the same lane search
         lane = int(self.projection.lane[0])
         self.lane_index = graph.lane_ids[lane]
         self.lane = graph.lanes[lane]
