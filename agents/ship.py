@@ -25,7 +25,7 @@ def reconstructed_command(config: dict) -> str:
     defaults = asdict(TrainConfig(algorithm=config["algorithm"],
                                   out_dir=f"runs/{'prior' if config['algorithm'] == 'dqn' else 'sac'}"))
     args = [f"--{f.name.replace('_', '-')} {config[f.name]}" for f in fields(TrainConfig)
-            if f.name not in ("algorithm", "network") and str(config[f.name]) != str(defaults[f.name])]
+            if f.name not in ("algorithm", "network") and str(config.get(f.name, defaults[f.name])) != str(defaults[f.name])]
     module = "agents.train_prior" if config["algorithm"] == "dqn" else "agents.train_sac"
     return " ".join(["python -m", module, *args])
 
