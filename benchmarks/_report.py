@@ -20,9 +20,10 @@ def _run_text(args: Sequence[str]) -> str:
 
 
 def git_commit() -> str:
-    """Short commit of the working tree, ``+dirty`` when tracked files differ from it."""
+    """Short commit of the working tree, ``+dirty`` when tracked files other than the results differ from it."""
     commit = _run_text(["git", "rev-parse", "--short", "HEAD"])
-    dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no"])
+    dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                       ":(exclude)benchmarks/results", ":(exclude)*.md"])
     return commit + ("+dirty" if dirty and dirty != "unknown" else "")
 
 
