@@ -20,10 +20,10 @@ def _run_text(args: Sequence[str]) -> str:
 
 
 def git_commit() -> str:
-    """Short commit of the working tree, ``+dirty`` when tracked files other than the results differ from it."""
+    """Short commit of the working tree, ``+dirty`` when its code (``*.py``, packaging) differs from it."""
     commit = _run_text(["git", "rev-parse", "--short", "HEAD"])
-    dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                       ":(exclude)benchmarks/results", ":(exclude)*.md"])
+    dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no", "--", "*.py", "setup.cfg",
+                       "pyproject.toml"])
     return commit + ("+dirty" if dirty and dirty != "unknown" else "")
 
 
