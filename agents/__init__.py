@@ -1,4 +1,8 @@
-"""Agents: scripted meta-action policy (more to come: policy network, DQN prior, SAC, MPPI, world model)."""
+"""Agents: the policy network and training CLIs, MPPI and its driving cost, the world model, HOLO-MPPI.
+
+Modules are imported where used (``agents.mppi``, ``agents.holo_mppi``, ...): this package only
+re-exports the torch-free scripted policy.
+"""
 
 from agents.scripted import GoalSearchPolicy, route_cost_to_go
 

@@ -17,7 +17,7 @@ env wrapper ``wrappers.MPPIAction`` exposes it as an action interface.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -171,5 +171,3 @@ def _prior_type_of(policy: Any) -> str:
     raise ValueError("MPPIPolicy: cannot tell the prior type of this policy (no Discrete / Box "
                      "action_space); pass prior_type='high' or 'low'")
 
-
-PolicyFn = Callable[[Any], Any]
