@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -103,11 +103,10 @@ def train(config: BCConfig):
 
 
 def main(argv=None) -> None:
+    from agents.training import add_config_options
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    defaults = BCConfig()
-    for f in fields(BCConfig):
-        parser.add_argument("--" + f.name.replace("_", "-"), type=type(getattr(defaults, f.name)),
-                            default=getattr(defaults, f.name))
+    add_config_options(parser, BCConfig())
     _, history = train(BCConfig(**vars(parser.parse_args(argv))))
     print(json.dumps(history[-1]))
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -153,11 +153,10 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
 
 
 def main(argv=None) -> None:
+    from agents.training import add_config_options
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    defaults = WorldModelTrainConfig()
-    for f in fields(WorldModelTrainConfig):
-        parser.add_argument("--" + f.name.replace("_", "-"), type=type(getattr(defaults, f.name)),
-                            default=getattr(defaults, f.name))
+    add_config_options(parser, WorldModelTrainConfig())
     parser.add_argument("--resume", action="store_true", help="reuse the collected data and the last checkpoint")
     args = vars(parser.parse_args(argv))
     resume = args.pop("resume")

@@ -225,15 +225,19 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     return model
 
 
+def add_config_options(parser: argparse.ArgumentParser, defaults, skip: tuple[str, ...] = ()) -> None:
+    """One ``--option`` per scalar field of the dataclass instance ``defaults`` (``_`` becomes ``-``)."""
+    for f in fields(defaults):
+        if f.name not in skip:
+            value = getattr(defaults, f.name)
+            parser.add_argument("--" + f.name.replace("_", "-"), type=type(value), default=value)
+
+
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
     """CLI: every ``TrainConfig`` field is an option (``--total-steps``, ``--n-envs``...)."""
     defaults = TrainConfig(algorithm=algorithm, out_dir=f"runs/{'prior' if algorithm == 'dqn' else 'sac'}")
     parser = argparse.ArgumentParser(description=description)
-    for f in fields(TrainConfig):
-        if f.name in ("algorithm", "network"):
-            continue
-        value = getattr(defaults, f.name)
-        parser.add_argument("--" + f.name.replace("_", "-"), type=type(value), default=value)
+    add_config_options(parser, defaults, skip=("algorithm", "network"))
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out-dir")
     parser.add_argument("--no-progress-bar", action="store_true")
     args = vars(parser.parse_args(argv))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from holo_env.bev import EGO, MARKING, OFFROAD, OTHER, ROAD, BirdsEyeView
+from holo_env.bev import EGO, MARKING, OFFROAD, OTHER, ROAD, BirdsEyeView, ego_pixel
 
 RENDER_SIZE = 480  # [px]
 RENDER_SCALE = 0.25  # [m/px] a 120 m x 120 m window
@@ -31,7 +31,7 @@ def render_frame(env) -> np.ndarray:
         frame[grey == level] = colour
 
     # World coordinates of every pixel centre, for the goal overlays.
-    center = np.floor(ego.position / RENDER_SCALE).astype(np.int64)
+    center = ego_pixel(ego.position, RENDER_SCALE)
     idx = np.arange(RENDER_SIZE) - RENDER_SIZE // 2
     gx, gy = np.meshgrid(center[0] + idx, center[1] + idx)
     world = (np.stack([gx, gy], -1) + 0.5) * RENDER_SCALE
