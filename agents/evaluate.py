@@ -1,8 +1,10 @@
-"""Success of high-level policies per scenario: ``python -m agents.evaluate --model models/prior_dqn.zip``.
+"""Success of trained policies per scenario: ``python -m agents.evaluate --model models/prior_dqn.zip``.
 
-Runs the trained model and two reference meta-action policies, uniformly random and IDLE-only,
-on the same seeded episodes (``--episodes`` per scenario, seeds ``--seed`` onwards: a paired
-comparison), and prints a markdown table of success rate and mean return per scenario.
+Runs the trained model and two reference policies on the same seeded episodes (``--episodes``
+per scenario, seeds ``--seed`` onwards: a paired comparison), and prints a markdown table of
+success rate and mean return per scenario. The references are on the model's own interface: a
+high-level DQN prior meets uniformly random and IDLE-only meta-actions; a low-level SAC policy
+meets uniformly random and zero normalised controls ``[a, delta]``.
 """
 
 from __future__ import annotations
@@ -40,12 +42,32 @@ def run_episodes(policy, scenario: str, episodes: int, seed: int, action_type: s
     return {"success": successes / episodes, "return": float(np.mean(returns))}
 
 
-def reference_policies(model, label: str = "trained prior") -> dict:
-    return {
-        label: lambda obs, rng: model.predict(obs, deterministic=True)[0],
-        "uniform random": lambda obs, rng: int(rng.integers(len(MetaAction))),
-        "IDLE only": lambda obs, rng: int(MetaAction.IDLE),
-    }
+def reference_policies(model, label: str = "trained prior", action_type: str = "high") -> dict:
+    """The model and its two references on the ``action_type`` interface (``"high"`` or ``"low"``)."""
+    policies = {label: lambda obs, rng: model.predict(obs, deterministic=True)[0]}
+    if action_type == "high":
+        policies["uniform random"] = lambda obs, rng: int(rng.integers(len(MetaAction)))
+        policies["IDLE only"] = lambda obs, rng: int(MetaAction.IDLE)
+    else:
+        policies["uniform random"] = lambda obs, rng: rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+        policies["zero control"] = lambda obs, rng: np.zeros(2, dtype=np.float32)
+    return policies
+
+
+def load_model(path: Path):
+    """An SB3 DQN (high-level) or SAC (low-level) model and its interface, told apart by the saved policy class."""
+    import zipfile
+
+    from stable_baselines3 import DQN, SAC
+
+    if not path.exists():
+        raise SystemExit(f"no model at {path}")
+    module = json.loads(zipfile.ZipFile(path).read("data"))["policy_class"].get("__module__", "")
+    if ".dqn." in module:
+        return DQN.load(path, device="cpu"), "high"
+    if ".sac." in module:
+        return SAC.load(path, device="cpu"), "low"
+    raise SystemExit(f"{path}: expected an SB3 DQN or SAC model, its policy is from {module!r}")
 
 
 def main(argv=None) -> None:
@@ -57,18 +79,17 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     parser.add_argument("--append", action="store_true", help="append to --out instead of replacing it")
     args = parser.parse_args(argv)
-    from stable_baselines3 import DQN
-
     import torch
 
     torch.set_num_threads(1)
-    model = DQN.load(args.model, device="cpu")
+    model, action_type = load_model(args.model)
     results = {}
     start = time.time()
-    policies = reference_policies(model, args.label)
+    policies = reference_policies(model, args.label, action_type)
     jobs = [(name, s) for name in policies for s in holo_env.SCENARIOS]
     for name, scenario in tqdm(jobs, file=sys.stderr):
-        results.setdefault(name, {})[scenario] = run_episodes(policies[name], scenario, args.episodes, args.seed)
+        results.setdefault(name, {})[scenario] = run_episodes(policies[name], scenario, args.episodes, args.seed,
+                                                              action_type)
     lines = [f"| policy | {' | '.join(holo_env.SCENARIOS)} | overall |", "|---" * (len(holo_env.SCENARIOS) + 2) + "|"]
     for name, per in results.items():
         overall = np.mean([r["success"] for r in per.values()])

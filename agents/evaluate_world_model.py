@@ -47,29 +47,106 @@ def horizon_errors(net: ImageResidualNet | None, data: dict[str, np.ndarray], ho
     return {k: np.asarray(v) for k, v in errors.items()}
 
 
+@torch.no_grad()
+def rollout_frames(net: ImageResidualNet, data: dict[str, np.ndarray], start: int,
+                   horizon: int = HORIZON) -> tuple[np.ndarray, np.ndarray]:
+    """``(true, predicted)``, each ``(horizon + 1, 80, 80)`` in [0, 1]: frame ``start`` and the open-loop roll-out."""
+    t = {k: torch.as_tensor(v) for k, v in data.items()}
+    image = t["image"][start:start + 1].float() / 255.0
+    predicted = [image[0, 0]]
+    for k in range(horizon):
+        i = start + k
+        image = net.predict_image(t["kinematics"][i:i + 1].float(), image, t["goal"][i:i + 1].float(),
+                                  t["action"][i:i + 1].float(), t["shift"][i:i + 1])
+        predicted.append(image[0, 0])
+    true = t["image"][start:start + horizon + 1, 0].float() / 255.0
+    return true.numpy(), torch.stack(predicted).numpy()
+
+
+def plot_rollouts(rollouts: dict[str, tuple[np.ndarray, np.ndarray]], path: Path) -> None:
+    """The paper's figure: per scenario a row of true frames over a row of predicted ones."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = next(iter(rollouts.values()))[0].shape[0]
+    fig, axes = plt.subplots(2 * len(rollouts), steps, figsize=(1.3 * steps, 2.8 * len(rollouts)), squeeze=False)
+    for r, (name, (true, predicted)) in enumerate(rollouts.items()):
+        for row, (label, frames) in enumerate((("true", true), ("predicted", predicted))):
+            for k in range(steps):
+                ax = axes[2 * r + row, k]
+                ax.imshow(frames[k], cmap="gray", vmin=0.0, vmax=1.0)
+                ax.set_xticks([])
+                ax.set_yticks([])
+                if 2 * r + row == 0:
+                    ax.set_title(f"t+{k}" if k else "t", fontsize=9)
+            axes[2 * r + row, 0].set_ylabel(f"{name}\n{label}", fontsize=9)
+    fig.suptitle("World model: open-loop BEV roll-out (T + learned residual) against the env", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def busiest_start(data: dict[str, np.ndarray], horizon: int = HORIZON) -> int:
+    """The roll-out start whose next frames change most (moving traffic): a telling example for the figure."""
+    starts = start_indices(data["episode"], horizon)
+    image = data["image"].astype(np.float32) / 255.0
+    change = np.abs(image[starts + horizon] - image[starts]).mean(axis=(1, 2, 3))
+    return int(starts[np.argmax(change)])
+
+
 def main(argv=None) -> None:
+    import datetime
+    import shlex
+    import time
+
+    from benchmarks._report import cpu_model, git_commit
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/world_model.pt"))
+    parser.add_argument("--prior", default="models/prior_bc.zip",
+                        help="the data policy, as in training (empty: the scripted goal search)")
     parser.add_argument("--episodes", type=int, default=20, help="held-out episodes per scenario")
-    parser.add_argument("--seed", type=int, default=500_000)
-    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--seed", type=int, default=500_000, help="first data seed (training used 0..)")
+    parser.add_argument("--out", type=Path, default=None, help="write the report (markdown) here")
+    parser.add_argument("--figure", type=Path, default=None, help="save the roll-out figure here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     net = ImageResidualNet().eval()
     net.load_state_dict(torch.load(args.model))
+    started = time.time()
     lines = ["| scenario | predictor | " + " | ".join(f"{k} step" for k in range(1, HORIZON + 1)) + " |",
              "|---|---|" + "---:|" * HORIZON]
+    beats, rollouts = [], {}
     for name in holo_env.SCENARIOS:
-        config = replace(WorldModelTrainConfig(), episodes=args.episodes, seed=args.seed, epsilon=0.3)
+        config = replace(WorldModelTrainConfig(), episodes=args.episodes, seed=args.seed, prior=args.prior)
         data = collect(config, env_id=f"holo/{name.capitalize()}-v0")
         errors = horizon_errors(net, data)
         for predictor in ("model", "shift", "copy"):
             lines.append(f"| {name} | {predictor} | " + " | ".join(f"{e:.4f}" for e in errors[predictor]) + " |")
+        beats.append(bool(np.all(errors["model"] < errors["shift"]) and np.all(errors["model"] < errors["copy"])))
+        if name in ("intersection", "roundabout"):
+            rollouts[name.capitalize()] = rollout_frames(net, data, busiest_start(data))
         print(f"{name} done", file=sys.stderr)
-    table = "\n".join(lines)
-    print(table)
+    extra = shlex.join(sys.argv[1:] if argv is None else argv)
+    header = [f"Command: `python -m agents.evaluate_world_model{' ' + extra if extra else ''}`",
+              f"Commit: `{git_commit()}`; date {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}; "
+              f"CPU: {cpu_model()}; wall time {time.time() - started:.0f} s",
+              f"Model: `{args.model}`; data policy: `{args.prior or 'scripted goal search'}` with the training "
+              f"epsilon; {args.episodes} held-out episodes per scenario from seed {args.seed}",
+              "Mean absolute pixel error (images in [0, 1]) of open-loop roll-outs from every start with 8 "
+              "steps ahead: model = T + learned residual, shift = T alone, copy = the start frame",
+              f"The model beats both baselines at every horizon in {sum(beats)} of {len(beats)} scenarios"]
+    report = "# World model: image prediction error over 1-8 steps\n\n" + "\n".join(f"- {h}" for h in header) \
+        + "\n\n" + "\n".join(lines) + "\n"
+    print(report)
     if args.out:
-        args.out.write_text(table + "\n")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report)
+    if args.figure:
+        plot_rollouts(rollouts, args.figure)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,9 @@ refined control is executed.
 One class serves every prior: a high-level SB3 model (``Discrete(5)``) is HOLO-MPPI, a
 low-level one (``Box``) is SAC + MPPI, ``None`` is vanilla MPPI. Without a trained world model
 (``world_model=None``) the image is predicted by the shift map ``T`` alone.
+
+SB3 priors run traced on tensors in the roll-out (``agents.inference``), which takes the same
+greedy actions as ``model.predict(obs, deterministic=True)`` at a fraction of its overhead.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
+from agents.inference import traced_policy
 from agents.mppi_policy import MPPIPolicy
 from agents.world_model import HybridWorldModel, ImageResidualNet
 from holo_env.meta_actions import meta_action_control
@@ -35,6 +40,15 @@ class HoloMPPI(MPPIPolicy):
     def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None, **refiner_kwargs: Any):
         super().__init__(policy, env, **refiner_kwargs)
         self.world = HybridWorldModel(world_model, env.unwrapped.config)
+        self._traced = traced_policy(policy) if policy is not None else None
+
+    def _prior_action(self, deterministic: bool):
+        """The prior's action on the world model's current prediction."""
+        if self._traced is not None and deterministic:
+            with torch.no_grad():
+                action = self._traced(self.world.kinematics, self.world.image, self.world.goal_observation)[0].numpy()
+            return action * self._scale if self._scale is not None else action
+        return self._agent_action(self.world.obs, deterministic)
 
     def rollout_prior(self, obs: dict, deterministic: bool = True) -> np.ndarray:
         """Phase 1.1: ``U_prior`` ``(H, 2)`` from the policy rolled out through the world model."""
@@ -43,14 +57,14 @@ class HoloMPPI(MPPIPolicy):
         self.world.reset(obs, u.ego_state(), neighbours, u.goal)
         controls = []
         for _ in range(self.refiner.mppi_config.horizon):
-            action = self._agent_action(obs, deterministic)
+            action = self._prior_action(deterministic)
             if self.refiner.prior_type == "high":
                 h = np.array([int(np.asarray(action).reshape(()))])
                 control = meta_action_control(u.lane_graph, self.world.ego[None], h, u.config.meta_action)[0]
             else:
                 control = np.clip(np.asarray(action, dtype=float).reshape(2), u.action_space.low, u.action_space.high)
             controls.append(control)
-            obs = self.world.step(control)
+            self.world.advance(control)
         return np.stack(controls)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):

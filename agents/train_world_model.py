@@ -143,7 +143,7 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-        bar.set_postfix(loss=f"{float(loss):.4f}", tf=f"{teacher_forcing:.2f}")
+        bar.set_postfix(loss=f"{loss.item():.4f}", tf=f"{teacher_forcing:.2f}")
         if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.updates:
             torch.save({"net": net.state_dict(), "optimiser": optimiser.state_dict(), "updates": update + 1}, checkpoint)
     torch.save(net.state_dict(), out / "world_model.pt")

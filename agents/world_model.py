@@ -118,40 +118,59 @@ class ImageResidualNet(nn.Module):
 class HybridWorldModel:
     """The planner's verbs over ``F_phi`` for one episode.
 
-    :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual).
+    The image is held as a float tensor in [0, 1] between steps, not re-quantised to the env's
+    uint8 (the residual net was trained on its own unquantised predictions); ``obs`` gives it as
+    the env does.
+
+    :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual). Its weights
+        are read once, here: it is put in eval mode and traced for batch-1 speed
+        (``agents.inference``) unless ``trace=False``.
     :param config: the env's ``EnvConfig`` (observation scales, image scale, control period).
     """
 
-    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig()):
+    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig(), trace: bool = True):
+        from agents.inference import traced_residual
+
         self.net, self.config = net, config
+        self._residual = None if net is None else traced_residual(net) if trace else net.eval()
 
     def reset(self, obs: dict, ego: np.ndarray, neighbours: np.ndarray, goal: np.ndarray) -> None:
         """Start from the env's observation and states (ego ``(4,)``, neighbours ``(M, 4)``, goal ``(2,)``)."""
         self.ego = np.asarray(ego, dtype=float).copy()
         self.neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 4).copy()
         self.goal = np.asarray(goal, dtype=float)
-        self.obs = {k: np.array(v, copy=True) for k, v in obs.items()}
+        self.kinematics = torch.as_tensor(np.asarray(obs["kinematics"], dtype=np.float32))[None]  # (1, V, F)
+        self.image = torch.as_tensor(np.asarray(obs["image"]), dtype=torch.float32)[None] / 255.0  # (1, 1, n, n)
+        self.goal_observation = torch.as_tensor(np.asarray(obs["goal"], dtype=np.float32))[None]  # (1, 2)
+
+    @property
+    def obs(self) -> dict:
+        """The predicted observation as the env gives it (numpy, uint8 image)."""
+        return {"kinematics": self.kinematics[0].numpy().copy(),
+                "image": (self.image[0] * 255.0).round().to(torch.uint8).numpy(),
+                "goal": self.goal_observation[0].numpy().copy()}
 
     @torch.no_grad()
-    def step(self, action) -> dict:
-        """Advance by one control period under low-level ``action`` ``[a, delta]``; the predicted obs."""
+    def advance(self, action) -> None:
+        """Advance by one control period under low-level ``action`` ``[a, delta]`` (physical units)."""
         cfg = self.config
-        action = np.asarray(action, dtype=float)
+        action = np.asarray(action, dtype=float).reshape(2)
         next_ego = bicycle_step(self.ego, action, cfg.dt)
         heading = self.neighbours[:, 2]
         velocity = self.neighbours[:, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
         self.neighbours = self.neighbours.copy()
         self.neighbours[:, :2] += velocity * cfg.dt
         shift = torch.as_tensor(pixel_shift(self.ego[:2], next_ego[:2], cfg.image_scale))[None]
-        image = torch.as_tensor(self.obs["image"], dtype=torch.float32)[None] / 255.0
-        if self.net is None:
-            predicted = shift_image(image, shift)
-        else:
-            as_t = lambda x: torch.as_tensor(x, dtype=torch.float32)[None]  # noqa: E731
-            predicted = self.net.predict_image(as_t(self.obs["kinematics"]), image, as_t(self.obs["goal"]),
-                                               as_t(action), shift)
-        self.ego = next_ego
-        self.obs = {"kinematics": kinematics_observation(self.ego, self.neighbours, cfg),
-                    "image": (predicted[0] * 255.0).round().to(torch.uint8).numpy(),
-                    "goal": goal_observation(self.ego, self.goal, cfg)}
+        image = shift_image(self.image, shift)
+        if self._residual is not None:
+            control = torch.as_tensor(action, dtype=torch.float32)[None]
+            residual = self._residual(self.kinematics, self.image, self.goal_observation, control)
+            image = torch.clamp(image + residual, 0.0, 1.0)
+        self.ego, self.image = next_ego, image
+        self.kinematics = torch.from_numpy(kinematics_observation(self.ego, self.neighbours, cfg))[None]
+        self.goal_observation = torch.from_numpy(goal_observation(self.ego, self.goal, cfg))[None]
+
+    def step(self, action) -> dict:
+        """``advance(action)``, then the predicted observation."""
+        self.advance(action)
         return self.obs

@@ -12,6 +12,13 @@ and every episode to ``<out>/episodes.csv``.
 Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``g``), ``SAC``,
 ``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
 residual, else the shift map alone). A method whose model is not given is skipped.
+
+Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
+or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
+uses the first setting; Table II gives, per method, the overall success of every setting, their
+mean and the best. Each record also keeps the time of every control step (Table III as measured
+in the episodes, with both workers busy: ``benchmarks.plan_time`` is the controlled measurement)
+and the ego's path (``benchmarks.figures`` draws it).
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import csv
 import json
 import multiprocessing as mp
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,8 +36,22 @@ import numpy as np
 from tqdm import tqdm
 
 import holo_env
+from agents.driving_cost import TERMINAL_COSTS, DrivingCostConfig
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
+PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost applies to
+SWEEP = tuple(f"{form}:{w}" for form in TERMINAL_COSTS for w in (1, 5, 10))  # Table II
+DEFAULT_COST = "linear:1"
+NO_COST = "-"  # the cost field of a method without MPPI
+
+
+def parse_cost(setting: str) -> DrivingCostConfig:
+    """``"saturated:5"`` -> the driving cost with that terminal form and weight."""
+    form, _, weight = setting.partition(":")
+    try:
+        return DrivingCostConfig(terminal=form, w_terminal=float(weight))
+    except ValueError as error:
+        raise ValueError(f"a cost setting is 'form:w_term' with form in {TERMINAL_COSTS}, got {setting!r}") from error
 
 
 def episode_seed(base: int, scenario: str, episode: int) -> int:
@@ -54,10 +76,11 @@ class Job:
     scenario: str
     episode: int
     seed: int
+    cost: str = NO_COST  # the terminal-cost setting of a method with MPPI
 
 
-def make_policy(method: str, env, models: dict):
-    """``policy(obs) -> physical [a, delta]`` for one method on one env."""
+def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = DrivingCostConfig()):
+    """``policy(obs) -> physical [a, delta]`` for one method on one env (``cost`` for the MPPI ones)."""
     import torch
 
     torch.set_num_threads(1)
@@ -65,7 +88,7 @@ def make_policy(method: str, env, models: dict):
     if method == "MPPI":
         from agents.mppi_policy import MPPIPolicy
 
-        planner = MPPIPolicy(None, env)
+        planner = MPPIPolicy(None, env, cost_config=cost)
         return lambda obs: planner.predict(obs)[0]
     if method == "Prior":
         model = models["prior"]
@@ -77,7 +100,7 @@ def make_policy(method: str, env, models: dict):
     from agents.holo_mppi import HoloMPPI
 
     policy = models["prior"] if method == "HOLO-MPPI" else models["sac"]
-    planner = HoloMPPI(policy, env, world_model=models.get("world_model"))
+    planner = HoloMPPI(policy, env, world_model=models.get("world_model"), cost_config=cost)
     return lambda obs: planner.predict(obs)[0]
 
 
@@ -117,36 +140,50 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     models = _MODELS if models is None else models
     env = gym.make(f"holo/{job.scenario.capitalize()}-v0")
     obs, info = env.reset(seed=job.seed)
-    policy = make_policy(job.method, env, models)
-    controls, total, done = [], 0.0, False
+    cost = parse_cost(job.cost) if job.cost != NO_COST else DrivingCostConfig()
+    policy = make_policy(job.method, env, models, cost)
+    controls, path, step_ms, total, done = [], [], [], 0.0, False
     initial = env.unwrapped.ego_state().tolist()
     while not done:
-        obs, reward, terminated, truncated, info = env.step(np.asarray(policy(obs), dtype=np.float32))
+        path.append(env.unwrapped.ego.position.round(2).tolist())
+        start = time.perf_counter()
+        action = np.asarray(policy(obs), dtype=np.float32)
+        step_ms.append(round(1e3 * (time.perf_counter() - start), 3))
+        obs, reward, terminated, truncated, info = env.step(action)
         controls.append(info["action"])
         total += reward
         done = terminated or truncated
+    path.append(env.unwrapped.ego.position.round(2).tolist())
     env.close()
     effort, comfort = control_metrics(np.asarray(controls))
     return {"method": job.method, "scenario": job.scenario, "episode": job.episode, "seed": job.seed,
-            "success": bool(info["is_success"]), "crashed": bool(info["crashed"]), "offroad": bool(info["offroad"]),
-            "steps": len(controls), "return": total, "effort": effort, "comfort": comfort,
-            "manoeuvre": info["manoeuvre"], "initial_ego_state": initial}
+            "cost": job.cost, "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
+            "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,
+            "comfort": comfort, "manoeuvre": info["manoeuvre"], "initial_ego_state": initial, "path": path,
+            "step_ms": step_ms}
 
 
-def done_jobs(path: Path) -> set[tuple[str, str, int]]:
+def _cost_of(record: dict) -> str:
+    """A record's cost setting (records written before the sweep existed have none: the default)."""
+    return record.get("cost", DEFAULT_COST if record["method"] in PLANNING_METHODS else NO_COST)
+
+
+def done_jobs(path: Path) -> set[tuple[str, str, int, str]]:
     if not path.exists():
         return set()
     keys = set()
     for line in path.read_text().splitlines():
         if line.strip():
             r = json.loads(line)
-            keys.add((r["method"], r["scenario"], r["episode"]))
+            keys.add((r["method"], r["scenario"], r["episode"], _cost_of(r)))
     return keys
 
 
-def summarise(records: list[dict]) -> str:
-    """Table I layout: per scenario (and overall) and method, success %, effort, comfort."""
+def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
+    """Table I layout: per scenario (and overall) and method, success %, effort, comfort; the MPPI
+    methods at terminal-cost setting ``cost``."""
     lines = ["| scenario | method | episodes | success (%) | ctrl effort | ctrl comfort |", "|---|---|---:|---:|---:|---:|"]
+    records = [r for r in records if _cost_of(r) in (cost, NO_COST)]
     methods = [m for m in METHODS if any(r["method"] == m for r in records)]
     for scenario in ("overall", *holo_env.SCENARIOS):
         for method in methods:
@@ -159,6 +196,37 @@ def summarise(records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def sweep_table(records: list[dict]) -> str:
+    """Table II layout: overall success (%) per method and terminal-cost setting, with the mean and
+    best over the settings; empty unless some MPPI method ran more than one setting."""
+    costs = sorted({_cost_of(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
+    if len(costs) < 2:
+        return ""
+    lines = ["| method | " + " | ".join(costs) + " | mean | best |", "|---|" + "---:|" * (len(costs) + 2)]
+    for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
+        rows = [r for r in records if r["method"] == method]
+        if method not in PLANNING_METHODS:
+            success = 100 * np.mean([r["success"] for r in rows])
+            lines.append(f"| {method} | " + " | ".join("" for _ in costs) + f" | {success:.1f} | {success:.1f} |")
+            continue
+        per_cost = {c: [r["success"] for r in rows if _cost_of(r) == c] for c in costs}
+        rates = {c: 100 * np.mean(v) for c, v in per_cost.items() if v}
+        cells = [f"{rates[c]:.1f}" if c in rates else "" for c in costs]
+        lines.append(f"| {method} | " + " | ".join(cells) + f" | {np.mean(list(rates.values())):.1f} | "
+                     f"{max(rates.values()):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
+    """Table III as measured in the episodes: median +- std of one control step per method [ms]."""
+    lines = ["| method | steps | median ± std (ms) |", "|---|---:|---:|"]
+    records = [r for r in records if _cost_of(r) in (cost, NO_COST) and r.get("step_ms")]
+    for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
+        ms = np.concatenate([r["step_ms"] for r in records if r["method"] == method])
+        lines.append(f"| {method} | {len(ms)} | {np.median(ms):.2f} ± {np.std(ms):.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
@@ -168,9 +236,18 @@ def main(argv=None) -> None:
     parser.add_argument("--prior", default="", help="SB3 DQN model of the high-level prior")
     parser.add_argument("--sac", default="", help="SB3 SAC model of the low-level baseline")
     parser.add_argument("--world-model", default="", help="ImageResidualNet state dict")
+    parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
+                        help="terminal-cost settings form:w_term for the MPPI methods; Table I uses the first")
+    parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
     args = parser.parse_args(argv)
+    costs = list(SWEEP) if args.sweep else args.costs
+    for setting in costs:
+        try:
+            parse_cost(setting)
+        except ValueError as error:
+            parser.error(str(error))
     needs = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}
     methods = [m for m in args.methods if m not in needs or getattr(args, needs[m])]
     for skipped in sorted(set(args.methods) - set(methods)):
@@ -178,8 +255,8 @@ def main(argv=None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "episodes.jsonl"
     finished = done_jobs(log)
-    jobs = [Job(m, s, i, episode_seed(args.seed, s, i)) for s in args.scenarios for i in range(args.episodes)
-            for m in methods if (m, s, i) not in finished]
+    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c) for s in args.scenarios for i in range(args.episodes)
+            for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST]) if (m, s, i, c) not in finished]
     with log.open("a") as f, tqdm(total=len(jobs), desc="episodes", file=sys.stderr) as bar:
         if args.workers > 1 and len(jobs) > 1:
             with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
@@ -194,10 +271,15 @@ def main(argv=None) -> None:
                 f.flush()
                 bar.update()
     records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    table = summarise(records)
+    table = summarise(records, costs[0])
+    sweep = sweep_table(records)
+    if sweep:
+        table += f"\nTerminal-cost sweep (Table II), overall success (%):\n\n{sweep}"
+    table += f"\nTime of one control step in these episodes (Table III; MPPI methods at {costs[0]}):\n\n" \
+        + timing_table(records, costs[0])
     (args.out / "table.md").write_text(table)
     with (args.out / "episodes.csv").open("w", newline="") as f:
-        fields = [k for k in records[0] if k != "initial_ego_state"] if records else []
+        fields = [k for k in records[0] if k not in ("initial_ego_state", "path", "step_ms")] if records else []
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(records)

@@ -87,6 +87,10 @@ def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
     from stable_baselines3 import DQN, SAC
 
     model = (DQN if algorithm == "dqn" else SAC).load(out / "final_model.zip")
+    from agents.evaluate import load_model
+
+    loaded, interface = load_model(out / "final_model.zip")
+    assert isinstance(loaded, type(model)) and interface == ("high" if algorithm == "dqn" else "low")
     assert 450 <= model.num_timesteps <= 450 + 2 * 2  # SB3 stops at the end of a vec step
     assert len((out / "sessions.csv").read_text().splitlines()) == 2
 

@@ -3,7 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import Job, control_metrics, episode_seed, main, run_job, summarise
+from benchmarks.evaluate import (Job, control_metrics, episode_seed, main, parse_cost, run_job, summarise,
+                                 sweep_table, timing_table)
 
 
 def test_control_metrics_on_hand_made_sequences():
@@ -40,5 +41,41 @@ def test_evaluation_resumes_after_an_interruption(tmp_path):
     main(args)
     records = [json.loads(line) for line in log.read_text().splitlines()]
     assert sorted(r["episode"] for r in records) == [0, 1]
-    assert json.loads(lines[1]) == records[1]  # the redone episode is the same (deterministic)
+    redone, original = records[1], json.loads(lines[1])
+    assert len(redone.pop("step_ms")) == len(original.pop("step_ms"))  # timings differ, the episode does not
+    assert redone == original  # the redone episode is the same (deterministic)
     assert (tmp_path / "table.md").exists() and (tmp_path / "episodes.csv").exists()
+
+
+def test_terminal_cost_settings_and_the_sweep_table():
+    assert parse_cost("saturated:5").terminal == "saturated" and parse_cost("saturated:5").w_terminal == 5.0
+    with pytest.raises(ValueError, match="form:w_term"):
+        parse_cost("quadratic:1")
+    base = {"scenario": "merge", "episode": 0, "step_ms": [1.0, 3.0]}
+    records = [{**base, "method": "MPPI", "cost": "linear:1", "success": True},
+               {**base, "method": "MPPI", "cost": "linear:5", "success": False},
+               {**base, "method": "Prior", "cost": "-", "success": True}]
+    table = sweep_table(records)
+    assert "| MPPI | 100.0 | 0.0 | 50.0 | 100.0 |" in table and "| Prior |  |  | 100.0 | 100.0 |" in table
+    assert sweep_table(records[:1]) == ""  # one setting: no sweep
+    assert "| MPPI | 2 | 2.00 ± 1.00 |" in timing_table(records)  # linear:1 only
+
+
+def test_a_sweep_runs_every_setting_for_the_planning_methods_only(tmp_path, monkeypatch):
+    class Idle:
+        def predict(self, obs, deterministic=True):
+            return np.array(1), None
+
+    from benchmarks import evaluate
+
+    records = [run_job(Job("MPPI", "straight", 0, 11, c), {}) for c in ("linear:1", "saturated:10")]
+    assert {r["cost"] for r in records} == {"linear:1", "saturated:10"}
+    assert records[0]["path"][0] != records[0]["path"][-1] and len(records[0]["step_ms"]) == records[0]["steps"]
+    args = ["--methods", "MPPI", "Prior", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+            "--costs", "linear:1", "saturated:10", "--prior", "unused", "--out", str(tmp_path)]
+    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": Idle()})
+    main(args)
+    rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["method"], r["cost"]) for r in rows) == [("MPPI", "linear:1"), ("MPPI", "saturated:10"),
+                                                                ("Prior", "-")]
+    assert "Table II" in (tmp_path / "table.md").read_text()

@@ -145,8 +145,8 @@ def test_world_model_cli_trains_and_resumes(tmp_path):
     net.load_state_dict(torch.load(tmp_path / "world_model.pt"))
 
 
-def test_world_model_evaluation_baselines():
-    from agents.evaluate_world_model import horizon_errors
+def test_world_model_evaluation_baselines(tmp_path):
+    from agents.evaluate_world_model import busiest_start, horizon_errors, plot_rollouts, rollout_frames
     from agents.train_world_model import WorldModelTrainConfig, collect
 
     data = collect(WorldModelTrainConfig(episodes=2, seed=7), env_id="holo/Roundabout-v0")
@@ -154,3 +154,9 @@ def test_world_model_evaluation_baselines():
     assert set(errors) == {"model", "shift", "copy"} and errors["copy"].shape == (3,)
     np.testing.assert_allclose(errors["model"], errors["shift"], atol=1e-6)  # an untrained net is T
     assert np.all(errors["shift"] <= errors["copy"] + 1e-9)  # the shift map beats copying the frame
+    start = busiest_start(data, horizon=3)
+    true, predicted = rollout_frames(ImageResidualNet().eval(), data, start, horizon=3)
+    assert true.shape == predicted.shape == (4, 80, 80)
+    np.testing.assert_array_equal(true[0], predicted[0])  # the roll-out starts from the true frame
+    plot_rollouts({"Roundabout": (true, predicted)}, tmp_path / "rollout.png")
+    assert (tmp_path / "rollout.png").stat().st_size > 0

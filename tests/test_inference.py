@@ -1,0 +1,59 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from agents.inference import traced_policy, traced_residual
+from agents.networks import policy_kwargs
+from agents.world_model import ImageResidualNet
+
+
+def _observations(space, n=12, seed=0):
+    space.seed(seed)
+    rng = np.random.default_rng(seed)
+    observations = []
+    for _ in range(n):
+        obs = space.sample()
+        obs["kinematics"][:, 0] = rng.uniform(size=10) < 0.5  # presence is 0 or 1, varying
+        obs["kinematics"][0, 0] = 1.0
+        observations.append(obs)
+    return observations
+
+
+def _tensors(obs):
+    return (torch.as_tensor(obs["kinematics"], dtype=torch.float32)[None],
+            torch.as_tensor(obs["image"], dtype=torch.float32)[None] / 255.0,
+            torch.as_tensor(obs["goal"], dtype=torch.float32)[None])
+
+
+@pytest.mark.parametrize("algorithm", ["dqn", "sac"])
+def test_traced_policy_acts_as_sb3_predict(algorithm):
+    from stable_baselines3 import DQN, SAC
+
+    env = gym.make("holo/Straight-v0", action_type="high" if algorithm == "dqn" else "low")
+    cls = DQN if algorithm == "dqn" else SAC
+    model = cls("MultiInputPolicy", env, buffer_size=10, policy_kwargs=policy_kwargs(), device="cpu", seed=0)
+    traced = traced_policy(model)
+    for obs in _observations(env.observation_space):
+        expected = model.predict(obs, deterministic=True)[0]
+        got = traced(*_tensors(obs))[0].numpy()
+        if algorithm == "dqn":
+            assert int(got) == int(expected)
+        else:
+            np.testing.assert_allclose(got, expected, atol=1e-5)
+    assert traced_policy(lambda obs: 0) is None  # plain callables keep their own path
+    env.close()
+
+
+def test_traced_residual_equals_the_net():
+    torch.manual_seed(0)
+    net = ImageResidualNet().eval()
+    torch.nn.init.normal_(net.up1.weight, std=0.05)  # a non-zero residual
+    traced = traced_residual(net)
+    env = gym.make("holo/Roundabout-v0")
+    for obs in _observations(env.observation_space, n=4, seed=1):
+        kinematics, image, goal = _tensors(obs)
+        action = torch.randn(1, 2)
+        with torch.no_grad():
+            torch.testing.assert_close(traced(kinematics, image, goal, action), net(kinematics, image, goal, action))
+    env.close()
