@@ -6,8 +6,8 @@ Per episode: success (goal reached without collision or leaving the road), contr
 per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
 first difference of the control, the first step against zero). Each finished episode is appended
 to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption). Episodes
-run in ``--workers`` processes with a progress bar; the table is written to ``<out>/table.md``
-and every episode to ``<out>/episodes.csv``.
+run in ``--workers`` processes with a progress bar; the table is written to ``<out>/table.md``,
+every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
 
 Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``g``), ``SAC``,
 ``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
@@ -278,6 +278,9 @@ def main(argv=None) -> None:
     table += f"\nTime of one control step in these episodes (Table III; MPPI methods at {costs[0]}):\n\n" \
         + timing_table(records, costs[0])
     (args.out / "table.md").write_text(table)
+    from benchmarks.figures import plot_success
+
+    plot_success(records, args.out / "success.png", costs[0])
     with (args.out / "episodes.csv").open("w", newline="") as f:
         fields = [k for k in records[0] if k not in ("initial_ego_state", "path", "step_ms")] if records else []
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")

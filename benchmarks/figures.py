@@ -1,0 +1,244 @@
+"""The paper's figures from the evaluation: ``python -m benchmarks.figures {success,trajectories,animation} --help``.
+
+- ``success``: success rate per scenario and method, bars, from a ``benchmarks.evaluate`` run.
+- ``trajectories``: one Intersection episode from the same initial state, every method's path
+  over the road (the paper's trajectory figure), from the paths recorded by ``benchmarks.evaluate``.
+- ``animation``: a GIF of one HOLO-MPPI episode per scenario with, at every step, the prior's
+  plan (``U_prior`` rolled along the bicycle model), a sample of MPPI's roll-outs and the refined
+  plan drawn over the scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import holo_env
+from benchmarks.evaluate import METHODS, NO_COST, _cost_of
+
+METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "SAC+MPPI": "tab:brown",
+                  "HOLO-MPPI": "tab:red"}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_records(run: Path) -> list[dict]:
+    log = run / "episodes.jsonl"
+    if not log.exists():
+        raise SystemExit(f"no {log}: run python -m benchmarks.evaluate --out {run} first")
+    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+
+
+def plot_success(records: list[dict], path: Path, cost: str) -> None:
+    """Bars of success (%) per scenario (and overall) for every method, MPPI methods at ``cost``."""
+    plt = _pyplot()
+    records = [r for r in records if _cost_of(r) in (cost, NO_COST)]
+    methods = [m for m in METHODS if any(r["method"] == m for r in records)]
+    groups = [*holo_env.SCENARIOS, "overall"]
+    width = 0.8 / max(1, len(methods))
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for k, method in enumerate(methods):
+        rates = []
+        for group in groups:
+            rows = [r["success"] for r in records if r["method"] == method and group in ("overall", r["scenario"])]
+            rates.append(100 * np.mean(rows) if rows else np.nan)
+        episodes = sum(r["method"] == method for r in records)
+        ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width,
+               label=f"{method} ({episodes} ep.)", color=METHOD_COLOURS[method])
+    ax.set_xticks(np.arange(len(groups)), groups)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8, ncols=min(5, len(methods)), loc="upper left")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def road_image(graph, center: np.ndarray, size_m: float, scale: float = 0.25) -> tuple[np.ndarray, list[float]]:
+    """``(rgb (n, n, 3), extent)`` of the road around ``center`` for ``imshow(extent=...)``, world metres."""
+    from holo_env.bev import BirdsEyeView, ego_pixel
+    from holo_env.render import PALETTE
+
+    n = int(size_m / scale)
+    view = BirdsEyeView(graph, n, scale)
+    pixel = ego_pixel(center, scale)
+    grey = view.static_view(pixel)
+    rgb = np.zeros(grey.shape + (3,), np.uint8)
+    for level, colour in PALETTE.items():
+        rgb[grey == level] = colour
+    x0 = (pixel[0] - n // 2) * scale
+    y0 = (pixel[1] - n // 2) * scale
+    return rgb, [x0, x0 + n * scale, y0 + n * scale, y0]
+
+
+def telling_episode(records: list[dict], scenario: str = "intersection") -> int:
+    """The first episode every method ran where HOLO-MPPI succeeded and most others did not
+    (the paper's figure shows such a case); the first common episode if there is none."""
+    by_episode: dict[int, dict[str, bool]] = {}
+    for r in records:
+        if r["scenario"] == scenario and _cost_of(r) in ("linear:1", NO_COST) and r.get("path"):
+            by_episode.setdefault(r["episode"], {})[r["method"]] = r["success"]
+    methods = {m for runs in by_episode.values() for m in runs}
+    common = sorted(e for e, runs in by_episode.items() if set(runs) == methods)
+    if not common:
+        raise SystemExit(f"no {scenario} episode with recorded paths for every method")
+    scored = [(runs.get("HOLO-MPPI", False), -sum(runs.values()), -e) for e, runs in
+              ((e, by_episode[e]) for e in common)]
+    best = max(range(len(common)), key=lambda i: scored[i])
+    return common[best] if scored[best][0] else common[0]
+
+
+def plot_trajectories(records: list[dict], episode: int, path: Path, scenario: str = "intersection") -> None:
+    import gymnasium as gym
+
+    plt = _pyplot()
+    rows = [r for r in records if r["scenario"] == scenario and r["episode"] == episode
+            and _cost_of(r) in ("linear:1", NO_COST) and r.get("path")]
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    env.reset(seed=rows[0]["seed"])
+    u = env.unwrapped
+    points = np.vstack([np.asarray(r["path"]) for r in rows] + [u.goal[None]])
+    center = 0.5 * (points.min(0) + points.max(0))
+    size = float(np.max(points.max(0) - points.min(0))) + 30.0
+    rgb, extent = road_image(u.lane_graph, center, size)
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    ax.imshow(rgb, extent=extent)
+    for r in sorted(rows, key=lambda r: METHODS.index(r["method"])):
+        xy = np.asarray(r["path"])
+        outcome = "goal" if r["success"] else "crash" if r["crashed"] else "off-road" if r["offroad"] else "time-out"
+        ax.plot(xy[:, 0], xy[:, 1], "-", lw=2, color=METHOD_COLOURS[r["method"]], label=f"{r['method']}: {outcome}")
+        ax.plot(*xy[-1], "o", ms=5, color=METHOD_COLOURS[r["method"]])
+    ax.plot(*points[0], "s", color="white", ms=7, mec="black", label="start")
+    ax.plot(*u.goal, "*", color="gold", ms=14, mec="black", label="goal")
+    ax.set_title(f"{scenario.capitalize()}, seed {rows[0]['seed']} ({rows[0]['manoeuvre']}): one initial state",
+                 fontsize=10)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    env.close()
+
+
+def _to_pixels(points: np.ndarray, env) -> np.ndarray:
+    """World ``(..., 2)`` -> pixel ``(col, row)`` of ``holo_env.render.render_frame`` (centred on the ego)."""
+    from holo_env.bev import ego_pixel
+    from holo_env.render import RENDER_SCALE, RENDER_SIZE
+
+    center = ego_pixel(env.ego.position, RENDER_SCALE)
+    return points / RENDER_SCALE - 0.5 - center + RENDER_SIZE // 2
+
+
+def annotated_frame(env, planner, samples: int = 30, rng: np.random.Generator | None = None, window_m: float = 60.0):
+    """The scene, ``window_m`` wide around the ego, with the prior's plan (purple), ``samples`` MPPI
+    roll-outs (light grey) and the refined plan (red)."""
+    from PIL import Image, ImageDraw
+
+    from holo_env.geometry import bicycle_step
+    from holo_env.render import render_frame
+
+    u = env.unwrapped
+    image = Image.fromarray(render_frame(u))
+    draw = ImageDraw.Draw(image)
+    result, prior = planner.refiner.last_result, planner.refiner.last_prior
+    rng = rng or np.random.default_rng(0)
+    if result is not None:
+        states = result.states.cpu().numpy()
+        for k in rng.choice(len(states), size=min(samples, len(states)), replace=False):
+            draw.line([tuple(p) for p in _to_pixels(states[k, :, :2], u)], fill=(215, 215, 215), width=1)
+    if prior is not None:
+        x, xs = u.ego_state(), [u.ego_state()[:2]]
+        for control in prior:
+            x = bicycle_step(x, control, u.config.dt)
+            xs.append(x[:2])
+        draw.line([tuple(p) for p in _to_pixels(np.asarray(xs), u)], fill=(170, 60, 200), width=3)
+    if result is not None:
+        x, xs = u.ego_state(), [u.ego_state()[:2]]
+        for control in result.plan.cpu().numpy():
+            x = bicycle_step(x, control, u.config.dt)
+            xs.append(x[:2])
+        draw.line([tuple(p) for p in _to_pixels(np.asarray(xs), u)], fill=(230, 40, 40), width=3)
+    from holo_env.render import RENDER_SCALE, RENDER_SIZE
+
+    half = min(RENDER_SIZE, int(window_m / RENDER_SCALE)) // 2
+    return image.crop((RENDER_SIZE // 2 - half, RENDER_SIZE // 2 - half, RENDER_SIZE // 2 + half, RENDER_SIZE // 2 + half))
+
+
+def record_animation(scenario: str, seed: int, models: dict, path: Path, size: int = 320, max_steps: int = 150) -> dict:
+    """One HOLO-MPPI episode as a GIF (``size`` px, 5 frames per second: real time)."""
+    import gymnasium as gym
+
+    from agents.holo_mppi import HoloMPPI
+
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    obs, _ = env.reset(seed=seed)
+    planner = HoloMPPI(models["prior"], env, world_model=models.get("world_model"))
+    frames, done, info = [], False, {}
+    while not done and len(frames) < max_steps:
+        action, _ = planner.predict(obs)
+        frames.append(annotated_frame(env, planner).resize((size, size)))
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 * env.unwrapped.config.dt),
+                   loop=0, optimize=True)
+    return {"scenario": scenario, "seed": seed, "frames": len(frames), "success": bool(info.get("is_success"))}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="figure", required=True)
+    success = sub.add_parser("success", help="success bars of a benchmarks.evaluate run")
+    success.add_argument("--run", type=Path, default=Path("runs/evaluate"))
+    success.add_argument("--cost", default="linear:1")
+    success.add_argument("--out", type=Path, default=None, help="default: <run>/success.png")
+    trajectories = sub.add_parser("trajectories", help="every method's path in one Intersection episode")
+    trajectories.add_argument("--run", type=Path, default=Path("runs/evaluate"))
+    trajectories.add_argument("--episode", type=int, default=None, help="default: a telling one (telling_episode)")
+    trajectories.add_argument("--out", type=Path, default=Path("docs/images/trajectories.png"))
+    animation = sub.add_parser("animation", help="GIFs of HOLO-MPPI, one per scenario")
+    animation.add_argument("--prior", default="models/prior_bc.zip")
+    animation.add_argument("--world-model", default="models/world_model.pt")
+    animation.add_argument("--seed", type=int, default=7)
+    animation.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
+    animation.add_argument("--out-dir", type=Path, default=Path("docs/images"))
+    args = parser.parse_args(argv)
+    if args.figure == "success":
+        plot_success(read_records(args.run), args.out or args.run / "success.png", args.cost)
+    elif args.figure == "trajectories":
+        records = read_records(args.run)
+        episode = telling_episode(records) if args.episode is None else args.episode
+        plot_trajectories(records, episode, args.out)
+        print(f"intersection episode {episode} -> {args.out}")
+    else:
+        from types import SimpleNamespace
+
+        import torch
+
+        from benchmarks.evaluate import load_models
+
+        torch.set_num_threads(1)
+        models = load_models(SimpleNamespace(prior=args.prior, sac="", world_model=args.world_model))
+        for scenario in args.scenarios:
+            out = args.out_dir / f"holo_mppi_{scenario}.gif"
+            print(json.dumps({**record_animation(scenario, args.seed, models, out), "gif": str(out)}), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
