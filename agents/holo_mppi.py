@@ -56,7 +56,8 @@ class HoloMPPI(MPPIPolicy):
         neighbours, _ = u.neighbour_states()
         self.world.reset(obs, u.ego_state(), neighbours, u.goal)
         controls = []
-        for _ in range(self.refiner.mppi_config.horizon):
+        horizon = self.refiner.mppi_config.horizon
+        for t in range(horizon):
             action = self._prior_action(deterministic)
             if self.refiner.prior_type == "high":
                 h = np.array([int(np.asarray(action).reshape(()))])
@@ -64,7 +65,8 @@ class HoloMPPI(MPPIPolicy):
             else:
                 control = np.clip(np.asarray(action, dtype=float).reshape(2), u.action_space.low, u.action_space.high)
             controls.append(control)
-            self.world.advance(control)
+            if t + 1 < horizon:  # the last prediction would feed no further query
+                self.world.advance(control)
         return np.stack(controls)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):

@@ -12,6 +12,7 @@ low-level action ``(1, 2)`` (physical units).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -28,7 +29,14 @@ def _example(kinematics_shape=(10, 7), image_shape=(1, 80, 80)) -> tuple[torch.T
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
-    with torch.no_grad():
+    # TorchScript is deprecated in favour of torch.compile, but here (torch 2.13, CPU) compiling the
+    # world model took 43 s per process and left a batch-1 call as slow as eager (1.21 vs 1.28 ms);
+    # tracing halves it. The tracer's warnings are about branches
+    # in nn.MultiheadAttention's argument checks; the traced graph is checked against the eager
+    # modules on varied inputs in tests/test_inference.py.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
         return torch.jit.freeze(torch.jit.trace(module.eval(), example, check_trace=False))
 
 

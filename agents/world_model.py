@@ -38,6 +38,13 @@ def shift_image(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     :return: ``(B, C, n, n)`` with ``out[..., r, c] = image[..., r + dy, c + dx]``.
     """
     b, _, h, w = image.shape
+    if b == 1:  # the planner's case: two slices instead of a gather
+        dx, dy = (int(v) for v in shift[0])
+        out = torch.zeros_like(image)
+        r0, r1, c0, c1 = max(0, -dy), min(h, h - dy), max(0, -dx), min(w, w - dx)
+        if r0 < r1 and c0 < c1:
+            out[..., r0:r1, c0:c1] = image[..., r0 + dy:r1 + dy, c0 + dx:c1 + dx]
+        return out
     rows = torch.arange(h, device=image.device)[None, :] + shift[:, 1:2]  # (B, n)
     cols = torch.arange(w, device=image.device)[None, :] + shift[:, 0:1]
     valid = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]  # (B, n, n)

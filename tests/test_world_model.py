@@ -17,6 +17,9 @@ def test_shift_image_moves_by_whole_pixels():
     torch.testing.assert_close(out[1, 0, :4, 2:], image[1, 0, 1:, :3])
     assert torch.all(out[1, 0, 4] == 0) and torch.all(out[1, 0, :, :2] == 0)
     torch.testing.assert_close(shift_image(image, torch.zeros(2, 2, dtype=torch.long)), image)
+    for shift in ([1, 0], [-2, 1], [3, -4], [7, 0], [0, -9]):  # batch 1 takes a faster path: same result
+        batch = torch.tensor([shift, shift])
+        torch.testing.assert_close(shift_image(image[:1], batch[:1]), shift_image(image, batch)[:1])
 
 
 @pytest.mark.parametrize("env_id", ["holo/Roundabout-v0", "holo/Merge-v0"])
