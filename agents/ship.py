@@ -2,7 +2,9 @@
 
 ``python -m agents.ship runs/prior_s0 --name prior_dqn`` writes ``models/prior_dqn.zip`` (the
 SB3 model, policy weights without the replay buffer) and ``models/prior_dqn.json``: the training
-command, the steps, the wall time, the config and the source checkpoint.
+command, the steps, the wall time, the config and the source checkpoint. A world-model run
+(``agents.train_world_model``: ``world_model.pt``) ships as ``models/<name>.pt`` the same way,
+its steps being gradient updates.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import shutil
 from dataclasses import asdict, fields
 from pathlib import Path
 
+from agents.train_world_model import WorldModelTrainConfig, command_line
 from agents.training import TrainConfig, latest_checkpoint
 from benchmarks._report import git_commit
 
@@ -36,6 +39,8 @@ def main(argv=None) -> None:
     parser.add_argument("--name", required=True)
     parser.add_argument("--models-dir", type=Path, default=Path("models"))
     args = parser.parse_args(argv)
+    if (args.run_dir / "world_model.pt").exists():
+        return ship_world_model(args)
     found = latest_checkpoint(args.run_dir)
     final = args.run_dir / "final_model.zip"
     config = json.loads((args.run_dir / "config.json").read_text())
@@ -58,6 +63,25 @@ def main(argv=None) -> None:
     }
     (args.models_dir / f"{args.name}.json").write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps({k: record[k] for k in ("model", "timesteps", "wall_time_s", "command")}, indent=2))
+
+
+def ship_world_model(args) -> None:
+    """``world_model.pt`` plus its record: the command, updates, data and wall time over all sessions."""
+    source = args.run_dir / "world_model.pt"
+    config = json.loads((args.run_dir / "config.json").read_text())
+    sessions = [line.split(",") for line in (args.run_dir / "sessions.csv").read_text().splitlines() if line]
+    args.models_dir.mkdir(parents=True, exist_ok=True)
+    target = args.models_dir / f"{args.name}.pt"
+    shutil.copyfile(source, target)
+    record = {
+        "model": str(target), "source": str(source), "updates": int(sessions[-1][1]),
+        "wall_time_s": round(sum(float(s[2]) for s in sessions), 1),
+        "command": config.get("command") or command_line(WorldModelTrainConfig(**config)),
+        "config": config, "shipped": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": git_commit(),
+    }
+    (args.models_dir / f"{args.name}.json").write_text(json.dumps(record, indent=2) + "\n")
+    print(json.dumps({k: record[k] for k in ("model", "updates", "wall_time_s", "command")}, indent=2))
 
 
 if __name__ == "__main__":

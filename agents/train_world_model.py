@@ -110,6 +110,7 @@ def rollout_loss(net: ImageResidualNet, data: dict[str, torch.Tensor], starts: t
 
 def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualNet:
     torch.set_num_threads(1)
+    start = time.time()  # the session's wall time counts the data collection too
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data_path = out / "data.npz"
@@ -132,8 +133,7 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
         optimiser.load_state_dict(state["optimiser"])
         done = state["updates"]
     generator = torch.Generator().manual_seed(config.seed + done)
-    (out / "config.json").write_text(json.dumps(asdict(config), indent=2))
-    start = time.time()
+    (out / "config.json").write_text(json.dumps({**asdict(config), "command": command_line(config)}, indent=2))
     bar = tqdm(range(done, config.updates), desc="training", initial=done, total=config.updates)
     for update in bar:
         progress = update / max(1, config.updates - 1)
@@ -150,6 +150,14 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
     with (out / "sessions.csv").open("a") as f:
         f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')},{config.updates},{time.time() - start:.1f}\n")
     return net
+
+
+def command_line(config: WorldModelTrainConfig) -> str:
+    """The CLI call that gives ``config`` (options that differ from the defaults)."""
+    defaults = WorldModelTrainConfig()
+    options = [f"--{name.replace('_', '-')} {value}" for name, value in asdict(config).items()
+               if value != getattr(defaults, name)]
+    return " ".join(["python -m agents.train_world_model", *options])
 
 
 def main(argv=None) -> None:

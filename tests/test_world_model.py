@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -146,6 +148,12 @@ def test_world_model_cli_trains_and_resumes(tmp_path):
     assert state["updates"] == 5
     net = ImageResidualNet()
     net.load_state_dict(torch.load(tmp_path / "world_model.pt"))
+    from agents.ship import main as ship
+
+    ship([str(tmp_path), "--name", "wm", "--models-dir", str(tmp_path / "models")])
+    record = json.loads((tmp_path / "models" / "wm.json").read_text())
+    assert record["updates"] == 5 and record["command"].startswith("python -m agents.train_world_model --out-dir")
+    net.load_state_dict(torch.load(tmp_path / "models" / "wm.pt"))
 
 
 def test_world_model_evaluation_baselines(tmp_path):
@@ -163,3 +171,18 @@ def test_world_model_evaluation_baselines(tmp_path):
     np.testing.assert_array_equal(true[0], predicted[0])  # the roll-out starts from the true frame
     plot_rollouts({"Roundabout": (true, predicted)}, tmp_path / "rollout.png")
     assert (tmp_path / "rollout.png").stat().st_size > 0
+
+
+def test_holo_mppi_as_an_env_wrapper(make_env):
+    from agents.mppi import MPPIConfig
+    from wrappers import HoloMPPIControl
+
+    env = HoloMPPIControl(make_env("holo/Merge-v0"), lambda o: 3, prior_type="high",
+                          mppi_config=MPPIConfig(samples=100))
+    assert env.action_space.n == 1
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(0)
+    env.reset(seed=4)
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = env.step(0)
+        assert info["mppi"]["prior"].shape == (8, 2) and np.isfinite(reward)

@@ -47,3 +47,41 @@ class MPPIAction(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(control)
         info["mppi"] = {"effective_sample_size": self.refiner.last_result.effective_sample_size}
         return obs, reward, terminated, truncated, info
+
+
+class HoloMPPIControl(gym.Wrapper):
+    """The env driven by ``agents.holo_mppi.HoloMPPI`` (Algorithm 1) around a fixed prior policy.
+
+    ``HoloMPPIControl(env, prior_model, world_model=net)``: the action space is ``Discrete(1)``,
+    as for vanilla MPPI (the planner drives; ``step()`` ignores its argument), so any evaluation
+    loop, recorder or vec env runs HOLO-MPPI, SAC + MPPI (a low-level prior) or vanilla MPPI
+    (``policy=None``). ``info["mppi"]`` carries the prior plan and the effective sample size.
+
+    :param env: an ``HoloDrivingEnv`` with its physical ``[a, delta]`` action.
+    :param policy: the prior (an SB3 model or a callable with ``prior_type``), or ``None``.
+    :param world_model: an ``agents.world_model.ImageResidualNet``; ``None`` uses ``T`` alone.
+    :param planner_kwargs: ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``.
+    """
+
+    def __init__(self, env: gym.Env, policy: Any, world_model=None, **planner_kwargs: Any):
+        from agents.holo_mppi import HoloMPPI
+
+        super().__init__(env)
+        self.planner = HoloMPPI(policy, env, world_model=world_model, **planner_kwargs)
+        self.action_space = spaces.Discrete(1)
+        self._obs = None
+
+    def reset(self, **kwargs):
+        self.planner.refiner.reset()
+        self._obs, info = self.env.reset(**kwargs)
+        return self._obs, info
+
+    def step(self, action=None):
+        if self._obs is None:
+            raise RuntimeError("HoloMPPIControl: call reset() before step()")
+        control, _ = self.planner.predict(self._obs)
+        self._obs, reward, terminated, truncated, info = self.env.step(control)
+        refiner = self.planner.refiner
+        info["mppi"] = {"effective_sample_size": refiner.last_result.effective_sample_size,
+                        "prior": refiner.last_prior}
+        return self._obs, reward, terminated, truncated, info
