@@ -227,6 +227,38 @@ def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
     return "\n".join(lines) + "\n"
 
 
+def record_session(args, jobs: int, wall_time_s: float, argv=None) -> None:
+    """Append this invocation (command, commit, machine, models, wall time) to ``<out>/sessions.jsonl``."""
+    import datetime
+    import shlex
+
+    from benchmarks._report import cpu_model, git_commit
+
+    command = "python -m benchmarks.evaluate " + shlex.join(sys.argv[1:] if argv is None else argv)
+    session = {"command": command, "commit": git_commit(), "cpu": cpu_model(), "workers": args.workers,
+               "episodes_run": jobs, "wall_time_s": round(wall_time_s, 1),
+               "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+               "models": {k: getattr(args, k) for k in ("prior", "sac", "world_model") if getattr(args, k)}}
+    with (args.out / "sessions.jsonl").open("a") as f:
+        f.write(json.dumps(session) + "\n")
+
+
+def report_header(out: Path) -> str:
+    """Where the episodes of ``out`` came from: every invocation that added some."""
+    path = out / "sessions.jsonl"
+    sessions = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    if not sessions:
+        return ""
+    lines = ["# Paired evaluation (the paper's Table I layout)", "",
+             f"Episodes from {len(sessions)} invocation(s), {sum(s['wall_time_s'] for s in sessions) / 60:.1f} min "
+             "of wall time in all:", ""]
+    for s in sessions:
+        models = ", ".join(f"{k} `{v}`" for k, v in s["models"].items()) or "none"
+        lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
+                     f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
+    return "\n".join(lines) + "\n\n"
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
@@ -241,6 +273,7 @@ def main(argv=None) -> None:
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
+    parser.add_argument("--report", type=Path, default=None, help="also write the tables here (e.g. benchmarks/results/)")
     args = parser.parse_args(argv)
     costs = list(SWEEP) if args.sweep else args.costs
     for setting in costs:
@@ -257,6 +290,7 @@ def main(argv=None) -> None:
     finished = done_jobs(log)
     jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c) for s in args.scenarios for i in range(args.episodes)
             for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST]) if (m, s, i, c) not in finished]
+    started = time.time()
     with log.open("a") as f, tqdm(total=len(jobs), desc="episodes", file=sys.stderr) as bar:
         if args.workers > 1 and len(jobs) > 1:
             with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
@@ -270,14 +304,19 @@ def main(argv=None) -> None:
                 f.write(json.dumps(run_job(job, models)) + "\n")
                 f.flush()
                 bar.update()
+    if jobs:
+        record_session(args, len(jobs), time.time() - started, argv)
     records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    table = summarise(records, costs[0])
+    table = report_header(args.out) + summarise(records, costs[0])
     sweep = sweep_table(records)
     if sweep:
         table += f"\nTerminal-cost sweep (Table II), overall success (%):\n\n{sweep}"
     table += f"\nTime of one control step in these episodes (Table III; MPPI methods at {costs[0]}):\n\n" \
         + timing_table(records, costs[0])
     (args.out / "table.md").write_text(table)
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(table)
     from benchmarks.figures import plot_success
 
     plot_success(records, args.out / "success.png", costs[0])

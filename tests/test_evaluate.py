@@ -45,6 +45,9 @@ def test_evaluation_resumes_after_an_interruption(tmp_path):
     assert len(redone.pop("step_ms")) == len(original.pop("step_ms"))  # timings differ, the episode does not
     assert redone == original  # the redone episode is the same (deterministic)
     assert (tmp_path / "table.md").exists() and (tmp_path / "episodes.csv").exists()
+    sessions = (tmp_path / "sessions.jsonl").read_text().splitlines()
+    assert [json.loads(s)["episodes_run"] for s in sessions] == [2, 1]
+    assert "2 invocation(s)" in (tmp_path / "table.md").read_text()
 
 
 def test_terminal_cost_settings_and_the_sweep_table():
