@@ -198,21 +198,30 @@ def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
 
 def sweep_table(records: list[dict]) -> str:
     """Table II layout: overall success (%) per method and terminal-cost setting, with the mean and
-    best over the settings; empty unless some MPPI method ran more than one setting."""
+    best over the settings, on the episodes that every setting of the method ran (a method without
+    MPPI: on the episodes some planning method ran in every setting); empty unless some MPPI
+    method ran more than one setting."""
     costs = sorted({_cost_of(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
     if len(costs) < 2:
         return ""
-    lines = ["| method | " + " | ".join(costs) + " | mean | best |", "|---|" + "---:|" * (len(costs) + 2)]
+    lines = ["| method | episodes | " + " | ".join(costs) + " | mean | best |", "|---|---:|" + "---:|" * (len(costs) + 2)]
+    ran = {(r["method"], r["scenario"], r["episode"], _cost_of(r)) for r in records}
+    swept = {(s, e) for m, s, e, c in ran if c != NO_COST and all((m, s, e, other) in ran for other in costs)}
     for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
         rows = [r for r in records if r["method"] == method]
         if method not in PLANNING_METHODS:
+            rows = [r for r in rows if (r["scenario"], r["episode"]) in swept] or rows
             success = 100 * np.mean([r["success"] for r in rows])
-            lines.append(f"| {method} | " + " | ".join("" for _ in costs) + f" | {success:.1f} | {success:.1f} |")
+            lines.append(f"| {method} | {len(rows)} | " + " | ".join("" for _ in costs) + f" | {success:.1f} | {success:.1f} |")
             continue
-        per_cost = {c: [r["success"] for r in rows if _cost_of(r) == c] for c in costs}
+        # paired: only the episodes that every setting of this method ran
+        ran = {c: {(r["scenario"], r["episode"]) for r in rows if _cost_of(r) == c} for c in costs}
+        common = set.intersection(*[keys for keys in ran.values() if keys])
+        per_cost = {c: [r["success"] for r in rows if _cost_of(r) == c and (r["scenario"], r["episode"]) in common]
+                    for c in costs}
         rates = {c: 100 * np.mean(v) for c, v in per_cost.items() if v}
         cells = [f"{rates[c]:.1f}" if c in rates else "" for c in costs]
-        lines.append(f"| {method} | " + " | ".join(cells) + f" | {np.mean(list(rates.values())):.1f} | "
+        lines.append(f"| {method} | {len(common)} | " + " | ".join(cells) + f" | {np.mean(list(rates.values())):.1f} | "
                      f"{max(rates.values()):.1f} |")
     return "\n".join(lines) + "\n"
 

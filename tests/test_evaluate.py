@@ -58,10 +58,12 @@ def test_terminal_cost_settings_and_the_sweep_table():
     records = [{**base, "method": "MPPI", "cost": "linear:1", "success": True},
                {**base, "method": "MPPI", "cost": "linear:5", "success": False},
                {**base, "method": "Prior", "cost": "-", "success": True}]
+    records.append({**base, "episode": 1, "method": "MPPI", "cost": "linear:1", "success": False})  # unpaired
+    records.append({**base, "episode": 1, "method": "Prior", "cost": "-", "success": False})
     table = sweep_table(records)
-    assert "| MPPI | 100.0 | 0.0 | 50.0 | 100.0 |" in table and "| Prior |  |  | 100.0 | 100.0 |" in table
+    assert "| MPPI | 1 | 100.0 | 0.0 | 50.0 | 100.0 |" in table and "| Prior | 1 |  |  | 100.0 | 100.0 |" in table
     assert sweep_table(records[:1]) == ""  # one setting: no sweep
-    assert "| MPPI | 2 | 2.00 ± 1.00 |" in timing_table(records)  # linear:1 only
+    assert "| MPPI | 4 | 2.00 ± 1.00 |" in timing_table(records)  # linear:1 only
 
 
 def test_a_sweep_runs_every_setting_for_the_planning_methods_only(tmp_path, monkeypatch):
