@@ -6,6 +6,10 @@ arithmetic: ``torch.jit.trace`` followed by ``torch.jit.freeze`` removes it, abo
 time of each call on this machine (``benchmarks/plan_time.py`` times the whole step). The traced
 functions take tensors and equal the eager modules (``tests/test_inference.py``).
 
+Each model is traced once per process (about 0.1 s) and the trace is reused for every planner
+built on it: its weights are read at that first call, so a model trained further afterwards
+needs ``clear_cache()``.
+
 Tensors: kinematics ``(1, 10, 7)``, image ``(1, 1, 80, 80)`` in [0, 1], goal ``(1, 2)``,
 low-level action ``(1, 2)`` (physical units).
 """
@@ -13,6 +17,7 @@ low-level action ``(1, 2)`` (physical units).
 from __future__ import annotations
 
 import warnings
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -26,6 +31,14 @@ def _example(kinematics_shape=(10, 7), image_shape=(1, 80, 80)) -> tuple[torch.T
     kinematics = torch.zeros(1, *kinematics_shape)
     kinematics[:, :3, 0] = 1.0  # the ego and two others present: the traced graph must not depend on it
     return kinematics, torch.zeros(1, *image_shape), torch.zeros(1, 2)
+
+
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> its traced function
+
+
+def clear_cache() -> None:
+    """Forget every trace (after changing the weights of a model already traced)."""
+    _CACHE.clear()
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
@@ -62,6 +75,11 @@ def traced_policy(policy: Any) -> PolicyFunction | None:
     DQN gives the greedy meta-action ``(1,)``, SAC its normalised mean action ``(1, 2)``.
     ``None`` for anything else (plain callables keep their numpy path).
     """
+    try:
+        if policy in _CACHE:
+            return _CACHE[policy]
+    except TypeError:  # not weak-referenceable: no caching
+        pass
     q_net, actor = getattr(policy, "q_net", None), getattr(policy, "actor", None)
     if isinstance(q_net, nn.Module) and hasattr(policy, "exploration_rate"):
         head = _SB3Head(q_net, "dqn")
@@ -71,9 +89,13 @@ def traced_policy(policy: Any) -> PolicyFunction | None:
         return None
     kinematics_shape = policy.observation_space["kinematics"].shape
     image_shape = policy.observation_space["image"].shape
-    return _trace(head, _example(kinematics_shape, image_shape))
+    traced = _trace(head, _example(kinematics_shape, image_shape))
+    _CACHE[policy] = traced
+    return traced
 
 
 def traced_residual(net: nn.Module) -> Callable[..., torch.Tensor]:
     """``(kinematics, image, goal, action) -> residual (1, 1, 80, 80)`` of an ``ImageResidualNet``, traced."""
-    return _trace(net, (*_example(), torch.zeros(1, 2)))
+    if net not in _CACHE:
+        _CACHE[net] = _trace(net, (*_example(), torch.zeros(1, 2)))
+    return _CACHE[net]

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.inference import traced_policy, traced_residual
+from agents.inference import clear_cache, traced_policy, traced_residual
 from agents.networks import policy_kwargs
 from agents.world_model import ImageResidualNet
 
@@ -57,3 +57,11 @@ def test_traced_residual_equals_the_net():
         with torch.no_grad():
             torch.testing.assert_close(traced(kinematics, image, goal, action), net(kinematics, image, goal, action))
     env.close()
+
+    assert traced_residual(net) is traced  # traced once per model
+    with torch.no_grad():
+        net.up1.bias.fill_(0.5)
+    clear_cache()
+    with torch.no_grad():
+        assert torch.allclose(traced_residual(net)(kinematics, image, goal, action), net(kinematics, image, goal, action))
+        assert not torch.allclose(traced(kinematics, image, goal, action), net(kinematics, image, goal, action))
