@@ -7,8 +7,8 @@ time of each call on this machine (``benchmarks/plan_time.py`` times the whole s
 functions take tensors and equal the eager modules (``tests/test_inference.py``).
 
 Each model is traced once per process (about 0.1 s) and the trace is reused for every planner
-built on it: its weights are read at that first call, so a model trained further afterwards
-needs ``clear_cache()``.
+built on it. Freezing may fold weights into the graph, so after training a model that was
+already traced, call ``clear_cache()``.
 
 Tensors: kinematics ``(1, 10, 7)``, image ``(1, 1, 80, 80)`` in [0, 1], goal ``(1, 2)``,
 low-level action ``(1, 2)`` (physical units).

@@ -64,4 +64,3 @@ def test_traced_residual_equals_the_net():
     clear_cache()
     with torch.no_grad():
         assert torch.allclose(traced_residual(net)(kinematics, image, goal, action), net(kinematics, image, goal, action))
-        assert not torch.allclose(traced(kinematics, image, goal, action), net(kinematics, image, goal, action))
