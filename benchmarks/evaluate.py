@@ -163,7 +163,7 @@ def run_job(job: Job, models: dict | None = None) -> dict:
             "step_ms": step_ms}
 
 
-def _cost_of(record: dict) -> str:
+def cost_setting(record: dict) -> str:
     """A record's cost setting (records written before the sweep existed have none: the default)."""
     return record.get("cost", DEFAULT_COST if record["method"] in PLANNING_METHODS else NO_COST)
 
@@ -175,7 +175,7 @@ def done_jobs(path: Path) -> set[tuple[str, str, int, str]]:
     for line in path.read_text().splitlines():
         if line.strip():
             r = json.loads(line)
-            keys.add((r["method"], r["scenario"], r["episode"], _cost_of(r)))
+            keys.add((r["method"], r["scenario"], r["episode"], cost_setting(r)))
     return keys
 
 
@@ -183,7 +183,7 @@ def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
     """Table I layout: per scenario (and overall) and method, success %, effort, comfort; the MPPI
     methods at terminal-cost setting ``cost``."""
     lines = ["| scenario | method | episodes | success (%) | ctrl effort | ctrl comfort |", "|---|---|---:|---:|---:|---:|"]
-    records = [r for r in records if _cost_of(r) in (cost, NO_COST)]
+    records = [r for r in records if cost_setting(r) in (cost, NO_COST)]
     methods = [m for m in METHODS if any(r["method"] == m for r in records)]
     for scenario in ("overall", *holo_env.SCENARIOS):
         for method in methods:
@@ -201,11 +201,11 @@ def sweep_table(records: list[dict]) -> str:
     best over the settings, on the episodes that every setting of the method ran (a method without
     MPPI: on the episodes some planning method ran in every setting); empty unless some MPPI
     method ran more than one setting."""
-    costs = sorted({_cost_of(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
+    costs = sorted({cost_setting(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
     if len(costs) < 2:
         return ""
     lines = ["| method | episodes | " + " | ".join(costs) + " | mean | best |", "|---|---:|" + "---:|" * (len(costs) + 2)]
-    ran = {(r["method"], r["scenario"], r["episode"], _cost_of(r)) for r in records}
+    ran = {(r["method"], r["scenario"], r["episode"], cost_setting(r)) for r in records}
     swept = {(s, e) for m, s, e, c in ran if c != NO_COST and all((m, s, e, other) in ran for other in costs)}
     for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
         rows = [r for r in records if r["method"] == method]
@@ -215,9 +215,9 @@ def sweep_table(records: list[dict]) -> str:
             lines.append(f"| {method} | {len(rows)} | " + " | ".join("" for _ in costs) + f" | {success:.1f} | {success:.1f} |")
             continue
         # paired: only the episodes that every setting of this method ran
-        ran = {c: {(r["scenario"], r["episode"]) for r in rows if _cost_of(r) == c} for c in costs}
+        ran = {c: {(r["scenario"], r["episode"]) for r in rows if cost_setting(r) == c} for c in costs}
         common = set.intersection(*[keys for keys in ran.values() if keys])
-        per_cost = {c: [r["success"] for r in rows if _cost_of(r) == c and (r["scenario"], r["episode"]) in common]
+        per_cost = {c: [r["success"] for r in rows if cost_setting(r) == c and (r["scenario"], r["episode"]) in common]
                     for c in costs}
         rates = {c: 100 * np.mean(v) for c, v in per_cost.items() if v}
         cells = [f"{rates[c]:.1f}" if c in rates else "" for c in costs]
@@ -229,7 +229,7 @@ def sweep_table(records: list[dict]) -> str:
 def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
     """Table III as measured in the episodes: median +- std of one control step per method [ms]."""
     lines = ["| method | steps | median ± std (ms) |", "|---|---:|---:|"]
-    records = [r for r in records if _cost_of(r) in (cost, NO_COST) and r.get("step_ms")]
+    records = [r for r in records if cost_setting(r) in (cost, NO_COST) and r.get("step_ms")]
     for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
         ms = np.concatenate([r["step_ms"] for r in records if r["method"] == method])
         lines.append(f"| {method} | {len(ms)} | {np.median(ms):.2f} ± {np.std(ms):.2f} |")

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
-from benchmarks.evaluate import METHODS, NO_COST, _cost_of
+from benchmarks.evaluate import METHODS, NO_COST, cost_setting
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "SAC+MPPI": "tab:brown",
                   "HOLO-MPPI": "tab:red"}
@@ -43,7 +43,7 @@ def read_records(run: Path) -> list[dict]:
 def plot_success(records: list[dict], path: Path, cost: str) -> None:
     """Bars of success (%) per scenario (and overall) for every method, MPPI methods at ``cost``."""
     plt = _pyplot()
-    records = [r for r in records if _cost_of(r) in (cost, NO_COST)]
+    records = [r for r in records if cost_setting(r) in (cost, NO_COST)]
     methods = [m for m in METHODS if any(r["method"] == m for r in records)]
     groups = [*holo_env.SCENARIOS, "overall"]
     width = 0.8 / max(1, len(methods))
@@ -89,7 +89,7 @@ def telling_episode(records: list[dict], scenario: str = "intersection") -> int:
     (the paper's figure shows such a case); the first common episode if there is none."""
     by_episode: dict[int, dict[str, bool]] = {}
     for r in records:
-        if r["scenario"] == scenario and _cost_of(r) in ("linear:1", NO_COST) and r.get("path"):
+        if r["scenario"] == scenario and cost_setting(r) in ("linear:1", NO_COST) and r.get("path"):
             by_episode.setdefault(r["episode"], {})[r["method"]] = r["success"]
     methods = {m for runs in by_episode.values() for m in runs}
     common = sorted(e for e, runs in by_episode.items() if set(runs) == methods)
@@ -106,7 +106,7 @@ def plot_trajectories(records: list[dict], episode: int, path: Path, scenario: s
 
     plt = _pyplot()
     rows = [r for r in records if r["scenario"] == scenario and r["episode"] == episode
-            and _cost_of(r) in ("linear:1", NO_COST) and r.get("path")]
+            and cost_setting(r) in ("linear:1", NO_COST) and r.get("path")]
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     env.reset(seed=rows[0]["seed"])
     u = env.unwrapped
