@@ -216,6 +216,8 @@ def main(argv=None) -> None:
     animation.add_argument("--prior", default="models/prior_bc.zip")
     animation.add_argument("--world-model", default="models/world_model.pt")
     animation.add_argument("--seed", type=int, default=7)
+    animation.add_argument("--tries", type=int, default=1,
+                           help="keep the first of this many seeds from --seed whose episode reaches the goal")
     animation.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
     animation.add_argument("--out-dir", type=Path, default=Path("docs/images"))
     args = parser.parse_args(argv)
@@ -237,7 +239,11 @@ def main(argv=None) -> None:
         models = load_models(SimpleNamespace(prior=args.prior, sac="", world_model=args.world_model))
         for scenario in args.scenarios:
             out = args.out_dir / f"holo_mppi_{scenario}.gif"
-            print(json.dumps({**record_animation(scenario, args.seed, models, out), "gif": str(out)}), file=sys.stderr)
+            for seed in range(args.seed, args.seed + max(1, args.tries)):
+                info = record_animation(scenario, seed, models, out)
+                if info["success"]:
+                    break
+            print(json.dumps({**info, "gif": str(out), "seeds_tried": seed - args.seed + 1}))
 
 
 if __name__ == "__main__":
