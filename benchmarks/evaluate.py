@@ -11,7 +11,9 @@ every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/su
 
 Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``g``), ``SAC``,
 ``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
-residual, else the shift map alone). A method whose model is not given is skipped.
+residual, else the shift map alone). A method whose model is not given is skipped. One model per
+method: the paper's mean +- std over 10 trained models, and its FHP rows (collapsed prior runs),
+need several trained seeds, which this harness does not take yet.
 
 Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
 or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
