@@ -170,15 +170,27 @@ def cost_setting(record: dict) -> str:
     return record.get("cost", DEFAULT_COST if record["method"] in PLANNING_METHODS else NO_COST)
 
 
-def done_jobs(path: Path) -> set[tuple[str, str, int, str]]:
+def job_key(record: dict) -> tuple[str, str, int, str]:
+    return record["method"], record["scenario"], record["episode"], cost_setting(record)
+
+
+def read_log(path: Path) -> list[dict]:
+    """The records of ``episodes.jsonl``, one per job: a job logged twice (two runs merged into one
+    log) counts once, as first logged."""
     if not path.exists():
-        return set()
-    keys = set()
+        return []
+    records, seen = [], set()
     for line in path.read_text().splitlines():
         if line.strip():
-            r = json.loads(line)
-            keys.add((r["method"], r["scenario"], r["episode"], cost_setting(r)))
-    return keys
+            record = json.loads(line)
+            if job_key(record) not in seen:
+                seen.add(job_key(record))
+                records.append(record)
+    return records
+
+
+def done_jobs(path: Path) -> set[tuple[str, str, int, str]]:
+    return {job_key(r) for r in read_log(path)}
 
 
 def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
@@ -317,7 +329,7 @@ def main(argv=None) -> None:
                 bar.update()
     if jobs:
         record_session(args, len(jobs), time.time() - started, argv)
-    records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    records = read_log(log)
     table = report_header(args.out) + summarise(records, costs[0])
     sweep = sweep_table(records)
     if sweep:

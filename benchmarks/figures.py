@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 import holo_env
-from benchmarks.evaluate import METHODS, NO_COST, cost_setting
+from benchmarks.evaluate import METHODS, NO_COST, cost_setting, read_log
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "SAC+MPPI": "tab:brown",
                   "HOLO-MPPI": "tab:red"}
@@ -37,7 +36,7 @@ def read_records(run: Path) -> list[dict]:
     log = run / "episodes.jsonl"
     if not log.exists():
         raise SystemExit(f"no {log}: run python -m benchmarks.evaluate --out {run} first")
-    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return read_log(log)
 
 
 def plot_success(records: list[dict], path: Path, cost: str) -> None:

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import (Job, control_metrics, episode_seed, main, parse_cost, run_job, summarise,
+from benchmarks.evaluate import (Job, control_metrics, episode_seed, main, parse_cost, read_log, run_job, summarise,
                                  sweep_table, timing_table)
 
 
@@ -37,9 +37,10 @@ def test_evaluation_resumes_after_an_interruption(tmp_path):
     log = tmp_path / "episodes.jsonl"
     lines = log.read_text().splitlines()
     assert len(lines) == 2
-    log.write_text(lines[0] + "\n")  # as if interrupted after the first episode
+    log.write_text(lines[0] + "\n" + lines[0] + "\n")  # interrupted after the first episode, logged twice
+    assert len(read_log(log)) == 1
     main(args)
-    records = [json.loads(line) for line in log.read_text().splitlines()]
+    records = read_log(log)
     assert sorted(r["episode"] for r in records) == [0, 1]
     redone, original = records[1], json.loads(lines[1])
     assert len(redone.pop("step_ms")) == len(original.pop("step_ms"))  # timings differ, the episode does not
