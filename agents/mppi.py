@@ -18,6 +18,12 @@ Each call:
 Departure from the paper: the first sample is the prior itself (``include_prior``), so the
 update is never worse than the prior under the model's cost; with ``lambda = 0.01`` the
 effective sample size is a handful and MPPI is close to "keep the best sample".
+
+Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
+drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
+its first one noise-free; all K are weighted together, each sample's control term taken against
+its own nominal. A learned prior that changes its mind between steps can then be overruled by
+the plan the controller is already executing when that plan is cheaper (temporal consistency).
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ class MPPIConfig:
     control_low: tuple[float, ...] = (-5.0, -math.pi / 3)  # u_min
     control_high: tuple[float, ...] = (5.0, math.pi / 3)  # u_max
     include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
+    previous_plan_share: float = 0.0  # samples around the shifted previous plan (extension; paper: 0)
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -56,6 +63,8 @@ class MPPIConfig:
                              f"control dimension, got {self.noise_std}, {self.control_low}, {self.control_high}")
         if any(s < 0 for s in self.noise_std) or any(lo > hi for lo, hi in zip(self.control_low, self.control_high)):
             raise ValueError("MPPIConfig: noise_std must be >= 0 and control_low <= control_high")
+        if not 0.0 <= self.previous_plan_share < 1.0:
+            raise ValueError(f"MPPIConfig.previous_plan_share must be in [0, 1), got {self.previous_plan_share}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
@@ -123,14 +132,27 @@ class MPPI:
         else:
             self.generator.manual_seed(seed)
 
-    def sample(self, prior: torch.Tensor) -> torch.Tensor:
-        """``(K, H, A)`` clipped samples around ``prior`` ``(H, A)``."""
+    def nominals(self, prior: torch.Tensor, previous: torch.Tensor | None = None) -> tuple[torch.Tensor, list[int]]:
+        """Each sample's nominal ``(K, H, A)``: ``prior`` ``(H, A)`` or, for the last
+        ``previous_plan_share`` of the samples, ``previous`` ``(H, A)`` when given; and the index
+        of the first sample of each group."""
+        cfg = self.config
+        nominal = prior[None].expand(cfg.samples, -1, -1).clone()
+        if previous is None or cfg.previous_plan_share == 0:
+            return nominal, [0]
+        split = cfg.samples - int(round(cfg.previous_plan_share * cfg.samples))
+        nominal[split:] = previous
+        return nominal, [0, split]
+
+    def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,)) -> torch.Tensor:
+        """``(K, H, A)`` clipped samples around ``nominal`` (``(H, A)`` or per sample ``(K, H, A)``);
+        with ``include_prior`` the samples ``firsts`` are their nominal itself."""
         cfg = self.config
         noise = torch.randn((cfg.samples, cfg.horizon, cfg.control_dim), generator=self.generator,
-                            device=prior.device, dtype=prior.dtype) * self.noise_std
+                            device=nominal.device, dtype=nominal.dtype) * self.noise_std
         if cfg.include_prior:
-            noise[0] = 0.0
-        return torch.clamp(prior[None] + noise, self.low, self.high)
+            noise[list(firsts)] = 0.0
+        return torch.clamp((nominal[None] if nominal.dim() == 2 else nominal) + noise, self.low, self.high)
 
     def rollout(self, state: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
         """``(K, H + 1, D)`` states from ``state`` ``(D,)`` under ``controls`` ``(K, H, A)``."""
@@ -141,10 +163,11 @@ class MPPI:
             states.append(x)
         return torch.stack(states, 1)
 
-    def solve(self, state, prior=None, cost: Cost | None = None) -> MPPIResult:
+    def solve(self, state, prior=None, cost: Cost | None = None, previous=None) -> MPPIResult:
         """One MPPI update around ``prior`` ``(H, A)`` (zeros if ``None``) from ``state`` ``(D,)``.
 
         ``cost`` replaces the solver's cost for this call (a planner builds one per time step).
+        ``previous`` ``(H, A)``: the second nominal of ``previous_plan_share`` (ignored when it is 0).
         """
         cfg = self.config
         cost = cost or self.cost
@@ -159,9 +182,12 @@ class MPPI:
             raise ValueError(f"MPPI.solve: prior must have shape ({cfg.horizon}, {cfg.control_dim}), "
                              f"got {tuple(prior.shape)}")
         prior = torch.clamp(prior, self.low, self.high)
-        samples = self.sample(prior)
+        if previous is not None:
+            previous = torch.clamp(torch.as_tensor(previous, **kw), self.low, self.high)
+        nominal, firsts = self.nominals(prior, previous)
+        samples = self.sample(nominal, firsts)
         states = self.rollout(state, samples)
-        control_cost = cfg.temperature * torch.einsum("ha,kha->k", prior * self.inv_sigma, samples)
+        control_cost = cfg.temperature * torch.einsum("kha,kha->k", nominal * self.inv_sigma, samples)
         costs = cost(states, samples) + control_cost
         weights = importance_weights(costs, cfg.temperature)
         plan = torch.einsum("k,kha->ha", weights, samples)

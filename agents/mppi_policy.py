@@ -121,7 +121,8 @@ class MPPIRefiner:
 
     def plan(self, prior: np.ndarray) -> np.ndarray:
         """MPPI around ``prior`` ``(H, 2)`` from the env's state; the first refined control."""
-        result = self.solver.solve(self.env.unwrapped.ego_state(), prior, self.cost())
+        previous = shift_plan(self._plan) if self._plan is not None and self.prior_type != "none" else None
+        result = self.solver.solve(self.env.unwrapped.ego_state(), prior, self.cost(), previous=previous)
         self.last_prior, self.last_result, self._plan = prior, result, result.plan
         return result.action.cpu().numpy().astype(np.float32)
 

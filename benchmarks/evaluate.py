@@ -39,6 +39,7 @@ from tqdm import tqdm
 
 import holo_env
 from agents.driving_cost import TERMINAL_COSTS, DrivingCostConfig
+from agents.mppi import MPPIConfig
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
 PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost applies to
@@ -102,12 +103,16 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     from agents.holo_mppi import HoloMPPI
 
     policy = models["prior"] if method == "HOLO-MPPI" else models["sac"]
-    planner = HoloMPPI(policy, env, world_model=models.get("world_model"), cost_config=cost)
+    planner = HoloMPPI(policy, env, world_model=models.get("world_model"), cost_config=cost,
+                       mppi_config=models.get("mppi_config", MPPIConfig()))
     return lambda obs: planner.predict(obs)[0]
 
 
 def load_models(args) -> dict:
+    """The models named in ``args``, and the MPPI config of the prior-driven planners."""
     models = {}
+    if getattr(args, "previous_plan_share", 0.0):
+        models["mppi_config"] = MPPIConfig(previous_plan_share=args.previous_plan_share)
     if args.prior:
         from stable_baselines3 import DQN
 
@@ -262,6 +267,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None) -> None:
                "episodes_run": jobs, "wall_time_s": round(wall_time_s, 1),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                "models": {k: getattr(args, k) for k in ("prior", "sac", "world_model") if getattr(args, k)}}
+    if args.previous_plan_share:
+        session["previous_plan_share"] = args.previous_plan_share
     with (args.out / "sessions.jsonl").open("a") as f:
         f.write(json.dumps(session) + "\n")
 
@@ -277,6 +284,8 @@ def report_header(out: Path) -> str:
              "of wall time in all:", ""]
     for s in sessions:
         models = ", ".join(f"{k} `{v}`" for k, v in s["models"].items()) or "none"
+        if s.get("previous_plan_share"):
+            models += f"; previous_plan_share {s['previous_plan_share']}"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
     return "\n".join(lines) + "\n\n"
@@ -294,6 +303,9 @@ def main(argv=None) -> None:
     parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
                         help="terminal-cost settings form:w_term for the MPPI methods; Table I uses the first")
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
+    parser.add_argument("--previous-plan-share", type=float, default=0.0,
+                        help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
+                             "(an extension, agents.mppi; the paper: 0). Use its own --out")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
     parser.add_argument("--report", type=Path, default=None, help="also write the tables here (e.g. benchmarks/results/)")

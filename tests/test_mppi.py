@@ -101,6 +101,22 @@ def test_mppi_keeps_bounds_and_is_reproducible():
     assert not torch.equal(*unseeded)
 
 
+def test_previous_plan_share_samples_around_both_nominals():
+    config = MPPIConfig(samples=10, previous_plan_share=0.3)
+    solver = MPPI(lambda x, u: bicycle_step(x, u), lambda x, u: (x[:, -1, 3] - 2.0) ** 2, config, seed=0)
+    prior, previous = torch.full((8, 2), 0.0), torch.tensor([[1.0, 0.0]] * 8)
+    nominal, firsts = solver.nominals(prior, previous)
+    assert firsts == [0, 7] and torch.equal(nominal[6], prior) and torch.equal(nominal[7], previous)
+    result = solver.solve(torch.tensor([0.0, 0.0, 0.0, 1.0]), prior, previous=previous)
+    torch.testing.assert_close(result.samples[0], prior)
+    torch.testing.assert_close(result.samples[7], previous)  # the previous plan itself is a candidate
+    # without a share, or without a previous plan, every sample is around the prior (the paper)
+    assert solver.nominals(prior)[1] == [0]
+    assert MPPI(lambda x, u: x, None, MPPIConfig(samples=10)).nominals(prior, previous)[1] == [0]
+    with pytest.raises(ValueError, match="previous_plan_share"):
+        MPPIConfig(previous_plan_share=1.0)
+
+
 @pytest.fixture
 def road_cost():
     net = RoadNetwork()
