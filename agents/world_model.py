@@ -129,9 +129,9 @@ class HybridWorldModel:
     uint8 (the residual net was trained on its own unquantised predictions); ``obs`` gives it as
     the env does.
 
-    :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual). Its weights
-        are read once, here: it is put in eval mode and traced for batch-1 speed
-        (``agents.inference``) unless ``trace=False``.
+    :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual). It is put
+        in eval mode and, unless ``trace=False``, traced for batch-1 speed once per process
+        (``agents.inference``): finish training it before building planners on it.
     :param config: the env's ``EnvConfig`` (observation scales, image scale, control period).
     """
 
