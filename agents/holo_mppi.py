@@ -46,8 +46,8 @@ class HoloMPPI(MPPIPolicy):
         """The prior's action on the world model's current prediction."""
         if self._traced is not None and deterministic:
             with torch.no_grad():
-                action = self._traced(self.world.kinematics, self.world.image, self.world.goal_observation)[0].numpy()
-            return action * self._scale if self._scale is not None else action
+                action = self._traced(self.world.kinematics, self.world.image, self.world.goal_observation)[0]
+            return self._prior_units(action.numpy())
         return self._agent_action(self.world.obs, deterministic)
 
     def rollout_prior(self, obs: dict, deterministic: bool = True) -> np.ndarray:

@@ -154,6 +154,10 @@ class MPPIPolicy:
             action = self.policy.predict(obs, deterministic=deterministic)[0]
         else:
             action = self.policy(obs)
+        return self._prior_units(action)
+
+    def _prior_units(self, action) -> np.ndarray:
+        """The agent's action as the refiner takes it: a normalised low-level action in physical units."""
         action = np.asarray(action)
         return action * self._scale if self._scale is not None else action
 

@@ -119,7 +119,13 @@ class ImageResidualNet(nn.Module):
 
     def predict_image(self, kinematics, image, goal, action, shift) -> torch.Tensor:
         """``clip(T(image) + F_img(...), 0, 1)``; ``shift`` ``(B, 2)`` from ``pixel_shift``."""
-        return torch.clamp(shift_image(image, shift) + self(kinematics, image, goal, action), 0.0, 1.0)
+        return next_image(image, shift, self(kinematics, image, goal, action))
+
+
+def next_image(image: torch.Tensor, shift: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
+    """``o_img[t+1] = clip(T(image) + residual, 0, 1)`` (``T`` alone without a residual); shapes as ``shift_image``."""
+    shifted = shift_image(image, shift)
+    return shifted if residual is None else torch.clamp(shifted + residual, 0.0, 1.0)
 
 
 class HybridWorldModel:
@@ -168,12 +174,11 @@ class HybridWorldModel:
         self.neighbours = self.neighbours.copy()
         self.neighbours[:, :2] += velocity * cfg.dt
         shift = torch.as_tensor(pixel_shift(self.ego[:2], next_ego[:2], cfg.image_scale))[None]
-        image = shift_image(self.image, shift)
+        residual = None
         if self._residual is not None:
             control = torch.as_tensor(action, dtype=torch.float32)[None]
             residual = self._residual(self.kinematics, self.image, self.goal_observation, control)
-            image = torch.clamp(image + residual, 0.0, 1.0)
-        self.ego, self.image = next_ego, image
+        self.ego, self.image = next_ego, next_image(self.image, shift, residual)
         self.kinematics = torch.from_numpy(kinematics_observation(self.ego, self.neighbours, cfg))[None]
         self.goal_observation = torch.from_numpy(goal_observation(self.ego, self.goal, cfg))[None]
 

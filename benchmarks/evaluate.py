@@ -175,6 +175,11 @@ def cost_setting(record: dict) -> str:
     return record.get("cost", DEFAULT_COST if record["method"] in PLANNING_METHODS else NO_COST)
 
 
+def at_cost(records: list[dict], cost: str) -> list[dict]:
+    """The records of the MPPI methods at setting ``cost`` and those of the methods without MPPI."""
+    return [r for r in records if cost_setting(r) in (cost, NO_COST)]
+
+
 def job_key(record: dict) -> tuple[str, str, int, str]:
     return record["method"], record["scenario"], record["episode"], cost_setting(record)
 
@@ -202,7 +207,7 @@ def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
     """Table I layout: per scenario (and overall) and method, success %, effort, comfort; the MPPI
     methods at terminal-cost setting ``cost``."""
     lines = ["| scenario | method | episodes | success (%) | ctrl effort | ctrl comfort |", "|---|---|---:|---:|---:|---:|"]
-    records = [r for r in records if cost_setting(r) in (cost, NO_COST)]
+    records = at_cost(records, cost)
     methods = [m for m in METHODS if any(r["method"] == m for r in records)]
     for scenario in ("overall", *holo_env.SCENARIOS):
         for method in methods:
@@ -248,7 +253,7 @@ def sweep_table(records: list[dict]) -> str:
 def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
     """Table III as measured in the episodes: median +- std of one control step per method [ms]."""
     lines = ["| method | steps | median ± std (ms) |", "|---|---:|---:|"]
-    records = [r for r in records if cost_setting(r) in (cost, NO_COST) and r.get("step_ms")]
+    records = [r for r in at_cost(records, cost) if r.get("step_ms")]
     for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
         ms = np.concatenate([r["step_ms"] for r in records if r["method"] == method])
         lines.append(f"| {method} | {len(ms)} | {np.median(ms):.2f} ± {np.std(ms):.2f} |")

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
-from benchmarks.evaluate import METHODS, NO_COST, cost_setting, read_log
+from benchmarks.evaluate import DEFAULT_COST, METHODS, at_cost, read_log
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "SAC+MPPI": "tab:brown",
                   "HOLO-MPPI": "tab:red"}
@@ -42,7 +42,7 @@ def read_records(run: Path) -> list[dict]:
 def plot_success(records: list[dict], path: Path, cost: str) -> None:
     """Bars of success (%) per scenario (and overall) for every method, MPPI methods at ``cost``."""
     plt = _pyplot()
-    records = [r for r in records if cost_setting(r) in (cost, NO_COST)]
+    records = at_cost(records, cost)
     methods = [m for m in METHODS if any(r["method"] == m for r in records)]
     groups = [*holo_env.SCENARIOS, "overall"]
     width = 0.8 / max(1, len(methods))
@@ -87,8 +87,8 @@ def telling_episode(records: list[dict], scenario: str = "intersection") -> int:
     """The first episode every method ran where HOLO-MPPI succeeded and most others did not
     (the paper's figure shows such a case); the first common episode if there is none."""
     by_episode: dict[int, dict[str, bool]] = {}
-    for r in records:
-        if r["scenario"] == scenario and cost_setting(r) in ("linear:1", NO_COST) and r.get("path"):
+    for r in at_cost(records, DEFAULT_COST):
+        if r["scenario"] == scenario and r.get("path"):
             by_episode.setdefault(r["episode"], {})[r["method"]] = r["success"]
     methods = {m for runs in by_episode.values() for m in runs}
     common = sorted(e for e, runs in by_episode.items() if set(runs) == methods)
@@ -104,8 +104,8 @@ def plot_trajectories(records: list[dict], episode: int, path: Path, scenario: s
     import gymnasium as gym
 
     plt = _pyplot()
-    rows = [r for r in records if r["scenario"] == scenario and r["episode"] == episode
-            and cost_setting(r) in ("linear:1", NO_COST) and r.get("path")]
+    rows = [r for r in at_cost(records, DEFAULT_COST)
+            if r["scenario"] == scenario and r["episode"] == episode and r.get("path")]
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     env.reset(seed=rows[0]["seed"])
     u = env.unwrapped
@@ -146,34 +146,31 @@ def _to_pixels(points: np.ndarray, env) -> np.ndarray:
 def annotated_frame(env, planner, samples: int = 30, rng: np.random.Generator | None = None, window_m: float = 60.0):
     """The scene, ``window_m`` wide around the ego, with the prior's plan (purple), ``samples`` MPPI
     roll-outs (light grey) and the refined plan (red)."""
+    import torch
     from PIL import Image, ImageDraw
 
-    from holo_env.geometry import bicycle_step
-    from holo_env.render import render_frame
+    from holo_env.render import RENDER_SCALE, RENDER_SIZE, render_frame
 
     u = env.unwrapped
     image = Image.fromarray(render_frame(u))
     draw = ImageDraw.Draw(image)
-    result, prior = planner.refiner.last_result, planner.refiner.last_prior
+    refiner = planner.refiner
+    result, prior = refiner.last_result, refiner.last_prior
     rng = rng or np.random.default_rng(0)
+
+    def path(controls) -> list[tuple]:  # the ego's positions under ``controls`` (H, 2), by the planner's model
+        states = refiner.solver.rollout(torch.as_tensor(u.ego_state(), dtype=torch.float32),
+                                        torch.as_tensor(np.asarray(controls), dtype=torch.float32)[None])
+        return [tuple(p) for p in _to_pixels(states[0, :, :2].numpy(), u)]
+
     if result is not None:
         states = result.states.cpu().numpy()
         for k in rng.choice(len(states), size=min(samples, len(states)), replace=False):
             draw.line([tuple(p) for p in _to_pixels(states[k, :, :2], u)], fill=(215, 215, 215), width=1)
     if prior is not None:
-        x, xs = u.ego_state(), [u.ego_state()[:2]]
-        for control in prior:
-            x = bicycle_step(x, control, u.config.dt)
-            xs.append(x[:2])
-        draw.line([tuple(p) for p in _to_pixels(np.asarray(xs), u)], fill=(170, 60, 200), width=3)
+        draw.line(path(prior), fill=(170, 60, 200), width=3)
     if result is not None:
-        x, xs = u.ego_state(), [u.ego_state()[:2]]
-        for control in result.plan.cpu().numpy():
-            x = bicycle_step(x, control, u.config.dt)
-            xs.append(x[:2])
-        draw.line([tuple(p) for p in _to_pixels(np.asarray(xs), u)], fill=(230, 40, 40), width=3)
-    from holo_env.render import RENDER_SCALE, RENDER_SIZE
-
+        draw.line(path(result.plan.cpu().numpy()), fill=(230, 40, 40), width=3)
     half = min(RENDER_SIZE, int(window_m / RENDER_SCALE)) // 2
     return image.crop((RENDER_SIZE // 2 - half, RENDER_SIZE // 2 - half, RENDER_SIZE // 2 + half, RENDER_SIZE // 2 + half))
 
@@ -205,7 +202,7 @@ def main(argv=None) -> None:
     sub = parser.add_subparsers(dest="figure", required=True)
     success = sub.add_parser("success", help="success bars of a benchmarks.evaluate run")
     success.add_argument("--run", type=Path, default=Path("runs/evaluate"))
-    success.add_argument("--cost", default="linear:1")
+    success.add_argument("--cost", default=DEFAULT_COST)
     success.add_argument("--out", type=Path, default=None, help="default: <run>/success.png")
     trajectories = sub.add_parser("trajectories", help="every method's path in one Intersection episode")
     trajectories.add_argument("--run", type=Path, default=Path("runs/evaluate"))

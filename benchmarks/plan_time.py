@@ -147,23 +147,8 @@ def median_p90(times: list[float]) -> tuple[float, float]:
     return float(np.median(ms)), float(np.percentile(ms, 90))
 
 
-def measure(problem: Problem, calls: int, warmup: int) -> dict[str, tuple[float, float]]:
-    fns = {"ours": problem.ours, "pytorch-mppi": problem.reference}
-    for fn in fns.values():
-        for _ in range(warmup):
-            fn()
-    times = {k: [] for k in fns}
-    for _ in range(calls):
-        for key, fn in fns.items():  # interleaved: both see the same machine load
-            start = time.perf_counter()
-            fn()
-            times[key].append(time.perf_counter() - start)
-    return {k: median_p90(v) for k, v in times.items()}
-
-
-def measure_steps(problem: Problem, models: dict, calls: int, warmup: int) -> dict[str, list[float]]:
-    """``{method: [seconds per call]}`` of whole control steps, interleaved call by call."""
-    fns = problem.step_functions(models)
+def time_interleaved(fns: dict[str, Callable[[], None]], calls: int, warmup: int) -> dict[str, list[float]]:
+    """``{name: [seconds per call]}``, the functions called in turn so that all see the same machine load."""
     for fn in fns.values():
         for _ in range(warmup):
             fn()
@@ -174,6 +159,16 @@ def measure_steps(problem: Problem, models: dict, calls: int, warmup: int) -> di
             fn()
             times[key].append(time.perf_counter() - start)
     return times
+
+
+def measure(problem: Problem, calls: int, warmup: int) -> dict[str, tuple[float, float]]:
+    times = time_interleaved({"ours": problem.ours, "pytorch-mppi": problem.reference}, calls, warmup)
+    return {k: median_p90(v) for k, v in times.items()}
+
+
+def measure_steps(problem: Problem, models: dict, calls: int, warmup: int) -> dict[str, list[float]]:
+    """``{method: [seconds per call]}`` of whole control steps, interleaved call by call."""
+    return time_interleaved(problem.step_functions(models), calls, warmup)
 
 
 def render_steps(times: dict[str, dict[str, list[float]]], model_paths: dict[str, str]) -> str:
