@@ -13,11 +13,10 @@ import argparse
 import datetime
 import json
 import shutil
-from dataclasses import asdict, fields
 from pathlib import Path
 
-from agents.train_world_model import WorldModelTrainConfig, command_line
-from agents.training import TrainConfig, latest_checkpoint
+from agents.train_world_model import WorldModelTrainConfig, command_line as world_model_command
+from agents.training import TrainConfig, command_line, latest_checkpoint
 from benchmarks._report import git_commit
 
 MAX_ARTIFACT_BYTES = 20 * 2**20
@@ -25,12 +24,10 @@ MAX_ARTIFACT_BYTES = 20 * 2**20
 
 def reconstructed_command(config: dict) -> str:
     """The CLI call that gives ``config`` (for runs whose config.json predates the ``command`` key)."""
-    defaults = asdict(TrainConfig(algorithm=config["algorithm"],
-                                  out_dir=f"runs/{'prior' if config['algorithm'] == 'dqn' else 'sac'}"))
-    args = [f"--{f.name.replace('_', '-')} {config[f.name]}" for f in fields(TrainConfig)
-            if f.name not in ("algorithm", "network") and str(config.get(f.name, defaults[f.name])) != str(defaults[f.name])]
+    defaults = TrainConfig(algorithm=config["algorithm"],
+                           out_dir=f"runs/{'prior' if config['algorithm'] == 'dqn' else 'sac'}")
     module = "agents.train_prior" if config["algorithm"] == "dqn" else "agents.train_sac"
-    return " ".join(["python -m", module, *args])
+    return command_line(module, config, defaults, skip=("algorithm", "network"))
 
 
 def main(argv=None) -> None:
@@ -76,7 +73,7 @@ def ship_world_model(args) -> None:
     record = {
         "model": str(target), "source": str(source), "updates": int(sessions[-1][1]),
         "wall_time_s": round(sum(float(s[2]) for s in sessions), 1),
-        "command": config.get("command") or command_line(WorldModelTrainConfig(**config)),
+        "command": config.get("command") or world_model_command(WorldModelTrainConfig(**config)),
         "config": config, "shipped": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(),
     }

@@ -154,10 +154,9 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
 
 def command_line(config: WorldModelTrainConfig) -> str:
     """The CLI call that gives ``config`` (options that differ from the defaults)."""
-    defaults = WorldModelTrainConfig()
-    options = [f"--{name.replace('_', '-')} {value}" for name, value in asdict(config).items()
-               if value != getattr(defaults, name)]
-    return " ".join(["python -m agents.train_world_model", *options])
+    from agents.training import command_line as cli
+
+    return cli("agents.train_world_model", asdict(config), WorldModelTrainConfig())
 
 
 def main(argv=None) -> None:

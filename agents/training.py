@@ -233,6 +233,14 @@ def add_config_options(parser: argparse.ArgumentParser, defaults, skip: tuple[st
             parser.add_argument("--" + f.name.replace("_", "-"), type=type(value), default=value)
 
 
+def command_line(module: str, config: dict, defaults, skip: tuple[str, ...] = ()) -> str:
+    """The ``python -m module`` call that gives ``config`` (a dict of the dataclass ``defaults``'
+    fields): the options of ``add_config_options`` whose value differs from the default."""
+    options = [f"--{f.name.replace('_', '-')} {config[f.name]}" for f in fields(defaults)
+               if f.name not in skip and f.name in config and str(config[f.name]) != str(getattr(defaults, f.name))]
+    return " ".join(["python -m", module, *options])
+
+
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
     """CLI: every ``TrainConfig`` field is an option (``--total-steps``, ``--n-envs``...)."""
     defaults = TrainConfig(algorithm=algorithm, out_dir=f"runs/{'prior' if algorithm == 'dqn' else 'sac'}")
