@@ -11,9 +11,16 @@ every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/su
 
 Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``g``), ``SAC``,
 ``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
-residual, else the shift map alone). A method whose model is not given is skipped. One model per
-method: the paper's mean +- std over 10 trained models, and its FHP rows (collapsed prior runs),
-need several trained seeds, which this harness does not take yet.
+residual, else the shift map alone). A method whose model is not given is skipped.
+
+Several trained models (``--prior a.zip b.zip ...``, ``--sac ...``): every method runs every
+episode with each of its models, and the tables give the mean +- std over models, as the paper
+does. With several priors, the collapsed ones are reported apart as the paper's **FHP** rows
+(``Prior`` driven by them) and **FHP+MPPI** (``HOLO-MPPI`` with them). The rule is decided before
+the benchmark, as the paper's "identified and excluded before deployment" asks: each prior first
+drives ``--validation-episodes`` episodes per scenario on seeds of their own (``--validation-seed``,
+disjoint from the benchmark's), logged to ``<out>/validation.jsonl``; a prior whose validation
+success is below ``--collapse-ratio`` (0.5) times the best prior's is collapsed.
 
 Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
 or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
@@ -42,7 +49,10 @@ from agents.driving_cost import TERMINAL_COSTS, DrivingCostConfig
 from agents.mppi import MPPIConfig
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
-PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost applies to
+MODEL_KIND = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}  # the model a method needs
+COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
+ROWS = ("MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
+PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI", "FHP+MPPI")  # the ones a terminal cost applies to
 SWEEP = tuple(f"{form}:{w}" for form in TERMINAL_COSTS for w in (1, 5, 10))  # Table II
 DEFAULT_COST = "linear:1"
 NO_COST = "-"  # the cost field of a method without MPPI
@@ -80,6 +90,7 @@ class Job:
     episode: int
     seed: int
     cost: str = NO_COST  # the terminal-cost setting of a method with MPPI
+    model: str = ""  # the path of the learned model that drives it ("" for MPPI)
 
 
 def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = DrivingCostConfig()):
@@ -108,19 +119,28 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     return lambda obs: planner.predict(obs)[0]
 
 
+def model_paths(value) -> list[str]:
+    """The model paths of an option that takes one path or several (``""``: none)."""
+    return [value] if isinstance(value, str) and value else [str(v) for v in value or []]
+
+
 def load_models(args) -> dict:
-    """The models named in ``args``, and the MPPI config of the prior-driven planners."""
+    """The models named in ``args``, and the MPPI config of the prior-driven planners.
+
+    ``"prior"`` / ``"sac"``: the first model of each kind (what ``make_policy`` uses);
+    ``"priors"`` / ``"sacs"``: all of them by path (``run_job`` picks the job's one).
+    """
     models = {}
     if getattr(args, "previous_plan_share", 0.0):
         models["mppi_config"] = MPPIConfig(previous_plan_share=args.previous_plan_share)
-    if args.prior:
-        from stable_baselines3 import DQN
+    for kind in ("prior", "sac"):
+        paths = model_paths(getattr(args, kind))
+        if paths:
+            from stable_baselines3 import DQN, SAC
 
-        models["prior"] = DQN.load(args.prior, device="cpu")
-    if args.sac:
-        from stable_baselines3 import SAC
-
-        models["sac"] = SAC.load(args.sac, device="cpu")
+            algorithm = DQN if kind == "prior" else SAC
+            models[kind + "s"] = {path: algorithm.load(path, device="cpu") for path in paths}
+            models[kind] = models[kind + "s"][paths[0]]
     if args.world_model:
         import torch
 
@@ -145,6 +165,9 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     import gymnasium as gym
 
     models = _MODELS if models is None else models
+    kind = MODEL_KIND.get(job.method)
+    if kind and job.model:
+        models = {**models, kind: models[kind + "s"][job.model]}
     env = gym.make(f"holo/{job.scenario.capitalize()}-v0")
     obs, info = env.reset(seed=job.seed)
     cost = parse_cost(job.cost) if job.cost != NO_COST else DrivingCostConfig()
@@ -164,7 +187,7 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     env.close()
     effort, comfort = control_metrics(np.asarray(controls))
     return {"method": job.method, "scenario": job.scenario, "episode": job.episode, "seed": job.seed,
-            "cost": job.cost, "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
+            "cost": job.cost, "model": job.model, "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
             "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,
             "comfort": comfort, "manoeuvre": info["manoeuvre"], "initial_ego_state": initial, "path": path,
             "step_ms": step_ms}
@@ -180,8 +203,8 @@ def at_cost(records: list[dict], cost: str) -> list[dict]:
     return [r for r in records if cost_setting(r) in (cost, NO_COST)]
 
 
-def job_key(record: dict) -> tuple[str, str, int, str]:
-    return record["method"], record["scenario"], record["episode"], cost_setting(record)
+def job_key(record: dict) -> tuple[str, str, int, str, str]:
+    return record["method"], record["scenario"], record["episode"], cost_setting(record), record.get("model", "")
 
 
 def read_log(path: Path) -> list[dict]:
@@ -199,68 +222,143 @@ def read_log(path: Path) -> list[dict]:
     return records
 
 
-def done_jobs(path: Path) -> set[tuple[str, str, int, str]]:
+def done_jobs(path: Path) -> set[tuple[str, str, int, str, str]]:
     return {job_key(r) for r in read_log(path)}
 
 
+def over_models(rows: list[dict], value) -> tuple[float, float, int]:
+    """``(mean, std, models)`` of ``value(record)``: the mean per model, then the mean and the
+    sample std (0 for one model) of those over the models."""
+    by_model: dict[str, list[float]] = {}
+    for r in rows:
+        by_model.setdefault(r.get("model", ""), []).append(float(value(r)))
+    means = [np.mean(v) for v in by_model.values()]
+    return float(np.mean(means)), float(np.std(means, ddof=1)) if len(means) > 1 else 0.0, len(means)
+
+
+def mean_std(mean: float, std: float, models: int, digits: int) -> str:
+    return f"{mean:.{digits}f}" if models == 1 else f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def validation_success(validation: list[dict]) -> dict[str, float]:
+    """Success (%) of each prior on its validation episodes."""
+    return {m: 100 * np.mean([r["success"] for r in validation if r["model"] == m])
+            for m in dict.fromkeys(r["model"] for r in validation)}
+
+
+def collapsed_priors(validation: list[dict], ratio: float = 0.5) -> set[str]:
+    """The FHP rule: the priors whose validation success is below ``ratio`` times the best prior's
+    (none with fewer than two priors)."""
+    rates = validation_success(validation)
+    if len(rates) < 2:
+        return set()
+    best = max(rates.values())
+    return {m for m, rate in rates.items() if rate < ratio * best}
+
+
+def labelled(records: list[dict], collapsed: set[str] = frozenset()) -> list[dict]:
+    """The records with ``method`` set to their table row: ``FHP`` / ``FHP+MPPI`` for the ``Prior`` /
+    ``HOLO-MPPI`` episodes of a collapsed prior, the method otherwise."""
+    return [{**r, "method": COLLAPSED_LABEL[r["method"]]}
+            if r["method"] in COLLAPSED_LABEL and r.get("model", "") in collapsed else r for r in records]
+
+
+def present_rows(records: list[dict]) -> list[str]:
+    return [m for m in ROWS if any(r["method"] == m for r in records)]
+
+
 def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
-    """Table I layout: per scenario (and overall) and method, success %, effort, comfort; the MPPI
-    methods at terminal-cost setting ``cost``."""
-    lines = ["| scenario | method | episodes | success (%) | ctrl effort | ctrl comfort |", "|---|---|---:|---:|---:|---:|"]
+    """Table I layout: per scenario (and overall) and row (``labelled`` records), success %, effort,
+    comfort, as mean ± std over the models when a row has several; the MPPI methods at
+    terminal-cost setting ``cost``."""
+    lines = ["| scenario | method | models | episodes | success (%) | ctrl effort | ctrl comfort |",
+             "|---|---|---:|---:|---:|---:|---:|"]
     records = at_cost(records, cost)
-    methods = [m for m in METHODS if any(r["method"] == m for r in records)]
     for scenario in ("overall", *holo_env.SCENARIOS):
-        for method in methods:
+        for method in present_rows(records):
             rows = [r for r in records if r["method"] == method and scenario in ("overall", r["scenario"])]
             if not rows:
                 continue
-            success = 100 * np.mean([r["success"] for r in rows])
-            effort, comfort = (np.mean([r[k] for r in rows]) for k in ("effort", "comfort"))
-            lines.append(f"| {scenario} | {method} | {len(rows)} | {success:.1f} | {effort:.2f} | {comfort:.2f} |")
+            success, effort, comfort = (over_models(rows, value) for value in
+                                        (lambda r: 100 * r["success"], lambda r: r["effort"], lambda r: r["comfort"]))
+            lines.append(f"| {scenario} | {method} | {success[2]} | {len(rows)} | {mean_std(*success, 1)} | "
+                         f"{mean_std(*effort, 2)} | {mean_std(*comfort, 2)} |")
     return "\n".join(lines) + "\n"
 
 
 def sweep_table(records: list[dict]) -> str:
-    """Table II layout: overall success (%) per method and terminal-cost setting, with the mean and
-    best over the settings, on the episodes that every setting of the method ran (a method without
-    MPPI: on the episodes some planning method ran in every setting); empty unless some MPPI
-    method ran more than one setting."""
+    """Table II layout: overall success (%) per row (``labelled`` records) and terminal-cost
+    setting, with the mean and best over the settings, each model on the episodes that it ran in
+    every setting, then mean ± std over the models (a method without MPPI: on the episodes some
+    planning method ran in every setting); empty unless some MPPI method ran more than one setting."""
     costs = sorted({cost_setting(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
     if len(costs) < 2:
         return ""
-    lines = ["| method | episodes | " + " | ".join(costs) + " | mean | best |", "|---|---:|" + "---:|" * (len(costs) + 2)]
-    ran = {(r["method"], r["scenario"], r["episode"], cost_setting(r)) for r in records}
-    swept = {(s, e) for m, s, e, c in ran if c != NO_COST and all((m, s, e, other) in ran for other in costs)}
-    for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
+    lines = ["| method | models | episodes | " + " | ".join(costs) + " | mean | best |",
+             "|---|---:|---:|" + "---:|" * (len(costs) + 2)]
+    ran = {(r["method"], r.get("model", ""), r["scenario"], r["episode"], cost_setting(r)) for r in records}
+    swept = {(s, e) for m, k, s, e, c in ran
+             if c != NO_COST and all((m, k, s, e, other) in ran for other in costs)}
+    for method in present_rows(records):
         rows = [r for r in records if r["method"] == method]
         if method not in PLANNING_METHODS:
             rows = [r for r in rows if (r["scenario"], r["episode"]) in swept] or rows
-            success = 100 * np.mean([r["success"] for r in rows])
-            lines.append(f"| {method} | {len(rows)} | " + " | ".join("" for _ in costs) + f" | {success:.1f} | {success:.1f} |")
+            success = mean_std(*over_models(rows, lambda r: 100 * r["success"]), 1)
+            models = len({r.get("model", "") for r in rows})
+            lines.append(f"| {method} | {models} | {len(rows)} | " + " | ".join("" for _ in costs) +
+                         f" | {success} | {success} |")
             continue
-        # paired: only the episodes that every setting of this method ran
-        ran = {c: {(r["scenario"], r["episode"]) for r in rows if cost_setting(r) == c} for c in costs}
-        common = set.intersection(*[keys for keys in ran.values() if keys])
-        per_cost = {c: [r["success"] for r in rows if cost_setting(r) == c and (r["scenario"], r["episode"]) in common]
-                    for c in costs}
-        rates = {c: 100 * np.mean(v) for c, v in per_cost.items() if v}
-        cells = [f"{rates[c]:.1f}" if c in rates else "" for c in costs]
-        lines.append(f"| {method} | {len(common)} | " + " | ".join(cells) + f" | {np.mean(list(rates.values())):.1f} | "
-                     f"{max(rates.values()):.1f} |")
+        per_model, episodes = [], 0
+        for model in dict.fromkeys(r.get("model", "") for r in rows):
+            mine = [r for r in rows if r.get("model", "") == model]
+            # paired: only the episodes that every setting of this method ran with this model
+            keys = {c: {(r["scenario"], r["episode"]) for r in mine if cost_setting(r) == c} for c in costs}
+            common = set.intersection(*[k for k in keys.values() if k])
+            episodes += len(common)
+            per_model.append({c: 100 * np.mean([r["success"] for r in mine if cost_setting(r) == c and
+                                                 (r["scenario"], r["episode"]) in common])
+                              for c in costs if keys[c]})
+        cells = [f"{np.mean([rates[c] for rates in per_model if c in rates]):.1f}"
+                 if any(c in rates for rates in per_model) else "" for c in costs]
+        summaries = [mean_std(np.mean(v), np.std(v, ddof=1) if len(v) > 1 else 0.0, len(v), 1) for v in
+                     ([np.mean(list(rates.values())) for rates in per_model], [max(rates.values()) for rates in per_model])]
+        lines.append(f"| {method} | {len(per_model)} | {episodes} | " + " | ".join(cells) +
+                     f" | {summaries[0]} | {summaries[1]} |")
     return "\n".join(lines) + "\n"
 
 
 def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
-    """Table III as measured in the episodes: median +- std of one control step per method [ms]."""
+    """Table III as measured in the episodes: median +- std of one control step per row [ms], all
+    models pooled."""
     lines = ["| method | steps | median ± std (ms) |", "|---|---:|---:|"]
     records = [r for r in at_cost(records, cost) if r.get("step_ms")]
-    for method in [m for m in METHODS if any(r["method"] == m for r in records)]:
+    for method in present_rows(records):
         ms = np.concatenate([r["step_ms"] for r in records if r["method"] == method])
         lines.append(f"| {method} | {len(ms)} | {np.median(ms):.2f} ± {np.std(ms):.2f} |")
     return "\n".join(lines) + "\n"
 
 
-def record_session(args, jobs: int, wall_time_s: float, argv=None) -> None:
+def model_table(records: list[dict], validation: list[dict], collapsed: set[str], cost: str = DEFAULT_COST) -> str:
+    """One row per learned model: its validation success, whether it is collapsed (FHP), and the
+    overall success of every method it drove (methods with MPPI at ``cost``): the paired gain of
+    planning, model by model."""
+    records = at_cost(records, cost)
+    rates = validation_success(validation)
+    methods = [m for m in METHODS if m in MODEL_KIND and any(r["method"] == m for r in records)]
+    lines = ["| model | validation success (%) | rows | " + " | ".join(methods) + " |",
+             "|---|---:|---|" + "---:|" * len(methods)]
+    for model in dict.fromkeys(r.get("model", "") for r in records if r["method"] in MODEL_KIND):
+        cells = []
+        for method in methods:
+            rows = [r["success"] for r in records if r["method"] == method and r.get("model", "") == model]
+            cells.append(f"{100 * np.mean(rows):.1f}" if rows else "")
+        verdict = "FHP, FHP+MPPI (collapsed)" if model in collapsed else "Prior, HOLO-MPPI" if model in rates else ""
+        validated = f"{rates[model]:.1f}" if model in rates else ""
+        lines.append(f"| `{model}` | {validated} | {verdict} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jobs: int = 0) -> None:
     """Append this invocation (command, commit, machine, models, wall time) to ``<out>/sessions.jsonl``."""
     import datetime
     import shlex
@@ -272,6 +370,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None) -> None:
                "episodes_run": jobs, "wall_time_s": round(wall_time_s, 1),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                "models": {k: getattr(args, k) for k in ("prior", "sac", "world_model") if getattr(args, k)}}
+    if validation_jobs:
+        session["validation_episodes_run"] = validation_jobs
     if args.previous_plan_share:
         session["previous_plan_share"] = args.previous_plan_share
     with (args.out / "sessions.jsonl").open("a") as f:
@@ -288,7 +388,8 @@ def report_header(out: Path) -> str:
              f"Episodes from {len(sessions)} invocation(s), {sum(s['wall_time_s'] for s in sessions) / 60:.1f} min "
              "of wall time in all:", ""]
     for s in sessions:
-        models = ", ".join(f"{k} `{v}`" for k, v in s["models"].items()) or "none"
+        models = ", ".join(f"{k} " + ", ".join(f"`{path}`" for path in model_paths(v))
+                           for k, v in s["models"].items()) or "none"
         if s.get("previous_plan_share"):
             models += f"; previous_plan_share {s['previous_plan_share']}"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
@@ -296,42 +397,11 @@ def report_header(out: Path) -> str:
     return "\n".join(lines) + "\n\n"
 
 
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    parser.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
-    parser.add_argument("--episodes", type=int, default=100, help="per scenario")
-    parser.add_argument("--seed", type=int, default=200_000)
-    parser.add_argument("--prior", default="", help="SB3 DQN model of the high-level prior")
-    parser.add_argument("--sac", default="", help="SB3 SAC model of the low-level baseline")
-    parser.add_argument("--world-model", default="", help="ImageResidualNet state dict")
-    parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
-                        help="terminal-cost settings form:w_term for the MPPI methods; Table I uses the first")
-    parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
-    parser.add_argument("--previous-plan-share", type=float, default=0.0,
-                        help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
-                             "(an extension, agents.mppi; the paper: 0). Use its own --out")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
-    parser.add_argument("--report", type=Path, default=None, help="also write the tables here (e.g. benchmarks/results/)")
-    args = parser.parse_args(argv)
-    costs = list(SWEEP) if args.sweep else args.costs
-    for setting in costs:
-        try:
-            parse_cost(setting)
-        except ValueError as error:
-            parser.error(str(error))
-    needs = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}
-    methods = [m for m in args.methods if m not in needs or getattr(args, needs[m])]
-    for skipped in sorted(set(args.methods) - set(methods)):
-        print(f"skipping {skipped}: no --{needs[skipped]} model given", file=sys.stderr)
-    args.out.mkdir(parents=True, exist_ok=True)
-    log = args.out / "episodes.jsonl"
-    finished = done_jobs(log)
-    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c) for s in args.scenarios for i in range(args.episodes)
-            for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST]) if (m, s, i, c) not in finished]
-    started = time.time()
-    with log.open("a") as f, tqdm(total=len(jobs), desc="episodes", file=sys.stderr) as bar:
+def run_jobs(jobs: list[Job], log: Path, args, desc: str) -> None:
+    """Run ``jobs`` in ``args.workers`` processes, appending each record to ``log`` as it finishes."""
+    if not jobs:
+        return
+    with log.open("a") as f, tqdm(total=len(jobs), desc=desc, file=sys.stderr) as bar:
         if args.workers > 1 and len(jobs) > 1:
             with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
                 for record in pool.imap_unordered(run_job, jobs):
@@ -344,24 +414,93 @@ def main(argv=None) -> None:
                 f.write(json.dumps(run_job(job, models)) + "\n")
                 f.flush()
                 bar.update()
-    if jobs:
-        record_session(args, len(jobs), time.time() - started, argv)
-    records = read_log(log)
-    table = report_header(args.out) + summarise(records, costs[0])
-    sweep = sweep_table(records)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
+    parser.add_argument("--episodes", type=int, default=100, help="per scenario")
+    parser.add_argument("--seed", type=int, default=200_000)
+    parser.add_argument("--prior", nargs="+", default=[],
+                        help="SB3 DQN model(s) of the high-level prior; several: mean ± std and the FHP rows")
+    parser.add_argument("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
+    parser.add_argument("--world-model", default="", help="ImageResidualNet state dict")
+    parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
+                        help="terminal-cost settings form:w_term for the MPPI methods; Table I uses the first")
+    parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
+    parser.add_argument("--previous-plan-share", type=float, default=0.0,
+                        help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
+                             "(an extension, agents.mppi; the paper: 0). Use its own --out")
+    parser.add_argument("--validation-episodes", type=int, default=25,
+                        help="per scenario, for the FHP rule (several priors only)")
+    parser.add_argument("--validation-seed", type=int, default=100_000)
+    parser.add_argument("--collapse-ratio", type=float, default=0.5,
+                        help="FHP rule: collapsed below this share of the best prior's validation success")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
+    parser.add_argument("--report", type=Path, default=None, help="also write the tables here (e.g. benchmarks/results/)")
+    args = parser.parse_args(argv)
+    costs = list(SWEEP) if args.sweep else args.costs
+    for setting in costs:
+        try:
+            parse_cost(setting)
+        except ValueError as error:
+            parser.error(str(error))
+    if args.episodes > 1000 or args.validation_episodes > 1000:
+        parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
+    if abs(args.validation_seed - args.seed) < 1000 * len(holo_env.SCENARIOS):
+        parser.error("--validation-seed must be at least 4000 away from --seed: the validation episodes "
+                     "have to be others than the benchmark's")
+    models = {kind: model_paths(getattr(args, kind)) for kind in ("prior", "sac")}
+    for kind, paths in models.items():
+        if len(set(paths)) < len(paths):
+            parser.error(f"--{kind} names a model twice")
+    methods = [m for m in args.methods if m not in MODEL_KIND or models[MODEL_KIND[m]]]
+    for skipped in sorted(set(args.methods) - set(methods)):
+        print(f"skipping {skipped}: no --{MODEL_KIND[skipped]} model given", file=sys.stderr)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log, validation_log = args.out / "episodes.jsonl", args.out / "validation.jsonl"
+    validate = len(models["prior"]) > 1 and bool({"Prior", "HOLO-MPPI"} & set(methods))
+    finished = done_jobs(validation_log)
+    validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p)
+                  for s in args.scenarios for i in range(args.validation_episodes) for p in models["prior"]
+                  if ("Prior", s, i, NO_COST, p) not in finished] if validate else []
+    finished = done_jobs(log)
+    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p) for s in args.scenarios for i in range(args.episodes)
+            for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST])
+            for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""]) if (m, s, i, c, p) not in finished]
+    started = time.time()
+    run_jobs(validation, validation_log, args, "validation episodes (the FHP rule)")
+    run_jobs(jobs, log, args, "episodes")
+    if jobs or validation:
+        record_session(args, len(jobs), time.time() - started, argv, len(validation))
+    records, validation = read_log(log), read_log(validation_log)
+    collapsed = collapsed_priors(validation, args.collapse_ratio)
+    rows = labelled(records, collapsed)
+    table = report_header(args.out) + summarise(rows, costs[0])
+    sweep = sweep_table(rows)
     if sweep:
         table += f"\nTerminal-cost sweep (Table II), overall success (%):\n\n{sweep}"
     table += f"\nTime of one control step in these episodes (Table III; MPPI methods at {costs[0]}):\n\n" \
-        + timing_table(records, costs[0])
+        + timing_table(rows, costs[0])
+    if len({r.get("model", "") for r in records} - {""}) > 1:
+        per_prior = len(validation) // max(1, len(validation_success(validation)))
+        rule = (f"FHP rule: a prior is collapsed when its success on its {per_prior} validation episodes "
+                f"(seeds from {args.validation_seed}) is below {args.collapse_ratio:g} x the best prior's"
+                if validation else "one prior: no FHP rule applied")
+        table += f"\nEvery model ({rule}; MPPI methods at {costs[0]}):\n\n" \
+            + model_table(records, validation, collapsed, costs[0])
     (args.out / "table.md").write_text(table)
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(table)
     from benchmarks.figures import plot_success
 
-    plot_success(records, args.out / "success.png", costs[0])
+    plot_success(rows, args.out / "success.png", costs[0])
     with (args.out / "episodes.csv").open("w", newline="") as f:
-        fields = [k for k in records[0] if k not in ("initial_ego_state", "path", "step_ms")] if records else []
+        fields = [k for k in dict.fromkeys(k for r in records for k in r)
+                  if k not in ("initial_ego_state", "path", "step_ms")]
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(records)

@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
-from benchmarks.evaluate import DEFAULT_COST, METHODS, at_cost, read_log
+from benchmarks.evaluate import (DEFAULT_COST, ROWS, at_cost, collapsed_priors, labelled, over_models, present_rows,
+                                 read_log)
 
-METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "SAC+MPPI": "tab:brown",
-                  "HOLO-MPPI": "tab:red"}
+METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "FHP": "tab:pink",
+                  "SAC+MPPI": "tab:brown", "FHP+MPPI": "tab:olive", "HOLO-MPPI": "tab:red"}
 
 
 def _pyplot():
@@ -33,28 +34,34 @@ def _pyplot():
 
 
 def read_records(run: Path) -> list[dict]:
+    """The episodes of a ``benchmarks.evaluate`` run, ``labelled`` by its FHP rule (default ratio)."""
     log = run / "episodes.jsonl"
     if not log.exists():
         raise SystemExit(f"no {log}: run python -m benchmarks.evaluate --out {run} first")
-    return read_log(log)
+    return labelled(read_log(log), collapsed_priors(read_log(run / "validation.jsonl")))
 
 
 def plot_success(records: list[dict], path: Path, cost: str) -> None:
-    """Bars of success (%) per scenario (and overall) for every method, MPPI methods at ``cost``."""
+    """Bars of success (%) per scenario (and overall) for every row of ``benchmarks.evaluate.labelled``
+    records, MPPI methods at ``cost``; with several models, the mean over them and +- std as error bars."""
     plt = _pyplot()
     records = at_cost(records, cost)
-    methods = [m for m in METHODS if any(r["method"] == m for r in records)]
+    methods = present_rows(records)
     groups = [*holo_env.SCENARIOS, "overall"]
     width = 0.8 / max(1, len(methods))
     fig, ax = plt.subplots(figsize=(7, 3.2))
     for k, method in enumerate(methods):
-        rates = []
+        rates, spread = [], []
         for group in groups:
-            rows = [r["success"] for r in records if r["method"] == method and group in ("overall", r["scenario"])]
-            rates.append(100 * np.mean(rows) if rows else np.nan)
+            rows = [r for r in records if r["method"] == method and group in ("overall", r["scenario"])]
+            mean, std, _ = over_models(rows, lambda r: 100 * r["success"]) if rows else (np.nan, 0.0, 0)
+            rates.append(mean)
+            spread.append(std)
+        models = len({r.get("model", "") for r in records if r["method"] == method})
         episodes = sum(r["method"] == method for r in records)
-        ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width,
-               label=f"{method} ({episodes} ep.)", color=METHOD_COLOURS[method])
+        label = f"{method} ({episodes} ep." + (f", {models} models)" if models > 1 else ")")
+        ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width, label=label,
+               color=METHOD_COLOURS[method], yerr=spread if models > 1 else None, capsize=2)
     ax.set_xticks(np.arange(len(groups)), groups)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
@@ -83,11 +90,19 @@ def road_image(graph, center: np.ndarray, size_m: float, scale: float = 0.25) ->
     return rgb, [x0, x0 + n * scale, y0 + n * scale, y0]
 
 
+def first_model_each(records: list[dict]) -> list[dict]:
+    """The records of each method's first model (in log order): one path per method for the figure."""
+    first: dict[str, str] = {}
+    for r in records:
+        first.setdefault(r["method"], r.get("model", ""))
+    return [r for r in records if r.get("model", "") == first[r["method"]]]
+
+
 def telling_episode(records: list[dict], scenario: str = "intersection") -> int:
     """The first episode every method ran where HOLO-MPPI succeeded and most others did not
     (the paper's figure shows such a case); the first common episode if there is none."""
     by_episode: dict[int, dict[str, bool]] = {}
-    for r in at_cost(records, DEFAULT_COST):
+    for r in first_model_each(at_cost(records, DEFAULT_COST)):
         if r["scenario"] == scenario and r.get("path"):
             by_episode.setdefault(r["episode"], {})[r["method"]] = r["success"]
     methods = {m for runs in by_episode.values() for m in runs}
@@ -104,7 +119,7 @@ def plot_trajectories(records: list[dict], episode: int, path: Path, scenario: s
     import gymnasium as gym
 
     plt = _pyplot()
-    rows = [r for r in at_cost(records, DEFAULT_COST)
+    rows = [r for r in first_model_each(at_cost(records, DEFAULT_COST))
             if r["scenario"] == scenario and r["episode"] == episode and r.get("path")]
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     env.reset(seed=rows[0]["seed"])
@@ -115,7 +130,7 @@ def plot_trajectories(records: list[dict], episode: int, path: Path, scenario: s
     rgb, extent = road_image(u.lane_graph, center, size)
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     ax.imshow(rgb, extent=extent)
-    for r in sorted(rows, key=lambda r: METHODS.index(r["method"])):
+    for r in sorted(rows, key=lambda r: ROWS.index(r["method"])):
         xy = np.asarray(r["path"])
         outcome = "goal" if r["success"] else "crash" if r["crashed"] else "off-road" if r["offroad"] else "time-out"
         ax.plot(xy[:, 0], xy[:, 1], "-", lw=2, color=METHOD_COLOURS[r["method"]], label=f"{r['method']}: {outcome}")

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import (Job, control_metrics, episode_seed, main, parse_cost, read_log, run_job, summarise,
-                                 sweep_table, timing_table)
+from benchmarks.evaluate import (Job, collapsed_priors, control_metrics, episode_seed, labelled, main, model_table,
+                                 parse_cost, read_log, run_job, summarise, sweep_table, timing_table)
 
 
 def test_control_metrics_on_hand_made_sequences():
@@ -27,7 +27,7 @@ def test_same_seed_same_initial_scene_for_every_method():
     assert records[0]["initial_ego_state"] == records[1]["initial_ego_state"]
     assert records[0]["manoeuvre"] == records[1]["manoeuvre"]
     table = summarise(records)
-    assert "| overall | MPPI | 1 |" in table and "| merge | Prior | 1 |" in table
+    assert "| overall | MPPI | 1 | 1 |" in table and "| merge | Prior | 1 | 1 |" in table
 
 
 def test_evaluation_resumes_after_an_interruption(tmp_path):
@@ -62,7 +62,7 @@ def test_terminal_cost_settings_and_the_sweep_table():
     records.append({**base, "episode": 1, "method": "MPPI", "cost": "linear:1", "success": False})  # unpaired
     records.append({**base, "episode": 1, "method": "Prior", "cost": "-", "success": False})
     table = sweep_table(records)
-    assert "| MPPI | 1 | 100.0 | 0.0 | 50.0 | 100.0 |" in table and "| Prior | 1 |  |  | 100.0 | 100.0 |" in table
+    assert "| MPPI | 1 | 1 | 100.0 | 0.0 | 50.0 | 100.0 |" in table and "| Prior | 1 | 1 |  |  | 100.0 | 100.0 |" in table
     assert sweep_table(records[:1]) == ""  # one setting: no sweep
     assert "| MPPI | 4 | 2.00 ± 1.00 |" in timing_table(records)  # linear:1 only
 
@@ -79,9 +79,91 @@ def test_a_sweep_runs_every_setting_for_the_planning_methods_only(tmp_path, monk
     assert records[0]["path"][0] != records[0]["path"][-1] and len(records[0]["step_ms"]) == records[0]["steps"]
     args = ["--methods", "MPPI", "Prior", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
             "--costs", "linear:1", "saturated:10", "--prior", "unused", "--out", str(tmp_path)]
-    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": Idle()})
+    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": Idle(), "priors": {"unused": Idle()}})
     main(args)
     rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert sorted((r["method"], r["cost"]) for r in rows) == [("MPPI", "linear:1"), ("MPPI", "saturated:10"),
                                                                 ("Prior", "-")]
     assert "Table II" in (tmp_path / "table.md").read_text()
+
+
+class Constant:  # a stand-in prior: always the same meta-action
+    def __init__(self, action):
+        self.action = action
+
+    def predict(self, obs, deterministic=True):
+        return np.array(self.action), None
+
+
+def record(method, model, success, episode=0, cost="-", scenario="merge", **extra):
+    return {"method": method, "model": model, "scenario": scenario, "episode": episode, "cost": cost,
+            "success": success, "effort": 1.0 if success else 3.0, "comfort": 0.5, "step_ms": [1.0], **extra}
+
+
+def test_several_models_give_mean_and_std_over_models():
+    records = [record("Prior", "a.zip", True, 0), record("Prior", "a.zip", True, 1),
+               record("Prior", "b.zip", False, 0), record("Prior", "b.zip", False, 1),
+               record("MPPI", "", True, 0, "linear:1"), record("MPPI", "", False, 1, "linear:1")]
+    table = summarise(records)
+    # per model 100 % and 0 %: mean 50, sample std 70.7; effort 1 and 3: 2 ± 1.41
+    assert "| overall | Prior | 2 | 4 | 50.0 ± 70.7 | 2.00 ± 1.41 | 0.50 ± 0.00 |" in table
+    assert "| overall | MPPI | 1 | 2 | 50.0 | 2.00 | 0.50 |" in table
+
+
+def test_the_fhp_rule_splits_off_the_collapsed_priors():
+    validation = ([record("Prior", "a", s) for s in (True, True, True, False, False)]  # 60 %
+                  + [record("Prior", "b", s) for s in (True, False, False, False, False)]  # 20 % < 0.5 x 60
+                  + [record("Prior", "c", s) for s in (True, True, False, False, False)])  # 40 %: kept
+    assert collapsed_priors(validation) == {"b"}
+    assert collapsed_priors(validation, ratio=0.8) == {"b", "c"}
+    assert collapsed_priors(validation[:5]) == set()  # one prior: nothing to compare against
+    records = [record(m, k, True) for m in ("Prior", "HOLO-MPPI") for k in "abc"] + [record("SAC", "s", False)]
+    rows = labelled(records, {"b"})
+    assert [r["method"] for r in rows] == ["Prior", "FHP", "Prior", "HOLO-MPPI", "FHP+MPPI", "HOLO-MPPI", "SAC"]
+    assert records[1]["method"] == "Prior"  # the records themselves are left alone
+    table = summarise(rows)
+    assert table.index("| Prior | 2 |") < table.index("| FHP | 1 |") < table.index("| FHP+MPPI | 1 |") \
+        < table.index("| HOLO-MPPI | 2 |")
+    models = model_table([{**r, "cost": "linear:1"} if r["method"] == "HOLO-MPPI" else r for r in records],
+                         validation, {"b"})
+    assert "| model | validation success (%) | rows | SAC | Prior | HOLO-MPPI |" in models
+    assert "| `b` | 20.0 | FHP, FHP+MPPI (collapsed) |  | 100.0 | 100.0 |" in models
+    assert "| `s` |  |  | 0.0 |  |  |" in models
+
+
+def test_the_sweep_table_over_several_models():
+    records = [record("HOLO-MPPI", "a", s, 0, c) for c, s in (("linear:1", True), ("linear:5", False))]
+    records += [record("HOLO-MPPI", "b", s, 0, c) for c, s in (("linear:1", False), ("linear:5", False))]
+    table = sweep_table(records)
+    # a: 100 / 0 (mean 50, best 100); b: 0 / 0 (mean 0, best 0)
+    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
+
+
+def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypatch):
+    from benchmarks import evaluate
+
+    priors = {"idle.zip": Constant(1), "slower.zip": Constant(2)}
+    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": priors["idle.zip"], "priors": priors})
+    args = ["--methods", "MPPI", "Prior", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+            "--validation-episodes", "2", "--prior", *priors, "--out", str(tmp_path)]
+    main(args)
+    validation = read_log(tmp_path / "validation.jsonl")
+    assert sorted((r["model"], r["seed"]) for r in validation) == [(k, 100_000 + i) for k in priors for i in (0, 1)]
+    episodes = read_log(tmp_path / "episodes.jsonl")
+    assert sorted((r["method"], r["model"]) for r in episodes) == [("MPPI", ""), ("Prior", "idle.zip"),
+                                                                    ("Prior", "slower.zip")]
+    assert len({tuple(r["initial_ego_state"]) for r in episodes}) == 1  # paired across methods and models
+    table = (tmp_path / "table.md").read_text()
+    assert "Every model (FHP rule" in table and "`slower.zip`" in table
+    main(args)  # nothing left to run: no new session
+    assert len((tmp_path / "sessions.jsonl").read_text().splitlines()) == 1
+    assert json.loads((tmp_path / "sessions.jsonl").read_text())["validation_episodes_run"] == 4
+
+
+def test_bad_model_and_seed_options_are_refused(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["--methods", "Prior", "--prior", "a.zip", "a.zip", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--validation-seed", "201000", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--episodes", "1001", "--out", str(tmp_path)])
