@@ -358,15 +358,17 @@ def model_table(records: list[dict], validation: list[dict], collapsed: set[str]
     return "\n".join(lines) + "\n"
 
 
-def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jobs: int = 0) -> None:
-    """Append this invocation (command, commit, machine, models, wall time) to ``<out>/sessions.jsonl``."""
+def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jobs: int = 0,
+                   commit: str | None = None) -> None:
+    """Append this invocation (command, commit, machine, models, wall time) to ``<out>/sessions.jsonl``;
+    ``commit``: the one checked out when it started (default: now)."""
     import datetime
     import shlex
 
     from benchmarks._report import cpu_model, git_commit
 
     command = "python -m benchmarks.evaluate " + shlex.join(sys.argv[1:] if argv is None else argv)
-    session = {"command": command, "commit": git_commit(), "cpu": cpu_model(), "workers": args.workers,
+    session = {"command": command, "commit": commit or git_commit(), "cpu": cpu_model(), "workers": args.workers,
                "episodes_run": jobs, "wall_time_s": round(wall_time_s, 1),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                "models": {k: getattr(args, k) for k in ("prior", "sac", "world_model") if getattr(args, k)}}
@@ -470,11 +472,13 @@ def main(argv=None) -> None:
     jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p) for s in args.scenarios for i in range(args.episodes)
             for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST])
             for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""]) if (m, s, i, c, p) not in finished]
-    started = time.time()
+    from benchmarks._report import git_commit
+
+    started, commit = time.time(), git_commit()
     run_jobs(validation, validation_log, args, "validation episodes (the FHP rule)")
     run_jobs(jobs, log, args, "episodes")
     if jobs or validation:
-        record_session(args, len(jobs), time.time() - started, argv, len(validation))
+        record_session(args, len(jobs), time.time() - started, argv, len(validation), commit)
     records, validation = read_log(log), read_log(validation_log)
     collapsed = collapsed_priors(validation, args.collapse_ratio)
     rows = labelled(records, collapsed)
