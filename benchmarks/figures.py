@@ -49,7 +49,7 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
     methods = present_rows(records)
     groups = [*holo_env.SCENARIOS, "overall"]
     width = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(7, 3.2))
+    fig, ax = plt.subplots(figsize=(8, 3.8))
     for k, method in enumerate(methods):
         rates, spread = [], []
         for group in groups:
@@ -62,10 +62,11 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
         label = f"{method} ({episodes} ep." + (f", {models} models)" if models > 1 else ")")
         ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width, label=label,
                color=METHOD_COLOURS[method], yerr=spread if models > 1 else None, capsize=2)
-    ax.set_xticks(np.arange(len(groups)), groups)
-    ax.set_ylabel("success (%)")
+    ax.set_xticks(np.arange(len(groups)), [g.capitalize() for g in groups])
+    several = any(len({r.get("model", "") for r in records if r["method"] == m}) > 1 for m in methods)
+    ax.set_ylabel("success (%)" + ("\nbars: ± std over models" if several else ""))
     ax.set_ylim(0, 100)
-    ax.legend(fontsize=8, ncols=min(5, len(methods)), loc="upper left")
+    ax.legend(fontsize=8, ncols=min(3, len(methods)), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
