@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import (Job, collapsed_priors, control_metrics, episode_seed, labelled, main, model_table,
-                                 parse_cost, read_log, run_job, summarise, sweep_table, timing_table)
+from benchmarks.evaluate import Job, control_metrics, episode_seed, main, parse_cost, read_log, run_job
+from benchmarks.tables import collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table
 
 
 def test_control_metrics_on_hand_made_sequences():
