@@ -22,8 +22,12 @@ def over_models(rows: list[dict], value) -> tuple[float, float, int]:
     by_model: dict[str, list[float]] = {}
     for r in rows:
         by_model.setdefault(r.get("model", ""), []).append(float(value(r)))
-    means = [np.mean(v) for v in by_model.values()]
-    return float(np.mean(means)), float(np.std(means, ddof=1)) if len(means) > 1 else 0.0, len(means)
+    return spread([np.mean(v) for v in by_model.values()])
+
+
+def spread(values: list[float]) -> tuple[float, float, int]:
+    """``(mean, sample std, count)`` of per-model values (std 0 for one)."""
+    return float(np.mean(values)), float(np.std(values, ddof=1)) if len(values) > 1 else 0.0, len(values)
 
 
 def mean_std(mean: float, std: float, models: int, digits: int) -> str:
@@ -110,10 +114,10 @@ def sweep_table(records: list[dict]) -> str:
                               for c in costs if keys[c]})
         cells = [f"{np.mean([rates[c] for rates in per_model if c in rates]):.1f}"
                  if any(c in rates for rates in per_model) else "" for c in costs]
-        summaries = [mean_std(np.mean(v), np.std(v, ddof=1) if len(v) > 1 else 0.0, len(v), 1) for v in
-                     ([np.mean(list(rates.values())) for rates in per_model], [max(rates.values()) for rates in per_model])]
+        means = [np.mean(list(rates.values())) for rates in per_model]
+        bests = [max(rates.values()) for rates in per_model]
         lines.append(f"| {method} | {len(per_model)} | {episodes} | " + " | ".join(cells) +
-                     f" | {summaries[0]} | {summaries[1]} |")
+                     f" | {mean_std(*spread(means), 1)} | {mean_std(*spread(bests), 1)} |")
     return "\n".join(lines) + "\n"
 
 
