@@ -83,8 +83,9 @@ def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
 def sweep_table(records: list[dict]) -> str:
     """Table II layout: overall success (%) per row (``labelled`` records) and terminal-cost
     setting, with the mean and best over the settings, each model on the episodes that it ran in
-    every setting, then mean ± std over the models (a method without MPPI: on the episodes some
-    planning method ran in every setting); empty unless some MPPI method ran more than one setting."""
+    every setting, then mean ± std over the models that ran the most settings (a method without
+    MPPI: on the episodes some planning method ran in every setting); empty unless some MPPI method
+    ran more than one setting."""
     costs = sorted({cost_setting(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
     if len(costs) < 2:
         return ""
@@ -102,8 +103,14 @@ def sweep_table(records: list[dict]) -> str:
             lines.append(f"| {method} | {models} | {len(rows)} | " + " | ".join("" for _ in costs) +
                          f" | {success} | {success} |")
             continue
+        # the models that ran the most settings (a model evaluated at one setting only is no sweep)
+        settings = {}
+        for r in rows:
+            settings.setdefault(r.get("model", ""), set()).add(cost_setting(r))
+        most = max(len(ran) for ran in settings.values())
+        swept_models = [model for model, ran in settings.items() if len(ran) == most]
         per_model, episodes = [], 0
-        for model in dict.fromkeys(r.get("model", "") for r in rows):
+        for model in swept_models:
             mine = [r for r in rows if r.get("model", "") == model]
             # paired: only the episodes that every setting of this method ran with this model
             keys = {c: {(r["scenario"], r["episode"]) for r in mine if cost_setting(r) == c} for c in costs}

@@ -137,6 +137,9 @@ def test_the_sweep_table_over_several_models():
     table = sweep_table(records)
     # a: 100 / 0 (mean 50, best 100); b: 0 / 0 (mean 0, best 0)
     assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
+    # a third model at one setting only is not part of the sweep
+    table = sweep_table(records + [record("HOLO-MPPI", "c", True, 0, "linear:1")])
+    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
 
 
 def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypatch):
