@@ -248,7 +248,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
 
 
 def report_header(out: Path) -> str:
-    """Where the episodes of ``out`` came from: every invocation that added some."""
+    """Where the episodes of ``out`` came from: every invocation that added some, then the text of
+    ``<out>/NOTES.md`` if there is one (what was done by hand, e.g. logs of other runs merged in)."""
     path = out / "sessions.jsonl"
     sessions = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
     if not sessions:
@@ -263,6 +264,8 @@ def report_header(out: Path) -> str:
             models += f"; previous_plan_share {s['previous_plan_share']}"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
+    if (out / "NOTES.md").exists():
+        lines += ["", (out / "NOTES.md").read_text().strip()]
     return "\n".join(lines) + "\n\n"
 
 

@@ -49,6 +49,9 @@ def test_evaluation_resumes_after_an_interruption(tmp_path):
     sessions = (tmp_path / "sessions.jsonl").read_text().splitlines()
     assert [json.loads(s)["episodes_run"] for s in sessions] == [2, 1]
     assert "2 invocation(s)" in (tmp_path / "table.md").read_text()
+    (tmp_path / "NOTES.md").write_text("Merged by hand.\n")
+    main(args)
+    assert "Merged by hand." in (tmp_path / "table.md").read_text()
 
 
 def test_terminal_cost_settings_and_the_sweep_table():
