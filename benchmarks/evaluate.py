@@ -207,8 +207,8 @@ def job_key(record: dict) -> tuple[str, str, int, str, str]:
 
 
 def read_log(path: Path) -> list[dict]:
-    """The records of ``episodes.jsonl``, one per job: a job logged twice (two runs merged into one
-    log) counts once, as first logged."""
+    """The records of a log (``episodes.jsonl``, ``validation.jsonl``), one per job: a job logged
+    twice (two runs merged into one log) counts once, as first logged."""
     if not path.exists():
         return []
     records, seen = [], set()
@@ -241,6 +241,7 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
                "models": {k: getattr(args, k) for k in ("prior", "sac", "world_model") if getattr(args, k)}}
     if validation_jobs:
         session["validation_episodes_run"] = validation_jobs
+        session["collapse_ratio"] = args.collapse_ratio
     if args.previous_plan_share:
         session["previous_plan_share"] = args.previous_plan_share
     with (args.out / "sessions.jsonl").open("a") as f:
@@ -321,19 +322,20 @@ def main(argv=None) -> None:
             parser.error(str(error))
     if args.episodes > 1000 or args.validation_episodes > 1000:
         parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
-    if abs(args.validation_seed - args.seed) < 1000 * len(holo_env.SCENARIOS):
-        parser.error("--validation-seed must be at least 4000 away from --seed: the validation episodes "
-                     "have to be others than the benchmark's")
     models = {kind: model_paths(getattr(args, kind)) for kind in ("prior", "sac")}
     for kind, paths in models.items():
-        if len(set(paths)) < len(paths):
+        if len({str(Path(p).resolve()) for p in paths}) < len(paths):
             parser.error(f"--{kind} names a model twice")
     methods = [m for m in args.methods if m not in MODEL_KIND or models[MODEL_KIND[m]]]
     for skipped in sorted(set(args.methods) - set(methods)):
         print(f"skipping {skipped}: no --{MODEL_KIND[skipped]} model given", file=sys.stderr)
+    validate = len(models["prior"]) > 1 and bool({"Prior", "HOLO-MPPI"} & set(methods))
+    gap = 1000 * len(holo_env.SCENARIOS)
+    if validate and abs(args.validation_seed - args.seed) < gap:
+        parser.error(f"--validation-seed must be at least {gap} away from --seed: the validation episodes "
+                     "have to be others than the benchmark's")
     args.out.mkdir(parents=True, exist_ok=True)
     log, validation_log = args.out / "episodes.jsonl", args.out / "validation.jsonl"
-    validate = len(models["prior"]) > 1 and bool({"Prior", "HOLO-MPPI"} & set(methods))
     finished = done_jobs(validation_log)
     validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p)
                   for s in args.scenarios for i in range(args.validation_episodes) for p in models["prior"]
@@ -353,6 +355,10 @@ def main(argv=None) -> None:
                                    validation_success)
 
     records, validation = read_log(log), read_log(validation_log)
+    unnamed = sorted({r["method"] for r in records if r["method"] in MODEL_KIND and not r.get("model")})
+    if unnamed:
+        print(f"warning: {args.out / 'episodes.jsonl'} has {', '.join(unnamed)} episodes that name no model "
+              "(logged before records named theirs): the tables count them as a model of their own", file=sys.stderr)
     collapsed = collapsed_priors(validation, args.collapse_ratio)
     rows = labelled(records, collapsed)
     table = report_header(args.out) + summarise(rows, costs[0])
@@ -365,7 +371,7 @@ def main(argv=None) -> None:
         per_prior = len(validation) // max(1, len(validation_success(validation)))
         rule = (f"FHP rule: a prior is collapsed when its success on its {per_prior} validation episodes "
                 f"(seeds from {args.validation_seed}) is below {args.collapse_ratio:g} x the best prior's"
-                if validation else "one prior: no FHP rule applied")
+                if validation else "no validation episodes: no FHP rule applied")
         table += f"\nEvery model ({rule}; MPPI methods at {costs[0]}):\n\n" \
             + model_table(records, validation, collapsed, costs[0])
     (args.out / "table.md").write_text(table)

@@ -34,15 +34,19 @@ def _pyplot():
 
 
 def read_records(run: Path) -> list[dict]:
-    """The episodes of a ``benchmarks.evaluate`` run, ``labelled`` by its FHP rule (default ratio)."""
+    """The episodes of a ``benchmarks.evaluate`` run, ``labelled`` by its FHP rule (the collapse
+    ratio of its last validating invocation)."""
     log = run / "episodes.jsonl"
     if not log.exists():
         raise SystemExit(f"no {log}: run python -m benchmarks.evaluate --out {run} first")
-    return labelled(read_log(log), collapsed_priors(read_log(run / "validation.jsonl")))
+    sessions = run / "sessions.jsonl"
+    ratios = [s["collapse_ratio"] for s in map(json.loads, sessions.read_text().splitlines() if sessions.exists() else [])
+              if "collapse_ratio" in s]
+    return labelled(read_log(log), collapsed_priors(read_log(run / "validation.jsonl"), *ratios[-1:]))
 
 
 def plot_success(records: list[dict], path: Path, cost: str) -> None:
-    """Bars of success (%) per scenario (and overall) for every row of ``benchmarks.evaluate.labelled``
+    """Bars of success (%) per scenario (and overall) for every row of ``benchmarks.tables.labelled``
     records, MPPI methods at ``cost``; with several models, the mean over them and +- std as error bars."""
     plt = _pyplot()
     records = at_cost(records, cost)
@@ -92,10 +96,10 @@ def road_image(graph, center: np.ndarray, size_m: float, scale: float = 0.25) ->
 
 
 def first_model_each(records: list[dict]) -> list[dict]:
-    """The records of each method's first model (in log order): one path per method for the figure."""
+    """The records of each method's first model (by path): one path per method for the figure."""
     first: dict[str, str] = {}
     for r in records:
-        first.setdefault(r["method"], r.get("model", ""))
+        first[r["method"]] = min(first.get(r["method"], r.get("model", "")), r.get("model", ""))
     return [r for r in records if r.get("model", "") == first[r["method"]]]
 
 

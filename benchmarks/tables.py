@@ -83,7 +83,7 @@ def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
 def sweep_table(records: list[dict]) -> str:
     """Table II layout: overall success (%) per row (``labelled`` records) and terminal-cost
     setting, with the mean and best over the settings, each model on the episodes that it ran in
-    every setting, then mean ± std over the models that ran the most settings (a method without
+    every setting, then mean ± std over the models that ran the widest set of settings (a method without
     MPPI: on the episodes some planning method ran in every setting); empty unless some MPPI method
     ran more than one setting."""
     costs = sorted({cost_setting(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
@@ -103,12 +103,12 @@ def sweep_table(records: list[dict]) -> str:
             lines.append(f"| {method} | {models} | {len(rows)} | " + " | ".join("" for _ in costs) +
                          f" | {success} | {success} |")
             continue
-        # the models that ran the most settings (a model evaluated at one setting only is no sweep)
+        # the models that ran the widest set of settings (a model run at one setting only is no sweep)
         settings = {}
         for r in rows:
             settings.setdefault(r.get("model", ""), set()).add(cost_setting(r))
-        most = max(len(ran) for ran in settings.values())
-        swept_models = [model for model, ran in settings.items() if len(ran) == most]
+        widest = max(settings.values(), key=len)
+        swept_models = [model for model, ran in settings.items() if ran == widest]
         per_model, episodes = [], 0
         for model in swept_models:
             mine = [r for r in rows if r.get("model", "") == model]
@@ -153,7 +153,9 @@ def model_table(records: list[dict], validation: list[dict], collapsed: set[str]
         for method in methods:
             rows = [r["success"] for r in records if r["method"] == method and r.get("model", "") == model]
             cells.append(f"{100 * np.mean(rows):.1f}" if rows else "")
-        verdict = "FHP, FHP+MPPI (collapsed)" if model in collapsed else "Prior, HOLO-MPPI" if model in rates else ""
+        drove_prior = any(r["method"] in COLLAPSED_LABEL and r.get("model", "") == model for r in records)
+        verdict = ("FHP, FHP+MPPI (collapsed)" if model in collapsed else "Prior, HOLO-MPPI" if model in rates
+                   else "not validated" if drove_prior and rates else "")
         validated = f"{rates[model]:.1f}" if model in rates else ""
         lines.append(f"| `{model}` | {validated} | {verdict} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

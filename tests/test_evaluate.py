@@ -140,9 +140,11 @@ def test_the_sweep_table_over_several_models():
     table = sweep_table(records)
     # a: 100 / 0 (mean 50, best 100); b: 0 / 0 (mean 0, best 0)
     assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
-    # a third model at one setting only is not part of the sweep
+    # a third model at one setting only, or at other settings, is not part of the sweep
     table = sweep_table(records + [record("HOLO-MPPI", "c", True, 0, "linear:1")])
     assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
+    other = [record("HOLO-MPPI", "d", True, 0, c) for c in ("linear:1", "saturated:5")]
+    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 |  | 25.0 ± 35.4 | 50.0 ± 70.7 |" in sweep_table(records + other)
 
 
 def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypatch):
@@ -159,6 +161,8 @@ def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypat
     assert sorted((r["method"], r["model"]) for r in episodes) == [("MPPI", ""), ("Prior", "idle.zip"),
                                                                     ("Prior", "slower.zip")]
     assert len({tuple(r["initial_ego_state"]) for r in episodes}) == 1  # paired across methods and models
+    idle, slower = (next(r["path"][-1] for r in episodes if r["model"] == k) for k in priors)
+    assert idle != slower  # each prior drove its own episodes
     table = (tmp_path / "table.md").read_text()
     assert "Every model (FHP rule" in table and "`slower.zip`" in table
     main(args)  # nothing left to run: no new session
@@ -170,6 +174,14 @@ def test_bad_model_and_seed_options_are_refused(tmp_path):
     with pytest.raises(SystemExit):
         main(["--methods", "Prior", "--prior", "a.zip", "a.zip", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", "--validation-seed", "201000", "--out", str(tmp_path)])
+        main(["--methods", "Prior", "--prior", "a.zip", "./a.zip", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["--methods", "Prior", "--prior", "a.zip", "b.zip", "--validation-seed", "201000", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
         main(["--methods", "MPPI", "--episodes", "1001", "--out", str(tmp_path)])
+
+
+def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(record("Prior", "", True)).replace('"model": "", ', "") + "\n")
+    main(["--methods", "MPPI", "--episodes", "0", "--out", str(tmp_path)])
+    assert "Prior episodes that name no model" in capsys.readouterr().err
