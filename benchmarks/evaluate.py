@@ -50,8 +50,7 @@ from agents.mppi import MPPIConfig
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
 MODEL_KIND = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}  # the model a method needs
-# the ones a terminal cost applies to (FHP+MPPI: HOLO-MPPI's row for a collapsed prior, benchmarks.tables)
-PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI", "FHP+MPPI")
+PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost applies to
 SWEEP = tuple(f"{form}:{w}" for form in TERMINAL_COSTS for w in (1, 5, 10))  # Table II
 DEFAULT_COST = "linear:1"
 NO_COST = "-"  # the cost field of a method without MPPI
@@ -127,7 +126,7 @@ def load_models(args) -> dict:
     """The models named in ``args``, and the MPPI config of the prior-driven planners.
 
     ``"prior"`` / ``"sac"``: the first model of each kind (what ``make_policy`` uses);
-    ``"priors"`` / ``"sacs"``: all of them by path (``run_job`` picks the job's one).
+    ``"by_path"``: every learned model by its path (``run_job`` puts the job's one in its kind's place).
     """
     models = {}
     if getattr(args, "previous_plan_share", 0.0):
@@ -138,8 +137,8 @@ def load_models(args) -> dict:
             from stable_baselines3 import DQN, SAC
 
             algorithm = DQN if kind == "prior" else SAC
-            models[kind + "s"] = {path: algorithm.load(path, device="cpu") for path in paths}
-            models[kind] = models[kind + "s"][paths[0]]
+            models.setdefault("by_path", {}).update({path: algorithm.load(path, device="cpu") for path in paths})
+            models[kind] = models["by_path"][paths[0]]
     if args.world_model:
         import torch
 
@@ -166,7 +165,7 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     models = _MODELS if models is None else models
     kind = MODEL_KIND.get(job.method)
     if kind and job.model:
-        models = {**models, kind: models[kind + "s"][job.model]}
+        models = {**models, kind: models["by_path"][job.model]}
     env = gym.make(f"holo/{job.scenario.capitalize()}-v0")
     obs, info = env.reset(seed=job.seed)
     cost = parse_cost(job.cost) if job.cost != NO_COST else DrivingCostConfig()

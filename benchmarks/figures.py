@@ -55,17 +55,17 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
     width = 0.8 / max(1, len(methods))
     fig, ax = plt.subplots(figsize=(8, 3.8))
     for k, method in enumerate(methods):
-        rates, spread = [], []
+        rates, errors = [], []
         for group in groups:
             rows = [r for r in records if r["method"] == method and group in ("overall", r["scenario"])]
             mean, std, _ = over_models(rows, lambda r: 100 * r["success"]) if rows else (np.nan, 0.0, 0)
             rates.append(mean)
-            spread.append(std)
+            errors.append(std)
         models = len({r.get("model", "") for r in records if r["method"] == method})
         episodes = sum(r["method"] == method for r in records)
         label = f"{method} ({episodes} ep." + (f", {models} models)" if models > 1 else ")")
         ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width, label=label,
-               color=METHOD_COLOURS[method], yerr=spread if models > 1 else None, capsize=2)
+               color=METHOD_COLOURS[method], yerr=errors if models > 1 else None, capsize=2)
     ax.set_xticks(np.arange(len(groups)), [g.capitalize() for g in groups])
     several = any(len({r.get("model", "") for r in records if r["method"] == m}) > 1 for m in methods)
     ax.set_ylabel("success (%)" + ("\nbars: ± std over models" if several else ""))

@@ -14,6 +14,7 @@ from benchmarks.evaluate import DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLAN
 
 COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
 ROWS = ("MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
+PLANNING_ROWS = (*PLANNING_METHODS, "FHP+MPPI")  # the rows with a terminal-cost setting
 
 
 def over_models(rows: list[dict], value) -> tuple[float, float, int]:
@@ -52,8 +53,9 @@ def collapsed_priors(validation: list[dict], ratio: float = 0.5) -> set[str]:
 
 def labelled(records: list[dict], collapsed: set[str] = frozenset()) -> list[dict]:
     """The records with ``method`` set to their table row: ``FHP`` / ``FHP+MPPI`` for the ``Prior`` /
-    ``HOLO-MPPI`` episodes of a collapsed prior, the method otherwise."""
-    return [{**r, "method": COLLAPSED_LABEL[r["method"]]}
+    ``HOLO-MPPI`` episodes of a collapsed prior, the method otherwise. A relabelled record keeps its
+    cost setting explicitly (``cost_setting`` infers it from the method for old records)."""
+    return [{**r, "method": COLLAPSED_LABEL[r["method"]], "cost": cost_setting(r)}
             if r["method"] in COLLAPSED_LABEL and r.get("model", "") in collapsed else r for r in records]
 
 
@@ -96,7 +98,7 @@ def sweep_table(records: list[dict]) -> str:
              if c != NO_COST and all((m, k, s, e, other) in ran for other in costs)}
     for method in present_rows(records):
         rows = [r for r in records if r["method"] == method]
-        if method not in PLANNING_METHODS:
+        if method not in PLANNING_ROWS:
             rows = [r for r in rows if (r["scenario"], r["episode"]) in swept] or rows
             success = mean_std(*over_models(rows, lambda r: 100 * r["success"]), 1)
             models = len({r.get("model", "") for r in rows})

@@ -82,7 +82,7 @@ def test_a_sweep_runs_every_setting_for_the_planning_methods_only(tmp_path, monk
     assert records[0]["path"][0] != records[0]["path"][-1] and len(records[0]["step_ms"]) == records[0]["steps"]
     args = ["--methods", "MPPI", "Prior", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
             "--costs", "linear:1", "saturated:10", "--prior", "unused", "--out", str(tmp_path)]
-    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": Idle(), "priors": {"unused": Idle()}})
+    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": Idle(), "by_path": {"unused": Idle()}})
     main(args)
     rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert sorted((r["method"], r["cost"]) for r in rows) == [("MPPI", "linear:1"), ("MPPI", "saturated:10"),
@@ -151,7 +151,7 @@ def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypat
     from benchmarks import evaluate
 
     priors = {"idle.zip": Constant(1), "slower.zip": Constant(2)}
-    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": priors["idle.zip"], "priors": priors})
+    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": priors["idle.zip"], "by_path": priors})
     args = ["--methods", "MPPI", "Prior", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
             "--validation-episodes", "2", "--prior", *priors, "--out", str(tmp_path)]
     main(args)
