@@ -38,8 +38,13 @@ class EnvConfig:
     scenario_weights: tuple[float, ...] | None = None
     """Relative probability of each entry of ``scenarios``; ``None`` is uniform."""
     policy_frequency: float = 5.0
-    """[Hz] control period 0.2 s (paper). The simulation runs one bicycle step per action, so the
-    ego moves exactly by the paper's model ``f``."""
+    """[Hz] control period 0.2 s (paper): one env step, one action."""
+    simulation_frequency: float = 15.0
+    """[Hz] integration rate of the ego and the traffic, a whole multiple of ``policy_frequency``
+    (highway-env's default, which the paper builds on): the action is held over the substeps, and
+    collisions, leaving the road and arrival are checked at every substep. The planner keeps the
+    paper's ``f`` with dt = 0.2 s, which is then a model of the simulator, not the simulator
+    itself; ``simulation_frequency=5`` makes them one (the setting before 2026-12)."""
     time_limit: Mapping[str, float] = field(default_factory=lambda: {
         "straight": 20.0, "merge": 30.0, "roundabout": 35.0, "intersection": 25.0})
     """[s] episode truncation per scenario (not given in the paper; set so that a 9 m/s drive
@@ -79,6 +84,10 @@ class EnvConfig:
                      "speed_scale", "image_scale", "max_accel", "max_steer"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"EnvConfig.{name} must be > 0, got {getattr(self, name)}")
+        ratio = self.simulation_frequency / self.policy_frequency if self.policy_frequency > 0 else 0.0
+        if not (math.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+            raise ValueError(f"EnvConfig.simulation_frequency must be a whole multiple (>= 1) of "
+                             f"policy_frequency={self.policy_frequency}, got {self.simulation_frequency}")
         if self.traffic_density < 0:
             raise ValueError(f"EnvConfig.traffic_density must be >= 0, got {self.traffic_density}")
         if self.max_vehicles < 1 or self.image_size < 8:
@@ -86,8 +95,18 @@ class EnvConfig:
 
     @property
     def dt(self) -> float:
-        """[s] control period."""
+        """[s] control period (the planner's model step)."""
         return 1.0 / self.policy_frequency
+
+    @property
+    def substeps(self) -> int:
+        """Simulation steps per control step (3 at 15 Hz under 5 Hz control)."""
+        return int(round(self.simulation_frequency / self.policy_frequency))
+
+    @property
+    def simulation_dt(self) -> float:
+        """[s] integration step of the simulator."""
+        return self.dt / self.substeps
 
     @classmethod
     def from_kwargs(cls, base: "EnvConfig | None" = None, **kwargs: Any) -> "EnvConfig":

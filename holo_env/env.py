@@ -15,9 +15,13 @@ Observation ``Dict`` (frames as in ``holo_env.geometry``: world x right, y down)
 
 Action: ``Box([-5, -pi/3], [5, pi/3])`` ``[a, delta]`` in [m/s^2, rad]. Values outside the box are
 clipped to it (the clipped value is what is executed and what the control reward sees); NaN,
-inf or a shape other than ``(2,)`` raise ``ValueError``. The ego then moves by one step of the
-bicycle model of ``holo_env.geometry.bicycle_step`` (it is highway-env's ``Vehicle.step``) with
-dt = 0.2 s; traffic moves with the same step.
+inf or a shape other than ``(2,)`` raise ``ValueError``. As in highway-env, the action is held
+for the control period 0.2 s while the ego (the bicycle model of ``holo_env.geometry.bicycle_step``,
+which is highway-env's ``Vehicle.step``) and the IDM traffic are integrated at
+``EnvConfig.simulation_frequency`` (15 Hz: three substeps of 1/15 s). Arrival, collision and
+leaving the road are checked at every substep, and the step ends at the first substep where one
+happens. The planner's model ``f`` takes one 0.2 s step: a model of this simulator, not the same
+integration (``simulation_frequency=5`` makes them one).
 
 Reward (paper): ``10*1{arrived} - 5*1{accident} + 0.02*r_speed - 0.01*(r_lane + r_control)``.
 Termination: arrival (the goal within 1.5 m of the segment the ego swept during the step),
@@ -79,6 +83,8 @@ class HoloDrivingEnv(gym.Env):
         self._bev: BirdsEyeView | None = None
         self._viewer = None
         self.steps = 0
+        self.episode = 0  # counts resets: lets a planner see that a new episode began
+        self.reset_seed: int | None = None  # the seed of the last reset(seed=...), None if unseeded
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -93,6 +99,8 @@ class HoloDrivingEnv(gym.Env):
         self._bev = BirdsEyeView(self.lane_graph, self.config.image_size, self.config.image_scale)
         self._render_view = None
         self.steps = 0
+        self.episode += 1
+        self.reset_seed = seed
         self._last_action = np.zeros(2)
         return self._observation(), self._info(arrived=False, crashed=False, offroad=False, terms=None)
 
@@ -100,18 +108,21 @@ class HoloDrivingEnv(gym.Env):
         if self._scenario is None:
             raise RuntimeError("step: call reset() before step()")
         control = self._validate_action(action)
-        ego = self.ego
-        start = ego.position.copy()
-        ego.act({"acceleration": float(control[0]), "steering": float(control[1])})
-        road = self._scenario.road
-        road.act()
-        road.step(self.config.dt)
+        ego, road, cfg = self.ego, self._scenario.road, self.config
+        ego.act({"acceleration": float(control[0]), "steering": float(control[1])})  # held over the substeps
+        for _ in range(cfg.substeps):
+            start = ego.position.copy()
+            road.act()  # the ego keeps its action; traffic recomputes IDM / MOBIL at every substep
+            road.step(cfg.simulation_dt)
+            # swept over the substep's segment, so that a fast pass cannot skip the goal
+            arrived = bool(point_segment_distance(self.goal, start, ego.position) <= cfg.arrival_radius)
+            crashed = bool(ego.crashed)
+            offroad = not ego.is_on_road
+            if arrived or crashed or offroad:
+                break
         self.steps += 1
         self._last_action = control
 
-        arrived = bool(point_segment_distance(self.goal, start, ego.position) <= self.config.arrival_radius)
-        crashed = bool(ego.crashed)
-        offroad = not ego.is_on_road
         terms = reward_terms(ego.speed, ego.projection.d[0], control, arrived, crashed or offroad,
                              self.config)
         reward = sum(terms.values())
@@ -250,31 +261,3 @@ class HoloDrivingEnv(gym.Env):
 
             plt.close(self._viewer[0])
             self._viewer = None
-
-
-ACTION_TYPES = ("physical", "high", "low", "mppi", "mppi-high", "mppi-low")
-
-
-def make_env(action_type: str = "physical", **kwargs: Any) -> gym.Env:
-    """The entry point of the registered IDs: ``gym.make(id, action_type=...)``.
-
-    :param action_type: ``"physical"`` (default): ``Box(2)`` ``[a, delta]`` in m/s^2 and rad;
-        ``"high"``: ``Discrete(5)`` meta-actions through ``g`` (``wrappers.HighLevelAction``);
-        ``"low"``: ``Box(-1, 1, (2,))`` scaled to the physical bounds (``wrappers.LowLevelAction``).
-        ``"mppi"``: vanilla MPPI drives (``Discrete(1)``); ``"mppi-high"`` / ``"mppi-low"``: the
-        agent's meta-action / normalised low-level action is MPPI's prior (``wrappers.MPPIAction``).
-    :param kwargs: ``render_mode`` and ``EnvConfig`` overrides, passed to ``HoloDrivingEnv``.
-    """
-    if action_type not in ACTION_TYPES:
-        raise ValueError(f"action_type must be one of {list(ACTION_TYPES)}, got {action_type!r}")
-    env = HoloDrivingEnv(**kwargs)
-    if action_type == "physical":
-        return env
-    from wrappers import HighLevelAction, LowLevelAction, MPPIAction  # wrappers builds on holo_env
-
-    if action_type.startswith("mppi"):
-        return MPPIAction(env, {"mppi": "none", "mppi-high": "high", "mppi-low": "low"}[action_type])
-    return HighLevelAction(env) if action_type == "high" else LowLevelAction(env)
-
-
-make_env.metadata = HoloDrivingEnv.metadata  # gym.make reads the render modes from the entry point

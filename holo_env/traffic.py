@@ -90,11 +90,41 @@ class TrafficVehicle(IDMVehicle):
         steering = math.atan(2 * math.tan(slip))
         return min(max(steering, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE)
 
+    def act(self, action=None) -> None:
+        """highway-env's ``IDMVehicle.act`` (MOBIL, then IDM on the current and the target lane),
+        with scalar clipping: at 15 Hz its ``np.clip`` calls on floats were a tenth of the env step."""
+        if self.crashed:
+            return
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        steering = self.steering_control(self.target_lane_index)
+        front, rear = self.road.neighbour_vehicles(self, self.lane_index)
+        acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+        if self.lane_index != self.target_lane_index:  # changing lane: mind both lanes
+            front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
+            acceleration = min(acceleration, self.acceleration(ego_vehicle=self, front_vehicle=front,
+                                                               rear_vehicle=rear))
+        self.action = {"steering": min(max(steering, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE),
+                       "acceleration": min(max(float(acceleration), -self.ACC_MAX), self.ACC_MAX)}
+
     def step(self, dt: float) -> None:
-        super().step(dt)
+        """highway-env's ``IDMVehicle.step`` / ``Vehicle.step`` (bicycle model, impacts, crash
+        braking) in scalar math, plus no reversing."""
+        self.timer += dt
+        self.clip_actions()
+        beta = math.atan(0.5 * math.tan(self.action["steering"]))
+        self.position += (self.speed * dt) * np.array(
+            [math.cos(self.heading + beta), math.sin(self.heading + beta)])
+        if self.impact is not None:
+            self.position += self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
         # IDM asked to stop (yielding, target speed 0) brakes at up to ACC_MAX and highway-env lets
         # the speed go negative: traffic would reverse into the vehicles behind it.
-        self.speed = max(self.speed, 0.0)
+        self.speed = max(self.speed + self.action["acceleration"] * dt, 0.0)
+        self.on_state_update()
 
     def change_lane_policy(self) -> None:
         """MOBIL, plus one route rule highway-env lacks: move to a side lane that connects to the
@@ -162,7 +192,7 @@ class FastRoad(Road):
 
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
-    REGULATION_PERIOD = 2  # [steps] between conflict checks (0.4 s at 5 Hz, as highway-env's 2 Hz)
+    REGULATION_INTERVAL = 0.4  # [s] between conflict checks (highway-env's 2 Hz gives 0.4 s at 5 Hz)
 
     def __init__(self, network, lane_graph: LaneGraph, np_random, regulate: bool = False):
         super().__init__(network=network, np_random=np_random)
@@ -172,7 +202,9 @@ class FastRoad(Road):
 
     def step(self, dt: float) -> None:
         self.steps += 1
-        if self.regulate and self.steps % self.REGULATION_PERIOD == 0:
+        # time-based, so that the rule runs every 0.4 s whatever the simulation frequency
+        period = max(1, int(round(self.REGULATION_INTERVAL / dt)))
+        if self.regulate and self.steps % period == 0:
             self.enforce_road_rules()
         for vehicle in self.vehicles:
             vehicle.step(dt)

@@ -21,18 +21,30 @@ def test_bicycle_step_matches_highway_env_vehicle_step():
             np.testing.assert_allclose(state, [*vehicle.position, vehicle.heading, vehicle.speed], atol=1e-9)
 
 
-def test_env_ego_moves_by_the_bicycle_model(make_env):
-    env = make_env("holo/Straight-v0")
+@pytest.mark.parametrize("frequency", [15.0, 5.0])
+def test_env_ego_moves_by_the_bicycle_model_at_the_simulation_rate(make_env, frequency):
+    """The action is held over the substeps; at 5 Hz the simulator is the planner's ``f`` itself."""
+    env = make_env("holo/Straight-v0", simulation_frequency=frequency)
     env.reset(seed=3)
     clear_traffic(env)
     u = env.unwrapped
-    state = u.ego_state()
+    substeps = int(frequency / 5)
+    state = model = u.ego_state()
     rng = np.random.default_rng(1)
     for _ in range(8):
-        control = np.array([rng.uniform(-2, 2), rng.uniform(-0.05, 0.05)])
+        control = np.array([rng.uniform(-2, 2), rng.uniform(-0.05, 0.05)]).astype(np.float32).astype(np.float64)
         env.step(control.astype(np.float32))
-        state = bicycle_step(state, control.astype(np.float32).astype(np.float64), 0.2)
+        for _ in range(substeps):
+            state = bicycle_step(state, control, 0.2 / substeps)
         np.testing.assert_allclose(u.ego_state(), state, atol=1e-6)
+        model = bicycle_step(model, control, 0.2)
+    # the planner's 0.2 s model stays close to the 15 Hz simulator over a 1.6 s horizon
+    assert np.linalg.norm(model[:2] - u.ego_state()[:2]) < 0.5
+
+
+def test_simulation_frequency_must_be_a_multiple_of_the_policy_frequency(make_env):
+    with pytest.raises(ValueError, match="simulation_frequency must be a whole multiple"):
+        make_env("holo/Straight-v0", simulation_frequency=7.0)
 
 
 def test_bicycle_step_batched_numpy_and_torch_agree():

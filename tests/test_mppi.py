@@ -178,7 +178,8 @@ def test_terminal_costs_and_early_termination(road_cost):
 
 
 def test_planner_rollout_matches_the_env(make_env):
-    env = make_env("holo/Straight-v0", traffic_density=0.0)
+    # at 5 Hz the simulator integrates the planner's own f (at 15 Hz f is a model of it)
+    env = make_env("holo/Straight-v0", traffic_density=0.0, simulation_frequency=5.0)
     env.reset(seed=2)
     u = env.unwrapped
     rng = np.random.default_rng(0)
