@@ -8,9 +8,11 @@ sequence around which ``U^k ~ N(U_prior, I_H (x) Sigma)`` is sampled.
 
 Each call:
 
-1. ``U^k = clip(U_prior + eps^k, u_min, u_max)``, ``eps^k ~ N(0, Sigma)`` per step;
+1. ``U^k = clip(U_g + eps^k, u_min, u_max)``, ``eps^k ~ N(0, Sigma)`` per step, ``U_g`` the
+   sample's nominal (``U_prior`` for all K in the paper; see the extension below);
 2. roll out ``x_{t+1} = f(x_t, u^k_t)`` for all K at once (a loop over H only);
-3. ``J^k = cost(x^k, U^k) + lambda * sum_t U_prior_t^T Sigma^-1 u^k_t`` (the paper's control term);
+3. ``J^k = cost(x^k, U^k) + C(U^k)``, ``C`` the control term (``control_cost``); with one nominal
+   it is the paper's ``C(V) = lambda * sum_t U_prior_t^T Sigma^-1 v_t``;
 4. ``w_k = exp(-(J^k - min J) / lambda) / eta`` (infinite or NaN costs get weight 0; if every
    cost is infinite the weights are uniform), ``U* = sum_k w_k U^k``, which stays inside the box
    because it is a convex combination of samples inside it.
@@ -21,9 +23,43 @@ effective sample size is a handful and MPPI is close to "keep the best sample".
 
 Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
 drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
-its first one noise-free; all K are weighted together, each sample's control term taken against
-its own nominal. A learned prior that changes its mind between steps can then be overruled by
-the plan the controller is already executing when that plan is cheaper (temporal consistency).
+its first one noise-free; all K are weighted together. A learned prior that changes its mind
+between steps can then be overruled by the plan the controller is already executing when that
+plan is cheaper (temporal consistency). Its control term follows from the importance weights:
+
+Importance weights (Williams et al. 2017), λ = lambda, Σ = Sigma, ``U^T Σ^-1 V`` short for
+``sum_t u_t^T Σ^-1 v_t``. With p = N(0, Σ) per step the base (passive) distribution and q the
+proposal the samples V are drawn from, MPPI estimates the mean of the optimal distribution
+q*(V) ∝ exp(-S(V)/λ) p(V), S the trajectory cost, by self-normalised importance sampling:
+
+    w(V) ∝ exp(-S(V)/λ) p(V)/q(V) = exp(-(S(V) + C(V))/λ),   C(V) = λ log(q(V)/p(V)) + const.
+
+One nominal, q = N(U, Σ):  λ log(q/p)(V) = λ U^T Σ^-1 V - ½ λ U^T Σ^-1 U; the second term is the
+same for every sample and drops out, leaving the paper's C(V) = λ U^T Σ^-1 V.
+
+G nominals, q = sum_g π_g N(U_g, Σ), π_g the share of the K samples drawn around U_g:
+
+    λ log(q/p)(V) = λ logsumexp_g( log π_g + U_g^T Σ^-1 V - ½ U_g^T Σ^-1 U_g )
+                  = λ U_1^T Σ^-1 V - λ log r_1(V) + const,
+    r_1(V) = π_1 N(V; U_1, Σ) / q(V), the probability that V was drawn by group 1 (the prior's).
+
+``control_cost`` returns the second form, so with one group (r_1 = 1) it is the paper's term
+exactly. With several, ``½ λ U_g^T Σ^-1 U_g`` differs between groups and does not drop out:
+charging each sample ``λ U_g^T Σ^-1 V`` against its own nominal (this module's first version)
+over-charged group g by ``½ λ U_g^T Σ^-1 U_g``, 0.56 for a = 3 m/s^2 held over 8 steps at
+λ = 0.01, i.e. a factor e^-56 on that group's weights.
+
+Why the mixture density q (the "balance heuristic" of multiple importance sampling, Veach and
+Guibas 1995) and not per-group weights p/q_g (each sample against its own component, ½ term
+included)? Both are consistent, but the balance heuristic's variance is provably close to the
+least of any way of combining the groups: p/q <= min_g p/(π_g q_g), so a sample in the tail of its
+own group, where another group is dense, does not get the outsized weight p/q_g would give it;
+and a sample's weight depends on the sequence alone, not on which group drew it.
+
+Departures that remain: samples are clipped to the control box after sampling and weighted as
+if they were not (as in the paper); the noise-free first sample of each group (``include_prior``)
+is weighted like a draw from q; an input with zero variance is not sampled and is left out of p
+and q (``inv_sigma`` 0), so it does not tell the groups apart.
 """
 
 from __future__ import annotations
@@ -93,6 +129,28 @@ class MPPIResult:
     effective_sample_size: float
 
 
+def control_cost(samples: torch.Tensor, nominals: torch.Tensor, shares: torch.Tensor, inv_sigma: torch.Tensor,
+                 temperature: float) -> torch.Tensor:
+    """The control term ``C(V) = λ U_1^T Σ^-1 V - λ log r_1(V)`` of the mixture proposal
+    ``q = sum_g π_g N(U_g, Σ)``, ``λ log(q/p)`` up to a constant (see the module docstring).
+
+    :param samples: ``(K, H, A)`` the sequences ``V``.
+    :param nominals: ``(G, H, A)`` ``U_g``, the prior's first.
+    :param shares: ``(G,)`` ``π_g``, positive, summing to 1.
+    :param inv_sigma: ``(A,)`` ``diag(Σ^-1)``, 0 for an input with no noise.
+    :param temperature: ``λ``.
+    :return: ``(K,)``; with ``G = 1`` exactly the paper's ``λ U_1^T Σ^-1 V``.
+    """
+    weighted = nominals * inv_sigma  # Σ^-1 U_g
+    # the paper's term in the form the solver always computed it, so one group stays bit-identical
+    paper = torch.einsum("kha,kha->k", weighted[0].expand_as(samples), samples)
+    if nominals.shape[0] == 1:
+        return temperature * paper
+    log_mixture = (torch.log(shares) + torch.einsum("gha,kha->kg", weighted, samples)
+                   - 0.5 * torch.einsum("gha,gha->g", weighted, nominals))  # log π_g N(V; U_g, Σ)/p(V)
+    return temperature * (paper - torch.log_softmax(log_mixture, -1)[:, 0])
+
+
 def importance_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
     """``exp(-(J - min J) / lambda)`` normalised; NaN/inf costs get weight 0 (uniform if all are).
 
@@ -135,14 +193,15 @@ class MPPI:
     def nominals(self, prior: torch.Tensor, previous: torch.Tensor | None = None) -> tuple[torch.Tensor, list[int]]:
         """Each sample's nominal ``(K, H, A)``: ``prior`` ``(H, A)`` or, for the last
         ``previous_plan_share`` of the samples, ``previous`` ``(H, A)`` when given; and the index
-        of the first sample of each group."""
+        of the first sample of each group (a group that rounds to no sample is dropped: it would
+        have no first sample and a zero share)."""
         cfg = self.config
         nominal = prior[None].expand(cfg.samples, -1, -1).clone()
         if previous is None or cfg.previous_plan_share == 0:
             return nominal, [0]
         split = cfg.samples - int(round(cfg.previous_plan_share * cfg.samples))
         nominal[split:] = previous
-        return nominal, [0, split]
+        return nominal, [0] if split in (0, cfg.samples) else [0, split]
 
     def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,)) -> torch.Tensor:
         """``(K, H, A)`` clipped samples around ``nominal`` (``(H, A)`` or per sample ``(K, H, A)``);
@@ -187,8 +246,9 @@ class MPPI:
         nominal, firsts = self.nominals(prior, previous)
         samples = self.sample(nominal, firsts)
         states = self.rollout(state, samples)
-        control_cost = cfg.temperature * torch.einsum("kha,kha->k", nominal * self.inv_sigma, samples)
-        costs = cost(states, samples) + control_cost
+        sizes = torch.diff(torch.tensor(firsts + [cfg.samples]))
+        costs = cost(states, samples) + control_cost(samples, nominal[firsts], (sizes / cfg.samples).to(**kw),
+                                                     self.inv_sigma, cfg.temperature)
         weights = importance_weights(costs, cfg.temperature)
         plan = torch.einsum("k,kha->ha", weights, samples)
         ess = float(1.0 / (weights**2).sum())
