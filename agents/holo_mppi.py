@@ -72,4 +72,5 @@ class HoloMPPI(MPPIPolicy):
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         if self.policy is None:
             return super().predict(obs, state, episode_start, deterministic)
+        self.refiner.start_step(episode_start)
         return self.refiner.plan(self.rollout_prior(obs, deterministic)), state

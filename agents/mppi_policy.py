@@ -64,7 +64,8 @@ class MPPIRefiner:
     :param env: the env whose state, lane graph, neighbours and goal the planner reads.
     :param prior_type: ``"none"`` (vanilla MPPI), ``"high"`` (meta-action priors) or ``"low"``
         (low-level priors in physical units).
-    :param seed: seed of the MPPI sampler.
+    :param seed: seed of the MPPI sampler; an episode started by ``env.reset(seed=s)`` reseeds it
+        with ``s`` (Gymnasium's reproducibility contract: same seed, same episode).
     :param num_threads: torch threads for planning (process-wide; one is fastest on a busy
         2-core machine); ``None`` leaves torch's setting alone.
     """
@@ -88,10 +89,26 @@ class MPPIRefiner:
         self.last_result: MPPIResult | None = None
         self.last_prior: np.ndarray | None = None
         self._plan: torch.Tensor | None = None
+        self._episode: int | None = None  # the env episode the previous plan belongs to
 
     def reset(self) -> None:
         """Forget the previous plan (vanilla MPPI starts each episode from zeros)."""
         self._plan = None
+
+    def start_step(self, episode_start=None) -> None:
+        """Call before planning a step: forget the previous plan when a new episode began, told by
+        ``episode_start`` (SB3's convention) or seen on the env (it was reset since the last plan),
+        so that a reused planner never seeds an episode with the last plan of the one before."""
+        u = self.env.unwrapped
+        if episode_start is not None and bool(np.any(episode_start)):
+            self.reset()
+        if u.episode != self._episode:
+            self.reset()
+            if u.reset_seed is not None:
+                # same seed, same episode: the sampler follows the env's reset(seed=...), so an
+                # MPPI-driven episode does not depend on the episodes planned before it
+                self.solver.generator.manual_seed(int(u.reset_seed))
+        self._episode = u.episode
 
     def prior(self, agent_action=None) -> np.ndarray:
         """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI)."""
@@ -117,6 +134,7 @@ class MPPIRefiner:
 
     def __call__(self, agent_action=None) -> np.ndarray:
         """The physical ``[a, delta]`` to execute now."""
+        self.start_step()
         return self.plan(self.prior(agent_action))
 
     def plan(self, prior: np.ndarray) -> np.ndarray:
@@ -162,8 +180,7 @@ class MPPIPolicy:
         return action * self._scale if self._scale is not None else action
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        if (episode_start is not None and bool(np.any(episode_start))) or self.refiner.env.unwrapped.steps == 0:
-            self.refiner.reset()
+        self.refiner.start_step(episode_start)
         return self.refiner(self._agent_action(obs, deterministic)), state
 
 
