@@ -16,7 +16,8 @@ import shutil
 from pathlib import Path
 
 from agents.train_world_model import WorldModelTrainConfig, command_line as world_model_command
-from agents.training import TrainConfig, command_line, latest_checkpoint
+from agents.cli import command_line
+from agents.training import default_config, latest_checkpoint
 from benchmarks._report import git_commit
 
 MAX_ARTIFACT_BYTES = 20 * 2**20
@@ -24,10 +25,8 @@ MAX_ARTIFACT_BYTES = 20 * 2**20
 
 def reconstructed_command(config: dict) -> str:
     """The CLI call that gives ``config`` (for runs whose config.json predates the ``command`` key)."""
-    defaults = TrainConfig(algorithm=config["algorithm"],
-                           out_dir=f"runs/{'prior' if config['algorithm'] == 'dqn' else 'sac'}")
     module = "agents.train_prior" if config["algorithm"] == "dqn" else "agents.train_sac"
-    return command_line(module, config, defaults, skip=("algorithm", "network"))
+    return command_line(module, config, default_config(config["algorithm"]), skip=("algorithm",))
 
 
 def main(argv=None) -> None:

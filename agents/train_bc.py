@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -23,19 +24,22 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from agents.cli import add_config_options
 from agents.networks import policy_kwargs
 from agents.scripted import GoalSearchPolicy
 
 
 @dataclass
 class BCConfig:
-    out_dir: str = "runs/prior_bc"
-    episodes: int = 300  # demonstration episodes
+    """One behaviour-cloning run (``python -m agents.train_bc --help``)."""
+
+    out_dir: str = "runs/prior_bc"  # the model, config.json and status.json (with the loss history)
+    episodes: int = 300  # demonstration episodes (episode i is seeded seed + i)
     noise: float = 0.2  # share of executed random meta-actions
-    seed: int = 0
-    epochs: int = 20
-    batch_size: int = 256
-    learning_rate: float = 3e-4
+    seed: int = 0  # random seed of the demonstrations, the noise, the network and the batch order
+    epochs: int = 20  # passes over the demonstrations
+    batch_size: int = 256  # labelled states per gradient step
+    learning_rate: float = 3e-4  # Adam's step size
 
 
 def collect(config: BCConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -94,7 +98,7 @@ def train(config: BCConfig):
     model.save(out / "final_model.zip")
     elapsed = time.time() - start
     record = {**asdict(config), "algorithm": "bc", "demonstrations": int(len(labels)),
-              "command": " ".join(["python -m agents.train_bc", *sys.argv[1:]])}
+              "command": shlex.join(["python", "-m", "agents.train_bc", *sys.argv[1:]])}
     (out / "config.json").write_text(json.dumps(record, indent=2))
     (out / "status.json").write_text(json.dumps({"timesteps": int(len(labels)), "wall_time_s": round(elapsed, 1),
                                                  "history": history}, indent=2))
@@ -102,12 +106,14 @@ def train(config: BCConfig):
     return model, history
 
 
-def main(argv=None) -> None:
-    from agents.training import add_config_options
-
+def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_config_options(parser, BCConfig())
-    _, history = train(BCConfig(**vars(parser.parse_args(argv))))
+    return parser
+
+
+def main(argv=None) -> None:
+    _, history = train(BCConfig(**vars(make_parser().parse_args(argv))))
     print(json.dumps(history[-1]))
 
 

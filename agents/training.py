@@ -14,9 +14,10 @@ import argparse
 import csv
 import json
 import re
+import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
+from agents.cli import add_config_options, command_line  # noqa: F401 (command_line: its former home)
 from agents.networks import NetworkConfig, policy_kwargs
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
@@ -36,26 +38,26 @@ class TrainConfig:
     """One training run. Paper values unless the comment says why not."""
 
     algorithm: str = "dqn"  # "dqn" (high-level prior) or "sac" (low-level baseline)
-    env_id: str = "holo/MultiScenario-v0"
-    total_steps: int = 7_000_000  # paper; a run here is stopped far earlier (see training.md)
-    n_envs: int = 8  # paper 40: 2 cores here
-    vec_env: str = "dummy"  # or "subproc"; on 2 cores the env is cheap enough that IPC costs more
-    seed: int = 0
-    out_dir: str = "runs/prior"
-    device: str = "cpu"
-    buffer_size: int = 200_000  # paper 0.5M: at ~13 KB per transition that is 6.7 GB; 200k is 2.7 GB
-    batch_size: int = 1024  # paper
-    learning_rate: float = 3e-4
-    gamma: float = 0.99
+    env_id: str = "holo/MultiScenario-v0"  # Gymnasium id of the training env
+    total_steps: int = 7_000_000  # [env steps] in all (paper); a run here is stopped far earlier (see training.md)
+    n_envs: int = 8  # parallel envs (paper 40: 2 cores here)
+    vec_env: str = "dummy"  # "dummy" or "subproc"; on 2 cores the env is cheap enough that IPC costs more
+    seed: int = 0  # random seed of the model and the envs (env i gets seed + i)
+    out_dir: str = "runs/prior"  # checkpoints, logs, eval.csv and the final model
+    device: str = "cpu"  # torch device of the networks
+    buffer_size: int = 200_000  # [transitions] paper 0.5M: at ~13 KB per transition that is 6.7 GB; 200k is 2.7 GB
+    batch_size: int = 1024  # transitions per gradient step (paper)
+    learning_rate: float = 3e-4  # Adam's step size
+    gamma: float = 0.99  # discount factor
     replay_ratio: float = 6.4  # sampled / collected transitions, the paper's (see module docstring)
-    learning_starts: int = 10_000
-    exploration_fraction: float = 0.2  # DQN
-    exploration_final_eps: float = 0.05  # DQN
-    target_update_interval: int = 10_000  # DQN, SB3's default [env steps]
-    checkpoint_every: int = 100_000  # [env steps] (the replay buffer is saved too: ~2.6 GB)
-    eval_every: int = 50_000  # [env steps]
-    eval_episodes: int = 10  # per scenario
-    torch_threads: int = 1
+    learning_starts: int = 10_000  # [env steps] collected before the first gradient step
+    exploration_fraction: float = 0.2  # DQN: share of the training over which epsilon decays from 1 to its final value
+    exploration_final_eps: float = 0.05  # DQN: epsilon after the decay
+    target_update_interval: int = 10_000  # DQN: [env steps] between target network updates, SB3's default
+    checkpoint_every: int = 100_000  # [env steps] between checkpoints (the replay buffer is saved too: ~2.6 GB)
+    eval_every: int = 50_000  # [env steps] between evaluations on every scenario (eval.csv)
+    eval_episodes: int = 10  # per scenario and evaluation
+    torch_threads: int = 1  # torch.set_num_threads
     init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.train_bc)
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
@@ -73,7 +75,10 @@ class TrainConfig:
         return "high" if self.algorithm == "dqn" else "low"
 
     def gradient_schedule(self) -> tuple[int, int]:
-        """``(train_freq, gradient_steps)`` in vec steps that realise ``replay_ratio``."""
+        """``(train_freq, gradient_steps)`` in vec steps that realise ``replay_ratio``: sampled per
+        collected transition is ``batch_size * gradient_steps / (train_freq * n_envs)``. Both are
+        whole numbers, so the gradient steps per vec step (``replay_ratio * n_envs / batch_size``)
+        are rounded to the nearest integer when >= 1, else the vec steps per gradient step are."""
         per_vec_step = self.replay_ratio * self.n_envs / self.batch_size  # gradient steps per vec step
         if per_vec_step >= 1:
             return 1, int(round(per_vec_step))
@@ -101,7 +106,8 @@ def make_model(config: TrainConfig, env):
     if config.algorithm == "dqn":
         model = DQN("MultiInputPolicy", env, exploration_fraction=config.exploration_fraction,
                     exploration_final_eps=config.exploration_final_eps,
-                    target_update_interval=max(1, config.target_update_interval // config.n_envs), **common)
+                    # in env steps: SB3 divides by n_envs itself (DQN._on_step)
+                    target_update_interval=config.target_update_interval, **common)
         if config.init:
             model.policy.load_state_dict(DQN.load(config.init, device=config.device).policy.state_dict())
         return model
@@ -210,7 +216,8 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
         if resume:
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
-    record = {**asdict(config), "command": " ".join(["python -m", f"agents.train_{'prior' if config.algorithm == 'dqn' else 'sac'}", *sys.argv[1:]])}
+    module = f"agents.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
+    record = {**asdict(config), "command": shlex.join(["python", "-m", module, *sys.argv[1:]])}
     (out / "config.json").write_text(json.dumps(record, indent=2, default=str))
     remaining = config.total_steps - model.num_timesteps
     start = time.time()
@@ -225,30 +232,23 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     return model
 
 
-def add_config_options(parser: argparse.ArgumentParser, defaults, skip: tuple[str, ...] = ()) -> None:
-    """One ``--option`` per scalar field of the dataclass instance ``defaults`` (``_`` becomes ``-``)."""
-    for f in fields(defaults):
-        if f.name not in skip:
-            value = getattr(defaults, f.name)
-            parser.add_argument("--" + f.name.replace("_", "-"), type=type(value), default=value)
+def default_config(algorithm: str) -> TrainConfig:
+    """The CLI's defaults: ``TrainConfig``'s, writing to ``runs/prior`` (DQN) or ``runs/sac``."""
+    return TrainConfig(algorithm=algorithm, out_dir=f"runs/{'prior' if algorithm == 'dqn' else 'sac'}")
 
 
-def command_line(module: str, config: dict, defaults, skip: tuple[str, ...] = ()) -> str:
-    """The ``python -m module`` call that gives ``config`` (a dict of the dataclass ``defaults``'
-    fields): the options of ``add_config_options`` whose value differs from the default."""
-    options = [f"--{f.name.replace('_', '-')} {config[f.name]}" for f in fields(defaults)
-               if f.name not in skip and f.name in config and str(config[f.name]) != str(getattr(defaults, f.name))]
-    return " ".join(["python -m", module, *options])
+def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
+    """CLI: every ``TrainConfig`` field is an option (``--total-steps``, ``--n-envs``...)."""
+    parser = argparse.ArgumentParser(description=description)
+    add_config_options(parser, default_config(algorithm), skip=("algorithm",))
+    parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out-dir")
+    parser.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar (e.g. when logging to a file)")
+    return parser
 
 
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
-    """CLI: every ``TrainConfig`` field is an option (``--total-steps``, ``--n-envs``...)."""
-    defaults = TrainConfig(algorithm=algorithm, out_dir=f"runs/{'prior' if algorithm == 'dqn' else 'sac'}")
-    parser = argparse.ArgumentParser(description=description)
-    add_config_options(parser, defaults, skip=("algorithm", "network"))
-    parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out-dir")
-    parser.add_argument("--no-progress-bar", action="store_true")
-    args = vars(parser.parse_args(argv))
+    """``(config, resume, progress_bar)`` from the command line (``make_parser``)."""
+    args = vars(make_parser(algorithm, description).parse_args(argv))
     resume, no_bar = args.pop("resume"), args.pop("no_progress_bar")
     return TrainConfig(algorithm=algorithm, **args), resume, not no_bar
 

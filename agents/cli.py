@@ -1,0 +1,132 @@
+"""Command lines from config dataclasses: one ``--option`` per field, its help the field's doc.
+
+A field is documented either by an attribute docstring on the line(s) after it (``EnvConfig``)
+or by a trailing ``# comment`` on its line (``TrainConfig``); ``field_docs`` reads both from the
+source, so the docs live in one place. ``command_line`` writes a config back as the call that
+gives it, and parsing that call gives the same config again (``tests/test_cli.py``): a shipped
+record's command reproduces its run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import functools
+import inspect
+import io
+import shlex
+import textwrap
+import tokenize
+import typing
+from dataclasses import fields, is_dataclass
+
+TRUE, FALSE = ("true", "1", "yes"), ("false", "0", "no")
+
+
+def parse_bool(text: str) -> bool:
+    """``true|false|1|0|yes|no`` (any case). ``type=bool`` would make ``--flag false`` true."""
+    if text.lower() in TRUE + FALSE:
+        return text.lower() in TRUE
+    raise argparse.ArgumentTypeError(f"expected one of {', '.join(TRUE + FALSE)}, got {text!r}")
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """``{field: doc}`` for the dataclass ``cls`` and its dataclass bases: the attribute docstring
+    after a field, else the trailing comments on its line(s). Undocumented fields are absent."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if is_dataclass(klass):
+            docs.update(_own_field_docs(klass))
+    return docs
+
+
+def _own_field_docs(cls: type) -> dict[str, str]:
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):  # no source to read (e.g. defined in a REPL): options without docs
+        return {}
+    comments = {token.start[0]: token.string.lstrip("#").strip()
+                for token in tokenize.generate_tokens(io.StringIO(source).readline) if token.type == tokenize.COMMENT}
+    body = ast.parse(source).body[0].body
+    docs = {}
+    for node, after in zip(body, [*body[1:], None]):
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        if isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str):
+            doc = after.value.value
+        else:
+            doc = " ".join(comments[line] for line in range(node.lineno, node.end_lineno + 1) if line in comments)
+        if doc.strip():
+            docs[node.target.id] = " ".join(doc.split())  # argparse re-wraps help anyway
+    return docs
+
+
+class _StoreTuple(argparse.Action):
+    """``nargs`` collects a list; the config's field (and its ``==``) wants a tuple."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, tuple(values))
+
+
+def _word_type(hint):
+    """The ``type=`` that reads one word of a field of type ``hint``; None if none does."""
+    return parse_bool if hint is bool else hint if hint in (int, float, str) else None
+
+
+def _metavar(hint) -> str:
+    return "{true,false}" if hint is bool else hint.__name__.upper()
+
+
+def _argument_kwargs(cls: type, name: str, hint) -> dict:
+    """``add_argument`` keywords that parse the field ``name`` of type ``hint``."""
+    if _word_type(hint):
+        return {"type": _word_type(hint), "metavar": _metavar(hint)}
+    args = typing.get_args(hint)
+    elements = set(args) - {Ellipsis}
+    if typing.get_origin(hint) is tuple and len(elements) == 1 and _word_type(element := next(iter(elements))):
+        return {"type": _word_type(element), "nargs": "*" if Ellipsis in args else len(args), "action": _StoreTuple,
+                "metavar": _metavar(element)}
+    raise TypeError(f"add_config_options: {cls.__name__}.{name} has type {hint}, which has no option; valid types "
+                    f"are int, float, str, bool, tuples of one of them, or a dataclass (left out); "
+                    f"pass skip=({name!r},) to leave it out")
+
+
+def _words(value) -> list[str]:
+    """``value`` as the command-line words that parse back to it."""
+    if isinstance(value, bool):
+        return ["true" if value else "false"]
+    if isinstance(value, (tuple, list)):  # (a list: a tuple read back from config.json)
+        return [word for item in value for word in _words(item)]
+    return [str(value)]  # str(float) is its repr: exact
+
+
+def _options(defaults, skip: tuple[str, ...]):
+    """The fields of ``defaults`` that ``add_config_options`` makes options of."""
+    return [f for f in fields(defaults)
+            if f.init and f.name not in skip and not is_dataclass(getattr(defaults, f.name))]
+
+
+def add_config_options(parser: argparse.ArgumentParser, defaults, skip: tuple[str, ...] = ()) -> None:
+    """One ``--option`` per field of the dataclass instance ``defaults`` (``_`` becomes ``-``), its
+    help the field's doc (``field_docs``) and default. Fields holding a dataclass (``network``)
+    are left out, as are those named in ``skip``."""
+    cls = type(defaults)
+    hints, docs = typing.get_type_hints(cls), field_docs(cls)
+    for f in _options(defaults, skip):
+        value = getattr(defaults, f.name)
+        shown = shlex.join(_words(value)) or "empty"
+        help_text = f"{docs.get(f.name, '')} (default: {shown})".strip().replace("%", "%%")  # % is argparse's
+        parser.add_argument("--" + f.name.replace("_", "-"), default=value, help=help_text,
+                            **_argument_kwargs(cls, f.name, hints[f.name]))
+
+
+def command_line(module: str, config: dict, defaults, skip: tuple[str, ...] = ()) -> str:
+    """The ``python -m module`` call that gives ``config`` (a dict of the dataclass ``defaults``'
+    fields, e.g. a run's config.json): the options of ``add_config_options`` whose value differs
+    from the default, as ``--name value`` words quoted for a POSIX shell."""
+    words = ["python", "-m", module]
+    for f in _options(defaults, skip):
+        if f.name in config and _words(config[f.name]) != _words(getattr(defaults, f.name)):
+            words += ["--" + f.name.replace("_", "-"), *_words(config[f.name])]
+    return shlex.join(words)

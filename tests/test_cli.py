@@ -1,0 +1,161 @@
+"""Command lines (``agents.cli``): every option described in ``--help``, bools and tuples parsed,
+and ``command_line`` -> parse gives back the same config."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import pytest
+
+from agents import train_bc, train_prior, train_sac, train_world_model, training
+from agents.cli import add_config_options, command_line, field_docs, parse_bool
+from agents.networks import NetworkConfig
+from agents.ship import reconstructed_command
+
+PARSERS = {
+    "agents.train_prior": lambda: training.make_parser("dqn", train_prior.__doc__),
+    "agents.train_sac": lambda: training.make_parser("sac", train_sac.__doc__),
+    "agents.train_bc": train_bc.make_parser,
+    "agents.train_world_model": train_world_model.make_parser,
+}
+MAINS = {
+    "agents.train_prior": lambda argv: training.main("dqn", train_prior.__doc__, argv),
+    "agents.train_sac": lambda argv: training.main("sac", train_sac.__doc__, argv),
+    "agents.train_bc": train_bc.main,
+    "agents.train_world_model": train_world_model.main,
+}
+
+
+@dataclass
+class Options:
+    """Every kind of field ``add_config_options`` handles."""
+
+    flag: bool = False  # a trailing comment
+    sizes: tuple[int, ...] = (16, 32)
+    """An attribute docstring,
+    over two lines."""
+    pair: tuple[float, float] = (0.5, 1.5)  # fixed length
+    name: str = "a b"  # a value the shell must quote
+    rate: float = 0.1  # 10% of the time (a % in a help string)
+    count: int = 3
+    network: NetworkConfig = field(default_factory=NetworkConfig)  # a dataclass: no option
+
+
+def options_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(exit_on_error=False)
+    add_config_options(parser, Options())
+    return parser
+
+
+def parse(argv: list[str]) -> Options:
+    return Options(**vars(options_parser().parse_args(argv)))
+
+
+def test_field_docs_read_docstrings_and_comments():
+    assert field_docs(Options) == {"flag": "a trailing comment", "sizes": "An attribute docstring, over two lines.",
+                                   "pair": "fixed length", "name": "a value the shell must quote",
+                                   "rate": "10% of the time (a % in a help string)",
+                                   "network": "a dataclass: no option"}
+
+
+@pytest.mark.parametrize("module", PARSERS)
+def test_every_option_has_a_description(module):
+    parser = PARSERS[module]()
+    text = parser.format_help()  # (raises on an unescaped % in a doc)
+    for action in parser._actions:
+        if action.dest != "help":
+            description = (action.help or "").split("(default:")[0].strip()
+            assert description, f"{module} {action.option_strings[0]} has no description"
+            assert action.option_strings[0] in text
+
+
+@pytest.mark.parametrize("module", MAINS)
+def test_help_exits_cleanly(module, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        MAINS[module](["--help"])
+    assert exit_.value.code == 0
+    assert "--seed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("text, value", [("true", True), ("True", True), ("1", True), ("YES", True),
+                                         ("false", False), ("False", False), ("0", False), ("no", False)])
+def test_bool_options(text, value):
+    assert parse(["--flag", text]).flag is value
+
+
+def test_bool_option_rejects_other_values(capsys):
+    with pytest.raises(argparse.ArgumentTypeError, match="expected one of true, 1, yes, false, 0, no, got 'maybe'"):
+        parse_bool("maybe")
+    parser = argparse.ArgumentParser()
+    add_config_options(parser, Options())
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--flag", "maybe"])
+    assert "argument --flag: expected one of" in capsys.readouterr().err
+
+
+def test_tuple_options():
+    assert parse([]) == Options()
+    assert parse(["--sizes", "1", "2", "3"]).sizes == (1, 2, 3)
+    assert parse(["--sizes"]).sizes == ()
+    assert parse(["--pair", "1", "2.5"]).pair == (1.0, 2.5)
+    with pytest.raises(argparse.ArgumentError):
+        options_parser().parse_args(["--pair", "1"])
+    with pytest.raises(argparse.ArgumentError):
+        options_parser().parse_args(["--sizes", "1.5"])
+    assert not any(action.dest == "network" for action in options_parser()._actions)
+
+
+def test_unsupported_field_types_are_named():
+    @dataclass
+    class Weights:
+        weights: dict = field(default_factory=dict)
+
+    with pytest.raises(TypeError, match=r"Weights.weights has type .*skip=\('weights',\)"):
+        add_config_options(argparse.ArgumentParser(), Weights())
+
+
+@pytest.mark.parametrize("config", [Options(), Options(flag=True, sizes=(), pair=(2.0, 3.0), name="x y", rate=0.25),
+                                    Options(sizes=(7,), name="", count=-1)])
+def test_command_line_round_trip(config):
+    command = command_line("m", asdict(config), Options())
+    assert command_line("m", json.loads(json.dumps(asdict(config))), Options()) == command  # tuples as lists
+    words = shlex.split(command)
+    assert words[:3] == ["python", "-m", "m"]
+    assert parse(words[3:]) == config
+
+
+@pytest.mark.parametrize("module, config", [
+    ("agents.train_prior", training.TrainConfig(algorithm="dqn", out_dir="runs/my prior", n_envs=3,
+                                                learning_rate=1e-5, init="models/prior_bc.zip")),
+    ("agents.train_sac", training.TrainConfig(algorithm="sac", vec_env="subproc", gamma=0.9)),
+    ("agents.train_bc", train_bc.BCConfig(episodes=5, noise=0.0)),
+    ("agents.train_world_model", train_world_model.WorldModelTrainConfig(prior="p.zip", updates=7)),
+])
+def test_cli_command_line_round_trip(module, config):
+    if module == "agents.train_world_model":
+        command = train_world_model.command_line(config)
+    elif module == "agents.train_bc":
+        command = command_line(module, asdict(config), train_bc.BCConfig())
+    else:  # what agents.ship records for a run whose config.json has no command
+        command = reconstructed_command(asdict(config))
+    args = vars(PARSERS[module]().parse_args(shlex.split(command)[3:]))
+    for extra in ("resume", "no_progress_bar"):
+        args.pop(extra, None)
+    if module in ("agents.train_prior", "agents.train_sac"):
+        args["algorithm"] = config.algorithm
+    assert type(config)(**args) == config
+
+
+RECORDS = sorted((Path(__file__).parents[1] / "models").glob("*.json"))
+
+
+@pytest.mark.parametrize("record", RECORDS, ids=lambda p: p.name)
+def test_shipped_commands_still_parse(record):
+    command = json.loads(record.read_text())["command"]
+    words = shlex.split(command)
+    assert words[:2] == ["python", "-m"] and words[2] in PARSERS
+    PARSERS[words[2]]().parse_args(words[3:])

@@ -1,0 +1,55 @@
+"""What SB3 actually applies of a ``TrainConfig``: read back from the model ``make_model`` builds."""
+
+import pytest
+
+from agents.training import TrainConfig, make_envs, make_model
+
+
+def build(tmp_path, **kwargs):
+    # tiny buffer and batch: the models are built, never trained
+    config = TrainConfig(n_envs=2, buffer_size=8, batch_size=64, out_dir=str(tmp_path), **kwargs)
+    env = make_envs(config)
+    try:
+        return config, make_model(config, env)
+    finally:
+        env.close()
+
+
+def sampled_per_collected(model) -> float:
+    assert model.train_freq.unit.value == "step"
+    return model.batch_size * model.gradient_steps / (model.train_freq.frequency * model.n_envs)
+
+
+@pytest.fixture(scope="module")
+def dqn(tmp_path_factory):
+    return build(tmp_path_factory.mktemp("dqn"), algorithm="dqn")
+
+
+def test_dqn_target_update_interval_is_in_env_steps(dqn):
+    config, model = dqn
+    assert model.n_envs == config.n_envs == 2
+    # DQN._on_step counts vec steps: it updates every target_update_interval // n_envs of them
+    env_steps_between_updates = max(model.target_update_interval // model.n_envs, 1) * model.n_envs
+    assert env_steps_between_updates == config.target_update_interval == 10_000
+
+
+def test_sac_and_dqn_realise_the_replay_ratio(dqn, tmp_path):
+    sac = build(tmp_path, algorithm="sac")
+    for config, model in (dqn, sac):
+        # 6.4 * 2 / 64 = 0.2 gradient steps per vec step: one every 5, no rounding
+        assert (model.train_freq.frequency, model.gradient_steps) == config.gradient_schedule() == (5, 1)
+        assert model.batch_size == config.batch_size
+        assert sampled_per_collected(model) == pytest.approx(config.replay_ratio)
+
+
+@pytest.mark.parametrize("n_envs, batch_size, replay_ratio", [
+    (8, 1024, 6.4), (2, 64, 6.4), (2, 8, 6.4), (3, 100, 2.0), (40, 1024, 6.4), (1, 4096, 1.0), (16, 32, 10.0)])
+def test_gradient_schedule_rounds_as_documented(n_envs, batch_size, replay_ratio):
+    config = TrainConfig(n_envs=n_envs, batch_size=batch_size, replay_ratio=replay_ratio)
+    train_freq, gradient_steps = config.gradient_schedule()
+    assert train_freq >= 1 and gradient_steps >= 1 and (train_freq == 1 or gradient_steps == 1)
+    per_vec_step = replay_ratio * n_envs / batch_size
+    if per_vec_step >= 1:  # whole gradient steps per vec step, the nearest
+        assert abs(gradient_steps - per_vec_step) <= 0.5
+    else:  # whole vec steps per gradient step, the nearest
+        assert abs(train_freq - 1 / per_vec_step) <= 0.5
