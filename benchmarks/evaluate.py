@@ -14,20 +14,24 @@ Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``
 residual, else the shift map alone). A method whose model is not given is skipped.
 
 Several trained models (``--prior a.zip b.zip ...``, ``--sac ...``): every method runs every
-episode with each of its models, and the tables give the mean +- std over models, as the paper
-does. With several priors, the collapsed ones are reported apart as the paper's **FHP** rows
-(``Prior`` driven by them) and **FHP+MPPI** (``HOLO-MPPI`` with them). The rule is decided before
-the benchmark, as the paper's "identified and excluded before deployment" asks: each prior first
-drives ``--validation-episodes`` episodes per scenario on seeds of their own (``--validation-seed``,
-disjoint from the benchmark's), logged to ``<out>/validation.jsonl``; a prior whose validation
-success is below ``--collapse-ratio`` (0.5) times the best prior's is collapsed.
+episode with each of its models; as the paper does, Table I gives success as the mean +- std over
+models and effort and comfort as the mean +- std over episodes (``benchmarks.tables.summarise``),
+Table II the mean +- std over models. With several priors, the collapsed ones are reported apart
+as the paper's **FHP** rows (``Prior`` driven by them) and **FHP+MPPI** (``HOLO-MPPI`` with
+them). The rule is decided before the benchmark, as the paper's "identified and excluded before
+deployment" asks: each prior first drives ``--validation-episodes`` episodes per scenario on seeds
+of their own (``--validation-seed``, disjoint from the benchmark's), logged to
+``<out>/validation.jsonl``; a prior whose validation success is below ``--collapse-ratio`` (0.5)
+times the best prior's is collapsed.
 
 Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
 or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
 uses the first setting; Table II gives, per method, the overall success of every setting, their
-mean and the best. Each record also keeps the time of every control step (Table III as measured
-in the episodes, with both workers busy: ``benchmarks.plan_time`` is the controlled measurement)
-and the ego's path (``benchmarks.figures`` draws it). ``benchmarks.tables`` renders the tables.
+mean, the best and the best's expected upward bias (``benchmarks.tables.best_bias``). Each record
+also keeps the time of every control step (Table III as measured in the episodes, with both
+workers busy: ``benchmarks.plan_time`` is the controlled measurement) and the ego's path
+(``benchmarks.figures`` draws it). ``benchmarks.tables`` renders the tables and
+``benchmarks.records`` holds the record keys and reads a log; neither imports this module.
 """
 
 from __future__ import annotations
@@ -47,13 +51,12 @@ from tqdm import tqdm
 import holo_env
 from agents.driving_cost import TERMINAL_COSTS, DrivingCostConfig
 from agents.mppi import MPPIConfig
-
-METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
-MODEL_KIND = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}  # the model a method needs
-PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost applies to
-SWEEP = tuple(f"{form}:{w}" for form in TERMINAL_COSTS for w in (1, 5, 10))  # Table II
-DEFAULT_COST = "linear:1"
-NO_COST = "-"  # the cost field of a method without MPPI
+# the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
+# module); its names stay importable from here, as tests and older scripts import them
+from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS,  # noqa: F401
+                                SWEEP, at_cost, cost_setting, job_key, read_log)
+from benchmarks.tables import (collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table,
+                               validation_success)
 
 
 def parse_cost(setting: str) -> DrivingCostConfig:
@@ -128,7 +131,8 @@ def load_models(args) -> dict:
     ``"prior"`` / ``"sac"``: the first model of each kind (what ``make_policy`` uses);
     ``"by_path"``: every learned model by its path (``run_job`` puts the job's one in its kind's place).
     """
-    models = {}
+    models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
+                                                             holo_env.EnvConfig.simulation_frequency)}}
     if getattr(args, "previous_plan_share", 0.0):
         models["mppi_config"] = MPPIConfig(previous_plan_share=args.previous_plan_share)
     for kind in ("prior", "sac"):
@@ -166,7 +170,7 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     kind = MODEL_KIND.get(job.method)
     if kind and job.model:
         models = {**models, kind: models["by_path"][job.model]}
-    env = gym.make(f"holo/{job.scenario.capitalize()}-v0")
+    env = gym.make(f"holo/{job.scenario.capitalize()}-v0", **models.get("env_kwargs", {}))
     obs, info = env.reset(seed=job.seed)
     cost = parse_cost(job.cost) if job.cost != NO_COST else DrivingCostConfig()
     policy = make_policy(job.method, env, models, cost)
@@ -189,35 +193,6 @@ def run_job(job: Job, models: dict | None = None) -> dict:
             "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,
             "comfort": comfort, "manoeuvre": info["manoeuvre"], "initial_ego_state": initial, "path": path,
             "step_ms": step_ms}
-
-
-def cost_setting(record: dict) -> str:
-    """A record's cost setting (records written before the sweep existed have none: the default)."""
-    return record.get("cost", DEFAULT_COST if record["method"] in PLANNING_METHODS else NO_COST)
-
-
-def at_cost(records: list[dict], cost: str) -> list[dict]:
-    """The records of the MPPI methods at setting ``cost`` and those of the methods without MPPI."""
-    return [r for r in records if cost_setting(r) in (cost, NO_COST)]
-
-
-def job_key(record: dict) -> tuple[str, str, int, str, str]:
-    return record["method"], record["scenario"], record["episode"], cost_setting(record), record.get("model", "")
-
-
-def read_log(path: Path) -> list[dict]:
-    """The records of a log (``episodes.jsonl``, ``validation.jsonl``), one per job: a job logged
-    twice (two runs merged into one log) counts once, as first logged."""
-    if not path.exists():
-        return []
-    records, seen = [], set()
-    for line in path.read_text().splitlines():
-        if line.strip():
-            record = json.loads(line)
-            if job_key(record) not in seen:
-                seen.add(job_key(record))
-                records.append(record)
-    return records
 
 
 def done_jobs(path: Path) -> set[tuple[str, str, int, str, str]]:
@@ -243,6 +218,7 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
         session["collapse_ratio"] = args.collapse_ratio
     if args.previous_plan_share:
         session["previous_plan_share"] = args.previous_plan_share
+    session["simulation_frequency"] = args.simulation_frequency
     with (args.out / "sessions.jsonl").open("a") as f:
         f.write(json.dumps(session) + "\n")
 
@@ -262,6 +238,8 @@ def report_header(out: Path) -> str:
                            for k, v in s["models"].items()) or "none"
         if s.get("previous_plan_share"):
             models += f"; previous_plan_share {s['previous_plan_share']}"
+        # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
+        models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
     if (out / "NOTES.md").exists():
@@ -304,6 +282,9 @@ def main(argv=None) -> None:
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
                              "(an extension, agents.mppi; the paper: 0). Use its own --out")
+    parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
+                        help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
+                             "own model is the simulator). Use its own --out")
     parser.add_argument("--validation-episodes", type=int, default=25,
                         help="per scenario, for the FHP rule (several priors only)")
     parser.add_argument("--validation-seed", type=int, default=100_000)
@@ -350,9 +331,6 @@ def main(argv=None) -> None:
     run_jobs(jobs, log, args, "episodes")
     if jobs or validation:
         record_session(args, len(jobs), time.time() - started, argv, len(validation), commit)
-    from benchmarks.tables import (collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table,
-                                   validation_success)
-
     records, validation = read_log(log), read_log(validation_log)
     unnamed = sorted({r["method"] for r in records if r["method"] in MODEL_KIND and not r.get("model")})
     if unnamed:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
-from benchmarks.evaluate import DEFAULT_COST, at_cost, read_log
+from benchmarks.records import DEFAULT_COST, at_cost, read_log
 from benchmarks.tables import ROWS, collapsed_priors, labelled, over_models, present_rows
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "FHP": "tab:pink",

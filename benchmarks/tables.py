@@ -1,8 +1,11 @@
 """The tables of a ``benchmarks.evaluate`` run, from its episode records (markdown).
 
-Rows: every method of ``benchmarks.evaluate``, with the episodes of a collapsed prior (the FHP
-rule, ``collapsed_priors``) under the paper's ``FHP`` / ``FHP+MPPI`` (``labelled``). A row with
-several models gives the mean over its models of each model's mean, +- the sample std over them.
+Pure: records in (the fields of ``benchmarks.records``), tables out; nothing here runs an episode
+or imports ``benchmarks.evaluate``. Rows: every method of ``benchmarks.evaluate``, with the
+episodes of a collapsed prior (the FHP rule, ``collapsed_priors``) under the paper's ``FHP`` /
+``FHP+MPPI`` (``labelled``). The spreads are the paper's: success +- the sample std over models
+(the mean over a row's models of each model's rate), effort and comfort +- the sample std over
+episodes (``summarise``, ``TABLE_I_NOTE``); Table II +- over models (``sweep_table``).
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 import holo_env
-from benchmarks.evaluate import DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS, SWEEP, at_cost, cost_setting
+from benchmarks.records import DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS, SWEEP, at_cost, cost_setting
 
 COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
 ROWS = ("MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
@@ -26,13 +29,23 @@ def over_models(rows: list[dict], value) -> tuple[float, float, int]:
     return spread([np.mean(v) for v in by_model.values()])
 
 
+def over_episodes(rows: list[dict], value) -> tuple[float, float, int]:
+    """``(mean, std, episodes)`` of ``value(record)`` pooled over the episodes of all models: the
+    mean and the sample std (0 for one episode) over the records, each episode weighing the same
+    (so a model weighs by its number of episodes; with the same episodes per model, as in a
+    paired run, the mean is that of the per-model means, and the std also holds the spread
+    between models)."""
+    return spread([float(value(r)) for r in rows])
+
+
 def spread(values: list[float]) -> tuple[float, float, int]:
-    """``(mean, sample std, count)`` of per-model values (std 0 for one)."""
+    """``(mean, sample std, count)`` of values (std 0 for one)."""
     return float(np.mean(values)), float(np.std(values, ddof=1)) if len(values) > 1 else 0.0, len(values)
 
 
-def mean_std(mean: float, std: float, models: int, digits: int) -> str:
-    return f"{mean:.{digits}f}" if models == 1 else f"{mean:.{digits}f} ± {std:.{digits}f}"
+def mean_std(mean: float, std: float, count: int, digits: int) -> str:
+    """``mean ± std``; the mean alone when ``count`` (the models or episodes the std is over) is one."""
+    return f"{mean:.{digits}f}" if count == 1 else f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
 def validation_success(validation: list[dict]) -> dict[str, float]:
@@ -63,10 +76,19 @@ def present_rows(records: list[dict]) -> list[str]:
     return [m for m in ROWS if any(r["method"] == m for r in records)]
 
 
+TABLE_I_NOTE = ("Success: the mean over a row's models of each model's success rate, ± the sample std over "
+                "the models (none with one model). Effort and comfort: the mean ± the sample std over the "
+                "row's episodes, pooled over all its models (each episode weighs the same, so a model weighs by "
+                "its episodes: equally in a paired run, where every model ran the same ones). As the paper's "
+                "Table I: its MPPI row, with no learned model, has an effort and comfort ± and no success ±.")
+
+
 def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
-    """Table I layout: per scenario (and overall) and row (``labelled`` records), success %, effort,
-    comfort, as mean ± std over the models when a row has several; the MPPI methods at
-    terminal-cost setting ``cost``."""
+    """Table I layout, then ``TABLE_I_NOTE``: per scenario (and overall) and row (``labelled``
+    records), success % as mean ± std over the models (``over_models``; none with one model),
+    effort and comfort as mean ± std over the episodes, all models pooled (``over_episodes``); the
+    MPPI methods at terminal-cost setting ``cost``. Records: ``method``, ``scenario``, ``model``,
+    ``cost``, ``success``, ``effort``, ``comfort``."""
     lines = ["| scenario | method | models | episodes | success (%) | ctrl effort | ctrl comfort |",
              "|---|---|---:|---:|---:|---:|---:|"]
     records = at_cost(records, cost)
@@ -75,24 +97,87 @@ def summarise(records: list[dict], cost: str = DEFAULT_COST) -> str:
             rows = [r for r in records if r["method"] == method and scenario in ("overall", r["scenario"])]
             if not rows:
                 continue
-            success, effort, comfort = (over_models(rows, value) for value in
-                                        (lambda r: 100 * r["success"], lambda r: r["effort"], lambda r: r["comfort"]))
+            success = over_models(rows, lambda r: 100 * r["success"])
+            effort, comfort = (over_episodes(rows, lambda r, k=k: r[k]) for k in ("effort", "comfort"))
             lines.append(f"| {scenario} | {method} | {success[2]} | {len(rows)} | {mean_std(*success, 1)} | "
                          f"{mean_std(*effort, 2)} | {mean_std(*comfort, 2)} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + TABLE_I_NOTE + "\n"
+
+
+BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED = 2000, 0
+
+
+def best_bias(success: np.ndarray, strata: np.ndarray | None = None, resamples: int = BOOTSTRAP_RESAMPLES,
+              seed: int = BOOTSTRAP_SEED) -> float:
+    """The expected upward bias, in points, of "best": the largest of ``k`` success rates, each
+    estimated on the same ``n`` episodes, as an estimate of the best setting's true rate
+    (``E[max_c rate_c] - max_c true_c``).
+
+    ``success``: ``(n, k)`` 0/1, row ``i`` episode ``i`` under every setting (the settings ran the
+    same seeds: their errors are correlated, so rows are resampled whole). ``strata``: ``(n,)``
+    labels (the scenario) resampled within, as the design fixes the episodes per scenario; None:
+    one stratum.
+
+    Method: ``resamples`` bootstrap draws of the episodes give the rates' noise ``e*`` (``(B, k)``,
+    each draw's rates minus the observed). A plain bootstrap (``mean max(rate + e*) - max rate``)
+    takes the observed spread between the settings as real, but it is partly noise, which makes
+    the best stand out and the bias look small: with six equal settings on 100 episodes at 70 %
+    it gives 2.3 points on average where the truth is 5.7. So the noise is added instead around
+    the rates shrunk toward their mean by the share of their spread (sum of squared deviations
+    from the mean) that the noise does not explain, ``max(0, 1 - E*[noise spread] / spread)``
+    (a method-of-moments empirical-Bayes estimate of the true spread). In simulation (six
+    settings, 100 episodes, 150-200 data sets per case) that gives 4.7-4.9 points on average where
+    the truth is 5.2-5.7 (equal settings, with or without correlation between them), 0.0 for 0.0
+    (one setting 30 points above the others), and 1-2 points too many when the settings truly
+    spread over 5-10 points, which 100 episodes cannot tell from noise: it errs toward a smaller
+    "best". One data set's estimate varies by about 1.3 points (sd). Fixed ``seed``: the same
+    records give the same table."""
+    x = np.asarray(success, dtype=bool)
+    n, k = x.shape
+    if n == 0 or k < 2:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    labels = np.zeros(n) if strata is None else np.asarray(strata)
+    # (B, n) row indices, each stratum resampled within itself so it keeps its number of episodes
+    draws = np.concatenate([rows[rng.integers(0, len(rows), (resamples, len(rows)))]
+                            for rows in (np.flatnonzero(labels == s) for s in np.unique(labels))], axis=1)
+    rates = x.mean(0)
+    noise = x[draws].mean(1) - rates  # (B, k)
+    noise -= noise.mean(0)  # its mean is 0 but for the finite number of draws (~0.1 points at 2000)
+    observed = float(((rates - rates.mean()) ** 2).sum())
+    expected_noise = float(((noise - noise.mean(1, keepdims=True)) ** 2).sum(1).mean())
+    keep = max(0.0, 1.0 - expected_noise / observed) if observed > 0 else 0.0
+    means = rates.mean() + keep * (rates - rates.mean())
+    return 100 * float((means + noise).max(1).mean() - means.max())
+
+
+TABLE_II_NOTE = ("Mean and best: over the settings, per model on the episodes it ran in every setting, then "
+                 "the mean ± the sample std over the models (none with one model). Best's bias: how much "
+                 "\"best\" is expected to overstate the best setting's true success, as the best of several "
+                 "noisy rates (each with a standard error of 4.6 points at 70 % on 100 episodes); per model, then "
+                 "the mean over the models; best minus it estimates the best setting's success. It is a "
+                 f"bootstrap of the episodes ({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}, within "
+                 "each scenario, the same draw for every setting as they ran the same seeds) around the "
+                 "settings' rates shrunk toward their mean by the share of their spread that the bootstrap's "
+                 "noise does not explain: a plain bootstrap takes the noise in the spread for real and "
+                 "underestimates the bias (in simulation, six equal settings on 100 episodes at 70 %: 2.3 "
+                 "points on average where the truth is 5.7; this estimate 4.7-4.9, and 1-2 points high when "
+                 "the settings truly differ by 5-10 points; benchmarks.tables.best_bias).")
 
 
 def sweep_table(records: list[dict]) -> str:
-    """Table II layout: overall success (%) per row (``labelled`` records) and terminal-cost
-    setting, with the mean and best over the settings, each model on the episodes that it ran in
-    every setting, then mean ± std over the models that ran the widest set of settings (a method without
-    MPPI: on the episodes some planning method ran in every setting); empty unless some MPPI method
-    ran more than one setting."""
+    """Table II layout, then ``TABLE_II_NOTE``: overall success (%) per row (``labelled``
+    records) and terminal-cost setting, with the mean and best over the settings and the expected
+    upward bias of the best (``best_bias``, per model on its paired episodes, then the mean over
+    the models), each model on the episodes that it ran in every setting, then mean ± std over
+    the models that ran the widest set of settings (a method without MPPI: on the episodes some
+    planning method ran in every setting); empty unless some MPPI method ran more than one
+    setting. Records: ``method``, ``model``, ``scenario``, ``episode``, ``cost``, ``success``."""
     costs = sorted({cost_setting(r) for r in records} - {NO_COST}, key=lambda c: (SWEEP + (c,)).index(c))
     if len(costs) < 2:
         return ""
-    lines = ["| method | models | episodes | " + " | ".join(costs) + " | mean | best |",
-             "|---|---:|---:|" + "---:|" * (len(costs) + 2)]
+    lines = ["| method | models | episodes | " + " | ".join(costs) + " | mean | best | best's bias |",
+             "|---|---:|---:|" + "---:|" * (len(costs) + 3)]
     ran = {(r["method"], r.get("model", ""), r["scenario"], r["episode"], cost_setting(r)) for r in records}
     swept = {(s, e) for m, k, s, e, c in ran
              if c != NO_COST and all((m, k, s, e, other) in ran for other in costs)}
@@ -103,7 +188,7 @@ def sweep_table(records: list[dict]) -> str:
             success = mean_std(*over_models(rows, lambda r: 100 * r["success"]), 1)
             models = len({r.get("model", "") for r in rows})
             lines.append(f"| {method} | {models} | {len(rows)} | " + " | ".join("" for _ in costs) +
-                         f" | {success} | {success} |")
+                         f" | {success} | {success} |  |")
             continue
         # the models that ran the widest set of settings (a model run at one setting only is no sweep)
         settings = {}
@@ -111,23 +196,26 @@ def sweep_table(records: list[dict]) -> str:
             settings.setdefault(r.get("model", ""), set()).add(cost_setting(r))
         widest = max(settings.values(), key=len)
         swept_models = [model for model, ran in settings.items() if ran == widest]
-        per_model, episodes = [], 0
+        per_model, biases, episodes = [], [], 0
         for model in swept_models:
             mine = [r for r in rows if r.get("model", "") == model]
             # paired: only the episodes that every setting of this method ran with this model
             keys = {c: {(r["scenario"], r["episode"]) for r in mine if cost_setting(r) == c} for c in costs}
-            common = set.intersection(*[k for k in keys.values() if k])
+            common = sorted(set.intersection(*[k for k in keys.values() if k]))
+            ran_costs = [c for c in costs if keys[c]]
             episodes += len(common)
-            per_model.append({c: 100 * np.mean([r["success"] for r in mine if cost_setting(r) == c and
-                                                 (r["scenario"], r["episode"]) in common])
-                              for c in costs if keys[c]})
+            outcome = {(r["scenario"], r["episode"], cost_setting(r)): bool(r["success"]) for r in mine}
+            success = np.array([[outcome[s, e, c] for c in ran_costs] for s, e in common],
+                               dtype=bool).reshape(len(common), len(ran_costs))  # (episodes, settings)
+            per_model.append(dict(zip(ran_costs, 100 * success.mean(0))))
+            biases.append(best_bias(success, np.array([s for s, _ in common])))
         cells = [f"{np.mean([rates[c] for rates in per_model if c in rates]):.1f}"
                  if any(c in rates for rates in per_model) else "" for c in costs]
         means = [np.mean(list(rates.values())) for rates in per_model]
         bests = [max(rates.values()) for rates in per_model]
         lines.append(f"| {method} | {len(per_model)} | {episodes} | " + " | ".join(cells) +
-                     f" | {mean_std(*spread(means), 1)} | {mean_std(*spread(bests), 1)} |")
-    return "\n".join(lines) + "\n"
+                     f" | {mean_std(*spread(means), 1)} | {mean_std(*spread(bests), 1)} | {np.mean(biases):.1f} |")
+    return "\n".join(lines) + "\n\n" + TABLE_II_NOTE + "\n"
 
 
 def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:

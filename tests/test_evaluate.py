@@ -65,7 +65,8 @@ def test_terminal_cost_settings_and_the_sweep_table():
     records.append({**base, "episode": 1, "method": "MPPI", "cost": "linear:1", "success": False})  # unpaired
     records.append({**base, "episode": 1, "method": "Prior", "cost": "-", "success": False})
     table = sweep_table(records)
-    assert "| MPPI | 1 | 1 | 100.0 | 0.0 | 50.0 | 100.0 |" in table and "| Prior | 1 | 1 |  |  | 100.0 | 100.0 |" in table
+    assert "| MPPI | 1 | 1 | 100.0 | 0.0 | 50.0 | 100.0 | 0.0 |" in table  # one episode: no noise, no bias
+    assert "| Prior | 1 | 1 |  |  | 100.0 | 100.0 |  |" in table
     assert sweep_table(records[:1]) == ""  # one setting: no sweep
     assert "| MPPI | 4 | 2.00 ± 1.00 |" in timing_table(records)  # linear:1 only
 
@@ -103,14 +104,16 @@ def record(method, model, success, episode=0, cost="-", scenario="merge", **extr
             "success": success, "effort": 1.0 if success else 3.0, "comfort": 0.5, "step_ms": [1.0], **extra}
 
 
-def test_several_models_give_mean_and_std_over_models():
+def test_several_models_give_success_over_models_and_effort_over_episodes():
     records = [record("Prior", "a.zip", True, 0), record("Prior", "a.zip", True, 1),
                record("Prior", "b.zip", False, 0), record("Prior", "b.zip", False, 1),
                record("MPPI", "", True, 0, "linear:1"), record("MPPI", "", False, 1, "linear:1")]
     table = summarise(records)
-    # per model 100 % and 0 %: mean 50, sample std 70.7; effort 1 and 3: 2 ± 1.41
-    assert "| overall | Prior | 2 | 4 | 50.0 ± 70.7 | 2.00 ± 1.41 | 0.50 ± 0.00 |" in table
-    assert "| overall | MPPI | 1 | 2 | 50.0 | 2.00 | 0.50 |" in table
+    # success per model 100 % and 0 %: mean 50, sample std over models 70.7; effort over the four
+    # episodes 1, 1, 3, 3: 2 ± 1.15 (over models it would be ± 1.41)
+    assert "| overall | Prior | 2 | 4 | 50.0 ± 70.7 | 2.00 ± 1.15 | 0.50 ± 0.00 |" in table
+    # one "model" (MPPI has none): no success ±, but an effort ± over its episodes 1 and 3
+    assert "| overall | MPPI | 1 | 2 | 50.0 | 2.00 ± 1.41 | 0.50 ± 0.00 |" in table
 
 
 def test_the_fhp_rule_splits_off_the_collapsed_priors():
@@ -139,12 +142,12 @@ def test_the_sweep_table_over_several_models():
     records += [record("HOLO-MPPI", "b", s, 0, c) for c, s in (("linear:1", False), ("linear:5", False))]
     table = sweep_table(records)
     # a: 100 / 0 (mean 50, best 100); b: 0 / 0 (mean 0, best 0)
-    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
+    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 | 0.0 |" in table
     # a third model at one setting only, or at other settings, is not part of the sweep
     table = sweep_table(records + [record("HOLO-MPPI", "c", True, 0, "linear:1")])
-    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 |" in table
+    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 | 25.0 ± 35.4 | 50.0 ± 70.7 | 0.0 |" in table
     other = [record("HOLO-MPPI", "d", True, 0, c) for c in ("linear:1", "saturated:5")]
-    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 |  | 25.0 ± 35.4 | 50.0 ± 70.7 |" in sweep_table(records + other)
+    assert "| HOLO-MPPI | 2 | 2 | 50.0 | 0.0 |  | 25.0 ± 35.4 | 50.0 ± 70.7 | 0.0 |" in sweep_table(records + other)
 
 
 def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypatch):
