@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from holo_env.geometry import VEHICLE_LENGTH, VEHICLE_WIDTH, point_segment_distance, rectangles_overlap
+from holo_env.geometry import (VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity, point_segment_distance,
+                               rectangles_overlap)
 from holo_env.lane_graph import LaneGraph
 
 TERMINAL_COSTS = ("linear", "saturated")
@@ -70,9 +71,8 @@ def predict_neighbours(states: torch.Tensor, steps: torch.Tensor, dt: float) -> 
     :param states: ``(N, 4)`` ``[px, py, psi, v]`` now; ``steps``: ``(T,)`` step indices (time ``steps * dt``).
     :return: positions ``(T, N, 2)`` and headings ``(T, N)``.
     """
-    t = steps.to(states.dtype)[:, None, None] * dt
-    velocity = states[:, 3:4] * torch.stack([torch.cos(states[:, 2]), torch.sin(states[:, 2])], -1)
-    return states[None, :, :2] + t * velocity[None], states[None, :, 2].expand(len(steps), -1)
+    predicted = constant_velocity(states, steps.to(states.dtype)[:, None, None] * dt)  # (T, N, 4)
+    return predicted[..., :2], predicted[..., 2]
 
 
 class DrivingCost:

@@ -2,9 +2,10 @@
 
 Held-out episodes (seeds apart from the training data) of every scenario, collected as in
 ``agents.train_world_model``; from every start with 8 steps ahead in the same episode, three
-predictors run open loop (each step fed its own previous prediction): the learned model
-``T + F_img``, the shift map ``T`` alone, and the copy baseline (the last true image). Reported:
-mean absolute pixel error (images in [0, 1]) per horizon and scenario.
+predictors run open loop (each step fed its own previous prediction) on the inputs the planner
+gives them (``planner_inputs``: predicted ego, neighbours, kinematics, goal and shift): the
+learned model ``T + F_img``, the shift map ``T`` alone, and the copy baseline (the start
+image). Reported: mean absolute pixel error (images in [0, 1]) per horizon and scenario.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 import torch
 
 import holo_env
-from agents.train_world_model import WorldModelTrainConfig, collect, start_indices
+from agents.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
 from agents.world_model import ImageResidualNet, shift_image
 
 HORIZON = 8
@@ -27,20 +28,20 @@ HORIZON = 8
 @torch.no_grad()
 def horizon_errors(net: ImageResidualNet | None, data: dict[str, np.ndarray], horizon: int = HORIZON) -> dict[str, np.ndarray]:
     """``{"model", "shift", "copy"}``: ``(horizon,)`` mean absolute error per step ahead."""
-    t = {k: torch.as_tensor(v) for k, v in data.items()}
-    for key in ("kinematics", "goal", "action"):
-        t[key] = t[key].float()
-    starts = torch.as_tensor(start_indices(data["episode"], horizon))
-    first = t["image"][starts].float() / 255.0
+    starts_np = start_indices(data["episode"], horizon)
+    inputs = {k: torch.as_tensor(v) for k, v in planner_inputs(data, starts_np, horizon).items()}
+    image, action = torch.as_tensor(data["image"]), torch.as_tensor(data["action"]).float()
+    starts = torch.as_tensor(starts_np)
+    first = image[starts].float() / 255.0
     images = {"model": first, "shift": first}
     errors = {k: [] for k in ("model", "shift", "copy")}
     for k in range(horizon):
         i = starts + k
-        target = t["image"][i + 1].float() / 255.0
-        images["shift"] = shift_image(images["shift"], t["shift"][i])
+        target = image[i + 1].float() / 255.0
+        images["shift"] = shift_image(images["shift"], inputs["shift"][:, k])
         if net is not None:
-            images["model"] = net.predict_image(t["kinematics"][i], images["model"], t["goal"][i], t["action"][i],
-                                                t["shift"][i])
+            images["model"] = net.predict_image(inputs["kinematics"][:, k], images["model"], inputs["goal"][:, k],
+                                                action[i], inputs["shift"][:, k])
         errors["shift"].append(float((images["shift"] - target).abs().mean()))
         errors["model"].append(float((images["model"] - target).abs().mean()) if net is not None else np.nan)
         errors["copy"].append(float((first - target).abs().mean()))
@@ -51,15 +52,16 @@ def horizon_errors(net: ImageResidualNet | None, data: dict[str, np.ndarray], ho
 def rollout_frames(net: ImageResidualNet, data: dict[str, np.ndarray], start: int,
                    horizon: int = HORIZON) -> tuple[np.ndarray, np.ndarray]:
     """``(true, predicted)``, each ``(horizon + 1, 80, 80)`` in [0, 1]: frame ``start`` and the open-loop roll-out."""
-    t = {k: torch.as_tensor(v) for k, v in data.items()}
-    image = t["image"][start:start + 1].float() / 255.0
+    inputs = {k: torch.as_tensor(v) for k, v in planner_inputs(data, np.array([start]), horizon).items()}
+    images = torch.as_tensor(data["image"])
+    image = images[start:start + 1].float() / 255.0
     predicted = [image[0, 0]]
     for k in range(horizon):
         i = start + k
-        image = net.predict_image(t["kinematics"][i:i + 1].float(), image, t["goal"][i:i + 1].float(),
-                                  t["action"][i:i + 1].float(), t["shift"][i:i + 1])
+        image = net.predict_image(inputs["kinematics"][:, k], image, inputs["goal"][:, k],
+                                  torch.as_tensor(data["action"][i:i + 1]).float(), inputs["shift"][:, k])
         predicted.append(image[0, 0])
-    true = t["image"][start:start + horizon + 1, 0].float() / 255.0
+    true = images[start:start + horizon + 1, 0].float() / 255.0
     return true.numpy(), torch.stack(predicted).numpy()
 
 

@@ -6,11 +6,17 @@ trained prior (``--prior models/prior_dqn.zip``) or, without one, the scripted g
 the executed low-level action, the observation and the ego's whole-pixel shift. (The paper draws
 from the RL replay buffer; fresh roll-outs need no 2.6 GB buffer on disk.)
 
-Loss: the paper's weighted pixelwise L1 (``agents.world_model.weighted_l1``) over 4-step
-roll-outs from each sampled start, teacher forcing decayed linearly from 1.0 to 0.25 (the
-probability that a step's input image is the true one rather than the model's own prediction),
-Adam 3e-4. Batch 64 instead of the paper's 512 (one CPU thread). Checkpoints, progress bar,
-``--resume``.
+Trained as it is used: in a 4-step roll-out from a start frame, every input but the first
+observation is what the planner would give the net (``planner_inputs``): the ego moved by the
+bicycle model under the executed controls, the neighbours at constant velocity, the kinematics,
+goal and whole-pixel shift recomputed from those predicted states (``HybridWorldModel.advance``
+does the same at planning time). Only the target images are the env's.
+
+Loss: the paper's weighted pixelwise L1 (``agents.world_model.weighted_l1``) normalised once
+over all steps and pixels of the roll-outs (``sum_{t,p} w |.| / sum_{t,p} w``), teacher forcing
+decayed linearly from 1.0 to 0.25 (the probability that a step's input image is the true one
+rather than the model's own prediction), Adam 3e-4. Batch 64 instead of the paper's 512 (one CPU
+thread). Checkpoints, progress bar, ``--resume``.
 """
 
 from __future__ import annotations
@@ -27,24 +33,27 @@ import torch
 from tqdm import tqdm
 
 from agents.world_model import ImageResidualNet, pixel_shift, weighted_l1
+from holo_env.config import EnvConfig
+from holo_env.geometry import bicycle_step, constant_velocity
+from holo_env.observation import goal_observation, kinematics_observation
 
 
 @dataclass
 class WorldModelTrainConfig:
     """Defaults: the paper's, except where a comment says why not."""
 
-    out_dir: str = "runs/world_model"
+    out_dir: str = "runs/world_model"  # the collected data, checkpoints and world_model.pt
     prior: str = ""  # path of a trained prior (SB3 DQN); empty: scripted goal search
     epsilon: float = 0.3  # share of random meta-actions in the data roll-outs
     episodes: int = 200  # data roll-outs
-    seed: int = 0
+    seed: int = 0  # random seed of the data roll-outs (episode i is seeded seed + i) and the batch sampling
     rollout: int = 4  # steps per training roll-out (paper)
-    batch_size: int = 64  # paper 512: one CPU thread
-    learning_rate: float = 3e-4  # paper
-    updates: int = 20_000
-    teacher_forcing_start: float = 1.0  # paper
-    teacher_forcing_end: float = 0.25  # paper
-    checkpoint_every: int = 1000
+    batch_size: int = 64  # roll-outs per update (paper 512: one CPU thread)
+    learning_rate: float = 3e-4  # Adam's step size (paper)
+    updates: int = 20_000  # gradient updates in all (a resumed run continues to this count)
+    teacher_forcing_start: float = 1.0  # probability of a true input image at the first update (paper)
+    teacher_forcing_end: float = 0.25  # probability at the last update, linear in between (paper)
+    checkpoint_every: int = 1000  # [updates] between checkpoints (for --resume)
 
 
 def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0") -> dict[str, np.ndarray]:
@@ -61,27 +70,77 @@ def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0"
     else:
         oracle = GoalSearchPolicy(env, depth=2)
         choose = lambda obs: oracle()  # noqa: E731
-    data = {k: [] for k in ("kinematics", "image", "goal", "action", "shift", "episode")}
+    u = env.unwrapped
+    data = {k: [] for k in ("kinematics", "image", "goal", "action", "shift", "episode", "ego", "goal_world")}
+    neighbours = []  # (M_t, 4) per frame, padded to one array at the end
     for episode in tqdm(range(config.episodes), desc="collecting", leave=False):
         obs, _ = env.reset(seed=config.seed + episode)
         done = False
         while not done:
             h = int(rng.integers(5)) if rng.uniform() < config.epsilon else choose(obs)
-            before = env.unwrapped.ego.position.copy()
-            next_obs, _, terminated, truncated, info = env.step(h)
+            before = u.ego.position.copy()
             for key in ("kinematics", "image", "goal"):
                 data[key].append(obs[key])
+            data["ego"].append(u.ego_state())
+            data["goal_world"].append(u.goal.copy())
+            neighbours.append(u.neighbour_states()[0])
+            obs, _, terminated, truncated, info = env.step(h)
             data["action"].append(info["action"])
-            data["shift"].append(pixel_shift(before, env.unwrapped.ego.position, env.unwrapped.config.image_scale))
+            data["shift"].append(pixel_shift(before, u.ego.position, u.config.image_scale))
             data["episode"].append(episode)
-            obs, done = next_obs, terminated or truncated
+            done = terminated or truncated
         for key in ("kinematics", "image", "goal"):  # the final observation closes the sequence
             data[key].append(obs[key])
+        data["ego"].append(u.ego_state())
+        data["goal_world"].append(u.goal.copy())
+        neighbours.append(u.neighbour_states()[0])
         data["action"].append(np.zeros(2))
         data["shift"].append(np.zeros(2, dtype=np.int64))
         data["episode"].append(-1 - episode)  # marks an episode's last frame: no transition from it
     env.close()
-    return {k: np.asarray(v) for k, v in data.items()}
+    out = {k: np.asarray(v) for k, v in data.items()}
+    padded = np.full((len(neighbours), max(len(n) for n in neighbours), 4), np.nan)  # NaN rows: absent
+    for i, n in enumerate(neighbours):
+        padded[i, :len(n)] = n
+    out["neighbours"] = padded
+    return out
+
+
+def planner_inputs(data: dict[str, np.ndarray], starts: np.ndarray, rollout: int,
+                   config: EnvConfig = EnvConfig()) -> dict[str, np.ndarray]:
+    """What ``HybridWorldModel`` feeds the net at each step of a roll-out from each start.
+
+    Step 0 has the env's observation; each later step the ego advanced by the bicycle model
+    (``dt`` = the control period) under the recorded controls and the neighbours at constant
+    velocity, observed by ``holo_env.observation``; the shift of every step is the predicted
+    ego's whole-pixel move.
+
+    :param data: ``collect``'s arrays: ``ego`` ``(N, 4)``, ``neighbours`` ``(N, M, 4)`` (NaN: absent),
+        ``goal_world`` ``(N, 2)``, ``action`` ``(N, 2)``, ``kinematics`` ``(N, V, 7)``, ``goal`` ``(N, 2)``.
+    :param starts: ``(S,)`` frame indices with ``rollout`` steps ahead in their episode.
+    :return: ``kinematics`` ``(S, R, V, 7)`` float32, ``goal`` ``(S, R, 2)`` float32, ``shift``
+        ``(S, R, 2)`` int64 (R = ``rollout``).
+    """
+    starts = np.asarray(starts)
+    n, v = len(starts), data["kinematics"].shape[1]
+    kinematics = np.empty((n, rollout, v, data["kinematics"].shape[2]), np.float32)
+    goal = np.empty((n, rollout, 2), np.float32)
+    shift = np.empty((n, rollout, 2), np.int64)
+    ego = data["ego"][starts].astype(float)
+    neighbours = data["neighbours"][starts].astype(float)
+    present = ~np.isnan(neighbours[..., 0])
+    goal_world = data["goal_world"][starts]
+    kinematics[:, 0], goal[:, 0] = data["kinematics"][starts], data["goal"][starts]
+    for k in range(rollout):
+        if k > 0:
+            for j in range(n):
+                kinematics[j, k] = kinematics_observation(ego[j], neighbours[j][present[j]], config)
+                goal[j, k] = goal_observation(ego[j], goal_world[j], config)
+        next_ego = bicycle_step(ego, data["action"][starts + k], config.dt)
+        shift[:, k] = pixel_shift(ego[:, :2], next_ego[:, :2], config.image_scale)
+        neighbours = constant_velocity(neighbours, config.dt)
+        ego = next_ego
+    return {"kinematics": kinematics, "goal": goal, "shift": shift}
 
 
 def start_indices(episode: np.ndarray, rollout: int) -> np.ndarray:
@@ -93,19 +152,27 @@ def start_indices(episode: np.ndarray, rollout: int) -> np.ndarray:
     return np.nonzero(ok)[0]
 
 
-def rollout_loss(net: ImageResidualNet, data: dict[str, torch.Tensor], starts: torch.Tensor, rollout: int,
-                 teacher_forcing: float, generator: torch.Generator) -> torch.Tensor:
-    """Mean weighted L1 over a ``rollout``-step prediction from each start."""
+def rollout_loss(net: ImageResidualNet, data: dict[str, torch.Tensor], inputs: dict[str, torch.Tensor],
+                 starts: torch.Tensor, rows: torch.Tensor, rollout: int, teacher_forcing: float,
+                 generator: torch.Generator) -> torch.Tensor:
+    """The weighted L1 of a ``rollout``-step prediction from each start, over all steps at once.
+
+    :param data: ``image`` ``(N, 1, n, n)`` uint8 and ``action`` ``(N, 2)``; ``inputs``: ``planner_inputs``
+        as tensors; ``starts``: ``(B,)`` frame indices; ``rows``: ``(B,)`` their rows in ``inputs``.
+    """
     image = data["image"][starts].float() / 255.0
-    losses = []
+    predictions, targets = [], []
     for k in range(rollout):
         i = starts + k
-        predicted = net.predict_image(data["kinematics"][i], image, data["goal"][i], data["action"][i], data["shift"][i])
+        predicted = net.predict_image(inputs["kinematics"][rows, k], image, inputs["goal"][rows, k],
+                                      data["action"][i], inputs["shift"][rows, k])
         target = data["image"][i + 1].float() / 255.0
-        losses.append(weighted_l1(predicted, target))
+        predictions.append(predicted)
+        targets.append(target)
         keep_true = torch.rand(len(starts), generator=generator) < teacher_forcing
         image = torch.where(keep_true[:, None, None, None], target, predicted)
-    return torch.stack(losses).mean()
+    # sum_{t,p} w |.| / sum_{t,p} w: one normalisation over the roll-out, as the paper writes it
+    return weighted_l1(torch.stack(predictions, 1), torch.stack(targets, 1))
 
 
 def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualNet:
@@ -119,10 +186,13 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
     else:
         raw = collect(config)
         np.savez_compressed(data_path, **raw)
-    data = {k: torch.as_tensor(v) for k, v in raw.items()}
-    for key in ("kinematics", "goal", "action"):
-        data[key] = data[key].float()
-    starts_all = torch.as_tensor(start_indices(raw["episode"], config.rollout))
+    if "ego" not in raw:
+        raise ValueError(f"{data_path} has no ego / neighbour states (collected before the world model was "
+                         "trained on planner inputs): delete it to collect again")
+    data = {"image": torch.as_tensor(raw["image"]), "action": torch.as_tensor(raw["action"]).float()}
+    starts_np = start_indices(raw["episode"], config.rollout)
+    inputs = {k: torch.as_tensor(v) for k, v in planner_inputs(raw, starts_np, config.rollout).items()}
+    starts_all = torch.as_tensor(starts_np)
     net = ImageResidualNet()
     optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     done = 0
@@ -138,8 +208,8 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
     for update in bar:
         progress = update / max(1, config.updates - 1)
         teacher_forcing = config.teacher_forcing_start + progress * (config.teacher_forcing_end - config.teacher_forcing_start)
-        starts = starts_all[torch.randint(len(starts_all), (config.batch_size,), generator=generator)]
-        loss = rollout_loss(net, data, starts, config.rollout, teacher_forcing, generator)
+        rows = torch.randint(len(starts_all), (config.batch_size,), generator=generator)
+        loss = rollout_loss(net, data, inputs, starts_all[rows], rows, config.rollout, teacher_forcing, generator)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
@@ -154,18 +224,22 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
 
 def command_line(config: WorldModelTrainConfig) -> str:
     """The CLI call that gives ``config`` (options that differ from the defaults)."""
-    from agents.training import command_line as cli
+    from agents.cli import command_line as cli
 
     return cli("agents.train_world_model", asdict(config), WorldModelTrainConfig())
 
 
-def main(argv=None) -> None:
-    from agents.training import add_config_options
+def make_parser() -> argparse.ArgumentParser:
+    from agents.cli import add_config_options
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_config_options(parser, WorldModelTrainConfig())
     parser.add_argument("--resume", action="store_true", help="reuse the collected data and the last checkpoint")
-    args = vars(parser.parse_args(argv))
+    return parser
+
+
+def main(argv=None) -> None:
+    args = vars(make_parser().parse_args(argv))
     resume = args.pop("resume")
     train(WorldModelTrainConfig(**args), resume=resume)
 

@@ -27,7 +27,7 @@ from torch import nn
 from agents.networks import EgoAttentionEncoder, GoalEncoder, ImageEncoder, NetworkConfig, mlp
 from holo_env.bev import ego_pixel
 from holo_env.config import EnvConfig
-from holo_env.geometry import bicycle_step
+from holo_env.geometry import bicycle_step, constant_velocity
 from holo_env.observation import goal_observation, kinematics_observation
 
 
@@ -169,10 +169,7 @@ class HybridWorldModel:
         cfg = self.config
         action = np.asarray(action, dtype=float).reshape(2)
         next_ego = bicycle_step(self.ego, action, cfg.dt)
-        heading = self.neighbours[:, 2]
-        velocity = self.neighbours[:, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
-        self.neighbours = self.neighbours.copy()
-        self.neighbours[:, :2] += velocity * cfg.dt
+        self.neighbours = constant_velocity(self.neighbours, cfg.dt)
         shift = torch.as_tensor(pixel_shift(self.ego[:2], next_ego[:2], cfg.image_scale))[None]
         residual = None
         if self._residual is not None:

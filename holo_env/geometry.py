@@ -72,6 +72,28 @@ def bicycle_step(state, control, dt: float = 0.2, half_wheelbase: float = HALF_W
     return xp.stack(broadcast(*next_state), -1)
 
 
+def world_velocity(states):
+    """Velocity vectors of ``(..., 4)`` states ``[px, py, psi, v]``: ``(..., 2)`` [m/s], world frame."""
+    xp = array_module(states)
+    return states[..., 3:4] * xp.stack([xp.cos(states[..., 2]), xp.sin(states[..., 2])], -1)
+
+
+def constant_velocity(states, time):
+    """The neighbours' motion model of the planner, the world model and the cost: each vehicle
+    keeps its heading and speed.
+
+    :param states: ``(..., 4)`` ``[px, py, psi, v]``; ``time``: [s], a scalar or an array that
+        broadcasts against ``states[..., :1]`` (e.g. ``(T, 1, 1)`` against ``(N, 4)`` for
+        ``T`` prediction times).
+    :return: the states after ``time``: positions moved, heading and speed unchanged, the
+        broadcast shape of ``(..., 4)``.
+    """
+    xp = array_module(states)
+    position = states[..., :2] + time * world_velocity(states)
+    rest = states[..., 2:] + 0 * time  # broadcast to the positions' shape
+    return xp.cat([position, rest], -1) if xp is not np else np.concatenate([position, rest], -1)
+
+
 def rectangle_axes(heading):
     """Unit body axes of oriented rectangles.
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from holo_env.config import EnvConfig
+from holo_env.geometry import world_velocity
 
 KINEMATICS_FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 GOAL_BOUND = 10.0  # the goal observation is clipped to +-10 (1 km at the default scale)
@@ -38,8 +39,7 @@ def kinematics_observation(ego: np.ndarray, others: np.ndarray, config: EnvConfi
     if len(near) == 0:
         return kin
     heading = others[near, 2]
-    velocity = others[near, 3:4] * np.stack([np.cos(heading), np.sin(heading)], -1)
-    rel_v = velocity - v * np.array([np.cos(psi), np.sin(psi)])
+    rel_v = world_velocity(others[near]) - world_velocity(np.asarray(ego, dtype=float))
     rows = np.concatenate([
         np.ones((len(near), 1)),
         to_ego_frame(rel[near], psi) / config.position_scale,

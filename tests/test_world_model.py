@@ -75,7 +75,8 @@ def test_weighted_l1_weights_foreground_and_edges():
 
 
 def test_hybrid_model_rollout_is_deterministic_and_follows_the_env_states(make_env):
-    env = make_env("holo/Straight-v0")
+    # at 5 Hz the simulator integrates the model's own bicycle step, so traffic-free states are exact
+    env = make_env("holo/Straight-v0", simulation_frequency=5.0)
     obs, _ = env.reset(seed=1)
     u = env.unwrapped
     neighbours, _ = u.neighbour_states()
@@ -174,11 +175,12 @@ def test_world_model_evaluation_baselines(tmp_path):
 
 
 def test_holo_mppi_as_an_env_wrapper(make_env):
+    from agents.holo_mppi import HoloMPPI
     from agents.mppi import MPPIConfig
     from wrappers import HoloMPPIControl
 
-    env = HoloMPPIControl(make_env("holo/Merge-v0"), lambda o: 3, prior_type="high",
-                          mppi_config=MPPIConfig(samples=100))
+    base = make_env("holo/Merge-v0")
+    env = HoloMPPIControl(base, HoloMPPI(lambda o: 3, base, prior_type="high", mppi_config=MPPIConfig(samples=100)))
     assert env.action_space.n == 1
     with pytest.raises(RuntimeError, match="reset"):
         env.step(0)
@@ -186,3 +188,29 @@ def test_holo_mppi_as_an_env_wrapper(make_env):
     for _ in range(3):
         obs, reward, terminated, truncated, info = env.step(0)
         assert info["mppi"]["prior"].shape == (8, 2) and np.isfinite(reward)
+
+
+def test_training_inputs_are_what_the_planner_feeds_the_net():
+    """``planner_inputs`` (training and evaluation) equals ``HybridWorldModel.advance`` (planning)."""
+    from agents.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
+    from holo_env.config import EnvConfig
+    from holo_env.geometry import bicycle_step
+
+    data = collect(WorldModelTrainConfig(episodes=1, seed=3), env_id="holo/Intersection-v0")
+    starts = start_indices(data["episode"], 3)[::7][:6]
+    inputs = planner_inputs(data, starts, 3)
+    assert inputs["kinematics"].shape == (len(starts), 3, 10, 7)
+    for j, i in enumerate(starts):
+        neighbours = data["neighbours"][i]
+        model = HybridWorldModel(None, EnvConfig())
+        model.reset({key: data[key][i] for key in ("kinematics", "image", "goal")}, data["ego"][i],
+                    neighbours[~np.isnan(neighbours[:, 0])], data["goal_world"][i])
+        for k in range(3):
+            np.testing.assert_allclose(inputs["kinematics"][j, k], model.kinematics[0].numpy(), atol=1e-6)
+            np.testing.assert_allclose(inputs["goal"][j, k], model.goal_observation[0].numpy(), atol=1e-6)
+            action = data["action"][i + k]
+            moved = bicycle_step(model.ego, action, 0.2)
+            np.testing.assert_array_equal(inputs["shift"][j, k], pixel_shift(model.ego[:2], moved[:2], 1.0))
+            model.advance(action)
+    # the traffic moved: later steps are predictions, not the recorded observations
+    assert not np.allclose(inputs["kinematics"][:, 2], data["kinematics"][starts + 2])
