@@ -31,7 +31,8 @@ def _register() -> None:
             continue
         kwargs = {} if scenario is None else {"scenarios": (scenario,)}
         # The per-scenario time limit is enforced inside the env (it depends on the scenario drawn).
-        register(id=env_id, entry_point="holo_env.env:make_env", kwargs=kwargs)
+        # The entry point lives in the layer that has every action interface; named, not imported.
+        register(id=env_id, entry_point="wrappers.registration:make_env", kwargs=kwargs)
 
 
 def _preload_in_forkserver() -> None:

@@ -63,3 +63,36 @@ def test_sb3_subproc_vec_env():
         obs, reward, done, infos = venv.step(np.stack([venv.action_space.sample() for _ in range(2)]))
     assert {"scenario", "is_success"} <= set(infos[0])
     venv.close()
+
+
+def test_a_physical_env_steps_without_torch_or_agents():
+    """The env layer stands alone: ``holo_env`` imports nothing above it, and only the ``mppi*``
+    interfaces bring in the planner (and torch)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, gymnasium as gym, holo_env\n"
+            "for action_type in ('physical', 'high', 'low'):\n"
+            "    env = gym.make('holo/MultiScenario-v0', action_type=action_type)\n"
+            "    env.reset(seed=0)\n"
+            "    for _ in range(3):\n"
+            "        env.step(env.action_space.sample())\n"
+            "loaded = sorted(m for m in sys.modules if m == 'torch' or m.split('.')[0] in ('agents', 'benchmarks'))\n"
+            "print(','.join(loaded))\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == ""
+
+
+def test_holo_env_imports_nothing_above_it():
+    import ast
+    from pathlib import Path
+
+    import holo_env
+
+    root = Path(holo_env.__file__).parent
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            for name in names:
+                assert name.split(".")[0] not in ("wrappers", "agents", "benchmarks"), f"{path.name} imports {name}"

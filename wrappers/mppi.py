@@ -3,7 +3,8 @@
 ``gym.make(id, action_type="mppi")`` is vanilla MPPI (``Discrete(1)``: there is nothing to
 choose, the planner drives); ``"mppi-high"`` takes meta-actions (``Discrete(5)``) and
 ``"mppi-low"`` normalised low-level actions (``Box(-1, 1, (2,))``) as priors. Each step plans
-with ``agents.mppi_policy.MPPIRefiner`` and executes the first refined control;
+with the planner it was given (``agents.mppi_policy.MPPIRefiner``; the wrappers import nothing of
+``agents``, ``wrappers.registration`` composes them) and executes the first refined control;
 ``info["mppi"]`` carries the effective sample size.
 """
 
@@ -20,16 +21,18 @@ class MPPIAction(gym.Wrapper):
     """MPPI around the agent's action (see the module docstring).
 
     :param env: an ``HoloDrivingEnv`` with its physical ``[a, delta]`` action.
-    :param prior_type: ``"none"``, ``"high"`` or ``"low"``.
-    :param refiner_kwargs: ``mppi_config``, ``cost_config``, ``seed``, ``num_threads`` of ``MPPIRefiner``.
+    :param refiner: the planner of that env, e.g. ``agents.mppi_policy.MPPIRefiner(env, prior_type)``
+        (what ``gym.make(id, action_type="mppi...")`` builds): its ``prior_type`` (``"none"``,
+        ``"high"`` or ``"low"``) sets the action space, ``refiner(agent_action)`` gives the control.
     """
 
-    def __init__(self, env: gym.Env, prior_type: str = "none", **refiner_kwargs: Any):
-        from agents.mppi_policy import MPPIRefiner  # agents builds on holo_env and wrappers
-
+    def __init__(self, env: gym.Env, refiner: Any):
         super().__init__(env)
-        self.refiner = MPPIRefiner(env, prior_type, **refiner_kwargs)
-        self.prior_type = prior_type
+        prior_type = getattr(refiner, "prior_type", None)
+        if prior_type not in ("none", "high", "low"):
+            raise TypeError(f"MPPIAction: refiner must be a planner with prior_type 'none', 'high' or 'low' "
+                            f"(e.g. agents.mppi_policy.MPPIRefiner(env, 'high')), got {refiner!r}")
+        self.refiner, self.prior_type = refiner, prior_type
         self._scale = np.asarray(env.action_space.high, dtype=np.float32)
         self.action_space = {"none": spaces.Discrete(1), "high": spaces.Discrete(5),
                              "low": spaces.Box(-1.0, 1.0, (2,), np.float32)}[prior_type]
@@ -50,24 +53,23 @@ class MPPIAction(gym.Wrapper):
 
 
 class HoloMPPIControl(gym.Wrapper):
-    """The env driven by ``agents.holo_mppi.HoloMPPI`` (Algorithm 1) around a fixed prior policy.
+    """The env driven by an ``agents.holo_mppi.HoloMPPI`` planner (Algorithm 1) around its prior.
 
-    ``HoloMPPIControl(env, prior_model, world_model=net)``: the action space is ``Discrete(1)``,
-    as for vanilla MPPI (the planner drives; ``step()`` ignores its argument), so any evaluation
-    loop, recorder or vec env runs HOLO-MPPI, SAC + MPPI (a low-level prior) or vanilla MPPI
-    (``policy=None``). ``info["mppi"]`` carries the prior plan and the effective sample size.
+    ``HoloMPPIControl(env, HoloMPPI(prior_model, env, world_model=net))``: the action space is
+    ``Discrete(1)``, as for vanilla MPPI (the planner drives; ``step()`` ignores its argument), so
+    any evaluation loop, recorder or vec env runs HOLO-MPPI, SAC + MPPI (a low-level prior) or
+    vanilla MPPI (``policy=None``). ``info["mppi"]`` carries the prior plan and the effective
+    sample size.
 
-    :param env: an ``HoloDrivingEnv`` with its physical ``[a, delta]`` action.
-    :param policy: the prior (an SB3 model or a callable with ``prior_type``), or ``None``.
-    :param world_model: an ``agents.world_model.ImageResidualNet``; ``None`` uses ``T`` alone.
-    :param planner_kwargs: ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``.
+    :param env: the ``HoloDrivingEnv`` (physical ``[a, delta]`` action) the planner was built on.
+    :param planner: a ``HoloMPPI`` (anything with SB3's ``predict`` and a ``refiner``).
     """
 
-    def __init__(self, env: gym.Env, policy: Any, world_model=None, **planner_kwargs: Any):
-        from agents.holo_mppi import HoloMPPI
-
+    def __init__(self, env: gym.Env, planner: Any):
         super().__init__(env)
-        self.planner = HoloMPPI(policy, env, world_model=world_model, **planner_kwargs)
+        if not (hasattr(planner, "predict") and hasattr(planner, "refiner")):
+            raise TypeError(f"HoloMPPIControl: planner must be an agents.holo_mppi.HoloMPPI, got {planner!r}")
+        self.planner = planner
         self.action_space = spaces.Discrete(1)
         self._obs = None
 
