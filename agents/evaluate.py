@@ -108,7 +108,7 @@ def main(argv=None) -> None:
 
 def report_section(args, body: str) -> str:
     """A markdown section: the model's training record (``models/<name>.json``), how it was evaluated."""
-    from benchmarks._report import cpu_model, git_commit
+    from agents.provenance import cpu_model, git_commit
 
     lines = [f"## {args.label}: `{args.model}`", ""]
     record_path = args.model.with_suffix(".json")

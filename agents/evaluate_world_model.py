@@ -104,7 +104,7 @@ def main(argv=None) -> None:
     import shlex
     import time
 
-    from benchmarks._report import cpu_model, git_commit
+    from agents.provenance import cpu_model, git_commit
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/world_model.pt"))

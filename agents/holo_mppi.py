@@ -26,6 +26,7 @@ from agents.inference import traced_policy
 from agents.mppi_policy import MPPIPolicy
 from agents.world_model import HybridWorldModel, ImageResidualNet
 from holo_env.meta_actions import meta_action_control
+from holo_env.planning_state import PlanningState
 
 
 class HoloMPPI(MPPIPolicy):
@@ -50,27 +51,30 @@ class HoloMPPI(MPPIPolicy):
             return self._prior_units(action.numpy())
         return self._agent_action(self.world.obs, deterministic)
 
-    def rollout_prior(self, obs: dict, deterministic: bool = True) -> np.ndarray:
-        """Phase 1.1: ``U_prior`` ``(H, 2)`` from the policy rolled out through the world model."""
-        u = self.refiner.env.unwrapped
-        neighbours, _ = u.neighbour_states()
-        self.world.reset(obs, u.ego_state(), neighbours, u.goal)
+    def rollout_prior(self, obs: dict, deterministic: bool = True, state: PlanningState | None = None) -> np.ndarray:
+        """Phase 1.1: ``U_prior`` ``(H, 2)`` from the policy rolled out through the world model,
+        starting from ``obs`` and ``state`` (default: the env's now)."""
+        state = state or self.refiner.observe()
+        self.world.reset(obs, state.ego, state.neighbours, state.goal)
         controls = []
         horizon = self.refiner.mppi_config.horizon
+        low, high = self.refiner.solver.low.numpy(), self.refiner.solver.high.numpy()
         for t in range(horizon):
             action = self._prior_action(deterministic)
             if self.refiner.prior_type == "high":
                 h = np.array([int(np.asarray(action).reshape(()))])
-                control = meta_action_control(u.lane_graph, self.world.ego[None], h, u.config.meta_action)[0]
+                control = meta_action_control(state.lane_graph, self.world.ego[None], h, state.meta_action)[0]
             else:
-                control = np.clip(np.asarray(action, dtype=float).reshape(2), u.action_space.low, u.action_space.high)
+                control = np.clip(np.asarray(action, dtype=float).reshape(2), low, high)
             controls.append(control)
             if t + 1 < horizon:  # the last prediction would feed no further query
                 self.world.advance(control)
         return np.stack(controls)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """SB3's signature; ``state`` is SB3's recurrent state (unused, returned as given)."""
         if self.policy is None:
             return super().predict(obs, state, episode_start, deterministic)
         self.refiner.start_step(episode_start)
-        return self.refiner.plan(self.rollout_prior(obs, deterministic)), state
+        moment = self.refiner.observe()
+        return self.refiner.plan(self.rollout_prior(obs, deterministic, moment), moment), state

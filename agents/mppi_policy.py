@@ -28,6 +28,7 @@ from agents.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from holo_env.geometry import bicycle_step
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
+from holo_env.planning_state import PlanningState
 
 PRIOR_TYPES = ("none", "high", "low")
 
@@ -61,7 +62,9 @@ def held_prior(control, horizon: int) -> np.ndarray:
 class MPPIRefiner:
     """Plans one control per step for ``env`` (any wrapper of an ``HoloDrivingEnv``).
 
-    :param env: the env whose state, lane graph, neighbours and goal the planner reads.
+    :param env: the env planned for: its control bounds, step and arrival radius set the model,
+        its episodes reset the planner, and ``observe()`` reads its ``planning_state()`` when a
+        call is given no state (pass a ``holo_env.PlanningState`` to plan on logged data).
     :param prior_type: ``"none"`` (vanilla MPPI), ``"high"`` (meta-action priors) or ``"low"``
         (low-level priors in physical units).
     :param seed: seed of the MPPI sampler; an episode started by ``env.reset(seed=s)`` reseeds it
@@ -110,37 +113,45 @@ class MPPIRefiner:
                 self.solver.generator.manual_seed(int(u.reset_seed))
         self._episode = u.episode
 
-    def prior(self, agent_action=None) -> np.ndarray:
-        """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI)."""
-        u = self.env.unwrapped
+    def observe(self) -> PlanningState:
+        """The env's current ``PlanningState`` (one call per control step)."""
+        return self.env.unwrapped.planning_state()
+
+    def prior(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
+        """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI) from ``state``
+        (default: the env's now)."""
         horizon = self.mppi_config.horizon
         if self.prior_type == "high":
-            return meta_action_prior(u.lane_graph, u.ego_state(), int(np.asarray(agent_action).reshape(())),
-                                     horizon, self.cost_config.dt, u.config.meta_action)
+            state = state or self.observe()
+            return meta_action_prior(state.lane_graph, state.ego, int(np.asarray(agent_action).reshape(())),
+                                     horizon, self.cost_config.dt, state.meta_action)
         if self.prior_type == "low":
             return held_prior(agent_action, horizon)
         if self._plan is None:
             return np.zeros((horizon, 2))
         return shift_plan(self._plan).cpu().numpy()
 
-    def cost(self) -> DrivingCost:
-        """The driving cost of the env's current state (neighbours, goal, lane graph)."""
-        u = self.env.unwrapped
-        neighbours, sizes = u.neighbour_states()
-        state = u.ego_state()
-        graph = u.lane_graph.local(state[:2], planning_reach(state[3], self.mppi_config, self.cost_config.dt))
-        return DrivingCost(graph, u.goal, neighbours, sizes, self.cost_config,
+    def cost(self, state: PlanningState | None = None) -> DrivingCost:
+        """The driving cost of one planning state (neighbours, goal, lane graph around the ego)."""
+        state = state or self.observe()
+        graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], self.mppi_config,
+                                                                     self.cost_config.dt))
+        return DrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
                            device=self.mppi_config.device, dtype=self.mppi_config.dtype)
 
-    def __call__(self, agent_action=None) -> np.ndarray:
+    def __call__(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """The physical ``[a, delta]`` to execute now."""
         self.start_step()
-        return self.plan(self.prior(agent_action))
+        state = state or self.observe()
+        return self.plan(self.prior(agent_action, state), state)
 
-    def plan(self, prior: np.ndarray) -> np.ndarray:
-        """MPPI around ``prior`` ``(H, 2)`` from the env's state; the first refined control."""
+    def plan(self, prior: np.ndarray, state: PlanningState | None = None) -> np.ndarray:
+        """MPPI around ``prior`` ``(H, 2)`` from ``state`` (default: the env's now); the first
+        refined control. The previous plan (kept between calls) is the second nominal of
+        ``previous_plan_share`` and vanilla MPPI's next prior."""
+        state = state or self.observe()
         previous = shift_plan(self._plan) if self._plan is not None and self.prior_type != "none" else None
-        result = self.solver.solve(self.env.unwrapped.ego_state(), prior, self.cost(), previous=previous)
+        result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous)
         self.last_prior, self.last_result, self._plan = prior, result, result.plan
         return result.action.cpu().numpy().astype(np.float32)
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from agents.train_world_model import WorldModelTrainConfig, command_line as world_model_command
 from agents.cli import command_line
 from agents.training import default_config, latest_checkpoint
-from benchmarks._report import git_commit
+from agents.provenance import git_commit
 
 MAX_ARTIFACT_BYTES = 20 * 2**20
 

@@ -56,7 +56,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks._report import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
+from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 
 DEFAULT_OUT = REPO_ROOT / "benchmarks" / "results" / "env_speed.md"
 REQUIRED_STEPS_PER_S = 300.0  # in every scenario, one core

@@ -43,7 +43,7 @@ import holo_env
 from agents.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
 from agents.mppi import MPPIConfig
 from agents.mppi_policy import MPPIRefiner, planning_reach
-from benchmarks._report import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
+from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
 
 NEIGHBOURS = 10

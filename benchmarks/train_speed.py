@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from agents.training import TrainConfig, make_envs, make_model
-from benchmarks._report import REPO_ROOT, cpu_model, git_commit, package_version
+from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version
 
 REQUIRED, GOAL = 150, 300  # DQN env steps/s on 2 cores
 

@@ -13,6 +13,7 @@ from holo_env.config import SCENARIOS, EnvConfig, RewardConfig
 from holo_env.env import HoloDrivingEnv
 from holo_env.lane_graph import LaneGraph, LaneProjection
 from holo_env.meta_actions import MetaAction, MetaActionConfig, meta_action_control
+from holo_env.planning_state import PlanningState
 
 __version__ = "0.1.0"
 
@@ -55,4 +56,4 @@ _register()
 _preload_in_forkserver()
 
 __all__ = ["ENV_IDS", "SCENARIOS", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
-           "LaneProjection", "MetaAction", "MetaActionConfig", "meta_action_control"]
+           "LaneProjection", "MetaAction", "MetaActionConfig", "PlanningState", "meta_action_control"]

@@ -29,8 +29,9 @@ collision, or leaving the road (ego centre farther than half a lane width from e
 centre-line). Truncation: ``EnvConfig.time_limit`` per scenario (20 / 30 / 35 / 25 s for
 straight / merge / roundabout / intersection).
 
-Planner-facing access (not in the observation): ``lane_graph``, ``ego_state()``,
-``neighbour_states()``, ``goal`` (world), ``scenario``.
+Planner-facing access (not in the observation): ``planning_state()`` (all of the following in
+one ``holo_env.PlanningState``), ``lane_graph``, ``ego_state()``, ``neighbour_states()``, ``goal``
+(world), ``scenario``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from holo_env.config import EnvConfig
 from holo_env.geometry import point_segment_distance
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import meta_action_control
+from holo_env.planning_state import PlanningState
 from holo_env.observation import GOAL_BOUND, KINEMATICS_FEATURES, goal_observation, kinematics_observation
 from holo_env.reward import REWARD_TERMS, reward_terms
 from holo_env.scenarios import BUILDERS, Scenario
@@ -201,6 +203,12 @@ class HoloDrivingEnv(gym.Env):
         states = np.array([[o.position[0], o.position[1], o.heading, o.speed] for o in others])
         sizes = np.array([[o.LENGTH, o.WIDTH] for o in others])
         return states, sizes
+
+    def planning_state(self) -> PlanningState:
+        """What a planner needs now, in one value: ego, neighbours and sizes, goal, lane graph."""
+        neighbours, sizes = self.neighbour_states()
+        return PlanningState(self.ego_state(), neighbours, sizes, self.goal.copy(), self.lane_graph,
+                             self.config.meta_action)
 
     def _require(self) -> Scenario:
         if self._scenario is None:

@@ -66,3 +66,35 @@ def test_check_env_passes_for_the_mppi_interfaces(action_type):
     env = gym.make("holo/Straight-v0", action_type=action_type)
     check_env(env, skip_render_check=True)
     env.close()
+
+
+def test_the_planner_plans_on_a_logged_state_as_on_the_live_env(make_env):
+    """``PlanningState`` carries all the planner reads: a state kept from step 0 plans, later and
+    on a fresh planner, exactly what the live env planned."""
+    import copy
+
+    from agents.mppi_policy import MPPIRefiner
+
+    env = make_env("holo/Intersection-v0")
+    env.reset(seed=5)
+    logged = copy.deepcopy(env.unwrapped.planning_state())
+    live = MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=200), seed=3)
+    live.start_step()
+    action = live(1)
+    for _ in range(4):
+        env.step(action)
+    replay = MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=200), seed=3)
+    replay.solver.generator.manual_seed(5)  # the live planner was reseeded by the env's reset seed
+    np.testing.assert_array_equal(replay.plan(replay.prior(1, logged), logged), action)
+
+
+def test_a_planning_state_rejects_malformed_arrays(make_env):
+    from holo_env import PlanningState
+
+    env = make_env("holo/Straight-v0")
+    env.reset(seed=0)
+    state = env.unwrapped.planning_state()
+    with pytest.raises(ValueError, match="PlanningState.ego"):
+        PlanningState(np.array([0.0, 0.0, np.nan, 1.0]), state.neighbours, state.sizes, state.goal, state.lane_graph)
+    with pytest.raises(ValueError, match="neighbours must be"):
+        PlanningState(state.ego, np.zeros((2, 3)), np.zeros((2, 2)), state.goal, state.lane_graph)

@@ -1,0 +1,46 @@
+"""``PlanningState``: everything a planner needs of one moment of an episode, in one value.
+
+The env offers it in one call (``HoloDrivingEnv.planning_state()``); the planners
+(``agents.mppi_policy.MPPIRefiner``, ``agents.holo_mppi.HoloMPPI``) take it instead of reading
+the env's internals, so a planner can run on logged or hand-made states as well as on a live env.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from holo_env.lane_graph import LaneGraph
+from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig
+
+
+@dataclass(frozen=True)
+class PlanningState:
+    """One planning moment (world frame, highway-env's: x right, y down).
+
+    :param ego: ``(4,)`` ``[px, py, psi, v]`` [m, m, rad, m/s].
+    :param neighbours: ``(M, 4)`` the other vehicles and obstacles, same layout (obstacles: v = 0).
+    :param sizes: ``(M, 2)`` their ``[length, width]`` [m].
+    :param goal: ``(2,)`` [m].
+    :param lane_graph: the episode's lane graph (``holo_env.lane_graph.LaneGraph``).
+    :param meta_action: the gains of ``g`` (to roll meta-actions out).
+    """
+
+    ego: np.ndarray
+    neighbours: np.ndarray
+    sizes: np.ndarray
+    goal: np.ndarray
+    lane_graph: LaneGraph
+    meta_action: MetaActionConfig = DEFAULT_META
+
+    def __post_init__(self):
+        shapes = {"ego": (self.ego, (4,)), "goal": (self.goal, (2,))}
+        for name, (value, shape) in shapes.items():
+            if np.shape(value) != shape or not np.all(np.isfinite(value)):
+                raise ValueError(f"PlanningState.{name}: expected a finite array of shape {shape}, "
+                                 f"got {np.asarray(value).tolist()!r}")
+        m = len(self.neighbours)
+        if np.shape(self.neighbours) != (m, 4) or np.shape(self.sizes) != (m, 2):
+            raise ValueError(f"PlanningState: neighbours must be (M, 4) and sizes (M, 2), got "
+                             f"{np.shape(self.neighbours)} and {np.shape(self.sizes)}")
