@@ -3,13 +3,47 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
+
+import numpy as np
 
 from holo_env.meta_actions import MetaActionConfig
 from holo_env.traffic import BehaviourRanges
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
+MAX_TRAFFIC_DENSITY = 10.0  # see EnvConfig.__post_init__
+
+
+def _is_real(value) -> bool:
+    """A real number (Python or numpy), not a bool (``True`` is an int to Python, not a density)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _bound(value: float, label: str | None) -> str:
+    return label if label is not None else f"{value:g}"
+
+
+def check_real(owner: str, name: str, value, low: float = -math.inf, high: float = math.inf, *,
+               low_open: bool = False, high_open: bool = False, unit: str = "", hint: str = "",
+               low_label: str | None = None, high_label: str | None = None) -> None:
+    """Raise ``ValueError`` naming ``owner.name``, the value and the valid range unless ``value`` is a
+    finite real number in it (``[low, high]``, ends open where asked; an infinite end is open)."""
+    ok = _is_real(value) and math.isfinite(value) and (value > low if low_open else value >= low) \
+        and (value < high if high_open else value <= high)
+    if not ok:
+        interval = (f"{'(' if low_open or math.isinf(low) else '['}{_bound(low, low_label)}, "
+                    f"{_bound(high, high_label)}{')' if high_open or math.isinf(high) else ']'}")
+        raise ValueError(f"{owner}.{name} must be a finite number in {interval}{' ' + unit if unit else ''}, "
+                         f"got {value!r}{'; ' + hint if hint else ''}")
+
+
+def check_int(owner: str, name: str, value, low: int, high: int, unit: str = "") -> None:
+    """Like ``check_real`` for an integer field (a Python or numpy int, not a bool or a float)."""
+    if not (isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)) and low <= value <= high):
+        raise ValueError(f"{owner}.{name} must be an int in [{low}, {high}]{' ' + unit if unit else ''}, "
+                         f"got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -24,6 +58,14 @@ class RewardConfig:
     speed_reference: float = 4.5  # [m/s] r_speed = clip((v - 4.5) / 4.5, -1, 1)
     lane_scale: float = 5.0  # [m^2] r_lane = min(d_lane^2 / 5, 1)
 
+    def __post_init__(self):
+        # The weights may take any sign (reward shaping is the user's call), but a NaN or an inf
+        # would poison every return it touches.
+        for name in ("arrival", "accident", "speed", "lane", "control"):
+            check_real("RewardConfig", name, getattr(self, name))
+        for name in ("speed_reference", "lane_scale"):  # divisors
+            check_real("RewardConfig", name, getattr(self, name), 0.0, math.inf, low_open=True)
+
 
 @dataclass(frozen=True)
 class EnvConfig:
@@ -31,6 +73,10 @@ class EnvConfig:
 
     Scenario sampling: ``scenarios`` names the scenarios ``reset`` draws from, either a sequence
     (uniform) or a mapping name -> weight.
+
+    Every field (and those of ``reward``, ``behaviour`` and ``meta_action``) is checked when the
+    config is built, hence at ``gym.make``: a value out of its range, NaN or inf raises
+    ``ValueError`` naming the field, the value and the valid range.
     """
 
     scenarios: tuple[str, ...] = SCENARIOS
@@ -38,19 +84,21 @@ class EnvConfig:
     scenario_weights: tuple[float, ...] | None = None
     """Relative probability of each entry of ``scenarios``; ``None`` is uniform."""
     policy_frequency: float = 5.0
-    """[Hz] control period 0.2 s (paper): one env step, one action."""
+    """[Hz] control period 0.2 s (paper): one env step, one action. In [1, 200]."""
     simulation_frequency: float = 15.0
     """[Hz] integration rate of the ego and the traffic, a whole multiple of ``policy_frequency``
     (highway-env's default, which the paper builds on): the action is held over the substeps, and
     collisions, leaving the road and arrival are checked at every substep. The planner keeps the
     paper's ``f`` with dt = 0.2 s, which is then a model of the simulator, not the simulator
-    itself; ``simulation_frequency=5`` makes them one (the setting before 2026-12)."""
+    itself; ``simulation_frequency=5`` makes them one (the setting before 2026-12). In [5, 200]."""
     time_limit: Mapping[str, float] = field(default_factory=lambda: {
         "straight": 20.0, "merge": 30.0, "roundabout": 35.0, "intersection": 25.0})
     """[s] episode truncation per scenario (not given in the paper; set so that a 9 m/s drive
-    reaches the farthest goal with ~30% spare)."""
+    reaches the farthest goal with ~30% spare). At least one control step; a partial mapping
+    overrides only the scenarios it names."""
     traffic_density: float = 1.0
-    """Multiplies every scenario's random traffic count; 0 gives empty roads."""
+    """Multiplies every scenario's random traffic count, in [0, 10]; 0 gives empty roads (the roads
+    are full at about 3-10, above which reset only spends longer failing to place vehicles)."""
     behaviour: BehaviourRanges = BehaviourRanges()
     """Per-vehicle IDM / MOBIL parameter ranges."""
     arrival_radius: float = 1.5  # [m] paper
@@ -68,30 +116,72 @@ class EnvConfig:
     """Gains of the meta-action model ``g`` (``holo_env.meta_actions``)."""
 
     def __post_init__(self):
+        # Every field is checked here, so a bad value fails at ``gym.make`` naming itself instead of
+        # deep in a reset or a step (NaN counts, hanging spawn loops, truncation at step 1).
         unknown = [s for s in self.scenarios if s not in SCENARIOS]
         if unknown or not self.scenarios:
             raise ValueError(f"EnvConfig.scenarios: unknown or empty {list(self.scenarios)}; "
                              f"valid names are {list(SCENARIOS)}")
         if self.scenario_weights is not None:
-            if len(self.scenario_weights) != len(self.scenarios) or min(self.scenario_weights) < 0 \
-                    or sum(self.scenario_weights) <= 0:
-                raise ValueError(f"EnvConfig.scenario_weights: expected {len(self.scenarios)} "
-                                 f"non-negative weights with a positive sum, got {self.scenario_weights}")
-        missing = [s for s in self.scenarios if s not in self.time_limit]
-        if missing:
-            raise ValueError(f"EnvConfig.time_limit: no limit for {missing}")
-        for name in ("policy_frequency", "arrival_radius", "perception_range", "position_scale",
-                     "speed_scale", "image_scale", "max_accel", "max_steer"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"EnvConfig.{name} must be > 0, got {getattr(self, name)}")
-        ratio = self.simulation_frequency / self.policy_frequency if self.policy_frequency > 0 else 0.0
-        if not (math.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+            weights = self.scenario_weights
+            if len(weights) != len(self.scenarios) or not all(_is_real(w) and 0 <= w < math.inf for w in weights) \
+                    or not 0 < sum(weights) < math.inf:
+                raise ValueError(f"EnvConfig.scenario_weights: expected {len(self.scenarios)} finite "
+                                 f"non-negative weights with a positive, finite sum, got {weights}")
+        # [Hz] 1 <= policy_frequency <= simulation_frequency <= 200 keeps a step at <= 200 substeps
+        # (~0.5 ms each); simulation_frequency >= 5 keeps the integration step <= 0.2 s (the paper's
+        # dt), in which a vehicle at 10 m/s moves 2 m, less than a vehicle length, so the collision
+        # test of each substep cannot step over another vehicle.
+        check_real("EnvConfig", "policy_frequency", self.policy_frequency, 1.0, 200.0, unit="Hz")
+        check_real("EnvConfig", "simulation_frequency", self.simulation_frequency, 5.0, 200.0, unit="Hz",
+                   hint="simulation_frequency=5 makes the simulator the planner's 0.2 s model")
+        ratio = self.simulation_frequency / self.policy_frequency
+        if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
             raise ValueError(f"EnvConfig.simulation_frequency must be a whole multiple (>= 1) of "
                              f"policy_frequency={self.policy_frequency}, got {self.simulation_frequency}")
-        if self.traffic_density < 0:
-            raise ValueError(f"EnvConfig.traffic_density must be >= 0, got {self.traffic_density}")
-        if self.max_vehicles < 1 or self.image_size < 8:
-            raise ValueError("EnvConfig: max_vehicles must be >= 1 and image_size >= 8")
+        self._check_time_limit()
+        # The builders ask for round(n * traffic_density) vehicles (n <= 12) and try each up to 10
+        # times (holo_env.scenarios.base.spawn_traffic), so a reset costs O(traffic_density) even
+        # once the roads are full (12 m min gap), which happens between 3 and 10: a density of 30
+        # places no more vehicles than 10. At 10 a reset takes ~10 ms (max ~22 ms over 100 seeds
+        # per scenario, vs ~1 ms at 1); at 1e6 it ran for minutes.
+        check_real("EnvConfig", "traffic_density", self.traffic_density, 0.0, MAX_TRAFFIC_DENSITY,
+                   hint="0 gives empty roads; the roads are full at about 3-10")
+        for name in ("arrival_radius", "perception_range", "position_scale", "speed_scale", "max_accel"):
+            check_real("EnvConfig", name, getattr(self, name), 0.0, math.inf, low_open=True)
+        # The bicycle model takes tan(delta): past pi/2 the steering changes sign.
+        check_real("EnvConfig", "max_steer", self.max_steer, 0.0, math.pi / 2, low_open=True, high_open=True,
+                   unit="rad", high_label="pi/2")
+        # [m/px] the static road layer is rasterised over the whole layout, (extent / scale)^2 pixels,
+        # at the first reset on each new layout: at 0.25 (16x the pixels of the default 1 m/px) a
+        # merge layout takes ~0.3 s, at 0.1 over 1 s. Above 10 m/px a vehicle is under a pixel.
+        check_real("EnvConfig", "image_scale", self.image_scale, 0.25, 10.0, unit="m/px")
+        # Rows beyond the ~30 vehicles the densest scenario holds (traffic_density=10) are always
+        # zero; an image is image_size^2 bytes per observation (1 MiB at 1024).
+        check_int("EnvConfig", "max_vehicles", self.max_vehicles, 1, 100)
+        check_int("EnvConfig", "image_size", self.image_size, 8, 1024, unit="px")
+        for name, expected in (("behaviour", BehaviourRanges), ("reward", RewardConfig),
+                               ("meta_action", MetaActionConfig)):
+            if not isinstance(getattr(self, name), expected):
+                raise ValueError(f"EnvConfig.{name} must be a {expected.__name__} (or, through from_kwargs "
+                                 f"and gym.make, a dict of its fields), got {getattr(self, name)!r}")
+
+    def _check_time_limit(self) -> None:
+        limits = self.time_limit
+        if not isinstance(limits, Mapping):
+            raise ValueError(f"EnvConfig.time_limit must be a mapping scenario -> seconds, e.g. "
+                             f"{{'straight': 20.0}}, got {limits!r}")
+        unknown = sorted(str(s) for s in limits if s not in SCENARIOS)
+        if unknown:
+            raise ValueError(f"EnvConfig.time_limit: unknown scenario(s) {unknown}; valid names are {list(SCENARIOS)}")
+        missing = [s for s in self.scenarios if s not in limits]
+        if missing:
+            raise ValueError(f"EnvConfig.time_limit: no limit for {missing}")
+        # max_steps = round(time_limit * policy_frequency): at least one control step, else every
+        # episode is truncated at its first step.
+        for name, seconds in limits.items():
+            check_real("EnvConfig", f"time_limit[{name!r}]", seconds, 1.0 / self.policy_frequency, math.inf,
+                       unit="s", low_label=f"1 / policy_frequency = {1.0 / self.policy_frequency:g}")
 
     @property
     def dt(self) -> float:
@@ -123,9 +213,14 @@ class EnvConfig:
             kwargs["scenarios"] = (scenarios,)
         elif isinstance(scenarios, Mapping):
             kwargs["scenarios"] = tuple(scenarios)
-            kwargs["scenario_weights"] = tuple(float(w) for w in scenarios.values())
+            # only numbers become floats: float("2") would let a string weight through
+            kwargs["scenario_weights"] = tuple(float(w) if _is_real(w) else w for w in scenarios.values())
         elif scenarios is not None:
-            kwargs["scenarios"] = tuple(scenarios)
+            try:
+                kwargs["scenarios"] = tuple(scenarios)
+            except TypeError:
+                raise ValueError(f"EnvConfig.scenarios must be a name, a list of names or a mapping name -> "
+                                 f"weight (valid names {list(SCENARIOS)}), got {scenarios!r}") from None
         for key, sub in (("reward", RewardConfig), ("behaviour", BehaviourRanges),
                          ("meta_action", MetaActionConfig)):
             if isinstance(kwargs.get(key), Mapping):

@@ -16,6 +16,7 @@ highway-env is the base here, overridden only where it is slow or leaks state:
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,36 @@ class BehaviourRanges:
     delta: tuple[float, float] = (3.5, 4.5)  # IDM velocity exponent
     politeness: tuple[float, float] = (0.0, 0.5)  # MOBIL
     lane_change_min_acc_gain: tuple[float, float] = (0.1, 0.3)  # [m/s^2] MOBIL
+
+    def __post_init__(self):
+        for name, (inside, interval, why) in _BEHAVIOUR_BOUNDS.items():
+            pair = getattr(self, name)
+            values = tuple(pair) if isinstance(pair, (tuple, list, np.ndarray)) else ()
+            if not (len(values) == 2 and all(_is_finite_real(v) and inside(v) for v in values)
+                    and values[0] <= values[1]):
+                raise ValueError(f"BehaviourRanges.{name} must be a range (low, high) with low <= high, both "
+                                 f"finite and in {interval} ({why}), got {pair!r}; a fixed value v is (v, v)")
+            object.__setattr__(self, name, (float(values[0]), float(values[1])))  # hashable, as the defaults
+
+
+def _is_finite_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
+
+
+# name -> (test of both ends of the range, the valid interval in words, why)
+_BEHAVIOUR_BOUNDS = {
+    "target_speed": (lambda v: v >= 0, "[0, inf)", "m/s; traffic never reverses"),
+    "time_wanted": (lambda v: v >= 0, "[0, inf)", "s, IDM's time headway"),
+    # highway-env's IDM gap is centre to centre: a shorter jam distance queues inside the vehicle ahead
+    "distance_wanted": (lambda v: v >= VEHICLE_LENGTH, f"[{VEHICLE_LENGTH:g}, inf)",
+                        "m, IDM's jam distance centre to centre: at least a vehicle length"),
+    # IDM's desired gap divides by sqrt(-comfort_acc_max * comfort_acc_min)
+    "comfort_acc_max": (lambda v: v > 0, "(0, inf)", "m/s^2, IDM's acceleration"),
+    "comfort_acc_min": (lambda v: v < 0, "(-inf, 0)", "m/s^2, IDM's deceleration"),
+    "delta": (lambda v: v > 0, "(0, inf)", "IDM's velocity exponent"),
+    "politeness": (lambda v: 0 <= v <= 1, "[0, 1]", "MOBIL's politeness factor"),
+    "lane_change_min_acc_gain": (lambda v: v >= 0, "[0, inf)", "m/s^2, MOBIL's threshold"),
+}
 
 
 LOCAL_SEARCH_LIMIT = 4.0  # [m] beyond this lane distance a vehicle's lane is searched map-wide

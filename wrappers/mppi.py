@@ -16,6 +16,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from wrappers.actions import META_ACTIONS, box_action, discrete_action
+
 
 class MPPIAction(gym.Wrapper):
     """MPPI around the agent's action (see the module docstring).
@@ -42,10 +44,16 @@ class MPPIAction(gym.Wrapper):
         return self.env.reset(**kwargs)
 
     def step(self, action=None):
-        if self.prior_type == "high" and not self.action_space.contains(int(np.asarray(action).reshape(()))):
-            raise ValueError(f"MPPIAction: expected a meta-action in 0..4, got {action!r}")
-        agent_action = None if self.prior_type == "none" else (
-            np.asarray(action, dtype=np.float32) * self._scale if self.prior_type == "low" else action)
+        # Checked, not coerced (wrappers.actions): what the action space holds, nothing else.
+        if self.prior_type == "none":
+            # The planner drives; the only action is 0 (what env.action_space.sample() gives).
+            discrete_action(action, 1, "MPPIAction", "0, the only action of vanilla MPPI's Discrete(1),",
+                            "the planner drives: call env.step(0) or env.step(env.action_space.sample())")
+            agent_action = None
+        elif self.prior_type == "high":
+            agent_action = discrete_action(action, 5, "MPPIAction", "a meta-action in 0..4", META_ACTIONS)
+        else:  # finite values outside [-1, 1] are clipped, as the planner clips its prior to the box
+            agent_action = np.clip(box_action(action, "MPPIAction"), -1.0, 1.0).astype(np.float32) * self._scale
         control = self.refiner(agent_action)
         obs, reward, terminated, truncated, info = self.env.step(control)
         info["mppi"] = {"effective_sample_size": self.refiner.last_result.effective_sample_size}
