@@ -2,6 +2,10 @@
 
 Top: training episode return (rolling mean over 100 episodes, from SB3's monitor files) and
 overall evaluation success. Bottom: evaluation success per scenario (``eval.csv``).
+
+Each training session (the first run and every ``--resume``) has its monitor files in
+``monitor/session_<n>/`` (``agents.training``); a run from before that has them in ``monitor/``
+itself, read as the first session. The sessions are merged in order into one step axis.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,20 +22,56 @@ import numpy as np
 import holo_env
 
 
-def training_episodes(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """``(timesteps, returns)`` of every training episode, in the order they ended."""
+def _session_rows(paths) -> list[tuple[float, float, int]]:
+    """``(end time, return, length)`` of the episodes in one session's monitor files, in the order they ended."""
     rows = []
-    for path in sorted((run_dir / "monitor").glob("*.monitor.csv")):
+    for path in paths:
         with path.open() as f:
             first = f.readline()
             start = json.loads(first[1:]).get("t_start", 0.0) if first.startswith("#") else 0.0
             for row in csv.DictReader(f):
                 rows.append((start + float(row["t"]), float(row["r"]), int(row["l"])))
-    if not rows:
-        return np.zeros(0), np.zeros(0)
-    rows.sort()
-    _, returns, lengths = map(np.asarray, zip(*rows))
-    return np.cumsum(lengths), returns
+    return sorted(rows)
+
+
+def monitor_sessions(run_dir: Path) -> list[tuple[int | None, list[Path]]]:
+    """``(start timestep or None, monitor files)`` of every training session, in order. The start is
+    the model's step count when the session began (its ``session.json``); None where it is not known."""
+    monitor = Path(run_dir) / "monitor"
+    sessions = []
+    legacy = sorted(monitor.glob("*.monitor.csv"))
+    if legacy:  # one directory for every session, each rewriting the files of the one before
+        sessions.append((0, legacy))
+    numbered = sorted((int(m.group(1)), p) for p in monitor.glob("session_*")
+                      if p.is_dir() and (m := re.fullmatch(r"session_(\d+)", p.name)))
+    for _, directory in numbered:
+        info = directory / "session.json"
+        start = json.loads(info.read_text()).get("start_timesteps") if info.exists() else None
+        sessions.append((start, sorted(directory.glob("*.monitor.csv"))))
+    return sessions
+
+
+def training_episodes(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(timesteps, returns)`` of every training episode, in the order they ended, over all sessions.
+
+    A session's steps count from where its model started (a resume: its checkpoint's steps). The
+    episodes a previous session ended past that point were undone with the rest of its progress
+    after the checkpoint, so they are dropped: the axis is the model's, as in ``eval.csv``, and it
+    only increases (a fresh run, starting at 0, supersedes every session before it). A session with
+    no recorded start continues from where the previous one stopped.
+    """
+    steps, returns = np.zeros(0, dtype=int), np.zeros(0)
+    for start, paths in monitor_sessions(run_dir):
+        rows = _session_rows(paths)
+        end = steps[-1] if len(steps) else 0
+        start = end if start is None else start
+        kept = steps <= start
+        steps, returns = steps[kept], returns[kept]
+        if rows:
+            _, session_returns, lengths = map(np.asarray, zip(*rows))
+            steps = np.concatenate([steps, start + np.cumsum(lengths)])
+            returns = np.concatenate([returns, session_returns])
+    return steps, returns
 
 
 def evaluations(run_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -11,12 +11,18 @@ fixes that ratio and derives how often to take a gradient step.
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import json
+import os
+import pickle
 import re
 import shlex
 import sys
+import tempfile
 import time
+import warnings
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -31,6 +37,10 @@ from agents.cli import add_config_options, command_line  # noqa: F401 (command_l
 from agents.networks import NetworkConfig, policy_kwargs
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
+SESSION_PATTERN = re.compile(r"session_(\d+)$")
+LEGACY_BUFFER = "replay_buffer.pkl"  # the one buffer of runs from before issue 16, rewritten in place
+# the arrays of an SB3 ReplayBuffer / DictReplayBuffer (the two observation ones are dicts in the latter)
+BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
 @dataclass
@@ -54,7 +64,7 @@ class TrainConfig:
     exploration_fraction: float = 0.2  # DQN: share of the training over which epsilon decays from 1 to its final value
     exploration_final_eps: float = 0.05  # DQN: epsilon after the decay
     target_update_interval: int = 10_000  # DQN: [env steps] between target network updates, SB3's default
-    checkpoint_every: int = 100_000  # [env steps] between checkpoints (the replay buffer is saved too: ~2.6 GB)
+    checkpoint_every: int = 100_000  # [env steps] between checkpoints (model + the buffer's filled rows: ~13 KB each)
     eval_every: int = 50_000  # [env steps] between evaluations on every scenario (eval.csv)
     eval_episodes: int = 10  # per scenario and evaluation
     torch_threads: int = 1  # torch.set_num_threads
@@ -85,13 +95,22 @@ class TrainConfig:
         return max(1, int(round(1 / per_vec_step))), 1
 
 
-def make_envs(config: TrainConfig):
+def new_monitor_session(out_dir: Path) -> Path:
+    """``<out_dir>/monitor/session_<n>``, ``n`` one past the last: SB3's Monitor rewrites its file, so
+    each session (a run or a resume) writes its own and ``agents.curves`` merges them in order."""
+    sessions = [int(m.group(1)) for p in (Path(out_dir) / "monitor").glob("session_*")
+                if (m := SESSION_PATTERN.search(p.name))]
+    return Path(out_dir) / "monitor" / f"session_{max(sessions, default=0) + 1}"
+
+
+def make_envs(config: TrainConfig, monitor_dir: Path | None = None):
+    """The vectorised training envs, their SB3 monitor files in ``monitor_dir`` (default: a new session)."""
     kwargs = {"action_type": config.action_type}
     cls = SubprocVecEnv if config.vec_env == "subproc" and config.n_envs > 1 else DummyVecEnv
     monitor = {"info_keywords": ("is_success", "scenario")}
+    monitor_dir = new_monitor_session(Path(config.out_dir)) if monitor_dir is None else monitor_dir
     return make_vec_env(config.env_id, n_envs=config.n_envs, seed=config.seed, vec_env_cls=cls,
-                        env_kwargs=kwargs, monitor_dir=str(Path(config.out_dir) / "monitor"),
-                        monitor_kwargs=monitor)
+                        env_kwargs=kwargs, monitor_dir=str(monitor_dir), monitor_kwargs=monitor)
 
 
 def make_model(config: TrainConfig, env):
@@ -116,10 +135,142 @@ def make_model(config: TrainConfig, env):
     return SAC("MultiInputPolicy", env, **common)
 
 
-def latest_checkpoint(out_dir: Path) -> tuple[Path, int] | None:
-    found = [(p, int(m.group(1))) for p in (out_dir / "checkpoints").glob("checkpoint_*_steps.zip")
+def zip_problem(path: Path) -> str:
+    """Why ``path`` is not a whole SB3 model zip ("" when it is): a kill while it was written truncates it."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names, corrupt = archive.namelist(), archive.testzip()  # testzip: every member's CRC
+    except (zipfile.BadZipFile, OSError, EOFError, RuntimeError) as error:
+        return f"{type(error).__name__}: {error}"
+    if corrupt is not None:
+        return f"its member {corrupt} is corrupt"
+    missing = {"data", "policy.pth"} - set(names)
+    return f"no {', '.join(sorted(missing))} in it: not an SB3 model" if missing else ""
+
+
+def checkpoints(out_dir: Path) -> list[tuple[Path, int]]:
+    """Every ``(checkpoint zip, steps)`` in ``<out_dir>/checkpoints``, newest first, whole or not."""
+    found = [(p, int(m.group(1))) for p in (Path(out_dir) / "checkpoints").glob("checkpoint_*_steps.zip")
              if (m := CHECKPOINT_PATTERN.search(p.name))]
-    return max(found, key=lambda x: x[1]) if found else None
+    return sorted(found, key=lambda x: x[1], reverse=True)
+
+
+def latest_checkpoint(out_dir: Path) -> tuple[Path, int] | None:
+    """The newest checkpoint whose model zip is whole; a truncated or corrupt one is skipped with a warning."""
+    for path, steps in checkpoints(out_dir):
+        problem = zip_problem(path)
+        if not problem:
+            return path, steps
+        warnings.warn(f"skipping checkpoint {path}: not a whole model zip ({problem})", stacklevel=2)
+    return None
+
+
+def buffer_path(directory: Path, steps: int) -> Path:
+    """The replay buffer saved with ``checkpoint_<steps>_steps.zip``."""
+    return Path(directory) / f"replay_buffer_{steps}.pkl"
+
+
+def write_atomically(path: Path, write) -> None:
+    """``write(file)`` into a temporary file next to ``path``, then rename it to ``path``: a kill
+    halfway leaves the previous ``path`` (or none), never a truncated one."""
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())  # on disk before the rename makes it the one to resume from
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _map_arrays(buffer, function) -> None:
+    """Replace each array of ``buffer`` (an SB3 ReplayBuffer, dict observations too) by ``function(array)``."""
+    for name in BUFFER_ARRAYS:
+        value = getattr(buffer, name, None)  # no next_observations with optimize_memory_usage
+        if isinstance(value, dict):
+            setattr(buffer, name, {key: function(array) for key, array in value.items()})
+        elif value is not None:
+            setattr(buffer, name, function(value))
+
+
+def save_replay_buffer(buffer, file) -> None:
+    """Pickle ``buffer`` with its filled rows only: SB3 preallocates ``buffer_size`` rows, so a pickle
+    of the whole would be GBs of zeros (2.7 GB at 200k transitions, however few were collected)."""
+    if buffer.full:
+        rows = buffer.buffer_size
+    else:  # with optimize_memory_usage, row pos holds the next observation of the last transition
+        rows = min(buffer.pos + int(getattr(buffer, "optimize_memory_usage", False)), buffer.buffer_size)
+    if rows < buffer.buffer_size:
+        buffer = copy.copy(buffer)  # a shallow copy with views of the rows: the live buffer is left alone
+        _map_arrays(buffer, lambda array: array[:rows])
+    pickle.dump(buffer, file, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def load_replay_buffer(model, path: Path) -> None:
+    """Give ``model`` the buffer ``save_replay_buffer`` (or SB3's ``save_replay_buffer``) wrote to
+    ``path``, its arrays back to their preallocated ``buffer_size`` rows; ``pos`` and ``full`` as saved."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    with Path(path).open("rb") as f:
+        buffer = pickle.load(f)
+    if not isinstance(buffer, ReplayBuffer):
+        raise ValueError(f"{path} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer")
+    if buffer.n_envs != model.n_envs:
+        raise ValueError(f"{path} was collected by {buffer.n_envs} envs, the model now runs {model.n_envs}: "
+                         f"resume with --n-envs {buffer.n_envs}")
+    rows = len(buffer.actions)
+    if rows < buffer.buffer_size:
+        def expand(array):
+            whole = np.zeros((buffer.buffer_size, *array.shape[1:]), dtype=array.dtype)
+            whole[:rows] = array
+            return whole
+
+        _map_arrays(buffer, expand)
+    # what SB3's OffPolicyAlgorithm.load_replay_buffer does besides unpickling (no HER here)
+    if not hasattr(buffer, "handle_timeout_termination"):  # pickled by SB3 < 2.1
+        buffer.handle_timeout_termination = False
+        buffer.timeouts = np.zeros_like(buffer.dones)
+    buffer.device = model.device
+    model.replay_buffer = buffer
+
+
+def resume_checkpoint(config: TrainConfig, env):
+    """``(model, checkpoint, buffer)`` from the newest checkpoint whose model zip and replay buffer
+    are whole (a truncated one is skipped with a warning naming it); failing that, the newest whole
+    model with no buffer (``buffer`` None, with a warning). None without a whole checkpoint."""
+    from stable_baselines3 import DQN, SAC
+
+    cls = DQN if config.algorithm == "dqn" else SAC
+    directory = Path(config.out_dir) / "checkpoints"
+    whole = []
+    for path, steps in checkpoints(Path(config.out_dir)):
+        problem = zip_problem(path)
+        if problem:
+            warnings.warn(f"skipping checkpoint {path}: not a whole model zip ({problem})", stacklevel=2)
+        else:
+            whole.append((path, steps))
+    for i, (path, steps) in enumerate(whole):
+        # a run from before issue 16 has one buffer, written after its newest checkpoint
+        for buffer in [buffer_path(directory, steps)] + ([directory / LEGACY_BUFFER] if i == 0 else []):
+            if not buffer.exists():
+                continue
+            model = cls.load(path, env=env, device=config.device)
+            try:
+                load_replay_buffer(model, buffer)
+            except Exception as error:  # noqa: BLE001 (a truncated pickle fails in many ways)
+                warnings.warn(f"skipping replay buffer {buffer}: it does not load ({type(error).__name__}: "
+                              f"{error})", stacklevel=2)
+                continue
+            return model, path, buffer
+    if not whole:
+        return None
+    path = whole[0][0]
+    warnings.warn(f"resuming from {path} without a replay buffer (no whole one in {directory}): training "
+                  "restarts from an empty buffer", stacklevel=2)
+    return cls.load(path, env=env, device=config.device), path, None
 
 
 def evaluate(model, config: TrainConfig, episodes: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
@@ -141,12 +292,13 @@ class TrainingCallback(BaseCallback):
         self.config = config
         self.out = Path(config.out_dir)
         self._next_checkpoint = self._next_eval = 0
+        self._last_checkpoint = -1
         self._start = time.time()
         status = self.out / "status.json"
         self._previous_wall = json.loads(status.read_text()).get("wall_time_s", 0.0) if status.exists() else 0.0
 
     def _on_training_start(self) -> None:
-        done = self.model.num_timesteps
+        done = self._last_checkpoint = self.model.num_timesteps  # resumed from its checkpoint, or 0
         self._next_checkpoint = (done // self.config.checkpoint_every + 1) * self.config.checkpoint_every
         self._next_eval = (done // self.config.eval_every + 1) * self.config.eval_every
 
@@ -160,17 +312,30 @@ class TrainingCallback(BaseCallback):
             self.save_checkpoint(steps)
         return True
 
+    def _on_training_end(self) -> None:
+        # a last checkpoint where training stopped, so that resuming to a larger total loses nothing
+        if self.model.num_timesteps != self._last_checkpoint:
+            self.save_checkpoint(self.model.num_timesteps)
+
     def save_checkpoint(self, steps: int) -> None:
         directory = self.out / "checkpoints"
         directory.mkdir(parents=True, exist_ok=True)
-        self.model.save(directory / f"checkpoint_{steps}_steps.zip")
-        if hasattr(self.model, "replay_buffer"):
-            self.model.save_replay_buffer(directory / "replay_buffer.pkl")
+        buffer = None
+        if getattr(self.model, "replay_buffer", None) is not None:
+            # the buffer before the model: a whole checkpoint zip then always has its whole buffer
+            buffer = buffer_path(directory, steps)
+            write_atomically(buffer, lambda f: save_replay_buffer(self.model.replay_buffer, f))
+        write_atomically(directory / f"checkpoint_{steps}_steps.zip", self.model.save)
+        self._last_checkpoint = steps
+        if buffer is not None:  # the older buffers only now that this checkpoint is whole (GBs each)
+            for old in [*directory.glob("replay_buffer_*.pkl"), directory / LEGACY_BUFFER]:
+                if old != buffer:
+                    old.unlink(missing_ok=True)
         for old, n in [(p, int(m.group(1))) for p in directory.glob("checkpoint_*_steps.zip")
                        if (m := CHECKPOINT_PATTERN.search(p.name))]:
             if n < steps - 2 * self.config.checkpoint_every:
                 old.unlink()  # keep the last few
-        self._write_status(steps)
+        self._write_status(steps, buffer)
 
     def record_evaluation(self, steps: int) -> None:
         results = evaluate(self.model, self.config, self.config.eval_episodes)
@@ -189,10 +354,12 @@ class TrainingCallback(BaseCallback):
 
         plot_learning_curves(self.out, self.out / "learning_curves.png")
 
-    def _write_status(self, steps: int) -> None:
+    def _write_status(self, steps: int, buffer: Path | None = None) -> None:
         status = {"timesteps": steps, "total_steps": self.config.total_steps,
                   "wall_time_s": round(self._previous_wall + time.time() - self._start, 1),
                   "checkpoint": f"checkpoints/checkpoint_{steps}_steps.zip"}
+        if buffer is not None:
+            status["replay_buffer"] = f"checkpoints/{buffer.name}"
         (self.out / "status.json").write_text(json.dumps(status, indent=2))
 
 
@@ -201,21 +368,26 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     torch.set_num_threads(config.torch_threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    env = make_envs(config)
-    checkpoint = latest_checkpoint(out) if resume else None
-    if checkpoint is not None:
-        from stable_baselines3 import DQN, SAC
-
-        cls = DQN if config.algorithm == "dqn" else SAC
-        model = cls.load(checkpoint[0], env=env, device=config.device)
-        buffer = out / "checkpoints" / "replay_buffer.pkl"
-        if buffer.exists():
-            model.load_replay_buffer(buffer)
-        print(f"resumed from {checkpoint[0]} at {model.num_timesteps} steps")
+    # temporary files of a checkpoint that a kill interrupted (write_atomically): GBs of nothing
+    for stale in (out / "checkpoints").glob(".*.tmp"):
+        stale.unlink(missing_ok=True)
+    session = new_monitor_session(out)
+    env = make_envs(config, session)
+    resumed = resume_checkpoint(config, env) if resume else None
+    checkpoint = None
+    if resumed is not None:
+        model, checkpoint, buffer = resumed
+        held = f"replay buffer {buffer.name} ({model.replay_buffer.size() * model.n_envs} transitions)" \
+            if buffer is not None else "no replay buffer"
+        print(f"resumed from {checkpoint} at {model.num_timesteps} steps, {held}")
     else:
         if resume:
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
+    # where this session's monitor files start on the run's step axis (agents.curves)
+    (session / "session.json").write_text(json.dumps(
+        {"start_timesteps": model.num_timesteps, "resumed_from": str(checkpoint) if checkpoint else None,
+         "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=2))
     module = f"agents.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
     record = {**asdict(config), "command": shlex.join(["python", "-m", module, *sys.argv[1:]])}
     (out / "config.json").write_text(json.dumps(record, indent=2, default=str))
@@ -258,4 +430,5 @@ def main(algorithm: str, description: str, argv=None) -> None:
     train(config, resume=resume, progress_bar=progress_bar)
 
 
-__all__ = ["TrainConfig", "train", "evaluate", "latest_checkpoint", "main"]
+__all__ = ["TrainConfig", "train", "evaluate", "latest_checkpoint", "resume_checkpoint", "save_replay_buffer",
+           "load_replay_buffer", "main"]

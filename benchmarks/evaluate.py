@@ -11,7 +11,8 @@ every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/su
 
 Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``g``), ``SAC``,
 ``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
-residual, else the shift map alone). A method whose model is not given is skipped.
+residual, else the shift map alone). A method whose model is not given is skipped; every model given
+is loaded and checked (kind, action space) once before an episode runs, a bad one is a usage error.
 
 Several trained models (``--prior a.zip b.zip ...``, ``--sac ...``): every method runs every
 episode with each of its models; as the paper does, Table I gives success as the mean +- std over
@@ -125,11 +126,101 @@ def model_paths(value) -> list[str]:
     return [value] if isinstance(value, str) and value else [str(v) for v in value or []]
 
 
+class ModelError(ValueError):
+    """A model option names no usable model (``main`` turns it into a usage error)."""
+
+
+# a non-editable install (``pip install .``) ships the code only, so the README's paths do not exist there
+SHIPPED_MODELS = ("the shipped models are in the repository's models/ folder, which only a source checkout has "
+                  "(git clone the repository, then pip install -e . and run from its root)")
+ALGORITHMS = {"prior": ("DQN", "the high-level prior, a Discrete(5) meta-action policy"),
+              "sac": ("SAC", "the low-level baseline, a Box control policy")}
+
+
+def _existing(option: str, path: str) -> Path:
+    """``path`` as given: SB3's ``load`` would try ``path + ".zip"`` and name that in its error instead."""
+    given = Path(path)
+    if given.is_file():
+        return given
+    hint = f" (there is {path}.zip: pass that)" if Path(f"{path}.zip").is_file() else ""
+    problem = "is a directory, not a model file" if given.is_dir() else "no such file"
+    raise ModelError(f"{option} {path}: {problem}{hint}; {SHIPPED_MODELS}")
+
+
+def load_sb3_model(kind: str, path: str):
+    """The ``--prior`` (DQN, Discrete(5) actions) or ``--sac`` (SAC, Box actions) model at ``path``,
+    checked: ``ModelError`` naming the path and the problem otherwise."""
+    import zipfile
+
+    import gymnasium as gym
+    from stable_baselines3 import DQN, SAC
+
+    from holo_env.meta_actions import MetaAction
+
+    option, (name, role) = f"--{kind}", ALGORITHMS[kind]
+    file = _existing(option, path)
+    try:  # the saved policy class tells the algorithm apart before SB3 fails on a missing attribute
+        with zipfile.ZipFile(file) as archive:
+            module = json.loads(archive.read("data"))["policy_class"].get("__module__", "")
+    except (zipfile.BadZipFile, KeyError, ValueError, TypeError, AttributeError, OSError) as error:
+        raise ModelError(f"{option} {path}: not an SB3 model zip ({type(error).__name__}: {error})") from None
+    found = next((algorithm.upper() for algorithm in ("dqn", "sac", "td3", "ddpg", "ppo", "a2c")
+                  if f".{algorithm}." in f".{module}."), None)
+    if found is not None and found != name:
+        raise ModelError(f"{option} {path}: an SB3 {found} model; {option} takes a {name} ({role})")
+    try:
+        model = (DQN if name == "DQN" else SAC).load(file, device="cpu")
+    except Exception as error:  # noqa: BLE001 (whatever SB3 raises, the message names the file)
+        raise ModelError(f"{option} {path}: cannot be loaded as an SB3 {name} ({type(error).__name__}: {error})") \
+            from None
+    space = model.action_space
+    fits = (isinstance(space, gym.spaces.Discrete) and space.n == len(MetaAction) if kind == "prior"
+            else isinstance(space, gym.spaces.Box))
+    if not fits:
+        raise ModelError(f"{option} {path}: its action space is {space}; {option} takes {role}")
+    return model
+
+
+def load_world_model(path: str):
+    """The ``ImageResidualNet`` whose state dict is at ``path``, checked (``ModelError`` otherwise)."""
+    import zipfile
+
+    import torch
+
+    from agents.world_model import ImageResidualNet
+
+    file = _existing("--world-model", path)
+    wanted = "--world-model takes the state dict of an agents.world_model.ImageResidualNet (world_model.pt)"
+    if zipfile.is_zipfile(file):
+        with zipfile.ZipFile(file) as archive:
+            if "policy.pth" in archive.namelist():
+                raise ModelError(f"--world-model {path}: an SB3 model zip (for --prior or --sac); {wanted}")
+    try:
+        state = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 (a corrupt or foreign file: torch's message names no path)
+        # torch's first line on a file it cannot unpickle is advice about weights_only, not the problem
+        detail = "cannot unpickle it" if "Weights only load failed" in str(error) else \
+            (str(error).splitlines() or [""])[0][:200]
+        raise ModelError(f"--world-model {path}: not a torch state dict ({type(error).__name__}: {detail}); "
+                         f"{wanted}") from None
+    if not isinstance(state, dict):
+        raise ModelError(f"--world-model {path}: holds a {type(state).__name__}; {wanted}")
+    net = ImageResidualNet().eval()
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as error:  # the keys or shapes of another network: the first lines say which
+        detail = " ".join(str(error).split())
+        raise ModelError(f"--world-model {path}: does not load into agents.world_model.ImageResidualNet "
+                         f"({detail[:300]}{'...' if len(detail) > 300 else ''})") from None
+    return net
+
+
 def load_models(args) -> dict:
     """The models named in ``args``, and the MPPI config of the prior-driven planners.
 
     ``"prior"`` / ``"sac"``: the first model of each kind (what ``make_policy`` uses);
     ``"by_path"``: every learned model by its path (``run_job`` puts the job's one in its kind's place).
+    Every model is checked as it loads: ``ModelError`` names the path and the problem.
     """
     models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
                                                              holo_env.EnvConfig.simulation_frequency)}}
@@ -138,35 +229,35 @@ def load_models(args) -> dict:
     for kind in ("prior", "sac"):
         paths = model_paths(getattr(args, kind))
         if paths:
-            from stable_baselines3 import DQN, SAC
-
-            algorithm = DQN if kind == "prior" else SAC
-            models.setdefault("by_path", {}).update({path: algorithm.load(path, device="cpu") for path in paths})
+            models.setdefault("by_path", {}).update({path: load_sb3_model(kind, path) for path in paths})
             models[kind] = models["by_path"][paths[0]]
     if args.world_model:
-        import torch
-
-        from agents.world_model import ImageResidualNet
-
-        net = ImageResidualNet().eval()
-        net.load_state_dict(torch.load(args.world_model))
-        models["world_model"] = net
+        models["world_model"] = load_world_model(args.world_model)
     return models
 
 
 _MODELS: dict = {}
+_INIT_ERROR: str = ""  # why this worker could not load the models ("" once it did)
 
 
 def _init_worker(args) -> None:
-    global _MODELS
-    _MODELS = load_models(args)
+    # An initializer that raises kills its worker, and the pool starts another in its place, for
+    # ever: catch it here and let every job fail instead, so that the parent sees the error.
+    global _MODELS, _INIT_ERROR
+    try:
+        _MODELS, _INIT_ERROR = load_models(args), ""
+    except Exception as error:  # noqa: BLE001
+        _MODELS, _INIT_ERROR = {}, f"{type(error).__name__}: {error}"
 
 
 def run_job(job: Job, models: dict | None = None) -> dict:
     """One episode of one method; the record appended to ``episodes.jsonl``."""
     import gymnasium as gym
 
-    models = _MODELS if models is None else models
+    if models is None:
+        if _INIT_ERROR:
+            raise RuntimeError(f"the worker could not load the models: {_INIT_ERROR}")
+        models = _MODELS
     kind = MODEL_KIND.get(job.method)
     if kind and job.model:
         models = {**models, kind: models["by_path"][job.model]}
@@ -206,7 +297,7 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
     import datetime
     import shlex
 
-    from benchmarks._report import cpu_model, git_commit
+    from agents.provenance import cpu_model, git_commit
 
     command = "python -m benchmarks.evaluate " + shlex.join(sys.argv[1:] if argv is None else argv)
     session = {"command": command, "commit": commit or git_commit(), "cpu": cpu_model(), "workers": args.workers,
@@ -247,8 +338,9 @@ def report_header(out: Path) -> str:
     return "\n".join(lines) + "\n\n"
 
 
-def run_jobs(jobs: list[Job], log: Path, args, desc: str) -> None:
-    """Run ``jobs`` in ``args.workers`` processes, appending each record to ``log`` as it finishes."""
+def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = None) -> None:
+    """Run ``jobs`` in ``args.workers`` processes, appending each record to ``log`` as it finishes;
+    ``models``: ``load_models(args)`` if the caller has them (one worker uses them, not a reload)."""
     if not jobs:
         return
     with log.open("a") as f, tqdm(total=len(jobs), desc=desc, file=sys.stderr) as bar:
@@ -259,7 +351,7 @@ def run_jobs(jobs: list[Job], log: Path, args, desc: str) -> None:
                     f.flush()
                     bar.update()
         else:
-            models = load_models(args)
+            models = load_models(args) if models is None else models
             for job in jobs:
                 f.write(json.dumps(run_job(job, models)) + "\n")
                 f.flush()
@@ -324,11 +416,18 @@ def main(argv=None) -> None:
     jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p) for s in args.scenarios for i in range(args.episodes)
             for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST])
             for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""]) if (m, s, i, c, p) not in finished]
-    from benchmarks._report import git_commit
+    from agents.provenance import git_commit
 
     started, commit = time.time(), git_commit()
-    run_jobs(validation, validation_log, args, "validation episodes (the FHP rule)")
-    run_jobs(jobs, log, args, "episodes")
+    loaded = None
+    if jobs or validation:
+        # every model once, here, before a worker starts: a bad path fails now, with the path as given
+        try:
+            loaded = load_models(args)
+        except ModelError as error:
+            parser.error(str(error))
+    run_jobs(validation, validation_log, args, "validation episodes (the FHP rule)", loaded)
+    run_jobs(jobs, log, args, "episodes", loaded)
     if jobs or validation:
         record_session(args, len(jobs), time.time() - started, argv, len(validation), commit)
     records, validation = read_log(log), read_log(validation_log)
