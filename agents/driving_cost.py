@@ -33,6 +33,7 @@ import torch
 from holo_env.geometry import (VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity, point_segment_distance,
                                rectangles_overlap)
 from holo_env.lane_graph import LaneGraph
+from holo_env.limits import LIMITS
 
 TERMINAL_COSTS = ("linear", "saturated")
 
@@ -50,8 +51,8 @@ class DrivingCostConfig:
     w_collision: float = 100.0  # w_col
     terminal: str = "linear"  # or "saturated" (eq. terminal_cost)
     w_terminal: float = 1.0  # the paper sweeps {1, 5, 10}
-    arrival_radius: float = 1.5  # [m]
-    dt: float = 0.2  # [s] for the neighbours' constant-velocity prediction
+    arrival_radius: float = LIMITS.arrival_radius  # [m]
+    dt: float = LIMITS.control_period  # [s] for the neighbours' constant-velocity prediction
 
     def __post_init__(self):
         if self.terminal not in TERMINAL_COSTS:

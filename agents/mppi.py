@@ -70,6 +70,8 @@ from typing import Callable
 
 import torch
 
+from holo_env.limits import LIMITS
+
 Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 Cost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -82,8 +84,8 @@ class MPPIConfig:
     samples: int = 1000  # K
     noise_std: tuple[float, ...] = (0.8, 0.157)  # sqrt of diag(Sigma): [m/s^2], [rad]
     temperature: float = 0.01  # lambda
-    control_low: tuple[float, ...] = (-5.0, -math.pi / 3)  # u_min
-    control_high: tuple[float, ...] = (5.0, math.pi / 3)  # u_max
+    control_low: tuple[float, ...] = LIMITS.control_low  # u_min = (-a_max, -delta_max)
+    control_high: tuple[float, ...] = LIMITS.control_high  # u_max
     include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
     previous_plan_share: float = 0.0  # samples around the shifted previous plan (extension; paper: 0)
     device: str = "cpu"  # "cuda" when asked for and available

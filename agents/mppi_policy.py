@@ -26,6 +26,7 @@ import torch
 from agents.driving_cost import DrivingCost, DrivingCostConfig
 from agents.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from holo_env.geometry import bicycle_step
+from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
 from holo_env.planning_state import PlanningState
@@ -33,7 +34,7 @@ from holo_env.planning_state import PlanningState
 PRIOR_TYPES = ("none", "high", "low")
 
 
-def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon: int, dt: float = 0.2,
+def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon: int, dt: float = LIMITS.control_period,
                       config: MetaActionConfig = DEFAULT_META) -> np.ndarray:
     """``(H, 2)`` controls of meta-action ``action`` held for H steps from ``state`` ``(4,)``."""
     x = np.asarray(state, dtype=float)[None]
@@ -81,7 +82,7 @@ class MPPIRefiner:
         if num_threads is not None:
             torch.set_num_threads(num_threads)
         self.env, self.prior_type = env, prior_type
-        # The planner's model is the simulator's: its step, arrival radius and control bounds.
+        # The defaults agree with the env's (holo_env.limits); an env configured otherwise is followed.
         u = env.unwrapped
         cost_config = replace(cost_config, dt=u.config.dt, arrival_radius=u.config.arrival_radius)
         mppi_config = replace(mppi_config, control_low=tuple(float(x) for x in u.action_space.low),

@@ -9,6 +9,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from holo_env.limits import LIMITS
 from holo_env.meta_actions import MetaActionConfig
 from holo_env.traffic import BehaviourRanges
 
@@ -83,7 +84,7 @@ class EnvConfig:
     """Scenarios drawn at each reset (uniformly unless ``scenario_weights`` is given)."""
     scenario_weights: tuple[float, ...] | None = None
     """Relative probability of each entry of ``scenarios``; ``None`` is uniform."""
-    policy_frequency: float = 5.0
+    policy_frequency: float = 1.0 / LIMITS.control_period
     """[Hz] control period 0.2 s (paper): one env step, one action. In [1, 200]."""
     simulation_frequency: float = 15.0
     """[Hz] integration rate of the ego and the traffic, a whole multiple of ``policy_frequency``
@@ -101,7 +102,7 @@ class EnvConfig:
     are full at about 3-10, above which reset only spends longer failing to place vehicles)."""
     behaviour: BehaviourRanges = BehaviourRanges()
     """Per-vehicle IDM / MOBIL parameter ranges."""
-    arrival_radius: float = 1.5  # [m] paper
+    arrival_radius: float = LIMITS.arrival_radius  # [m] paper
     max_vehicles: int = 10
     """Rows of the kinematics observation, ego included (paper: 10)."""
     perception_range: float = 100.0  # [m] vehicles farther than this are absent
@@ -109,8 +110,8 @@ class EnvConfig:
     speed_scale: float = 20.0  # [m/s] kinematics vx, vy are divided by this
     image_size: int = 80  # [px] paper: 80 x 80
     image_scale: float = 1.0  # [m/px] an 80 m x 80 m view, ego-centred, world-axis aligned
-    max_accel: float = 5.0  # [m/s^2] |a| bound of the low-level action (paper's a_max)
-    max_steer: float = math.pi / 3  # [rad] |delta| bound (paper's delta_max)
+    max_accel: float = LIMITS.max_accel  # [m/s^2] |a| bound of the low-level action (paper's a_max)
+    max_steer: float = LIMITS.max_steer  # [rad] |delta| bound (paper's delta_max)
     reward: RewardConfig = RewardConfig()
     meta_action: MetaActionConfig = MetaActionConfig()
     """Gains of the meta-action model ``g`` (``holo_env.meta_actions``)."""

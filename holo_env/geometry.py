@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from holo_env.limits import LIMITS
+
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH
 VEHICLE_WIDTH = 2.0  # [m] highway-env's Vehicle.WIDTH
 HALF_WHEELBASE = VEHICLE_LENGTH / 2  # [m] the paper's l: highway-env divides by LENGTH / 2
@@ -47,7 +49,7 @@ def wrap_to_pi(angle):
     return angle - (2 * math.pi) * xp.round(angle / (2 * math.pi))
 
 
-def bicycle_step(state, control, dt: float = 0.2, half_wheelbase: float = HALF_WHEELBASE):
+def bicycle_step(state, control, dt: float = LIMITS.control_period, half_wheelbase: float = HALF_WHEELBASE):
     """One explicit-Euler step of the paper's kinematic bicycle model (highway-env's ``Vehicle.step``).
 
     ``beta = arctan(tan(delta) / 2)``; position moves along ``psi + beta`` at the *current* speed,

@@ -41,6 +41,7 @@ import numpy as np
 
 from holo_env.geometry import HALF_WHEELBASE, array_module, clamp, wrap_to_pi
 from holo_env.lane_graph import LaneGraph
+from holo_env.limits import LIMITS
 
 
 class MetaAction(IntEnum):
@@ -59,12 +60,12 @@ class MetaActionConfig:
 
     speed_grid: tuple[float, ...] = (0.0, 4.5, 9.0)  # [m/s] target speeds V
     speed_gain: float = 1 / 0.6  # [1/s] K_a
-    max_accel: float = 5.0  # [m/s^2] a_max
+    max_accel: float = LIMITS.max_accel  # [m/s^2] a_max
     lookahead_time: float = 0.1  # [s] tau_p
     lateral_gain: float = 0.5  # [1/s] K_lat
     max_heading_correction: float = math.pi / 4  # [rad] psi_bar
     heading_gain: float = 3.0  # [1/s] K_psi
-    max_steer: float = math.pi / 3  # [rad] delta_max
+    max_steer: float = LIMITS.max_steer  # [rad] delta_max
     tan_margin: float = 1e-3  # [rad] eps before the tan
     min_speed: float = 1e-2  # [m/s] floor of nz(v)
     half_wheelbase: float = HALF_WHEELBASE  # [m] l

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from holo_env.config import EnvConfig
+from holo_env.limits import LIMITS
 
 REWARD_TERMS = ("arrival", "accident", "speed", "lane", "control")
 
@@ -19,7 +20,7 @@ def lane_term(lateral_offset, scale: float = 5.0):
     return np.minimum(np.square(lateral_offset) / scale, 1.0)
 
 
-def control_term(control, max_accel: float = 5.0, max_steer: float = np.pi / 3):
+def control_term(control, max_accel: float = LIMITS.max_accel, max_steer: float = LIMITS.max_steer):
     """``r_control = (a / 5)^2 + (delta / (pi/3))^2``; ``control``: ``(..., 2)`` ``[a, delta]``."""
     control = np.asarray(control)
     return (control[..., 0] / max_accel) ** 2 + (control[..., 1] / max_steer) ** 2
