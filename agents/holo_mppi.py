@@ -3,14 +3,14 @@
 Phase 1.1: from the current observation, for t = 0..H-1: ``h_t = pi(o_t)``, ``u_t = g(x_t, h_t)``
 (a low-level policy gives ``u_t`` directly), ``o_{t+1} = F_phi(x_t, o_t, u_t)``; this gives
 ``U_prior``. Phases 1.2-1.3: MPPI around ``U_prior`` with the analytic roll-outs of
-``agents.driving_cost`` (the image is not predicted for the samples, as in the paper). The first
+``agents.planning.driving_cost`` (the image is not predicted for the samples, as in the paper). The first
 refined control is executed.
 
 One class serves every prior: a high-level SB3 model (``Discrete(5)``) is HOLO-MPPI, a
 low-level one (``Box``) is SAC + MPPI, ``None`` is vanilla MPPI. Without a trained world model
 (``world_model=None``) the image is predicted by the shift map ``T`` alone.
 
-SB3 priors run traced on tensors in the roll-out (``agents.inference``), which takes the same
+SB3 priors run traced on tensors in the roll-out (``agents.networks.inference``), which takes the same
 greedy actions as ``model.predict(obs, deterministic=True)`` at a fraction of its overhead.
 """
 
@@ -22,9 +22,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from agents.inference import traced_policy
-from agents.mppi_policy import MPPIPolicy
-from agents.world_model import HybridWorldModel, ImageResidualNet
+from agents.networks.inference import traced_policy
+from agents.planning.mppi_policy import MPPIPolicy
+from agents.networks.world_model import HybridWorldModel, ImageResidualNet
 from holo_env.meta_actions import meta_action_control
 from holo_env.planning_state import PlanningState
 

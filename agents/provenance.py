@@ -1,6 +1,6 @@
 """Provenance of every number we write: the commit, the machine, the versions; one-core pinning for timings.
 
-Used by the training CLIs and `agents.ship` (model records) and by every benchmark report, so it
+Used by the training CLIs and `agents.training.ship` (model records) and by every benchmark report, so it
 lives in the lowest layer that writes records (benchmarks build on agents, never the reverse)."""
 
 from __future__ import annotations

@@ -50,8 +50,8 @@ import numpy as np
 from tqdm import tqdm
 
 import holo_env
-from agents.driving_cost import TERMINAL_COSTS, DrivingCostConfig
-from agents.mppi import MPPIConfig
+from agents.planning.driving_cost import TERMINAL_COSTS, DrivingCostConfig
+from agents.planning.mppi import MPPIConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
 # module); its names stay importable from here, as tests and older scripts import them
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS,  # noqa: F401
@@ -102,7 +102,7 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     torch.set_num_threads(1)
     u = env.unwrapped
     if method == "MPPI":
-        from agents.mppi_policy import MPPIPolicy
+        from agents.planning.mppi_policy import MPPIPolicy
 
         planner = MPPIPolicy(None, env, cost_config=cost)
         return lambda obs: planner.predict(obs)[0]
@@ -187,10 +187,10 @@ def load_world_model(path: str):
 
     import torch
 
-    from agents.world_model import ImageResidualNet
+    from agents.networks.world_model import ImageResidualNet
 
     file = _existing("--world-model", path)
-    wanted = "--world-model takes the state dict of an agents.world_model.ImageResidualNet (world_model.pt)"
+    wanted = "--world-model takes the state dict of an agents.networks.world_model.ImageResidualNet (world_model.pt)"
     if zipfile.is_zipfile(file):
         with zipfile.ZipFile(file) as archive:
             if "policy.pth" in archive.namelist():
@@ -210,7 +210,7 @@ def load_world_model(path: str):
         net.load_state_dict(state)
     except RuntimeError as error:  # the keys or shapes of another network: the first lines say which
         detail = " ".join(str(error).split())
-        raise ModelError(f"--world-model {path}: does not load into agents.world_model.ImageResidualNet "
+        raise ModelError(f"--world-model {path}: does not load into agents.networks.world_model.ImageResidualNet "
                          f"({detail[:300]}{'...' if len(detail) > 300 else ''})") from None
     return net
 
@@ -373,7 +373,7 @@ def main(argv=None) -> None:
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
-                             "(an extension, agents.mppi; the paper: 0). Use its own --out")
+                             "(an extension, agents.planning.mppi; the paper: 0). Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")

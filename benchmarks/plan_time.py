@@ -3,7 +3,7 @@
 Problem, per scenario: the state of a seeded episode, its real lane graph and goal, and exactly
 10 neighbours (the nearest ones of the episode, topped up with vehicles parked on lanes within
 40 m when the episode has fewer), K = 1000 samples, H = 8, the paper's cost and hyperparameters.
-One call of ours is what ``agents.mppi_policy.MPPIRefiner`` does each step: build the driving
+One call of ours is what ``agents.planning.mppi_policy.MPPIRefiner`` does each step: build the driving
 cost of the state (local lane graph, neighbour predictions) and run ``MPPI.solve``.
 
 Reference: the ``pytorch-mppi`` package (benchmark-only dependency) with the same dynamics
@@ -40,9 +40,9 @@ import torch
 from tqdm import tqdm
 
 import holo_env
-from agents.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
-from agents.mppi import MPPIConfig
-from agents.mppi_policy import MPPIRefiner, planning_reach
+from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
+from agents.planning.mppi import MPPIConfig
+from agents.planning.mppi_policy import MPPIRefiner, planning_reach
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agents.driving_cost import TERMINAL_COSTS  # the one list of terminal forms (this imports torch)
+from agents.planning.driving_cost import TERMINAL_COSTS  # the one list of terminal forms (this imports torch)
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
 MODEL_KIND = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}  # the model a method needs

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents.networks import HoloFeaturesExtractor, NetworkConfig, policy_kwargs
-from agents.training import TrainConfig, latest_checkpoint, main
+from agents.networks.policy import HoloFeaturesExtractor, NetworkConfig, policy_kwargs
+from agents.training.common import TrainConfig, latest_checkpoint, main
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
     from stable_baselines3 import DQN, SAC
 
     model = (DQN if algorithm == "dqn" else SAC).load(out / "final_model.zip")
-    from agents.evaluate import load_model
+    from agents.training.evaluate import load_model
 
     loaded, interface = load_model(out / "final_model.zip")
     assert isinstance(loaded, type(model)) and interface == ("high" if algorithm == "dqn" else "low")
@@ -96,7 +96,7 @@ def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
 
 
 def test_evaluate_reference_policies_run_paired_episodes():
-    from agents.evaluate import run_episodes
+    from agents.training.evaluate import run_episodes
 
     idle = run_episodes(lambda obs, rng: 1, "intersection", episodes=2, seed=5)
     again = run_episodes(lambda obs, rng: 1, "intersection", episodes=2, seed=5)
@@ -106,7 +106,7 @@ def test_evaluate_reference_policies_run_paired_episodes():
 def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
     from stable_baselines3 import DQN
 
-    from agents.train_bc import main as bc_main
+    from agents.training.train_bc import main as bc_main
 
     bc_main(["--out-dir", str(tmp_path), "--episodes", "2", "--epochs", "2", "--batch-size", "64"])
     model = DQN.load(tmp_path / "final_model.zip")
@@ -115,7 +115,7 @@ def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
     assert env.action_space.contains(int(model.predict(obs, deterministic=True)[0]))
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["timesteps"] > 0 and len(status["history"]) == 2
-    from agents.training import TrainConfig, make_envs, make_model
+    from agents.training.common import TrainConfig, make_envs, make_model
 
     config = TrainConfig(n_envs=1, buffer_size=100, init=str(tmp_path / "final_model.zip"), out_dir=str(tmp_path / "dqn"))
     dqn = make_model(config, make_envs(config))

@@ -1,4 +1,4 @@
-"""Command lines (``agents.cli``): every option described in ``--help``, bools and tuples parsed,
+"""Command lines (``agents.training.cli``): every option described in ``--help``, bools and tuples parsed,
 and ``command_line`` -> parse gives back the same config."""
 
 from __future__ import annotations
@@ -11,22 +11,22 @@ from pathlib import Path
 
 import pytest
 
-from agents import train_bc, train_prior, train_sac, train_world_model, training
-from agents.cli import add_config_options, command_line, field_docs, parse_bool
-from agents.networks import NetworkConfig
-from agents.ship import reconstructed_command
+from agents.training import common as training, train_bc, train_prior, train_sac, train_world_model
+from agents.training.cli import add_config_options, command_line, field_docs, parse_bool
+from agents.networks.policy import NetworkConfig
+from agents.training.ship import reconstructed_command
 
 PARSERS = {
-    "agents.train_prior": lambda: training.make_parser("dqn", train_prior.__doc__),
-    "agents.train_sac": lambda: training.make_parser("sac", train_sac.__doc__),
-    "agents.train_bc": train_bc.make_parser,
-    "agents.train_world_model": train_world_model.make_parser,
+    "agents.training.train_prior": lambda: training.make_parser("dqn", train_prior.__doc__),
+    "agents.training.train_sac": lambda: training.make_parser("sac", train_sac.__doc__),
+    "agents.training.train_bc": train_bc.make_parser,
+    "agents.training.train_world_model": train_world_model.make_parser,
 }
 MAINS = {
-    "agents.train_prior": lambda argv: training.main("dqn", train_prior.__doc__, argv),
-    "agents.train_sac": lambda argv: training.main("sac", train_sac.__doc__, argv),
-    "agents.train_bc": train_bc.main,
-    "agents.train_world_model": train_world_model.main,
+    "agents.training.train_prior": lambda argv: training.main("dqn", train_prior.__doc__, argv),
+    "agents.training.train_sac": lambda argv: training.main("sac", train_sac.__doc__, argv),
+    "agents.training.train_bc": train_bc.main,
+    "agents.training.train_world_model": train_world_model.main,
 }
 
 
@@ -129,33 +129,37 @@ def test_command_line_round_trip(config):
 
 
 @pytest.mark.parametrize("module, config", [
-    ("agents.train_prior", training.TrainConfig(algorithm="dqn", out_dir="runs/my prior", n_envs=3,
+    ("agents.training.train_prior", training.TrainConfig(algorithm="dqn", out_dir="runs/my prior", n_envs=3,
                                                 learning_rate=1e-5, init="models/prior_bc.zip")),
-    ("agents.train_sac", training.TrainConfig(algorithm="sac", vec_env="subproc", gamma=0.9)),
-    ("agents.train_bc", train_bc.BCConfig(episodes=5, noise=0.0)),
-    ("agents.train_world_model", train_world_model.WorldModelTrainConfig(prior="p.zip", updates=7)),
+    ("agents.training.train_sac", training.TrainConfig(algorithm="sac", vec_env="subproc", gamma=0.9)),
+    ("agents.training.train_bc", train_bc.BCConfig(episodes=5, noise=0.0)),
+    ("agents.training.train_world_model", train_world_model.WorldModelTrainConfig(prior="p.zip", updates=7)),
 ])
 def test_cli_command_line_round_trip(module, config):
-    if module == "agents.train_world_model":
+    if module == "agents.training.train_world_model":
         command = train_world_model.command_line(config)
-    elif module == "agents.train_bc":
+    elif module == "agents.training.train_bc":
         command = command_line(module, asdict(config), train_bc.BCConfig())
-    else:  # what agents.ship records for a run whose config.json has no command
+    else:  # what agents.training.ship records for a run whose config.json has no command
         command = reconstructed_command(asdict(config))
     args = vars(PARSERS[module]().parse_args(shlex.split(command)[3:]))
     for extra in ("resume", "no_progress_bar"):
         args.pop(extra, None)
-    if module in ("agents.train_prior", "agents.train_sac"):
+    if module in ("agents.training.train_prior", "agents.training.train_sac"):
         args["algorithm"] = config.algorithm
     assert type(config)(**args) == config
 
 
 RECORDS = sorted((Path(__file__).parents[1] / "models").glob("*.json"))
+# records shipped before agents had sub-packages name the CLIs' old module paths
+MOVED = {f"agents.{name}": f"agents.training.{name}" for name in ("train_prior", "train_sac", "train_bc",
+                                                                 "train_world_model")}
 
 
 @pytest.mark.parametrize("record", RECORDS, ids=lambda p: p.name)
 def test_shipped_commands_still_parse(record):
     command = json.loads(record.read_text())["command"]
     words = shlex.split(command)
-    assert words[:2] == ["python", "-m"] and words[2] in PARSERS
-    PARSERS[words[2]]().parse_args(words[3:])
+    module = MOVED.get(words[2], words[2])
+    assert words[:2] == ["python", "-m"] and module in PARSERS
+    PARSERS[module]().parse_args(words[3:])

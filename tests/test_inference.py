@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import torch
 
-from agents.inference import clear_cache, traced_policy, traced_residual
-from agents.networks import policy_kwargs
-from agents.world_model import ImageResidualNet
+from agents.networks.inference import clear_cache, traced_policy, traced_residual
+from agents.networks.policy import policy_kwargs
+from agents.networks.world_model import ImageResidualNet
 
 
 def _observations(space, n=12, seed=0):

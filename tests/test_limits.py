@@ -3,8 +3,8 @@
 import gymnasium as gym
 import numpy as np
 
-from agents.driving_cost import DrivingCostConfig
-from agents.mppi import MPPIConfig
+from agents.planning.driving_cost import DrivingCostConfig
+from agents.planning.mppi import MPPIConfig
 from holo_env import EnvConfig, MetaActionConfig
 from holo_env.limits import LIMITS
 

@@ -7,9 +7,9 @@ import torch
 from highway_env.road.lane import StraightLane
 from highway_env.road.road import RoadNetwork
 
-from agents.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
-from agents.mppi import MPPI, MPPIConfig, importance_weights, shift_plan
-from agents.mppi_policy import MPPIPolicy, MPPIRefiner, held_prior, meta_action_prior
+from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
+from agents.planning.mppi import MPPI, MPPIConfig, importance_weights, shift_plan
+from agents.planning.mppi_policy import MPPIPolicy, MPPIRefiner, held_prior, meta_action_prior
 from holo_env.geometry import bicycle_step, rectangle_corners, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
 

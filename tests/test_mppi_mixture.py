@@ -11,7 +11,7 @@ import pytest
 import torch
 from torch.distributions import Independent, Normal
 
-from agents.mppi import MPPI, MPPIConfig, control_cost, importance_weights
+from agents.planning.mppi import MPPI, MPPIConfig, control_cost, importance_weights
 
 torch.set_num_threads(1)
 
@@ -28,7 +28,7 @@ def _zero_cost(states, controls):
 
 
 def _old_control_cost(solver, prior, previous, samples):
-    """The rule agents.mppi used before: each sample's ``λ U_g^T Σ^-1 V`` against its own nominal."""
+    """The rule agents.planning.mppi used before: each sample's ``λ U_g^T Σ^-1 V`` against its own nominal."""
     nominal, _ = solver.nominals(prior, previous)
     return solver.config.temperature * torch.einsum("kha,kha->k", nominal * solver.inv_sigma, samples)
 

@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from agents.holo_mppi import HoloMPPI
-from agents.mppi import MPPIConfig
+from agents.planning.mppi import MPPIConfig
 
 
 def _record_previous(planner):
@@ -73,7 +73,7 @@ def test_the_planner_plans_on_a_logged_state_as_on_the_live_env(make_env):
     on a fresh planner, exactly what the live env planned."""
     import copy
 
-    from agents.mppi_policy import MPPIRefiner
+    from agents.planning.mppi_policy import MPPIRefiner
 
     env = make_env("holo/Intersection-v0")
     env.reset(seed=5)

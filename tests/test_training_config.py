@@ -2,7 +2,7 @@
 
 import pytest
 
-from agents.training import TrainConfig, make_envs, make_model
+from agents.training.common import TrainConfig, make_envs, make_model
 
 
 def build(tmp_path, **kwargs):

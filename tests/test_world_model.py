@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents.networks import HoloFeaturesExtractor
-from agents.world_model import HybridWorldModel, ImageResidualNet, pixel_shift, shift_image, weighted_l1
+from agents.networks.policy import HoloFeaturesExtractor
+from agents.networks.world_model import HybridWorldModel, ImageResidualNet, pixel_shift, shift_image, weighted_l1
 from holo_env.bev import ego_pixel
 
 from conftest import clear_traffic
@@ -102,8 +102,8 @@ def test_hybrid_model_rollout_is_deterministic_and_follows_the_env_states(make_e
 
 def test_holo_prior_is_the_policy_rollout_and_zero_noise_keeps_it(make_env):
     from agents.holo_mppi import HoloMPPI
-    from agents.mppi import MPPIConfig
-    from agents.mppi_policy import meta_action_prior
+    from agents.planning.mppi import MPPIConfig
+    from agents.planning.mppi_policy import meta_action_prior
 
     env = make_env("holo/Straight-v0", traffic_density=0.0)
     obs, _ = env.reset(seed=2)
@@ -119,7 +119,7 @@ def test_holo_prior_is_the_policy_rollout_and_zero_noise_keeps_it(make_env):
 @pytest.mark.parametrize("name", ["straight", "merge", "roundabout", "intersection"])
 def test_holo_policy_drives_a_full_episode(make_env, name):
     from agents.holo_mppi import HoloMPPI
-    from agents.mppi import MPPIConfig
+    from agents.planning.mppi import MPPIConfig
 
     env = make_env(f"holo/{name.capitalize()}-v0")
     obs, _ = env.reset(seed=0)
@@ -137,7 +137,7 @@ def test_holo_policy_drives_a_full_episode(make_env, name):
 
 
 def test_world_model_cli_trains_and_resumes(tmp_path):
-    from agents.train_world_model import main, start_indices
+    from agents.training.train_world_model import main, start_indices
 
     assert start_indices(np.array([0, 0, 0, -1, 1, 1, -2]), 2).tolist() == [0, 1, 4]
     args = ["--out-dir", str(tmp_path), "--episodes", "2", "--updates", "3", "--batch-size", "4",
@@ -149,17 +149,17 @@ def test_world_model_cli_trains_and_resumes(tmp_path):
     assert state["updates"] == 5
     net = ImageResidualNet()
     net.load_state_dict(torch.load(tmp_path / "world_model.pt"))
-    from agents.ship import main as ship
+    from agents.training.ship import main as ship
 
     ship([str(tmp_path), "--name", "wm", "--models-dir", str(tmp_path / "models")])
     record = json.loads((tmp_path / "models" / "wm.json").read_text())
-    assert record["updates"] == 5 and record["command"].startswith("python -m agents.train_world_model --out-dir")
+    assert record["updates"] == 5 and record["command"].startswith("python -m agents.training.train_world_model --out-dir")
     net.load_state_dict(torch.load(tmp_path / "models" / "wm.pt"))
 
 
 def test_world_model_evaluation_baselines(tmp_path):
-    from agents.evaluate_world_model import busiest_start, horizon_errors, plot_rollouts, rollout_frames
-    from agents.train_world_model import WorldModelTrainConfig, collect
+    from agents.training.evaluate_world_model import busiest_start, horizon_errors, plot_rollouts, rollout_frames
+    from agents.training.train_world_model import WorldModelTrainConfig, collect
 
     data = collect(WorldModelTrainConfig(episodes=2, seed=7), env_id="holo/Roundabout-v0")
     errors = horizon_errors(ImageResidualNet().eval(), data, horizon=3)
@@ -176,7 +176,7 @@ def test_world_model_evaluation_baselines(tmp_path):
 
 def test_holo_mppi_as_an_env_wrapper(make_env):
     from agents.holo_mppi import HoloMPPI
-    from agents.mppi import MPPIConfig
+    from agents.planning.mppi import MPPIConfig
     from wrappers import HoloMPPIControl
 
     base = make_env("holo/Merge-v0")
@@ -192,7 +192,7 @@ def test_holo_mppi_as_an_env_wrapper(make_env):
 
 def test_training_inputs_are_what_the_planner_feeds_the_net():
     """``planner_inputs`` (training and evaluation) equals ``HybridWorldModel.advance`` (planning)."""
-    from agents.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
+    from agents.training.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
     from holo_env.config import EnvConfig
     from holo_env.geometry import bicycle_step
 

@@ -3,7 +3,7 @@
 ``gym.make(id, action_type="mppi")`` is vanilla MPPI (``Discrete(1)``: there is nothing to
 choose, the planner drives); ``"mppi-high"`` takes meta-actions (``Discrete(5)``) and
 ``"mppi-low"`` normalised low-level actions (``Box(-1, 1, (2,))``) as priors. Each step plans
-with the planner it was given (``agents.mppi_policy.MPPIRefiner``; the wrappers import nothing of
+with the planner it was given (``agents.planning.mppi_policy.MPPIRefiner``; the wrappers import nothing of
 ``agents``, ``wrappers.registration`` composes them) and executes the first refined control;
 ``info["mppi"]`` carries the effective sample size.
 """
@@ -23,7 +23,7 @@ class MPPIAction(gym.Wrapper):
     """MPPI around the agent's action (see the module docstring).
 
     :param env: an ``HoloDrivingEnv`` with its physical ``[a, delta]`` action.
-    :param refiner: the planner of that env, e.g. ``agents.mppi_policy.MPPIRefiner(env, prior_type)``
+    :param refiner: the planner of that env, e.g. ``agents.planning.mppi_policy.MPPIRefiner(env, prior_type)``
         (what ``gym.make(id, action_type="mppi...")`` builds): its ``prior_type`` (``"none"``,
         ``"high"`` or ``"low"``) sets the action space, ``refiner(agent_action)`` gives the control.
     """
@@ -33,7 +33,7 @@ class MPPIAction(gym.Wrapper):
         prior_type = getattr(refiner, "prior_type", None)
         if prior_type not in ("none", "high", "low"):
             raise TypeError(f"MPPIAction: refiner must be a planner with prior_type 'none', 'high' or 'low' "
-                            f"(e.g. agents.mppi_policy.MPPIRefiner(env, 'high')), got {refiner!r}")
+                            f"(e.g. agents.planning.mppi_policy.MPPIRefiner(env, 'high')), got {refiner!r}")
         self.refiner, self.prior_type = refiner, prior_type
         self._scale = np.asarray(env.action_space.high, dtype=np.float32)
         self.action_space = {"none": spaces.Discrete(1), "high": spaces.Discrete(5),

@@ -2,7 +2,7 @@
 
 ``holo_env`` registers the IDs under this entry point by name and imports nothing above itself;
 this module composes the env with the action interface asked for. Only the ``mppi*`` interfaces
-bring in the planner (``agents.mppi_policy``, hence torch), and only when asked for, so an env
+bring in the planner (``agents.planning.mppi_policy``, hence torch), and only when asked for, so an env
 with the physical, high or low interface never imports torch or ``agents``.
 """
 
@@ -36,7 +36,7 @@ def make_env(action_type: str = "physical", **kwargs: Any) -> gym.Env:
     if action_type == "physical":
         return env
     if action_type in MPPI_PRIOR_TYPES:
-        from agents.mppi_policy import MPPIRefiner  # the planner, only for the MPPI interfaces
+        from agents.planning.mppi_policy import MPPIRefiner  # the planner, only for the MPPI interfaces
 
         return MPPIAction(env, MPPIRefiner(env, MPPI_PRIOR_TYPES[action_type]))
     return HighLevelAction(env) if action_type == "high" else LowLevelAction(env)

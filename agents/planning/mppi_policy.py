@@ -9,7 +9,7 @@ The prior ``U_prior`` (H x 2) comes from the agent's action:
 - a low-level action: held over the horizon, ``held_prior``;
 - none (vanilla MPPI): the previous plan shifted by one step and zero-padded, zeros at the start.
 
-MPPI (``agents.mppi``) refines it under ``agents.driving_cost`` and the first refined control is
+MPPI (``agents.planning.mppi``) refines it under ``agents.planning.driving_cost`` and the first refined control is
 executed. ``MPPIRefiner`` does that for one env; ``MPPIPolicy`` wraps a policy with it and the
 env wrapper ``wrappers.MPPIAction`` exposes it as an action interface.
 """
@@ -23,8 +23,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from agents.driving_cost import DrivingCost, DrivingCostConfig
-from agents.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
+from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
+from agents.planning.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from holo_env.geometry import bicycle_step
 from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph

@@ -1,9 +1,9 @@
 """Copy a run's latest checkpoint to ``models/`` with a record of how it was trained.
 
-``python -m agents.ship runs/prior_s0 --name prior_dqn`` writes ``models/prior_dqn.zip`` (the
+``python -m agents.training.ship runs/prior_s0 --name prior_dqn`` writes ``models/prior_dqn.zip`` (the
 SB3 model, policy weights without the replay buffer) and ``models/prior_dqn.json``: the training
 command, the steps, the wall time, the config and the source checkpoint. A world-model run
-(``agents.train_world_model``: ``world_model.pt``) ships as ``models/<name>.pt`` the same way,
+(``agents.training.train_world_model``: ``world_model.pt``) ships as ``models/<name>.pt`` the same way,
 its steps being gradient updates.
 """
 
@@ -15,9 +15,9 @@ import json
 import shutil
 from pathlib import Path
 
-from agents.train_world_model import WorldModelTrainConfig, command_line as world_model_command
-from agents.cli import command_line
-from agents.training import default_config, latest_checkpoint
+from agents.training.train_world_model import WorldModelTrainConfig, command_line as world_model_command
+from agents.training.cli import command_line
+from agents.training.common import default_config, latest_checkpoint
 from agents.provenance import git_commit
 
 MAX_ARTIFACT_BYTES = 20 * 2**20
@@ -25,7 +25,7 @@ MAX_ARTIFACT_BYTES = 20 * 2**20
 
 def reconstructed_command(config: dict) -> str:
     """The CLI call that gives ``config`` (for runs whose config.json predates the ``command`` key)."""
-    module = "agents.train_prior" if config["algorithm"] == "dqn" else "agents.train_sac"
+    module = "agents.training.train_prior" if config["algorithm"] == "dqn" else "agents.training.train_sac"
     return command_line(module, config, default_config(config["algorithm"]), skip=("algorithm",))
 
 

@@ -1,10 +1,10 @@
-"""Learning curves of a training run (like the paper's figure): ``python -m agents.curves RUN_DIR``.
+"""Learning curves of a training run (like the paper's figure): ``python -m agents.training.curves RUN_DIR``.
 
 Top: training episode return (rolling mean over 100 episodes, from SB3's monitor files) and
 overall evaluation success. Bottom: evaluation success per scenario (``eval.csv``).
 
 Each training session (the first run and every ``--resume``) has its monitor files in
-``monitor/session_<n>/`` (``agents.training``); a run from before that has them in ``monitor/``
+``monitor/session_<n>/`` (``agents.training.common``); a run from before that has them in ``monitor/``
 itself, read as the first session. The sessions are merged in order into one step axis.
 """
 

@@ -1,11 +1,11 @@
-"""A high-level prior by imitation of the scripted goal search: ``python -m agents.train_bc --help``.
+"""A high-level prior by imitation of the scripted goal search: ``python -m agents.training.train_bc --help``.
 
 A stated improvement over plain DQN (reported under its own name, "Prior (BC)"): the
-privileged ``agents.scripted.GoalSearchPolicy`` drives ``holo/MultiScenario-v0`` with traffic;
+privileged ``agents.training.scripted.GoalSearchPolicy`` drives ``holo/MultiScenario-v0`` with traffic;
 with probability ``--noise`` a random meta-action is executed instead, so the data also covers
 recoveries, but every state is labelled with the oracle's choice (DAgger-style). The paper's
-network (``agents.networks``, as an SB3 DQN ``q_net``) is trained with cross-entropy on the
-labels, and saved as an SB3 DQN model, so ``DQN.load``, ``agents.evaluate``, ``MPPIPolicy`` and
+network (``agents.networks.policy``, as an SB3 DQN ``q_net``) is trained with cross-entropy on the
+labels, and saved as an SB3 DQN model, so ``DQN.load``, ``agents.training.evaluate``, ``MPPIPolicy`` and
 ``HoloMPPI`` take it as they take the DQN prior, and ``train_prior --init`` can start DQN from it.
 """
 
@@ -24,14 +24,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.cli import add_config_options
-from agents.networks import policy_kwargs
-from agents.scripted import GoalSearchPolicy
+from agents.training.cli import add_config_options
+from agents.networks.policy import policy_kwargs
+from agents.training.scripted import GoalSearchPolicy
 
 
 @dataclass
 class BCConfig:
-    """One behaviour-cloning run (``python -m agents.train_bc --help``)."""
+    """One behaviour-cloning run (``python -m agents.training.train_bc --help``)."""
 
     out_dir: str = "runs/prior_bc"  # the model, config.json and status.json (with the loss history)
     episodes: int = 300  # demonstration episodes (episode i is seeded seed + i)
@@ -98,7 +98,7 @@ def train(config: BCConfig):
     model.save(out / "final_model.zip")
     elapsed = time.time() - start
     record = {**asdict(config), "algorithm": "bc", "demonstrations": int(len(labels)),
-              "command": shlex.join(["python", "-m", "agents.train_bc", *sys.argv[1:]])}
+              "command": shlex.join(["python", "-m", "agents.training.train_bc", *sys.argv[1:]])}
     (out / "config.json").write_text(json.dumps(record, indent=2))
     (out / "status.json").write_text(json.dumps({"timesteps": int(len(labels)), "wall_time_s": round(elapsed, 1),
                                                  "history": history}, indent=2))

@@ -1,5 +1,5 @@
 """What the training CLIs share: config, vectorised envs, callbacks (checkpoints, per-scenario
-evaluation, learning curves), resume. ``agents.train_prior`` (DQN) and ``agents.train_sac`` (SAC)
+evaluation, learning curves), resume. ``agents.training.train_prior`` (DQN) and ``agents.training.train_sac`` (SAC)
 are thin wrappers around ``train``.
 
 Replay ratio instead of the literal ``train_freq``: the paper trains with 40 envs, batch 1024
@@ -33,8 +33,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.cli import add_config_options, command_line  # noqa: F401 (command_line: its former home)
-from agents.networks import NetworkConfig, policy_kwargs
+from agents.training.cli import add_config_options, command_line  # noqa: F401 (command_line: its former home)
+from agents.networks.policy import NetworkConfig, policy_kwargs
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
 SESSION_PATTERN = re.compile(r"session_(\d+)$")
@@ -68,7 +68,7 @@ class TrainConfig:
     eval_every: int = 50_000  # [env steps] between evaluations on every scenario (eval.csv)
     eval_episodes: int = 10  # per scenario and evaluation
     torch_threads: int = 1  # torch.set_num_threads
-    init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.train_bc)
+    init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.training.train_bc)
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self):
@@ -97,7 +97,7 @@ class TrainConfig:
 
 def new_monitor_session(out_dir: Path) -> Path:
     """``<out_dir>/monitor/session_<n>``, ``n`` one past the last: SB3's Monitor rewrites its file, so
-    each session (a run or a resume) writes its own and ``agents.curves`` merges them in order."""
+    each session (a run or a resume) writes its own and ``agents.training.curves`` merges them in order."""
     sessions = [int(m.group(1)) for p in (Path(out_dir) / "monitor").glob("session_*")
                 if (m := SESSION_PATTERN.search(p.name))]
     return Path(out_dir) / "monitor" / f"session_{max(sessions, default=0) + 1}"
@@ -275,7 +275,7 @@ def resume_checkpoint(config: TrainConfig, env):
 
 def evaluate(model, config: TrainConfig, episodes: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
     """Success rate and mean return per scenario over ``episodes`` seeded episodes each (deterministic)."""
-    from agents.evaluate import run_episodes
+    from agents.training.evaluate import run_episodes
 
     policy = lambda obs, rng: model.predict(obs, deterministic=True)[0]  # noqa: E731
     return {name: dict(zip(("success_rate", "mean_return"),
@@ -350,7 +350,7 @@ class TrainingCallback(BaseCallback):
                 self.logger.record(f"eval/success_{name}", r["success_rate"])
         overall = float(np.mean([r["success_rate"] for r in results.values()]))
         self.logger.record("eval/success_overall", overall)
-        from agents.curves import plot_learning_curves
+        from agents.training.curves import plot_learning_curves
 
         plot_learning_curves(self.out, self.out / "learning_curves.png")
 
@@ -384,11 +384,11 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
         if resume:
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
-    # where this session's monitor files start on the run's step axis (agents.curves)
+    # where this session's monitor files start on the run's step axis (agents.training.curves)
     (session / "session.json").write_text(json.dumps(
         {"start_timesteps": model.num_timesteps, "resumed_from": str(checkpoint) if checkpoint else None,
          "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=2))
-    module = f"agents.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
+    module = f"agents.training.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
     record = {**asdict(config), "command": shlex.join(["python", "-m", module, *sys.argv[1:]])}
     (out / "config.json").write_text(json.dumps(record, indent=2, default=str))
     remaining = config.total_steps - model.num_timesteps

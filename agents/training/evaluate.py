@@ -1,4 +1,4 @@
-"""Success of trained policies per scenario: ``python -m agents.evaluate --model models/prior_dqn.zip``.
+"""Success of trained policies per scenario: ``python -m agents.training.evaluate --model models/prior_dqn.zip``.
 
 Runs the trained model and two reference policies on the same seeded episodes (``--episodes``
 per scenario, seeds ``--seed`` onwards: a paired comparison), and prints a markdown table of
@@ -119,7 +119,7 @@ def report_section(args, body: str) -> str:
                      f"({'demonstration transitions' if record['config'].get('algorithm') == 'bc' else 'env steps'}), "
                      f"wall time {wall / 3600:.2f} h" if wall else f"- Trained by `{record['command']}`")
     argv = shlex.join(sys.argv[1:])
-    lines += [f"- Evaluated by `python -m agents.evaluate {argv}` at commit `{git_commit()}`, "
+    lines += [f"- Evaluated by `python -m agents.training.evaluate {argv}` at commit `{git_commit()}`, "
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {cpu_model()}", "", body, "", ""]
     return "\n".join(lines)
 

@@ -8,7 +8,7 @@
   static road layer (``holo_env.bev``), and the network predicts only the residual (moving
   vehicles, newly visible road).
 
-``ImageResidualNet`` reuses the policy's encoders (``agents.networks``), adds an action encoder
+``ImageResidualNet`` reuses the policy's encoders (``agents.networks.policy``), adds an action encoder
 and decodes the fused latent with a deconvolution decoder that has skip connections from the
 image encoder's feature maps. ``HybridWorldModel`` is the small verb API the planner uses:
 ``reset(obs, ego, neighbours, goal)`` then ``step(action) -> obs``.
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.networks import EgoAttentionEncoder, GoalEncoder, ImageEncoder, NetworkConfig, mlp
+from agents.networks.policy import EgoAttentionEncoder, GoalEncoder, ImageEncoder, NetworkConfig, mlp
 from holo_env.bev import ego_pixel
 from holo_env.config import EnvConfig
 from holo_env.geometry import bicycle_step, constant_velocity
@@ -137,12 +137,12 @@ class HybridWorldModel:
 
     :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual). It is put
         in eval mode and, unless ``trace=False``, traced for batch-1 speed once per process
-        (``agents.inference``): finish training it before building planners on it.
+        (``agents.networks.inference``): finish training it before building planners on it.
     :param config: the env's ``EnvConfig`` (observation scales, image scale, control period).
     """
 
     def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig(), trace: bool = True):
-        from agents.inference import traced_residual
+        from agents.networks.inference import traced_residual
 
         self.net, self.config = net, config
         self._residual = None if net is None else traced_residual(net) if trace else net.eval()

@@ -1,7 +1,7 @@
-"""Image prediction error of the world model over 1-8 step roll-outs: ``python -m agents.evaluate_world_model``.
+"""Image prediction error of the world model over 1-8 step roll-outs: ``python -m agents.training.evaluate_world_model``.
 
 Held-out episodes (seeds apart from the training data) of every scenario, collected as in
-``agents.train_world_model``; from every start with 8 steps ahead in the same episode, three
+``agents.training.train_world_model``; from every start with 8 steps ahead in the same episode, three
 predictors run open loop (each step fed its own previous prediction) on the inputs the planner
 gives them (``planner_inputs``: predicted ego, neighbours, kinematics, goal and shift): the
 learned model ``T + F_img``, the shift map ``T`` alone, and the copy baseline (the start
@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 import holo_env
-from agents.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
-from agents.world_model import ImageResidualNet, shift_image
+from agents.training.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
+from agents.networks.world_model import ImageResidualNet, shift_image
 
 HORIZON = 8
 
@@ -133,7 +133,7 @@ def main(argv=None) -> None:
             rollouts[name.capitalize()] = rollout_frames(net, data, busiest_start(data))
         print(f"{name} done", file=sys.stderr)
     extra = shlex.join(sys.argv[1:] if argv is None else argv)
-    header = [f"Command: `python -m agents.evaluate_world_model{' ' + extra if extra else ''}`",
+    header = [f"Command: `python -m agents.training.evaluate_world_model{' ' + extra if extra else ''}`",
               f"Commit: `{git_commit()}`; date {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}; "
               f"CPU: {cpu_model()}; wall time {time.time() - started:.0f} s",
               f"Model: `{args.model}`; data policy: `{args.prior or 'scripted goal search'}` with the training "

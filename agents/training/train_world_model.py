@@ -1,8 +1,8 @@
-"""Train the world model's image residual: ``python -m agents.train_world_model --help``.
+"""Train the world model's image residual: ``python -m agents.training.train_world_model --help``.
 
 Data: fresh roll-outs on ``holo/MultiScenario-v0`` of a high-level policy through ``g``: the
 trained prior (``--prior models/prior_dqn.zip``) or, without one, the scripted goal search
-(``agents.scripted``) with ``--epsilon`` random meta-actions for coverage. Each transition keeps
+(``agents.training.scripted``) with ``--epsilon`` random meta-actions for coverage. Each transition keeps
 the executed low-level action, the observation and the ego's whole-pixel shift. (The paper draws
 from the RL replay buffer; fresh roll-outs need no 2.6 GB buffer on disk.)
 
@@ -12,7 +12,7 @@ bicycle model under the executed controls, the neighbours at constant velocity, 
 goal and whole-pixel shift recomputed from those predicted states (``HybridWorldModel.advance``
 does the same at planning time). Only the target images are the env's.
 
-Loss: the paper's weighted pixelwise L1 (``agents.world_model.weighted_l1``) normalised once
+Loss: the paper's weighted pixelwise L1 (``agents.networks.world_model.weighted_l1``) normalised once
 over all steps and pixels of the roll-outs (``sum_{t,p} w |.| / sum_{t,p} w``), teacher forcing
 decayed linearly from 1.0 to 0.25 (the probability that a step's input image is the true one
 rather than the model's own prediction), Adam 3e-4. Batch 64 instead of the paper's 512 (one CPU
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.world_model import ImageResidualNet, pixel_shift, weighted_l1
+from agents.networks.world_model import ImageResidualNet, pixel_shift, weighted_l1
 from holo_env.config import EnvConfig
 from holo_env.geometry import bicycle_step, constant_velocity
 from holo_env.observation import goal_observation, kinematics_observation
@@ -58,7 +58,7 @@ class WorldModelTrainConfig:
 
 def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0") -> dict[str, np.ndarray]:
     """Roll out the data policy; per step: obs, executed action, pixel shift, episode id."""
-    from agents.scripted import GoalSearchPolicy
+    from agents.training.scripted import GoalSearchPolicy
 
     env = gym.make(env_id, action_type="high")
     rng = np.random.default_rng(config.seed)
@@ -224,13 +224,13 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
 
 def command_line(config: WorldModelTrainConfig) -> str:
     """The CLI call that gives ``config`` (options that differ from the defaults)."""
-    from agents.cli import command_line as cli
+    from agents.training.cli import command_line as cli
 
-    return cli("agents.train_world_model", asdict(config), WorldModelTrainConfig())
+    return cli("agents.training.train_world_model", asdict(config), WorldModelTrainConfig())
 
 
 def make_parser() -> argparse.ArgumentParser:
-    from agents.cli import add_config_options
+    from agents.training.cli import add_config_options
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_config_options(parser, WorldModelTrainConfig())

@@ -1,6 +1,0 @@
-"""Train the high-level prior: DQN on the meta-action interface. ``python -m agents.train_prior --help``."""
-
-from agents.training import main
-
-if __name__ == "__main__":
-    main("dqn", __doc__)

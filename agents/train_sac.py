@@ -1,6 +1,0 @@
-"""Train the end-to-end baseline: SAC on the normalised low-level interface. ``python -m agents.train_sac --help``."""
-
-from agents.training import main
-
-if __name__ == "__main__":
-    main("sac", __doc__)

@@ -1,0 +1,6 @@
+"""Training, evaluating and shipping the learned models: what the CLIs share (``common``), the
+CLIs (``train_prior``, ``train_sac``, ``train_bc``, ``train_world_model``, ``evaluate``,
+``evaluate_world_model``, ``curves``, ``ship``), the option parsing (``cli``) and the privileged
+scripted experts that teach and test them (``scripted``).
+
+Nothing is imported here, so that ``agents.training.scripted`` (torch-free) stays light."""
