@@ -1,10 +1,10 @@
 """``VehicleLimits``: the ego's control bounds, the control period and the arrival radius, once.
 
 The paper's values; every config that needs one of them takes its default from ``LIMITS``
-(``EnvConfig``, ``MetaActionConfig``, ``agents.mppi.MPPIConfig``,
-``agents.driving_cost.DrivingCostConfig``, ``holo_env.reward.control_term``, the default step of
+(``EnvConfig``, ``MetaActionConfig``, ``agents.planning.mppi.MPPIConfig``,
+``agents.planning.driving_cost.DrivingCostConfig``, ``holo_env.reward.control_term``, the default step of
 ``holo_env.geometry.bicycle_step``), so the defaults agree by construction. A planner built on an
-env configured otherwise follows the env's values (``agents.mppi_policy.MPPIRefiner``).
+env configured otherwise follows the env's values (``agents.planning.mppi_policy.MPPIRefiner``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``PlanningState``: everything a planner needs of one moment of an episode, in one value.
 
 The env offers it in one call (``HoloDrivingEnv.planning_state()``); the planners
-(``agents.mppi_policy.MPPIRefiner``, ``agents.holo_mppi.HoloMPPI``) take it instead of reading
+(``agents.planning.mppi_policy.MPPIRefiner``, ``agents.holo_mppi.HoloMPPI``) take it instead of reading
 the env's internals, so a planner can run on logged or hand-made states as well as on a live env.
 """
 
