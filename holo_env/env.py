@@ -112,8 +112,9 @@ class HoloDrivingEnv(gym.Env):
         control = self._validate_action(action)
         ego, road, cfg = self.ego, self._scenario.road, self.config
         ego.act({"acceleration": float(control[0]), "steering": float(control[1])})  # held over the substeps
-        for _ in range(cfg.substeps):
+        for substep in range(cfg.substeps):
             start = ego.position.copy()
+            ego.between_controls = substep + 1 < cfg.substeps
             road.act()  # the ego keeps its action; traffic recomputes IDM / MOBIL at every substep
             road.step(cfg.simulation_dt)
             # swept over the substep's segment, so that a fast pass cannot skip the goal
@@ -122,6 +123,9 @@ class HoloDrivingEnv(gym.Env):
             offroad = not ego.is_on_road
             if arrived or crashed or offroad:
                 break
+        if ego.between_controls:  # ended early: refresh the lane projection the reward reads
+            ego.between_controls = False
+            ego.on_state_update()
         self.steps += 1
         self._last_action = control
 

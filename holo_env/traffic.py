@@ -26,6 +26,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
+from holo_env.lanes import FastCircularLane, FastStraightLane
 
 
 @dataclass(frozen=True)
@@ -79,11 +80,25 @@ LOCAL_SEARCH_LIMIT = 4.0  # [m] beyond this lane distance a vehicle's lane is se
 
 
 class EgoVehicle(Vehicle):
-    """The controlled vehicle: highway-env's kinematic bicycle, with its lane found by the lane graph."""
+    """The controlled vehicle: highway-env's kinematic bicycle, with its lane found by the lane graph.
+
+    ``between_controls``: set by the env on the substeps before the last of a control step. Then,
+    while the ego is well inside its current (straight or circular) lane, that lane's own closed
+    form proves it on the road, and the lane-graph search (a sixth of a 15 Hz env step) is skipped;
+    anywhere else, and always at the end of a control step, the full search runs.
+    """
+
+    between_controls = False
+    QUICK_MARGIN = 0.1  # [m] inside the lane border, where "on the road" needs no search
 
     def on_state_update(self) -> None:
         if self.road is None:
             return
+        if self.between_controls and isinstance(self.lane, (FastStraightLane, FastCircularLane)):
+            s, d = self.lane.local_coordinates(self.position)
+            if 0.0 <= s <= self.lane.length and abs(d) < 0.5 * self.lane.width - self.QUICK_MARGIN:
+                self.is_on_road = True  # projection and lane are refreshed at the control step's end
+                return
         graph: LaneGraph = self.road.lane_graph
         self.projection, on_road = graph.project_with_on_road(self.position[None], np.array([self.heading]))
         self.is_on_road = bool(on_road[0])  # the env's off-road rule, from the same lane search
