@@ -12,7 +12,8 @@ Envs:
 
 1. ours: ``holo/{Straight,Merge,Roundabout,Intersection}-v0`` with the full ``Dict`` observation
    (kinematics 10x7, 1x80x80 uint8 bird's-eye image, goal) and the ``Box(2)`` ``[a, delta]`` action.
-   One env step is one 0.2 s bicycle-model step of ego and traffic.
+   One env step holds the action for 0.2 s over ``EnvConfig.simulation_frequency / policy_frequency``
+   substeps of ego and traffic (15 Hz: 3, as highway-env's own default).
 2. stock highway-env ``highway-fast-v0``, ``merge-v0``, ``roundabout-v0``, ``intersection-v0``
    configured as close to ours as it allows: ``TupleObservation`` of ``Kinematics`` (its defaults) and
    an 80x80 ``GrayscaleObservation`` (stack 1, ITU-R 601 weights; it renders with pygame),
@@ -133,8 +134,8 @@ def simulation_substeps(env: gym.Env) -> str:
     if isinstance(config, dict):  # highway-env
         sim, policy = config["simulation_frequency"], config["policy_frequency"]
         return f"{sim:g} Hz / {sim // policy:g}"
-    policy = env.unwrapped.config.policy_frequency  # ours: one bicycle step per env step
-    return f"{policy:g} Hz / 1"
+    ours = env.unwrapped.config
+    return f"{ours.simulation_frequency:g} Hz / {ours.substeps}"
 
 
 # ---------------------------------------------------------------------------------------- timing
