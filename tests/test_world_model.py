@@ -188,6 +188,8 @@ def test_holo_mppi_as_an_env_wrapper(make_env):
     for _ in range(3):
         obs, reward, terminated, truncated, info = env.step(0)
         assert info["mppi"]["prior"].shape == (8, 2) and np.isfinite(reward)
+    with pytest.raises(ValueError, match="HoloMPPIControl: expected 0"):
+        env.step(1)
 
 
 def test_training_inputs_are_what_the_planner_feeds_the_net():

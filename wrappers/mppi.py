@@ -43,7 +43,7 @@ class MPPIAction(gym.Wrapper):
         self.refiner.reset()
         return self.env.reset(**kwargs)
 
-    def step(self, action=None):
+    def step(self, action):
         # Checked, not coerced (wrappers.actions): what the action space holds, nothing else.
         if self.prior_type == "none":
             # The planner drives; the only action is 0 (what env.action_space.sample() gives).
@@ -86,9 +86,11 @@ class HoloMPPIControl(gym.Wrapper):
         self._obs, info = self.env.reset(**kwargs)
         return self._obs, info
 
-    def step(self, action=None):
+    def step(self, action):
         if self._obs is None:
             raise RuntimeError("HoloMPPIControl: call reset() before step()")
+        discrete_action(action, 1, "HoloMPPIControl", "0, the only action of its Discrete(1),",
+                        "the planner drives: call env.step(0) or env.step(env.action_space.sample())")
         control, _ = self.planner.predict(self._obs)
         self._obs, reward, terminated, truncated, info = self.env.step(control)
         refiner = self.planner.refiner
