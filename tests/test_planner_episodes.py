@@ -6,6 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from agents.holo_mppi import HoloMPPI
+from holo_env import ENV_IDS
 from agents.planning.mppi import MPPIConfig
 
 
@@ -62,8 +63,9 @@ def test_mppi_env_is_reproducible_from_the_reset_seed():
 
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
 @pytest.mark.parametrize("action_type", ["mppi", "mppi-high", "mppi-low"])
-def test_check_env_passes_for_the_mppi_interfaces(action_type):
-    env = gym.make("holo/Straight-v0", action_type=action_type)
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+def test_check_env_passes_for_the_mppi_interfaces(env_id, action_type):
+    env = gym.make(env_id, action_type=action_type)
     check_env(env, skip_render_check=True)
     env.close()
 
