@@ -3,48 +3,16 @@
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
-
-import numpy as np
 
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import MetaActionConfig
 from holo_env.traffic import BehaviourRanges
+from holo_env.validation import check_int, check_real, is_real
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 MAX_TRAFFIC_DENSITY = 10.0  # see EnvConfig.__post_init__
-
-
-def _is_real(value) -> bool:
-    """A real number (Python or numpy), not a bool (``True`` is an int to Python, not a density)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _bound(value: float, label: str | None) -> str:
-    return label if label is not None else f"{value:g}"
-
-
-def check_real(owner: str, name: str, value, low: float = -math.inf, high: float = math.inf, *,
-               low_open: bool = False, high_open: bool = False, unit: str = "", hint: str = "",
-               low_label: str | None = None, high_label: str | None = None) -> None:
-    """Raise ``ValueError`` naming ``owner.name``, the value and the valid range unless ``value`` is a
-    finite real number in it (``[low, high]``, ends open where asked; an infinite end is open)."""
-    ok = _is_real(value) and math.isfinite(value) and (value > low if low_open else value >= low) \
-        and (value < high if high_open else value <= high)
-    if not ok:
-        interval = (f"{'(' if low_open or math.isinf(low) else '['}{_bound(low, low_label)}, "
-                    f"{_bound(high, high_label)}{')' if high_open or math.isinf(high) else ']'}")
-        raise ValueError(f"{owner}.{name} must be a finite number in {interval}{' ' + unit if unit else ''}, "
-                         f"got {value!r}{'; ' + hint if hint else ''}")
-
-
-def check_int(owner: str, name: str, value, low: int, high: int, unit: str = "") -> None:
-    """Like ``check_real`` for an integer field (a Python or numpy int, not a bool or a float)."""
-    if not (isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)) and low <= value <= high):
-        raise ValueError(f"{owner}.{name} must be an int in [{low}, {high}]{' ' + unit if unit else ''}, "
-                         f"got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -125,7 +93,7 @@ class EnvConfig:
                              f"valid names are {list(SCENARIOS)}")
         if self.scenario_weights is not None:
             weights = self.scenario_weights
-            if len(weights) != len(self.scenarios) or not all(_is_real(w) and 0 <= w < math.inf for w in weights) \
+            if len(weights) != len(self.scenarios) or not all(is_real(w) and 0 <= w < math.inf for w in weights) \
                     or not 0 < sum(weights) < math.inf:
                 raise ValueError(f"EnvConfig.scenario_weights: expected {len(self.scenarios)} finite "
                                  f"non-negative weights with a positive, finite sum, got {weights}")
@@ -215,7 +183,7 @@ class EnvConfig:
         elif isinstance(scenarios, Mapping):
             kwargs["scenarios"] = tuple(scenarios)
             # only numbers become floats: float("2") would let a string weight through
-            kwargs["scenario_weights"] = tuple(float(w) if _is_real(w) else w for w in scenarios.values())
+            kwargs["scenario_weights"] = tuple(float(w) if is_real(w) else w for w in scenarios.values())
         elif scenarios is not None:
             try:
                 kwargs["scenarios"] = tuple(scenarios)

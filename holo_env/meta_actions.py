@@ -33,7 +33,6 @@ Letters in shapes: B batch (any number of states, e.g. K x H planner samples fla
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -42,6 +41,7 @@ import numpy as np
 from holo_env.geometry import HALF_WHEELBASE, array_module, clamp, wrap_to_pi
 from holo_env.lane_graph import LaneGraph
 from holo_env.limits import LIMITS
+from holo_env.validation import check_real, is_finite_real
 
 
 class MetaAction(IntEnum):
@@ -74,31 +74,25 @@ class MetaActionConfig:
         grid = self.speed_grid
         values = tuple(grid) if isinstance(grid, (tuple, list, np.ndarray)) else ()
         # >= 0: g drives forwards (no goal lies behind the ego; the traffic never reverses either)
-        if not values or not all(_finite_real(v) and v >= 0 for v in values) \
+        if not values or not all(is_finite_real(v) and v >= 0 for v in values) \
                 or any(b <= a for a, b in zip(values, values[1:])):
             raise ValueError(f"MetaActionConfig.speed_grid must be a non-empty, strictly increasing sequence "
                              f"of finite speeds >= 0 [m/s], e.g. (0.0, 4.5, 9.0), got {grid!r}")
         object.__setattr__(self, "speed_grid", tuple(float(v) for v in values))  # hashable, as the default
-        half_pi = math.pi / 2
-        for name, inside, interval in (
-                ("speed_gain", lambda v: v > 0, "(0, inf)"),
-                ("max_accel", lambda v: v > 0, "(0, inf)"),
-                ("lookahead_time", lambda v: v >= 0, "[0, inf)"),
-                ("lateral_gain", lambda v: v >= 0, "[0, inf)"),  # a negative gain steers away from the lane
-                ("max_heading_correction", lambda v: 0 < v <= half_pi, "(0, pi/2]"),  # bounds an asin
-                ("heading_gain", lambda v: v >= 0, "[0, inf)"),
-                ("max_steer", lambda v: 0 < v < half_pi, "(0, pi/2)"),  # tan(delta) changes sign past pi/2
-                ("tan_margin", lambda v: 0 < v < half_pi, "(0, pi/2)"),  # clip(gamma, -pi/2 + eps, pi/2 - eps)
-                ("min_speed", lambda v: v > 0, "(0, inf)"),  # floor of the divisor nz(v)
-                ("half_wheelbase", lambda v: v > 0, "(0, inf)")):
-            value = getattr(self, name)
-            if not (_finite_real(value) and inside(value)):
-                raise ValueError(f"MetaActionConfig.{name} must be a finite number in {interval}, got {value!r}")
-
-
-def _finite_real(value) -> bool:
-    """A finite Python or numpy real number, not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
+        positive = dict(low=0.0, low_open=True)
+        below_half_pi = dict(high=math.pi / 2, high_open=True, high_label="pi/2")
+        for name, bounds in (
+                ("speed_gain", positive),
+                ("max_accel", positive),
+                ("lookahead_time", dict(low=0.0)),
+                ("lateral_gain", dict(low=0.0)),  # a negative gain steers away from the lane
+                ("max_heading_correction", dict(positive, high=math.pi / 2, high_label="pi/2")),  # bounds an asin
+                ("heading_gain", dict(low=0.0)),
+                ("max_steer", dict(positive, **below_half_pi)),  # tan(delta) changes sign past pi/2
+                ("tan_margin", dict(positive, **below_half_pi)),  # clip(gamma, -pi/2 + eps, pi/2 - eps)
+                ("min_speed", positive),  # floor of the divisor nz(v)
+                ("half_wheelbase", positive)):
+            check_real("MetaActionConfig", name, getattr(self, name), **bounds)
 
 
 DEFAULT_CONFIG = MetaActionConfig()

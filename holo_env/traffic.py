@@ -16,7 +16,6 @@ highway-env is the base here, overridden only where it is slow or leaks state:
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +26,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
 from holo_env.lanes import FastCircularLane, FastStraightLane
+from holo_env.validation import is_finite_real
 
 
 @dataclass(frozen=True)
@@ -49,15 +49,11 @@ class BehaviourRanges:
         for name, (inside, interval, why) in _BEHAVIOUR_BOUNDS.items():
             pair = getattr(self, name)
             values = tuple(pair) if isinstance(pair, (tuple, list, np.ndarray)) else ()
-            if not (len(values) == 2 and all(_is_finite_real(v) and inside(v) for v in values)
+            if not (len(values) == 2 and all(is_finite_real(v) and inside(v) for v in values)
                     and values[0] <= values[1]):
                 raise ValueError(f"BehaviourRanges.{name} must be a range (low, high) with low <= high, both "
                                  f"finite and in {interval} ({why}), got {pair!r}; a fixed value v is (v, v)")
             object.__setattr__(self, name, (float(values[0]), float(values[1])))  # hashable, as the defaults
-
-
-def _is_finite_real(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
 
 
 # name -> (test of both ends of the range, the valid interval in words, why)

@@ -10,13 +10,12 @@ that ``1.5``, ``True`` or ``"1"`` cannot pass for a meta-action.
 
 from __future__ import annotations
 
-import numbers
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from holo_env.meta_actions import MetaAction
+from holo_env.validation import is_real
 
 META_ACTIONS = "the meta-actions are 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER"
 
@@ -43,8 +42,7 @@ def box_action(action, wrapper: str) -> np.ndarray:
     list / tuple of 2 numbers (not bools), finite, of shape ``(2,)``. The range is not checked."""
     array = None
     # each element of a list is checked: numpy would turn [True, 0.5] into [1.0, 0.5]
-    if not isinstance(action, (list, tuple)) or all(isinstance(x, numbers.Real)
-                                                    and not isinstance(x, (bool, np.bool_)) for x in action):
+    if not isinstance(action, (list, tuple)) or all(is_real(x) for x in action):
         try:
             array = np.asarray(action)
         except (TypeError, ValueError):  # e.g. an object numpy cannot convert
