@@ -60,6 +60,18 @@ def pixel_shift(position: np.ndarray, next_position: np.ndarray, scale: float) -
     return ego_pixel(next_position, scale) - ego_pixel(position, scale)
 
 
+def predicted_step(ego: np.ndarray, neighbours: np.ndarray, action: np.ndarray, config: EnvConfig):
+    """The states ``F_phi`` predicts one control period ahead, and the view's shift: the ego by the
+    bicycle model, the neighbours at constant velocity (the planner's models). Batched: ``ego``
+    ``(..., 4)``, ``neighbours`` ``(..., M, 4)``, ``action`` ``(..., 2)`` physical ``[a, delta]``.
+
+    :return: ``(next_ego (..., 4), next_neighbours (..., M, 4), shift (..., 2) int [px])``.
+    """
+    next_ego = bicycle_step(ego, action, config.dt)
+    shift = pixel_shift(ego[..., :2], next_ego[..., :2], config.image_scale)
+    return next_ego, constant_velocity(neighbours, config.dt), shift
+
+
 @dataclass(frozen=True)
 class WorldModelLossConfig:
     """The paper's weighted pixelwise L1 (images in [0, 1])."""
@@ -168,9 +180,8 @@ class HybridWorldModel:
         """Advance by one control period under low-level ``action`` ``[a, delta]`` (physical units)."""
         cfg = self.config
         action = np.asarray(action, dtype=float).reshape(2)
-        next_ego = bicycle_step(self.ego, action, cfg.dt)
-        self.neighbours = constant_velocity(self.neighbours, cfg.dt)
-        shift = torch.as_tensor(pixel_shift(self.ego[:2], next_ego[:2], cfg.image_scale))[None]
+        next_ego, self.neighbours, shift = predicted_step(self.ego, self.neighbours, action, cfg)
+        shift = torch.as_tensor(shift)[None]
         residual = None
         if self._residual is not None:
             control = torch.as_tensor(action, dtype=torch.float32)[None]

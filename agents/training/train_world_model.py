@@ -32,9 +32,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.networks.world_model import ImageResidualNet, pixel_shift, weighted_l1
+from agents.networks.world_model import ImageResidualNet, pixel_shift, predicted_step, weighted_l1
 from holo_env.config import EnvConfig
-from holo_env.geometry import bicycle_step, constant_velocity
 from holo_env.observation import goal_observation, kinematics_observation
 
 
@@ -110,10 +109,9 @@ def planner_inputs(data: dict[str, np.ndarray], starts: np.ndarray, rollout: int
                    config: EnvConfig = EnvConfig()) -> dict[str, np.ndarray]:
     """What ``HybridWorldModel`` feeds the net at each step of a roll-out from each start.
 
-    Step 0 has the env's observation; each later step the ego advanced by the bicycle model
-    (``dt`` = the control period) under the recorded controls and the neighbours at constant
-    velocity, observed by ``holo_env.observation``; the shift of every step is the predicted
-    ego's whole-pixel move.
+    Step 0 has the env's observation; each later step the states ``predicted_step`` gives under
+    the recorded controls (the same prediction as the planner's), observed by
+    ``holo_env.observation``; the shift of every step is the predicted ego's whole-pixel move.
 
     :param data: ``collect``'s arrays: ``ego`` ``(N, 4)``, ``neighbours`` ``(N, M, 4)`` (NaN: absent),
         ``goal_world`` ``(N, 2)``, ``action`` ``(N, 2)``, ``kinematics`` ``(N, V, 7)``, ``goal`` ``(N, 2)``.
@@ -136,10 +134,7 @@ def planner_inputs(data: dict[str, np.ndarray], starts: np.ndarray, rollout: int
             for j in range(n):
                 kinematics[j, k] = kinematics_observation(ego[j], neighbours[j][present[j]], config)
                 goal[j, k] = goal_observation(ego[j], goal_world[j], config)
-        next_ego = bicycle_step(ego, data["action"][starts + k], config.dt)
-        shift[:, k] = pixel_shift(ego[:, :2], next_ego[:, :2], config.image_scale)
-        neighbours = constant_velocity(neighbours, config.dt)
-        ego = next_ego
+        ego, neighbours, shift[:, k] = predicted_step(ego, neighbours, data["action"][starts + k], config)
     return {"kinematics": kinematics, "goal": goal, "shift": shift}
 
 
