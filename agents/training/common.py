@@ -155,14 +155,20 @@ def checkpoints(out_dir: Path) -> list[tuple[Path, int]]:
     return sorted(found, key=lambda x: x[1], reverse=True)
 
 
-def latest_checkpoint(out_dir: Path) -> tuple[Path, int] | None:
-    """The newest checkpoint whose model zip is whole; a truncated or corrupt one is skipped with a warning."""
+def whole_checkpoints(out_dir: Path):
+    """``(checkpoint zip, steps)`` newest first, only those whose model zip is whole; a truncated or
+    corrupt one is skipped with a warning naming it (lazily: the newest whole one is found first)."""
     for path, steps in checkpoints(out_dir):
         problem = zip_problem(path)
         if not problem:
-            return path, steps
-        warnings.warn(f"skipping checkpoint {path}: not a whole model zip ({problem})", stacklevel=2)
-    return None
+            yield path, steps
+        else:
+            warnings.warn(f"skipping checkpoint {path}: not a whole model zip ({problem})", stacklevel=3)
+
+
+def latest_checkpoint(out_dir: Path) -> tuple[Path, int] | None:
+    """The newest checkpoint whose model zip is whole (``whole_checkpoints``)."""
+    return next(whole_checkpoints(out_dir), None)
 
 
 def buffer_path(directory: Path, steps: int) -> Path:
@@ -245,13 +251,7 @@ def resume_checkpoint(config: TrainConfig, env):
 
     cls = DQN if config.algorithm == "dqn" else SAC
     directory = Path(config.out_dir) / "checkpoints"
-    whole = []
-    for path, steps in checkpoints(Path(config.out_dir)):
-        problem = zip_problem(path)
-        if problem:
-            warnings.warn(f"skipping checkpoint {path}: not a whole model zip ({problem})", stacklevel=2)
-        else:
-            whole.append((path, steps))
+    whole = list(whole_checkpoints(Path(config.out_dir)))
     for i, (path, steps) in enumerate(whole):
         # a run from before issue 16 has one buffer, written after its newest checkpoint
         for buffer in [buffer_path(directory, steps)] + ([directory / LEGACY_BUFFER] if i == 0 else []):
