@@ -53,6 +53,13 @@ def box_action(action, wrapper: str) -> np.ndarray:
     return array.astype(np.float64)
 
 
+def normalised_control(action, wrapper: str, scale: np.ndarray) -> np.ndarray:
+    """A normalised low-level action in physical units: ``box_action`` checked, clipped to [-1, 1]
+    and scaled by ``scale`` ``(2,)`` (``[a_max, delta_max]``). Clipping before scaling is the env's
+    clipping after it (the box is symmetric), and keeps a finite 1e39 from overflowing float32."""
+    return np.clip(box_action(action, wrapper), -1.0, 1.0).astype(np.float32) * scale
+
+
 class HighLevelAction(gym.ActionWrapper):
     """Meta-actions ``0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER`` through ``g``.
 
@@ -96,6 +103,4 @@ class LowLevelAction(gym.ActionWrapper):
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
     def action(self, action) -> np.ndarray:
-        # Clipping before scaling is the env's clipping after it (the box is symmetric), and keeps a
-        # finite 1e39 from overflowing float32 to inf.
-        return np.clip(box_action(action, "LowLevelAction"), -1.0, 1.0).astype(np.float32) * self._scale
+        return normalised_control(action, "LowLevelAction", self._scale)

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from wrappers.actions import META_ACTIONS, box_action, discrete_action
+from wrappers.actions import META_ACTIONS, discrete_action, normalised_control
 
 
 class MPPIAction(gym.Wrapper):
@@ -53,7 +53,7 @@ class MPPIAction(gym.Wrapper):
         elif self.prior_type == "high":
             agent_action = discrete_action(action, 5, "MPPIAction", "a meta-action in 0..4", META_ACTIONS)
         else:  # finite values outside [-1, 1] are clipped, as the planner clips its prior to the box
-            agent_action = np.clip(box_action(action, "MPPIAction"), -1.0, 1.0).astype(np.float32) * self._scale
+            agent_action = normalised_control(action, "MPPIAction", self._scale)
         control = self.refiner(agent_action)
         obs, reward, terminated, truncated, info = self.env.step(control)
         info["mppi"] = {"effective_sample_size": self.refiner.last_result.effective_sample_size}
@@ -64,7 +64,7 @@ class HoloMPPIControl(gym.Wrapper):
     """The env driven by an ``agents.holo_mppi.HoloMPPI`` planner (Algorithm 1) around its prior.
 
     ``HoloMPPIControl(env, HoloMPPI(prior_model, env, world_model=net))``: the action space is
-    ``Discrete(1)``, as for vanilla MPPI (the planner drives; ``step()`` ignores its argument), so
+    ``Discrete(1)``, as for vanilla MPPI (the planner drives; ``step(0)`` is the only action), so
     any evaluation loop, recorder or vec env runs HOLO-MPPI, SAC + MPPI (a low-level prior) or
     vanilla MPPI (``policy=None``). ``info["mppi"]`` carries the prior plan and the effective
     sample size.
