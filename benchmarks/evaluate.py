@@ -9,10 +9,14 @@ to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interr
 run in ``--workers`` processes with a progress bar; the table is written to ``<out>/table.md``,
 every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
 
-Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the DQN prior through ``g``), ``SAC``,
+Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the meta-action prior through ``g``), ``SAC``,
 ``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
-residual, else the shift map alone). A method whose model is not given is skipped; every model given
-is loaded and checked (kind, action space) once before an episode runs, a bad one is a usage error.
+residual, else the shift map alone), and on request ``Expert`` (the privileged
+``agents.training.expert.TrafficAwareExpert`` through ``g``: the teacher of the DAgger prior). A
+method whose model is not given is skipped; every model given is loaded and checked (kind, action
+space) once before an episode runs, a bad one is a usage error. Rows name how their prior was
+trained (``agents.model_files.model_family``, logged as each record's ``family``): ``Prior (BC)``,
+``HOLO-MPPI (DAgger prior)``...
 
 Several trained models (``--prior a.zip b.zip ...``, ``--sac ...``): every method runs every
 episode with each of its models; as the paper does, Table I gives success as the mean +- std over
@@ -54,8 +58,9 @@ from agents.planning.driving_cost import TERMINAL_COSTS, DrivingCostConfig
 from agents.planning.mppi import MPPIConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
 # module); its names stay importable from here, as tests and older scripts import them
-from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS,  # noqa: F401
+from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS,  # noqa: F401
                                 SWEEP, at_cost, cost_setting, job_key, read_log)
+from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (their former home)
 from benchmarks.tables import (collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table,
                                validation_success)
 
@@ -109,6 +114,11 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     if method == "Prior":
         model = models["prior"]
         return lambda obs: u.meta_action_control(int(model.predict(obs, deterministic=True)[0]))
+    if method == "Expert":
+        from agents.training.expert import TrafficAwareExpert
+
+        expert = TrafficAwareExpert(env)
+        return lambda obs: u.meta_action_control(expert())
     if method == "SAC":
         model = models["sac"]
         scale = u.action_space.high
@@ -126,95 +136,6 @@ def model_paths(value) -> list[str]:
     return [value] if isinstance(value, str) and value else [str(v) for v in value or []]
 
 
-class ModelError(ValueError):
-    """A model option names no usable model (``main`` turns it into a usage error)."""
-
-
-# a non-editable install (``pip install .``) ships the code only, so the README's paths do not exist there
-SHIPPED_MODELS = ("the shipped models are in the repository's models/ folder, which only a source checkout has "
-                  "(git clone the repository, then pip install -e . and run from its root)")
-ALGORITHMS = {"prior": ("DQN", "the high-level prior, a Discrete(5) meta-action policy"),
-              "sac": ("SAC", "the low-level baseline, a Box control policy")}
-
-
-def _existing(option: str, path: str) -> Path:
-    """``path`` as given: SB3's ``load`` would try ``path + ".zip"`` and name that in its error instead."""
-    given = Path(path)
-    if given.is_file():
-        return given
-    hint = f" (there is {path}.zip: pass that)" if Path(f"{path}.zip").is_file() else ""
-    problem = "is a directory, not a model file" if given.is_dir() else "no such file"
-    raise ModelError(f"{option} {path}: {problem}{hint}; {SHIPPED_MODELS}")
-
-
-def load_sb3_model(kind: str, path: str):
-    """The ``--prior`` (DQN, Discrete(5) actions) or ``--sac`` (SAC, Box actions) model at ``path``,
-    checked: ``ModelError`` naming the path and the problem otherwise."""
-    import zipfile
-
-    import gymnasium as gym
-    from stable_baselines3 import DQN, SAC
-
-    from holo_env.meta_actions import MetaAction
-
-    option, (name, role) = f"--{kind}", ALGORITHMS[kind]
-    file = _existing(option, path)
-    try:  # the saved policy class tells the algorithm apart before SB3 fails on a missing attribute
-        with zipfile.ZipFile(file) as archive:
-            module = json.loads(archive.read("data"))["policy_class"].get("__module__", "")
-    except (zipfile.BadZipFile, KeyError, ValueError, TypeError, AttributeError, OSError) as error:
-        raise ModelError(f"{option} {path}: not an SB3 model zip ({type(error).__name__}: {error})") from None
-    found = next((algorithm.upper() for algorithm in ("dqn", "sac", "td3", "ddpg", "ppo", "a2c")
-                  if f".{algorithm}." in f".{module}."), None)
-    if found is not None and found != name:
-        raise ModelError(f"{option} {path}: an SB3 {found} model; {option} takes a {name} ({role})")
-    try:
-        model = (DQN if name == "DQN" else SAC).load(file, device="cpu")
-    except Exception as error:  # noqa: BLE001 (whatever SB3 raises, the message names the file)
-        raise ModelError(f"{option} {path}: cannot be loaded as an SB3 {name} ({type(error).__name__}: {error})") \
-            from None
-    space = model.action_space
-    fits = (isinstance(space, gym.spaces.Discrete) and space.n == len(MetaAction) if kind == "prior"
-            else isinstance(space, gym.spaces.Box))
-    if not fits:
-        raise ModelError(f"{option} {path}: its action space is {space}; {option} takes {role}")
-    return model
-
-
-def load_world_model(path: str):
-    """The ``ImageResidualNet`` whose state dict is at ``path``, checked (``ModelError`` otherwise)."""
-    import zipfile
-
-    import torch
-
-    from agents.networks.world_model import ImageResidualNet
-
-    file = _existing("--world-model", path)
-    wanted = "--world-model takes the state dict of an agents.networks.world_model.ImageResidualNet (world_model.pt)"
-    if zipfile.is_zipfile(file):
-        with zipfile.ZipFile(file) as archive:
-            if "policy.pth" in archive.namelist():
-                raise ModelError(f"--world-model {path}: an SB3 model zip (for --prior or --sac); {wanted}")
-    try:
-        state = torch.load(file, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 (a corrupt or foreign file: torch's message names no path)
-        # torch's first line on a file it cannot unpickle is advice about weights_only, not the problem
-        detail = "cannot unpickle it" if "Weights only load failed" in str(error) else \
-            (str(error).splitlines() or [""])[0][:200]
-        raise ModelError(f"--world-model {path}: not a torch state dict ({type(error).__name__}: {detail}); "
-                         f"{wanted}") from None
-    if not isinstance(state, dict):
-        raise ModelError(f"--world-model {path}: holds a {type(state).__name__}; {wanted}")
-    net = ImageResidualNet().eval()
-    try:
-        net.load_state_dict(state)
-    except RuntimeError as error:  # the keys or shapes of another network: the first lines say which
-        detail = " ".join(str(error).split())
-        raise ModelError(f"--world-model {path}: does not load into agents.networks.world_model.ImageResidualNet "
-                         f"({detail[:300]}{'...' if len(detail) > 300 else ''})") from None
-    return net
-
-
 def load_models(args) -> dict:
     """The models named in ``args``, and the MPPI config of the prior-driven planners.
 
@@ -230,6 +151,7 @@ def load_models(args) -> dict:
         paths = model_paths(getattr(args, kind))
         if paths:
             models.setdefault("by_path", {}).update({path: load_sb3_model(kind, path) for path in paths})
+            models.setdefault("family", {}).update({path: model_family(path) for path in paths})
             models[kind] = models["by_path"][paths[0]]
     if args.world_model:
         models["world_model"] = load_world_model(args.world_model)
@@ -280,7 +202,8 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     env.close()
     effort, comfort = control_metrics(np.asarray(controls))
     return {"method": job.method, "scenario": job.scenario, "episode": job.episode, "seed": job.seed,
-            "cost": job.cost, "model": job.model, "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
+            "cost": job.cost, "model": job.model, "family": models.get("family", {}).get(job.model, ""),
+            "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
             "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,
             "comfort": comfort, "manoeuvre": info["manoeuvre"], "initial_ego_state": initial, "path": path,
             "step_ms": step_ms}
@@ -360,7 +283,8 @@ def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--methods", nargs="+", default=list(PAPER_METHODS), choices=METHODS,
+                        help="default: the paper's five; Expert is the privileged TrafficAwareExpert")
     parser.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
     parser.add_argument("--episodes", type=int, default=100, help="per scenario")
     parser.add_argument("--seed", type=int, default=200_000)

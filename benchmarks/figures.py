@@ -18,10 +18,21 @@ import numpy as np
 
 import holo_env
 from benchmarks.records import DEFAULT_COST, at_cost, read_log
-from benchmarks.tables import ROWS, collapsed_priors, labelled, over_models, present_rows
+from benchmarks.tables import collapsed_priors, labelled, over_models, present_rows, row_base, row_order
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "FHP": "tab:pink",
-                  "SAC+MPPI": "tab:brown", "FHP+MPPI": "tab:olive", "HOLO-MPPI": "tab:red"}
+                  "SAC+MPPI": "tab:brown", "FHP+MPPI": "tab:olive", "HOLO-MPPI": "tab:red", "Expert": "tab:green"}
+SPARE_COLOURS = ("tab:cyan", "tab:gray", "black", "gold", "navy", "lime")  # more rows of one method (families)
+
+
+def row_colours(rows: list[str]) -> dict[str, str]:
+    """A distinct colour per table row: its method's, then spare ones for further rows of that method."""
+    colours: dict[str, str] = {}
+    spare = iter(SPARE_COLOURS * 4)
+    for row in rows:
+        colour = METHOD_COLOURS.get(row_base(row))
+        colours[row] = colour if colour is not None and colour not in colours.values() else next(spare)
+    return colours
 
 
 def _pyplot():
@@ -53,6 +64,7 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
     methods = present_rows(records)
     groups = [*holo_env.SCENARIOS, "overall"]
     width = 0.8 / max(1, len(methods))
+    colours = row_colours(methods)
     fig, ax = plt.subplots(figsize=(8, 3.8))
     for k, method in enumerate(methods):
         rates, errors = [], []
@@ -65,7 +77,7 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
         episodes = sum(r["method"] == method for r in records)
         label = f"{method} ({episodes} ep." + (f", {models} models)" if models > 1 else ")")
         ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width, label=label,
-               color=METHOD_COLOURS[method], yerr=errors if models > 1 else None, capsize=2)
+               color=colours[method], yerr=errors if models > 1 else None, capsize=2)
     ax.set_xticks(np.arange(len(groups)), [g.capitalize() for g in groups])
     several = any(len({r.get("model", "") for r in records if r["method"] == m}) > 1 for m in methods)
     ax.set_ylabel("success (%)" + ("\nbars: ± std over models" if several else ""))
@@ -135,11 +147,12 @@ def plot_trajectories(records: list[dict], episode: int, path: Path, scenario: s
     rgb, extent = road_image(u.lane_graph, center, size)
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     ax.imshow(rgb, extent=extent)
-    for r in sorted(rows, key=lambda r: ROWS.index(r["method"])):
+    colours = row_colours(sorted({r["method"] for r in rows}, key=row_order))
+    for r in sorted(rows, key=lambda r: row_order(r["method"])):
         xy = np.asarray(r["path"])
         outcome = "goal" if r["success"] else "crash" if r["crashed"] else "off-road" if r["offroad"] else "time-out"
-        ax.plot(xy[:, 0], xy[:, 1], "-", lw=2, color=METHOD_COLOURS[r["method"]], label=f"{r['method']}: {outcome}")
-        ax.plot(*xy[-1], "o", ms=5, color=METHOD_COLOURS[r["method"]])
+        ax.plot(xy[:, 0], xy[:, 1], "-", lw=2, color=colours[r["method"]], label=f"{r['method']}: {outcome}")
+        ax.plot(*xy[-1], "o", ms=5, color=colours[r["method"]])
     ax.plot(*points[0], "s", color="white", ms=7, mec="black", label="start")
     ax.plot(*u.goal, "*", color="gold", ms=14, mec="black", label="goal")
     ax.set_title(f"{scenario.capitalize()}, seed {rows[0]['seed']} ({rows[0]['manoeuvre']}): one initial state",

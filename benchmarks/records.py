@@ -15,11 +15,13 @@ otherwise; absent in records older than the sweep), ``model`` (the path of the l
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from agents.planning.driving_cost import TERMINAL_COSTS  # the one list of terminal forms (this imports torch)
 
-METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI")
+METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI", "Expert")
+PAPER_METHODS = METHODS[:5]  # the paper's Table I; "Expert" (the privileged TrafficAwareExpert) on request
 MODEL_KIND = {"Prior": "prior", "HOLO-MPPI": "prior", "SAC": "sac", "SAC+MPPI": "sac"}  # the model a method needs
 PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost applies to
 SWEEP = tuple(f"{form}:{w}" for form in TERMINAL_COSTS for w in (1, 5, 10))  # Table II
@@ -35,6 +37,16 @@ def cost_setting(record: dict) -> str:
 def at_cost(records: list[dict], cost: str) -> list[dict]:
     """The records of the MPPI methods at setting ``cost`` and those of the methods without MPPI."""
     return [r for r in records if cost_setting(r) in (cost, NO_COST)]
+
+
+def record_family(record: dict) -> str:
+    """How the record's learned model was trained (``agents.model_files.model_family``): the record's
+    ``family``, or for records from before families were logged, read off the shipped file's name
+    (``prior_bc*``, ``prior_dagger*``, ``prior_dqn*``); ``""`` when unknown or without a model."""
+    if record.get("family"):
+        return record["family"]
+    match = re.match(r"prior_(bc|dagger|dqn)", Path(record.get("model", "")).name)
+    return {"bc": "BC", "dagger": "DAgger", "dqn": "DQN"}[match.group(1)] if match else ""
 
 
 def job_key(record: dict) -> tuple[str, str, int, str, str]:

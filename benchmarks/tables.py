@@ -13,11 +13,24 @@ from __future__ import annotations
 import numpy as np
 
 import holo_env
-from benchmarks.records import DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS, SWEEP, at_cost, cost_setting
+from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS, SWEEP, at_cost,
+                                cost_setting, record_family)
 
 COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
-ROWS = ("MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
+ROWS = ("Expert", "MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
 PLANNING_ROWS = (*PLANNING_METHODS, "FHP+MPPI")  # the rows with a terminal-cost setting
+FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger+DQN")  # rows of one method: by how its prior was trained
+
+
+def row_base(row: str) -> str:
+    """The method of a table row: ``"HOLO-MPPI (DAgger prior)"`` -> ``"HOLO-MPPI"``."""
+    return row.split(" (")[0]
+
+
+def row_order(row: str) -> tuple:
+    """Sort key of table rows: ``ROWS``, then the prior's family (``FAMILY_ORDER``, unknown ones last)."""
+    family = row[len(row_base(row)):].strip(" ()").removesuffix(" prior")
+    return ROWS.index(row_base(row)), FAMILY_ORDER.index(family) if family in FAMILY_ORDER else len(FAMILY_ORDER), family
 
 
 def over_models(rows: list[dict], value) -> tuple[float, float, int]:
@@ -56,24 +69,42 @@ def validation_success(validation: list[dict]) -> dict[str, float]:
 
 def collapsed_priors(validation: list[dict], ratio: float = 0.5) -> set[str]:
     """The FHP rule: the priors whose validation success is below ``ratio`` times the best prior's
-    (none with fewer than two priors)."""
+    of the same family (``record_family``: BC priors against BC priors, DAgger against DAgger);
+    none in a family of fewer than two priors."""
     rates = validation_success(validation)
-    if len(rates) < 2:
-        return set()
-    best = max(rates.values())
-    return {m for m, rate in rates.items() if rate < ratio * best}
+    family = {r["model"]: record_family(r) for r in validation}
+    collapsed = set()
+    for name in set(family.values()):
+        mine = {m: rate for m, rate in rates.items() if family[m] == name}
+        if len(mine) >= 2:
+            best = max(mine.values())
+            collapsed |= {m for m, rate in mine.items() if rate < ratio * best}
+    return collapsed
+
+
+def row_name(record: dict, collapsed: set[str] = frozenset()) -> str:
+    """The table row of a record: its method, ``FHP`` / ``FHP+MPPI`` for the ``Prior`` / ``HOLO-MPPI``
+    episodes of a collapsed prior, and for those two the family of the prior that drove it, e.g.
+    ``"Prior (DAgger)"``, ``"HOLO-MPPI (BC prior)"`` (none when the family is unknown)."""
+    method = record["method"]
+    if method not in COLLAPSED_LABEL:
+        return method
+    base = COLLAPSED_LABEL[method] if record.get("model", "") in collapsed else method
+    family = record_family(record)
+    if not family:
+        return base
+    return f"{base} ({family})" if method == "Prior" else f"{base} ({family} prior)"
 
 
 def labelled(records: list[dict], collapsed: set[str] = frozenset()) -> list[dict]:
-    """The records with ``method`` set to their table row: ``FHP`` / ``FHP+MPPI`` for the ``Prior`` /
-    ``HOLO-MPPI`` episodes of a collapsed prior, the method otherwise. A relabelled record keeps its
-    cost setting explicitly (``cost_setting`` infers it from the method for old records)."""
-    return [{**r, "method": COLLAPSED_LABEL[r["method"]], "cost": cost_setting(r)}
-            if r["method"] in COLLAPSED_LABEL and r.get("model", "") in collapsed else r for r in records]
+    """The records with ``method`` set to their table row (``row_name``). A relabelled record keeps
+    its cost setting explicitly (``cost_setting`` infers it from the method for old records)."""
+    return [{**r, "method": row_name(r, collapsed), "cost": cost_setting(r)}
+            if r["method"] in COLLAPSED_LABEL else r for r in records]
 
 
 def present_rows(records: list[dict]) -> list[str]:
-    return [m for m in ROWS if any(r["method"] == m for r in records)]
+    return sorted({r["method"] for r in records if row_base(r["method"]) in ROWS}, key=row_order)
 
 
 TABLE_I_NOTE = ("Success: the mean over a row's models of each model's success rate, ± the sample std over "
@@ -183,7 +214,7 @@ def sweep_table(records: list[dict]) -> str:
              if c != NO_COST and all((m, k, s, e, other) in ran for other in costs)}
     for method in present_rows(records):
         rows = [r for r in records if r["method"] == method]
-        if method not in PLANNING_ROWS:
+        if row_base(method) not in PLANNING_ROWS:
             rows = [r for r in rows if (r["scenario"], r["episode"]) in swept] or rows
             success = mean_std(*over_models(rows, lambda r: 100 * r["success"]), 1)
             models = len({r.get("model", "") for r in rows})

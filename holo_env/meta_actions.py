@@ -178,3 +178,22 @@ def meta_action_control(graph: LaneGraph, states, actions, config: MetaActionCon
     accel = target_acceleration(states[:, 3], actions, config)
     steer = steering_to_lane(graph, states, target_lane(graph, states, actions), config)
     return xp.stack([accel, steer], -1)
+
+
+# Preference among meta-actions that give the same control: the no-op first, then speed, then lanes.
+CANONICAL_ORDER = (MetaAction.IDLE, MetaAction.FASTER, MetaAction.SLOWER, MetaAction.LANE_LEFT,
+                   MetaAction.LANE_RIGHT)
+
+
+def canonical_meta_action(graph: LaneGraph, state, action: int, config: MetaActionConfig = DEFAULT_CONFIG) -> int:
+    """The canonical member of ``action``'s group: the first meta-action of ``CANONICAL_ORDER`` that
+    gives the same control as ``action`` in ``state`` (``(4,)``).
+
+    ``g`` is Markov, so meta-actions with the same control now are the same decision (e.g.
+    LANE_LEFT on the leftmost lane is IDLE, FASTER at the top speed is IDLE); a labeller that names
+    one of each group keeps its labels unambiguous for a learner.
+    """
+    order = np.array([int(a) for a in CANONICAL_ORDER])
+    controls = meta_action_control(graph, np.repeat(np.asarray(state, float)[None], len(order), 0), order, config)
+    same = np.all(np.abs(controls - controls[list(order).index(int(action))]) <= 1e-9, axis=-1)
+    return int(order[int(np.argmax(same))])

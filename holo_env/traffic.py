@@ -195,6 +195,21 @@ class TrafficVehicle(IDMVehicle):
         on_route = [j for j in successors if graph.lane_ids[j][:2] == next_road]
         return (on_route or list(successors))[0]
 
+    def lanes_ahead(self, count: int) -> list[int]:
+        """Lane-graph numbers of the current lane and up to ``count`` lanes after it on the route
+        (the first as ``next_lane_number``; then the successor on a road of the route, else the first)."""
+        graph: LaneGraph = self.road.lane_graph
+        lanes = [graph.lane_number[self.lane_index]]
+        route = {(_from, _to) for _from, _to, _ in self.route or ()}
+        nxt = self.next_lane_number() if count > 0 else -1
+        while nxt >= 0:
+            lanes.append(nxt)
+            successors = graph.successors[nxt]
+            if len(lanes) > count or not successors:
+                break
+            nxt = ([j for j in successors if graph.lane_ids[j][:2] in route] or list(successors))[0]
+        return lanes
+
     def _next_road(self) -> tuple[str, str] | None:
         """``(from, to)`` of the road the route takes after the current one, if planned."""
         _, to, _ = self.lane_index
@@ -222,6 +237,42 @@ class TrafficVehicle(IDMVehicle):
                 lane = int(graph.closest_lane(self.position[None], np.array([self.heading]))[0])
         self.lane_index = graph.lane_ids[lane]
         self.lane = graph.lanes[lane]
+
+
+def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times: np.ndarray,
+                        lanes_ahead: int = 1, accelerate: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Traffic predicted along its lane and the next ``lanes_ahead`` lanes of its route, on the centre-line.
+
+    :param vehicles: F traffic vehicles; ``times``: ``(T,)`` increasing prediction times > 0 [s].
+    :param accelerate: hold each vehicle's current IDM acceleration, the speed kept within
+        ``[0, max(speed, target_speed)]`` (a braking leader stops); else constant speed.
+    :return: positions ``(F, T, 2)`` and headings ``(F, T)``. Past the last lane known the
+        vehicle stays at its end.
+    """
+    n = len(vehicles)
+    chains = [v.lanes_ahead(lanes_ahead) for v in vehicles]
+    width = max(len(c) for c in chains)
+    lanes = np.array([c + [c[-1]] * (width - len(c)) for c in chains])  # (F, C)
+    # where each lane of the chain starts along the route; inf pads chains that end early
+    offsets = np.array([np.r_[0.0, np.cumsum(graph.lengths[c[:-1]]), [np.inf] * (width - len(c))] for c in chains])
+    # highway-env's own longitudinal coordinate: equal to the polyline's for straight and circular lanes
+    s0 = np.array([v.lane.local_coordinates(v.position)[0] for v in vehicles])
+    speed = np.array([max(v.speed, 0.0) for v in vehicles])
+    if accelerate:
+        accel = np.array([float(v.action.get("acceleration", 0.0)) if v.action else 0.0 for v in vehicles])
+        cap = np.maximum(speed, [getattr(v, "target_speed", 0.0) for v in vehicles])
+        t = np.r_[0.0, times]
+        speeds = np.clip(speed[:, None] + accel[:, None] * t[None], 0.0, cap[:, None])  # (F, T + 1)
+        distance = np.cumsum(0.5 * (speeds[:, 1:] + speeds[:, :-1]) * np.diff(t)[None], axis=1)
+    else:
+        distance = speed[:, None] * times[None]
+    s = s0[:, None] + distance  # (F, T) along the chain
+    index = (s[..., None] > offsets[:, None, 1:]).sum(-1)  # which lane of the chain
+    rows = np.arange(n)[:, None]
+    on_lanes = lanes[rows, index].ravel()
+    s = (s - offsets[rows, index]).ravel()
+    xy = graph.position(on_lanes, s).reshape(n, len(times), 2)
+    return xy, graph.lane_heading(on_lanes, s).reshape(n, len(times))
 
 
 class FastRoad(Road):
@@ -298,7 +349,7 @@ class FastRoad(Road):
                 v.is_yielding = False
         if len(vehicles) < 2:
             return
-        xy, heading_t = self._predict(vehicles)
+        xy, heading_t = self.predict(vehicles, self.YIELD_STEP, len(self.YIELD_HORIZON))
         close = np.linalg.norm(xy[:, None] - xy[None], axis=-1) < VEHICLE_LENGTH  # (N, N, T)
         size = np.array([1.5 * VEHICLE_LENGTH, 0.9 * VEHICLE_WIDTH])
         i, j = np.nonzero(np.triu(close.any(-1), k=1))
@@ -311,15 +362,16 @@ class FastRoad(Road):
                 yielding.target_speed = 0.0
                 yielding.is_yielding = True
 
-    def _predict(self, vehicles) -> tuple[np.ndarray, np.ndarray]:
-        """Positions ``(N, T, 2)`` and headings ``(N, T)`` at ``YIELD_HORIZON``, at constant speed.
+    def predict(self, vehicles, step: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(N, T, 2)`` and headings ``(N, T)`` at times ``step * (1..T)``, ``T = count``,
+        at constant speed (the yielding rule's prediction, also the expert's in ``agents.training.expert``).
 
         Traffic is predicted along its lane and the next lane of its route (highway-env predicts
         at constant steering, which misses every turn that has not started yet); other vehicles
         (the ego) at constant speed and steering with the bicycle model.
         """
         graph = self.lane_graph
-        n, times = len(vehicles), self.YIELD_HORIZON
+        n, times = len(vehicles), step * np.arange(1, count + 1)
         xy = np.empty((n, len(times), 2))
         heading = np.empty((n, len(times)))
         follows = [i for i, v in enumerate(vehicles) if isinstance(v, TrafficVehicle)]
@@ -330,7 +382,7 @@ class FastRoad(Road):
             state = np.array([[vehicles[i].position[0], vehicles[i].position[1], vehicles[i].heading,
                                vehicles[i].speed] for i in others])
             beta = np.arctan(0.5 * np.tan(np.array([vehicles[i].action["steering"] for i in others])))
-            dt, speed = self.YIELD_STEP, state[:, 3:4]
+            dt, speed = step, state[:, 3:4]
             k = np.arange(len(times) + 1)[None]
             psi = state[:, 2:3] + k * (speed * np.sin(beta)[:, None] / HALF_WHEELBASE * dt)  # (O, T + 1)
             moves = speed[..., None] * dt * np.stack([np.cos(psi[:, :-1] + beta[:, None]),
@@ -338,18 +390,7 @@ class FastRoad(Road):
             xy[others] = state[:, None, :2] + np.cumsum(moves, 1)
             heading[others] = psi[:, 1:]
         if follows:
-            lane = np.array([graph.lane_number[vehicles[i].lane_index] for i in follows])
-            nxt = np.array([vehicles[i].next_lane_number() for i in follows])
-            # highway-env's own longitudinal coordinate: equal to the polyline's for straight and
-            # circular lanes, the only kinds where traffic yields
-            s0 = np.array([vehicles[i].lane.local_coordinates(vehicles[i].position)[0] for i in follows])
-            speed = np.array([max(vehicles[i].speed, 0.0) for i in follows])
-            s = s0[:, None] + speed[:, None] * times[None]  # (F, T)
-            beyond = (s > graph.lengths[lane][:, None]) & (nxt[:, None] >= 0)
-            lanes = np.where(beyond, nxt[:, None], lane[:, None]).ravel()
-            s = np.where(beyond, s - graph.lengths[lane][:, None], s).ravel()
-            xy[follows] = graph.position(lanes, s).reshape(len(follows), len(times), 2)
-            heading[follows] = graph.lane_heading(lanes, s).reshape(len(follows), len(times))
+            xy[follows], heading[follows] = predict_along_route(graph, [vehicles[i] for i in follows], times)
         return xy, heading
 
     def _yielding_vehicle(self, v1: Vehicle, v2: Vehicle) -> Vehicle:

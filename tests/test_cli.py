@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.training import common as training, train_bc, train_prior, train_sac, train_world_model
+from agents.training import common as training, train_bc, train_dagger, train_prior, train_sac, train_world_model
 from agents.training.cli import add_config_options, command_line, field_docs, parse_bool
 from agents.networks.policy import NetworkConfig
 from agents.training.ship import reconstructed_command
@@ -20,12 +20,14 @@ PARSERS = {
     "agents.training.train_prior": lambda: training.make_parser("dqn", train_prior.__doc__),
     "agents.training.train_sac": lambda: training.make_parser("sac", train_sac.__doc__),
     "agents.training.train_bc": train_bc.make_parser,
+    "agents.training.train_dagger": train_dagger.make_parser,
     "agents.training.train_world_model": train_world_model.make_parser,
 }
 MAINS = {
     "agents.training.train_prior": lambda argv: training.main("dqn", train_prior.__doc__, argv),
     "agents.training.train_sac": lambda argv: training.main("sac", train_sac.__doc__, argv),
     "agents.training.train_bc": train_bc.main,
+    "agents.training.train_dagger": train_dagger.main,
     "agents.training.train_world_model": train_world_model.main,
 }
 
@@ -133,13 +135,14 @@ def test_command_line_round_trip(config):
                                                 learning_rate=1e-5, init="models/prior_bc.zip")),
     ("agents.training.train_sac", training.TrainConfig(algorithm="sac", vec_env="subproc", gamma=0.9)),
     ("agents.training.train_bc", train_bc.BCConfig(episodes=5, noise=0.0)),
+    ("agents.training.train_dagger", train_dagger.DaggerConfig(episodes=8, beta_decay=0.7, out_dir="runs/d s1")),
     ("agents.training.train_world_model", train_world_model.WorldModelTrainConfig(prior="p.zip", updates=7)),
 ])
 def test_cli_command_line_round_trip(module, config):
     if module == "agents.training.train_world_model":
         command = train_world_model.command_line(config)
-    elif module == "agents.training.train_bc":
-        command = command_line(module, asdict(config), train_bc.BCConfig())
+    elif module in ("agents.training.train_bc", "agents.training.train_dagger"):
+        command = command_line(module, asdict(config), type(config)())
     else:  # what agents.training.ship records for a run whose config.json has no command
         command = reconstructed_command(asdict(config))
     args = vars(PARSERS[module]().parse_args(shlex.split(command)[3:]))
@@ -153,7 +156,7 @@ def test_cli_command_line_round_trip(module, config):
 RECORDS = sorted((Path(__file__).parents[1] / "models").glob("*.json"))
 # records shipped before agents had sub-packages name the CLIs' old module paths
 MOVED = {f"agents.{name}": f"agents.training.{name}" for name in ("train_prior", "train_sac", "train_bc",
-                                                                 "train_world_model")}
+                                                                 "train_dagger", "train_world_model")}
 
 
 @pytest.mark.parametrize("record", RECORDS, ids=lambda p: p.name)

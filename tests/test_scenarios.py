@@ -115,7 +115,7 @@ def test_yield_prediction_of_the_ego_is_the_bicycle_model(make_env):
     egos = [EgoVehicle(road, [float(x), 3.0], 0.3 * x, 4.0 + x) for x in range(3)]
     for i, ego in enumerate(egos):
         ego.action = {"steering": 0.2 * (i - 1), "acceleration": 0.0}
-    xy, heading = road._predict(egos)
+    xy, heading = road.predict(egos, road.YIELD_STEP, len(road.YIELD_HORIZON))
     state = np.array([[*e.position, e.heading, e.speed] for e in egos])
     control = np.array([[0.0, e.action["steering"]] for e in egos])
     for t in range(len(road.YIELD_HORIZON)):

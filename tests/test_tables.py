@@ -92,3 +92,50 @@ def test_tables_does_not_import_evaluate():
     code = "import sys, benchmarks.tables, benchmarks.figures; print('benchmarks.evaluate' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def _record(method, model, family=None, success=True, scenario="straight", episode=0):
+    record = {"method": method, "model": model, "scenario": scenario, "episode": episode, "success": success,
+              "effort": 1.0, "comfort": 0.5}
+    if family is not None:
+        record["family"] = family
+    return record
+
+
+def test_rows_name_the_family_of_their_prior():
+    from benchmarks.tables import labelled, present_rows
+
+    records = [_record("Prior", "runs/d/final_model.zip", "DAgger"), _record("HOLO-MPPI", "runs/d/final_model.zip", "DAgger"),
+               _record("Prior", "models/prior_bc_seed1001.zip"),  # logged before families: read off the name
+               _record("HOLO-MPPI", "models/prior_bc.zip"), _record("Prior", "x.zip", ""),
+               _record("MPPI", ""), _record("Expert", "")]
+    rows = present_rows(labelled(records))
+    assert rows == ["Expert", "MPPI", "Prior (BC)", "Prior (DAgger)", "Prior", "HOLO-MPPI (BC prior)",
+                    "HOLO-MPPI (DAgger prior)"]
+    assert "| overall | Prior (DAgger) |" in summarise(labelled(records))
+
+
+def test_the_fhp_rule_compares_a_prior_with_its_own_family():
+    from benchmarks.tables import collapsed_priors, labelled, row_name
+
+    validation = ([_record("Prior", "bc1.zip", "BC", success=i < 4, episode=i) for i in range(10)]
+                  + [_record("Prior", "bc2.zip", "BC", success=i < 1, episode=i) for i in range(10)]
+                  + [_record("Prior", "dagger.zip", "DAgger", success=True, episode=i) for i in range(10)])
+    # bc1 (40 %) is below half the DAgger prior's 100 %, but above half the best BC prior's: kept
+    assert collapsed_priors(validation) == {"bc2.zip"}
+    assert row_name(_record("HOLO-MPPI", "bc2.zip", "BC"), {"bc2.zip"}) == "FHP+MPPI (BC prior)"
+    assert labelled([_record("Prior", "bc2.zip", "BC")], {"bc2.zip"})[0]["method"] == "FHP (BC)"
+
+
+def test_model_family_reads_the_shipped_record_or_the_run_config(tmp_path):
+    import json
+
+    from agents.model_files import model_family
+
+    (tmp_path / "prior_x.json").write_text(json.dumps({"config": {"algorithm": "dagger"}}))
+    assert model_family(str(tmp_path / "prior_x.zip")) == "DAgger"
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"algorithm": "dqn", "init": str(tmp_path / "prior_x.zip")}))
+    assert model_family(str(run / "final_model.zip")) == "DAgger+DQN"
+    assert model_family(str(tmp_path / "nothing" / "m.zip")) == ""

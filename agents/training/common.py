@@ -128,11 +128,19 @@ def make_model(config: TrainConfig, env):
                     # in env steps: SB3 divides by n_envs itself (DQN._on_step)
                     target_update_interval=config.target_update_interval, **common)
         if config.init:
-            model.policy.load_state_dict(DQN.load(config.init, device=config.device).policy.state_dict())
+            model.policy.load_state_dict(initial_prior(config).policy.state_dict())
         return model
     if config.init:
         raise ValueError("TrainConfig.init is for DQN priors only")
     return SAC("MultiInputPolicy", env, **common)
+
+
+def initial_prior(config: TrainConfig):
+    """The meta-action prior ``config.init`` names, checked (``agents.model_files.ModelError``
+    naming ``--init``, the file and the problem: missing, corrupt, not a DQN, not Discrete(5))."""
+    from agents.model_files import load_sb3_model
+
+    return load_sb3_model("prior", config.init, option="--init")
 
 
 def zip_problem(path: Path) -> str:
@@ -366,6 +374,8 @@ class TrainingCallback(BaseCallback):
 def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     """Train (or resume) and save ``final_model.zip`` in ``config.out_dir``. Returns the model."""
     torch.set_num_threads(config.torch_threads)
+    if config.init and config.algorithm == "dqn" and not resume:
+        initial_prior(config)  # a bad --init fails now, not after the envs are built
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     # temporary files of a checkpoint that a kill interrupted (write_atomically): GBs of nothing
@@ -426,8 +436,13 @@ def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConf
 
 
 def main(algorithm: str, description: str, argv=None) -> None:
+    from agents.model_files import ModelError
+
     config, resume, progress_bar = parse_config(algorithm, description, argv)
-    train(config, resume=resume, progress_bar=progress_bar)
+    try:
+        train(config, resume=resume, progress_bar=progress_bar)
+    except ModelError as error:
+        raise SystemExit(f"error: {error}") from None
 
 
 __all__ = ["TrainConfig", "train", "evaluate", "latest_checkpoint", "resume_checkpoint", "save_replay_buffer",

@@ -99,7 +99,9 @@ def plot_learning_curves(run_dir: Path, out: Path) -> None:
         window = min(100, len(returns))
         smooth = np.convolve(returns, np.ones(window) / window, mode="valid")
         ax.plot(steps[window - 1:], smooth)
-    ax.set(title="episode return (training, rolling 100)", xlabel="env steps")
+        ax.set(title="episode return (training, rolling 100)", xlabel="env steps")
+    else:  # no monitor files: a run without RL episodes (agents.training.train_dagger)
+        ax.axis("off")
     evals = evaluations(run_dir)
     ax = axes[0, 1]
     if evals:

@@ -94,25 +94,35 @@ class GoalSearchPolicy:
             self._episode_key = key
         return self._route_cache
 
-    def plan_scores(self) -> np.ndarray:
-        """``(P,)`` score of every plan from the current state (lower is better)."""
+    def rollout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every plan rolled out from the current state with ``g`` and the bicycle step, no traffic.
+
+        :return: ``(states (P, T + 1, 4), arrival (P,), offroad (P,))``: the states from now on,
+            and the step at which each plan first reaches the goal / leaves the road (``T`` =
+            never; step ``t`` is the move from ``states[:, t]`` to ``states[:, t + 1]``).
+        """
         u = self.env.unwrapped
         graph, goal, radius = u.lane_graph, u.goal, u.config.arrival_radius
-        along, changes = self._route()
         n_plans, steps = len(self.plans), self.plans.shape[1] * self.chunk
-        states = np.repeat(u.ego_state()[None], n_plans, axis=0)
-        score = np.zeros(n_plans)
-        done = np.zeros(n_plans, dtype=bool)
+        states = np.empty((n_plans, steps + 1, 4))
+        states[:, 0] = u.ego_state()
+        arrival, offroad = np.full(n_plans, steps), np.full(n_plans, steps)
         for t in range(steps):
-            controls = meta_action_control(graph, states, self.plans[:, t // self.chunk], u.config.meta_action)
-            nxt = bicycle_step(states, controls, u.config.dt)
-            arrived = ~done & (point_segment_distance(goal, states[:, :2], nxt[:, :2]) <= radius)
-            score[arrived] = ARRIVED_SCORE + t
-            done |= arrived
-            offroad = ~done & ~graph.on_road(nxt[:, :2])
-            score[offroad] = OFFROAD_SCORE - t
-            done |= offroad
-            states = nxt
+            controls = meta_action_control(graph, states[:, t], self.plans[:, t // self.chunk], u.config.meta_action)
+            states[:, t + 1] = bicycle_step(states[:, t], controls, u.config.dt)
+            arrived = point_segment_distance(goal, states[:, t, :2], states[:, t + 1, :2]) <= radius
+            arrival = np.where(arrived & (arrival == steps), t, arrival)
+            offroad = np.where(~graph.on_road(states[:, t + 1, :2]) & (offroad == steps), t, offroad)
+        return states, arrival, offroad
+
+    def route_to_go(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Route distance to the goal from ``states`` ``(N, 4)`` (see the module docstring).
+
+        :return: ``(to_go (N,), changes (N,))``: the score [m] (``MISSED_SCORE`` and up where too
+            late or unreachable) and the lane changes still needed (``inf`` where unreachable).
+        """
+        graph, radius = self.env.unwrapped.lane_graph, self.env.unwrapped.config.arrival_radius
+        along, changes = self._route()
         proj = graph.project(states[:, :2], states[:, 2])
         remaining = along[proj.lane] - proj.s  # [m] still to drive along lanes
         n_changes = changes[proj.lane]
@@ -122,9 +132,20 @@ class GoalSearchPolicy:
             shortfall = n_changes * self.lane_change_distance - remaining
         late = np.isfinite(remaining) & ((remaining < -radius) | (shortfall > 0))
         to_go = np.where(late, MISSED_SCORE + np.maximum(shortfall, -remaining), to_go)
-        to_go = np.where(np.isfinite(to_go), to_go, MISSED_SCORE * 2)
-        score[~done] = to_go[~done]
-        return score
+        return np.where(np.isfinite(to_go), to_go, MISSED_SCORE * 2), n_changes
+
+    @staticmethod
+    def rank(arrival: np.ndarray, failure: np.ndarray, to_go: np.ndarray, steps: int) -> np.ndarray:
+        """``(P,)`` scores, lower is better: arrived (earlier first), then neither (``to_go``), then
+        failed (later first). ``arrival``, ``failure``: first step of each event, ``steps`` = never."""
+        arrived = (arrival < steps) & (arrival <= failure)  # arriving and failing in one step: arrived
+        failed = ~arrived & (failure < steps)
+        return np.where(arrived, ARRIVED_SCORE + arrival, np.where(failed, OFFROAD_SCORE - failure, to_go))
+
+    def plan_scores(self) -> np.ndarray:
+        """``(P,)`` score of every plan from the current state (lower is better)."""
+        states, arrival, offroad = self.rollout()
+        return self.rank(arrival, offroad, self.route_to_go(states[:, -1])[0], states.shape[1] - 1)
 
     def __call__(self, obs=None) -> int:
         """The meta-action to take now."""

@@ -62,39 +62,56 @@ def collect(config: BCConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return {k: np.asarray(v) for k, v in observations.items()}, np.asarray(labels)
 
 
-def train(config: BCConfig):
+def new_prior(env, seed: int, learning_rate: float):
+    """An untrained SB3 DQN with the paper's network, the container every meta-action prior ships in."""
     from stable_baselines3 import DQN
 
-    torch.set_num_threads(1)
-    out = Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    start = time.time()
-    observations, labels = collect(config)
-    env = gym.make("holo/MultiScenario-v0", action_type="high")
-    model = DQN("MultiInputPolicy", env, policy_kwargs=policy_kwargs(), learning_rate=config.learning_rate,
-                buffer_size=1, learning_starts=0, seed=config.seed, device="cpu")
+    return DQN("MultiInputPolicy", env, policy_kwargs=policy_kwargs(), learning_rate=learning_rate,
+               buffer_size=1, learning_starts=0, seed=seed, device="cpu")
+
+
+def fit_labels(model, observations: dict[str, np.ndarray], labels: np.ndarray, epochs: int, batch_size: int,
+               optimiser: torch.optim.Optimizer, generator: torch.Generator, desc: str = "epochs") -> list[dict]:
+    """Cross-entropy of ``model``'s Q-values (as logits) on meta-action labels, ``epochs`` passes.
+
+    :param observations: the Dict observation's arrays, each ``(N, ...)``; ``labels``: ``(N,)``.
+    :return: per epoch ``{"epoch", "loss", "accuracy"}``. The target network is synced at the end
+        and exploration switched off, so the model acts greedily as saved.
+    """
     q_net = model.policy.q_net
-    optimiser = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate)
     data = {k: torch.as_tensor(v) for k, v in observations.items()}
     target = torch.as_tensor(labels)
-    generator = torch.Generator().manual_seed(config.seed)
     history = []
-    for epoch in tqdm(range(config.epochs), desc="epochs", file=sys.stderr):
+    for epoch in tqdm(range(epochs), desc=desc, file=sys.stderr, leave=False):
         order = torch.randperm(len(target), generator=generator)
         correct, total_loss = 0, 0.0
-        for i in range(0, len(order), config.batch_size):
-            idx = order[i:i + config.batch_size]
+        for i in range(0, len(order), batch_size):
+            idx = order[i:i + batch_size]
             batch = model.policy.obs_to_tensor({k: v[idx].numpy() for k, v in data.items()})[0]
             logits = q_net(batch)
             loss = torch.nn.functional.cross_entropy(logits, target[idx])
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
-            total_loss += float(loss) * len(idx)
+            total_loss += loss.item() * len(idx)
             correct += int((logits.argmax(-1) == target[idx]).sum())
         history.append({"epoch": epoch, "loss": total_loss / len(target), "accuracy": correct / len(target)})
     model.policy.q_net_target.load_state_dict(q_net.state_dict())
     model.exploration_rate = 0.0
+    return history
+
+
+def train(config: BCConfig):
+    torch.set_num_threads(1)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    observations, labels = collect(config)
+    env = gym.make("holo/MultiScenario-v0", action_type="high")
+    model = new_prior(env, config.seed, config.learning_rate)
+    optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
+    history = fit_labels(model, observations, labels, config.epochs, config.batch_size, optimiser,
+                         torch.Generator().manual_seed(config.seed))
     model.save(out / "final_model.zip")
     elapsed = time.time() - start
     record = {**asdict(config), "algorithm": "bc", "demonstrations": int(len(labels)),

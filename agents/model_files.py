@@ -1,0 +1,127 @@
+"""Loading a shipped or trained model file, checked: every problem is a ``ModelError`` that names
+the option, the file and what is wrong with it (instead of SB3's or torch's traceback).
+
+``benchmarks.evaluate`` (``--prior``, ``--sac``, ``--world-model``) and ``agents.training`` (``--init``)
+load their models here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+class ModelError(ValueError):
+    """A model option names no usable model (``main`` turns it into a usage error)."""
+
+
+# a non-editable install (``pip install .``) ships the code only, so the README's paths do not exist there
+SHIPPED_MODELS = ("the shipped models are in the repository's models/ folder, which only a source checkout has "
+                  "(git clone the repository, then pip install -e . and run from its root)")
+ALGORITHMS = {"prior": ("DQN", "the high-level prior, a Discrete(5) meta-action policy"),
+              "sac": ("SAC", "the low-level baseline, a Box control policy")}
+
+
+def existing_file(option: str, path: str) -> Path:
+    """``path`` as given: SB3's ``load`` would try ``path + ".zip"`` and name that in its error instead."""
+    given = Path(path)
+    if given.is_file():
+        return given
+    hint = f" (there is {path}.zip: pass that)" if Path(f"{path}.zip").is_file() else ""
+    problem = "is a directory, not a model file" if given.is_dir() else "no such file"
+    raise ModelError(f"{option} {path}: {problem}{hint}; {SHIPPED_MODELS}")
+
+
+def load_sb3_model(kind: str, path: str, option: str = ""):
+    """The ``--prior`` (DQN, Discrete(5) actions) or ``--sac`` (SAC, Box actions) model at ``path``,
+    checked: ``ModelError`` naming ``option`` (default ``--<kind>``), the path and the problem otherwise."""
+    import zipfile
+
+    import gymnasium as gym
+    from stable_baselines3 import DQN, SAC
+
+    from holo_env.meta_actions import MetaAction
+
+    option, (name, role) = option or f"--{kind}", ALGORITHMS[kind]
+    file = existing_file(option, path)
+    try:  # the saved policy class tells the algorithm apart before SB3 fails on a missing attribute
+        with zipfile.ZipFile(file) as archive:
+            module = json.loads(archive.read("data"))["policy_class"].get("__module__", "")
+    except (zipfile.BadZipFile, KeyError, ValueError, TypeError, AttributeError, OSError) as error:
+        raise ModelError(f"{option} {path}: not an SB3 model zip ({type(error).__name__}: {error})") from None
+    found = next((algorithm.upper() for algorithm in ("dqn", "sac", "td3", "ddpg", "ppo", "a2c")
+                  if f".{algorithm}." in f".{module}."), None)
+    if found is not None and found != name:
+        raise ModelError(f"{option} {path}: an SB3 {found} model; {option} takes a {name} ({role})")
+    try:
+        model = (DQN if name == "DQN" else SAC).load(file, device="cpu")
+    except Exception as error:  # noqa: BLE001 (whatever SB3 raises, the message names the file)
+        raise ModelError(f"{option} {path}: cannot be loaded as an SB3 {name} ({type(error).__name__}: {error})") \
+            from None
+    space = model.action_space
+    fits = (isinstance(space, gym.spaces.Discrete) and space.n == len(MetaAction) if kind == "prior"
+            else isinstance(space, gym.spaces.Box))
+    if not fits:
+        raise ModelError(f"{option} {path}: its action space is {space}; {option} takes {role}")
+    return model
+
+
+def load_world_model(path: str):
+    """The ``ImageResidualNet`` whose state dict is at ``path``, checked (``ModelError`` otherwise)."""
+    import zipfile
+
+    import torch
+
+    from agents.networks.world_model import ImageResidualNet
+
+    file = existing_file("--world-model", path)
+    wanted = "--world-model takes the state dict of an agents.networks.world_model.ImageResidualNet (world_model.pt)"
+    if zipfile.is_zipfile(file):
+        with zipfile.ZipFile(file) as archive:
+            if "policy.pth" in archive.namelist():
+                raise ModelError(f"--world-model {path}: an SB3 model zip (for --prior or --sac); {wanted}")
+    try:
+        state = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 (a corrupt or foreign file: torch's message names no path)
+        # torch's first line on a file it cannot unpickle is advice about weights_only, not the problem
+        detail = "cannot unpickle it" if "Weights only load failed" in str(error) else \
+            (str(error).splitlines() or [""])[0][:200]
+        raise ModelError(f"--world-model {path}: not a torch state dict ({type(error).__name__}: {detail}); "
+                         f"{wanted}") from None
+    if not isinstance(state, dict):
+        raise ModelError(f"--world-model {path}: holds a {type(state).__name__}; {wanted}")
+    net = ImageResidualNet().eval()
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as error:  # the keys or shapes of another network: the first lines say which
+        detail = " ".join(str(error).split())
+        raise ModelError(f"--world-model {path}: does not load into agents.networks.world_model.ImageResidualNet "
+                         f"({detail[:300]}{'...' if len(detail) > 300 else ''})") from None
+    return net
+
+
+FAMILY_NAMES = {"bc": "BC", "dagger": "DAgger", "dqn": "DQN", "sac": "SAC"}  # config "algorithm" -> row label
+
+
+def model_family(path: str) -> str:
+    """How a model file was trained, as the tables name it: ``"BC"``, ``"DAgger"``, ``"DQN"``, or
+    ``"<init's family>+DQN"`` for DQN started from another prior (``--init``); ``""`` when unknown.
+
+    Read from the record ``agents.training.ship`` writes next to a shipped model
+    (``models/<name>.json``) or from the ``config.json`` of the run directory that holds it.
+    """
+    file = Path(path)
+    for record in (file.with_suffix(".json"), file.parent / "config.json"):
+        if record.is_file() and record != file:
+            try:
+                data = json.loads(record.read_text())
+            except (OSError, ValueError):
+                continue
+            config = data.get("config", data) if isinstance(data, dict) else {}
+            family = FAMILY_NAMES.get(str(config.get("algorithm", "")).lower(), "")
+            init = config.get("init") or ""
+            if family == "DQN" and init:
+                start = model_family(init)
+                return f"{start}+DQN" if start else family
+            return family
+    return ""

@@ -1,0 +1,242 @@
+"""A meta-action prior by DAgger on the traffic-aware expert: ``python -m agents.training.train_dagger --help``.
+
+DAgger (Ross et al., 2011) against the covariate shift of plain imitation: iteration ``i`` drives
+``--episodes`` episodes (balanced over the scenarios) with the mixture that executes the expert's
+meta-action with probability ``beta_i = beta_decay ** i`` and the learner's otherwise (iteration 0
+is the expert alone, i.e. behaviour cloning); **every** visited state is labelled with the expert's
+choice (``agents.training.expert.TrafficAwareExpert``, canonical labels) and added to the
+aggregated data set; the learner (the paper's network, ``agents.networks.policy``, as an SB3 DQN
+``q_net``) then takes ``--epochs`` passes of cross-entropy over all of it, from its previous weights.
+
+After each iteration the learner drives ``--eval-episodes`` held-out episodes per scenario (seeds
+``10_000`` onwards, as the DQN and SAC runs' ``eval.csv``): ``eval.csv`` (one row per iteration and
+scenario; ``timesteps`` is the number of labelled states) and ``learning_curves.png``.
+
+Files in ``--out-dir``: ``data/iteration_<i>.npz`` (the states labelled in iteration i),
+``iterations/model_<i>.zip`` (the learner after it), ``final_model.zip`` (the latest learner: an
+SB3 DQN zip that ``DQN.load``, ``benchmarks.evaluate --prior`` and ``train_prior --init`` read),
+``status.json`` (iterations done, labelled states, wall time, per-iteration history) and
+``config.json`` (with the command). ``--resume`` continues after the last finished iteration: a kill
+loses at most the iteration it interrupted (its data is kept when its collection had finished).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import holo_env
+from agents.training.cli import add_config_options
+from agents.training.common import write_atomically, zip_problem
+from agents.training.expert import TrafficAwareExpert
+from agents.training.train_bc import fit_labels, new_prior
+
+OBSERVATION_KEYS = ("kinematics", "image", "goal")
+EVAL_SEED = 10_000  # the held-out evaluation episodes of every training CLI (agents.training.common.evaluate)
+
+
+@dataclass
+class DaggerConfig:
+    """One DAgger run (``python -m agents.training.train_dagger --help``)."""
+
+    out_dir: str = "runs/dagger"  # data, per-iteration models, eval.csv, final_model.zip, status.json
+    seed: int = 0  # random seed of the episodes, the mixture, the network and the batch order
+    iterations: int = 10  # DAgger iterations (iteration 0 drives the expert alone)
+    episodes: int = 48  # episodes per iteration, balanced over the scenarios
+    beta_decay: float = 0.5  # beta_i = beta_decay ** i: the probability of executing the expert's action
+    epochs: int = 4  # passes over the aggregated data after each iteration
+    batch_size: int = 256  # labelled states per gradient step
+    learning_rate: float = 3e-4  # Adam's step size
+    eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
+
+    def __post_init__(self):
+        for name in ("iterations", "episodes", "epochs", "batch_size"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"DaggerConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if not 0.0 <= self.beta_decay <= 1.0:
+            raise ValueError(f"DaggerConfig.beta_decay must be in [0, 1], got {self.beta_decay!r}")
+        if self.eval_episodes < 0 or self.learning_rate <= 0:
+            raise ValueError("DaggerConfig: eval_episodes must be >= 0 and learning_rate > 0")
+
+
+def episode_seed(config: DaggerConfig, iteration: int, episode: int) -> int:
+    """Seeds of the training episodes: apart from the evaluation (10_000+), validation (100_000+)
+    and benchmark (200_000+) seeds of ``benchmarks.evaluate``."""
+    return 1_000_000 * (config.seed + 1) + 1_000 * iteration + episode
+
+
+def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarray]:
+    """One iteration's roll-outs with the beta-mixture; every state labelled by the expert.
+
+    :return: ``kinematics (N, 10, 7)``, ``image (N, 1, 80, 80)``, ``goal (N, 2)``, ``label (N,)``,
+        ``expert_executed (N,)`` and the roll-outs' ``success (E,)``, ``scenario (E,)`` indices.
+    """
+    beta = config.beta_decay ** iteration
+    rng = np.random.default_rng([config.seed, iteration])
+    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high") for name in holo_env.SCENARIOS}
+    experts = {name: TrafficAwareExpert(env) for name, env in envs.items()}
+    rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed")}
+    success, scenario = [], []
+    for episode in tqdm(range(config.episodes), desc=f"iteration {iteration} roll-outs (beta {beta:.3f})",
+                        file=sys.stderr, leave=False):
+        index = episode % len(holo_env.SCENARIOS)
+        name = holo_env.SCENARIOS[index]
+        env, expert = envs[name], experts[name]
+        obs, _ = env.reset(seed=episode_seed(config, iteration, episode))
+        done = False
+        while not done:
+            label = expert()
+            use_expert = learner is None or rng.uniform() < beta
+            action = label if use_expert else int(learner.predict(obs, deterministic=True)[0])
+            for key in OBSERVATION_KEYS:
+                rows[key].append(obs[key])
+            rows["label"].append(label)
+            rows["expert_executed"].append(use_expert)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        success.append(bool(info["is_success"]))
+        scenario.append(index)
+    for env in envs.values():
+        env.close()
+    return {**{k: np.asarray(v) for k, v in rows.items()}, "success": np.asarray(success),
+            "scenario": np.asarray(scenario)}
+
+
+def evaluate_learner(model, episodes: int) -> dict[str, float]:
+    """Success rate per scenario of the greedy learner on the held-out episodes."""
+    from agents.training.evaluate import run_episodes
+
+    policy = lambda obs, rng: int(model.predict(obs, deterministic=True)[0])  # noqa: E731
+    return {name: run_episodes(policy, name, episodes, EVAL_SEED)["success"] for name in holo_env.SCENARIOS}
+
+
+def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    write_atomically(path, lambda f: np.savez(f, **arrays))
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError):  # a file a kill truncated
+        return None
+
+
+class DaggerRun:
+    """The files of one run (see the module docstring) and where it stands."""
+
+    def __init__(self, config: DaggerConfig):
+        self.config = config
+        self.out = Path(config.out_dir)
+        (self.out / "data").mkdir(parents=True, exist_ok=True)
+        (self.out / "iterations").mkdir(parents=True, exist_ok=True)
+
+    def data_path(self, i: int) -> Path:
+        return self.out / "data" / f"iteration_{i}.npz"
+
+    def model_path(self, i: int) -> Path:
+        return self.out / "iterations" / f"model_{i}.zip"
+
+    def status(self) -> dict:
+        path = self.out / "status.json"
+        return json.loads(path.read_text()) if path.exists() else {"iterations_done": 0, "history": [],
+                                                                     "wall_time_s": 0.0, "timesteps": 0}
+
+    def write_status(self, status: dict) -> None:
+        write_atomically(self.out / "status.json", lambda f: f.write(json.dumps(status, indent=2).encode()))
+
+    def write_eval(self, history: list[dict]) -> None:
+        def write(f):
+            lines = ["iteration,timesteps,scenario,success_rate"]
+            lines += [f"{h['iteration']},{h['timesteps']},{name},{rate}"
+                      for h in history for name, rate in h["eval_success"].items()]
+            f.write(("\n".join(lines) + "\n").encode())
+        write_atomically(self.out / "eval.csv", write)
+
+
+def train(config: DaggerConfig, resume: bool = False):
+    """Run (or resume) DAgger; returns the final learner (an SB3 DQN)."""
+    from stable_baselines3 import DQN
+
+    from agents.training.curves import plot_learning_curves
+
+    torch.set_num_threads(1)
+    run = DaggerRun(config)
+    status = run.status() if resume else {"iterations_done": 0, "history": [], "wall_time_s": 0.0, "timesteps": 0}
+    done = status["iterations_done"]
+    if resume and done and zip_problem(run.model_path(done - 1)):
+        raise SystemExit(f"cannot resume: {run.model_path(done - 1)} is not a whole model zip "
+                         f"({zip_problem(run.model_path(done - 1))})")
+    record = {**asdict(config), "algorithm": "dagger",
+              "command": shlex.join(["python", "-m", "agents.training.train_dagger", *sys.argv[1:]])}
+    (run.out / "config.json").write_text(json.dumps(record, indent=2))
+    env = gym.make("holo/MultiScenario-v0", action_type="high")
+    model = new_prior(env, config.seed, config.learning_rate)
+    optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
+    if done:
+        model.policy.load_state_dict(DQN.load(run.model_path(done - 1), device="cpu").policy.state_dict())
+        print(f"resumed after iteration {done - 1} ({status['timesteps']} labelled states)", file=sys.stderr)
+    generator = torch.Generator().manual_seed(config.seed)
+    data = [_load_npz(run.data_path(i)) for i in range(done)]
+    if any(d is None for d in data):
+        raise SystemExit(f"cannot resume: a data file of {run.out / 'data'} is unreadable")
+    for i in tqdm(range(done, config.iterations), desc="DAgger iterations", file=sys.stderr,
+                  initial=done, total=config.iterations):
+        start = time.time()
+        collected = _load_npz(run.data_path(i)) if resume else None  # collected before a kill
+        if collected is None:
+            collected = collect(config, i, model if i > 0 else None)
+            _save_npz(run.data_path(i), collected)
+        data.append(collected)
+        observations = {k: np.concatenate([d[k] for d in data]) for k in OBSERVATION_KEYS}
+        labels = np.concatenate([d["label"] for d in data])
+        fit = fit_labels(model, observations, labels, config.epochs, config.batch_size, optimiser, generator,
+                         desc=f"iteration {i} epochs")
+        model.save(run.model_path(i))
+        evaluation = evaluate_learner(model, config.eval_episodes) if config.eval_episodes else {}
+        status["history"].append({
+            "iteration": i, "beta": config.beta_decay ** i, "timesteps": int(len(labels)),
+            "states_this_iteration": int(len(collected["label"])),
+            "rollout_success": float(collected["success"].mean()),
+            "expert_share": float(collected["expert_executed"].mean()),
+            "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
+            "wall_time_s": round(time.time() - start, 1)})
+        status.update(iterations_done=i + 1, timesteps=int(len(labels)),
+                      wall_time_s=round(status["wall_time_s"] + time.time() - start, 1))
+        model.save(run.out / "final_model.zip")
+        run.write_eval(status["history"])
+        run.write_status(status)
+        if evaluation:
+            plot_learning_curves(run.out, run.out / "learning_curves.png")
+            tqdm.write(f"iteration {i}: {len(labels)} states, held-out success "
+                       + " ".join(f"{k} {v:.0%}" for k, v in evaluation.items()), file=sys.stderr)
+    env.close()
+    return model
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_config_options(parser, DaggerConfig())
+    parser.add_argument("--resume", action="store_true", help="continue after the last finished iteration")
+    return parser
+
+
+def main(argv=None) -> None:
+    args = vars(make_parser().parse_args(argv))
+    resume = args.pop("resume")
+    train(DaggerConfig(**args), resume=resume)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""DAgger (``agents.training.train_dagger``) end to end on a tiny budget, resume, and ``--init`` checks."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import gymnasium as gym
+import pytest
+
+from agents.training import train_dagger
+from agents.training.common import TrainConfig, train
+
+TINY = ["--episodes", "4", "--epochs", "1", "--batch-size", "64", "--eval-episodes", "1"]
+
+
+def eval_rows(out):
+    with (out / "eval.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_dagger_runs_end_to_end_and_saves_a_prior(tmp_path):
+    from stable_baselines3 import DQN
+
+    out = tmp_path / "run"
+    train_dagger.main(["--out-dir", str(out), "--iterations", "2", *TINY])
+    rows = eval_rows(out)
+    assert [(r["iteration"], r["scenario"]) for r in rows] == [
+        (str(i), s) for i in range(2) for s in ("straight", "merge", "roundabout", "intersection")]
+    status = json.loads((out / "status.json").read_text())
+    first, second = status["history"]
+    assert status["iterations_done"] == 2 and status["timesteps"] == second["timesteps"]
+    assert first["expert_share"] == 1.0 and 0.0 < second["expert_share"] < 1.0  # beta 1, then 0.5
+    assert second["timesteps"] == first["timesteps"] + second["states_this_iteration"]  # aggregated
+    assert (out / "learning_curves.png").stat().st_size > 0
+    model = DQN.load(out / "final_model.zip")
+    env = gym.make("holo/Merge-v0", action_type="high")
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.contains(int(model.predict(obs, deterministic=True)[0]))
+
+
+def test_dagger_resumes_after_an_interruption(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    train_dagger.main(["--out-dir", str(out), "--iterations", "1", *TINY])
+    first_data = (out / "data" / "iteration_0.npz").stat().st_mtime_ns
+
+    calls = {"n": 0}
+    real_fit = train_dagger.fit_labels
+
+    def killed_in_iteration_2(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # a kill in the second resumed iteration's training
+        return real_fit(*args, **kwargs)
+
+    monkeypatch.setattr(train_dagger, "fit_labels", killed_in_iteration_2)
+    with pytest.raises(KeyboardInterrupt):
+        train_dagger.main(["--out-dir", str(out), "--iterations", "3", "--resume", *TINY])
+    status = json.loads((out / "status.json").read_text())
+    assert status["iterations_done"] == 2  # iteration 1 kept; iteration 2 lost, but its data was saved
+    assert (out / "data" / "iteration_2.npz").exists()
+    iteration_2_data = (out / "data" / "iteration_2.npz").stat().st_mtime_ns
+
+    monkeypatch.setattr(train_dagger, "fit_labels", real_fit)
+    train_dagger.main(["--out-dir", str(out), "--iterations", "3", "--resume", *TINY])
+    status = json.loads((out / "status.json").read_text())
+    assert status["iterations_done"] == 3 and [h["iteration"] for h in status["history"]] == [0, 1, 2]
+    assert len(eval_rows(out)) == 3 * 4
+    # the finished iteration's data and the interrupted one's were reused, not collected again
+    assert (out / "data" / "iteration_0.npz").stat().st_mtime_ns == first_data
+    assert (out / "data" / "iteration_2.npz").stat().st_mtime_ns == iteration_2_data
+
+
+def test_dagger_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="beta_decay"):
+        train_dagger.DaggerConfig(beta_decay=1.5)
+    with pytest.raises(ValueError, match="iterations"):
+        train_dagger.DaggerConfig(iterations=0)
+
+
+@pytest.fixture(scope="module")
+def sac_zip(tmp_path_factory):
+    from stable_baselines3 import SAC
+
+    path = tmp_path_factory.mktemp("sac") / "sac.zip"
+    SAC("MlpPolicy", gym.make("Pendulum-v1"), buffer_size=10, device="cpu").save(path)
+    return path
+
+
+@pytest.mark.parametrize("case", ["missing", "corrupt", "not a prior"])
+def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
+    from agents.model_files import ModelError
+
+    path = {"missing": tmp_path / "nothing.zip", "corrupt": tmp_path / "corrupt.zip", "not a prior": sac_zip}[case]
+    if case == "corrupt":
+        path.write_bytes(b"PK\x03\x04 truncated")
+    config = TrainConfig(n_envs=1, buffer_size=100, init=str(path), out_dir=str(tmp_path / "dqn"))
+    with pytest.raises(ModelError, match=f"--init {path}"):
+        train(config, progress_bar=False)
+    assert not (tmp_path / "dqn").exists()  # failed before building anything
