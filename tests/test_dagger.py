@@ -11,7 +11,7 @@ import pytest
 from agents.training import train_dagger
 from agents.training.common import TrainConfig, train
 
-TINY = ["--episodes", "4", "--epochs", "1", "--batch-size", "64", "--eval-episodes", "1"]
+TINY = ["--episodes", "4", "--updates", "2", "--batch-size", "64", "--eval-episodes", "1"]
 
 
 def eval_rows(out):

@@ -6,7 +6,10 @@ meta-action with probability ``beta_i = beta_decay ** i`` and the learner's othe
 is the expert alone, i.e. behaviour cloning); **every** visited state is labelled with the expert's
 choice (``agents.training.expert.TrafficAwareExpert``, canonical labels) and added to the
 aggregated data set; the learner (the paper's network, ``agents.networks.policy``, as an SB3 DQN
-``q_net``) then takes ``--epochs`` passes of cross-entropy over all of it, from its previous weights.
+``q_net``) then takes about ``--updates`` gradient steps of cross-entropy (whole passes over all of
+it), from its previous weights: a fixed number of steps per iteration, so that the first small data
+sets are fitted as well as the last large one (four passes over 3k states left the network
+predicting IDLE, the label of 83% of the expert's states).
 
 After each iteration the learner drives ``--eval-episodes`` held-out episodes per scenario (seeds
 ``10_000`` onwards, as the DQN and SAC runs' ``eval.csv``): ``eval.csv`` (one row per iteration and
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import shlex
 import sys
 import time
@@ -55,13 +59,13 @@ class DaggerConfig:
     iterations: int = 10  # DAgger iterations (iteration 0 drives the expert alone)
     episodes: int = 48  # episodes per iteration, balanced over the scenarios
     beta_decay: float = 0.5  # beta_i = beta_decay ** i: the probability of executing the expert's action
-    epochs: int = 4  # passes over the aggregated data after each iteration
+    updates: int = 1000  # gradient steps after each iteration, as whole passes over the aggregated data (at least one)
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
 
     def __post_init__(self):
-        for name in ("iterations", "episodes", "epochs", "batch_size"):
+        for name in ("iterations", "episodes", "updates", "batch_size"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"DaggerConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if not 0.0 <= self.beta_decay <= 1.0:
@@ -201,7 +205,8 @@ def train(config: DaggerConfig, resume: bool = False):
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data]) for k in OBSERVATION_KEYS}
         labels = np.concatenate([d["label"] for d in data])
-        fit = fit_labels(model, observations, labels, config.epochs, config.batch_size, optimiser, generator,
+        epochs = max(1, round(config.updates / math.ceil(len(labels) / config.batch_size)))
+        fit = fit_labels(model, observations, labels, epochs, config.batch_size, optimiser, generator,
                          desc=f"iteration {i} epochs")
         model.save(run.model_path(i))
         evaluation = evaluate_learner(model, config.eval_episodes) if config.eval_episodes else {}
@@ -210,7 +215,7 @@ def train(config: DaggerConfig, resume: bool = False):
             "states_this_iteration": int(len(collected["label"])),
             "rollout_success": float(collected["success"].mean()),
             "expert_share": float(collected["expert_executed"].mean()),
-            "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
+            "epochs": epochs, "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
             "wall_time_s": round(time.time() - start, 1)})
         status.update(iterations_done=i + 1, timesteps=int(len(labels)),
                       wall_time_s=round(status["wall_time_s"] + time.time() - start, 1))
