@@ -55,14 +55,14 @@ from tqdm import tqdm
 
 import holo_env
 from agents.planning.driving_cost import TERMINAL_COSTS, DrivingCostConfig
+from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
 from agents.planning.mppi import MPPIConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
 # module); its names stay importable from here, as tests and older scripts import them
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS,  # noqa: F401
                                 SWEEP, at_cost, cost_setting, job_key, read_log)
-from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (their former home)
-from benchmarks.tables import (collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table,
-                               validation_success)
+from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_table, summarise, sweep_table,
+                               timing_table, validation_success)
 
 
 def parse_cost(setting: str) -> DrivingCostConfig:
@@ -365,6 +365,7 @@ def main(argv=None) -> None:
     sweep = sweep_table(rows)
     if sweep:
         table += f"\nTerminal-cost sweep (Table II), overall success (%):\n\n{sweep}"
+    table += f"\nHow the episodes ended (MPPI methods at {costs[0]}):\n\n" + outcome_table(rows, costs[0])
     table += f"\nTime of one control step in these episodes (Table III; MPPI methods at {costs[0]}):\n\n" \
         + timing_table(rows, costs[0])
     if len({r.get("model", "") for r in records} - {""}) > 1:

@@ -249,6 +249,28 @@ def sweep_table(records: list[dict]) -> str:
     return "\n".join(lines) + "\n\n" + TABLE_II_NOTE + "\n"
 
 
+def outcome(record: dict) -> str:
+    """How an episode ended: ``success``, ``crash``, ``off-road`` or ``time-out``."""
+    return ("success" if record["success"] else "crash" if record.get("crashed") else
+            "off-road" if record.get("offroad") else "time-out")
+
+
+OUTCOMES = ("success", "crash", "off-road", "time-out")
+
+
+def outcome_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
+    """How the episodes ended, per row and scenario: counts of success / crash / off-road / time-out
+    (all models pooled; MPPI methods at ``cost``)."""
+    lines = ["| method | scenario | episodes | " + " | ".join(OUTCOMES) + " |", "|---|---|---:|" + "---:|" * len(OUTCOMES)]
+    records = at_cost(records, cost)
+    for method in present_rows(records):
+        for scenario in ("overall", *holo_env.SCENARIOS):
+            rows = [outcome(r) for r in records if r["method"] == method and scenario in ("overall", r["scenario"])]
+            if rows:
+                lines.append(f"| {method} | {scenario} | {len(rows)} | " + " | ".join(str(rows.count(o)) for o in OUTCOMES) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def timing_table(records: list[dict], cost: str = DEFAULT_COST) -> str:
     """Table III as measured in the episodes: median +- std of one control step per row [ms], all
     models pooled."""

@@ -139,3 +139,12 @@ def test_model_family_reads_the_shipped_record_or_the_run_config(tmp_path):
     (run / "config.json").write_text(json.dumps({"algorithm": "dqn", "init": str(tmp_path / "prior_x.zip")}))
     assert model_family(str(run / "final_model.zip")) == "DAgger+DQN"
     assert model_family(str(tmp_path / "nothing" / "m.zip")) == ""
+
+
+def test_outcome_table_counts_how_episodes_ended():
+    from benchmarks.tables import outcome_table
+
+    records = [{**_record("MPPI", "", success=False, episode=i), "crashed": i == 0, "offroad": i == 1}
+               for i in range(3)] + [_record("MPPI", "", episode=3)]
+    assert "| MPPI | overall | 4 | 1 | 1 | 1 | 1 |" in outcome_table(records)
+    assert "| MPPI | merge |" not in outcome_table(records)
