@@ -10,9 +10,10 @@
 
 Layers: ``planning`` and ``networks`` import neither ``training`` nor each other;
 ``holo_mppi`` joins them. Modules are imported where used: this package only re-exports the
-torch-free scripted policy.
+torch-free scripted policies.
 """
 
+from agents.training.expert import TrafficAwareExpert
 from agents.training.scripted import GoalSearchPolicy, route_cost_to_go
 
-__all__ = ["GoalSearchPolicy", "route_cost_to_go"]
+__all__ = ["GoalSearchPolicy", "TrafficAwareExpert", "route_cost_to_go"]

@@ -154,7 +154,8 @@ def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypat
     from benchmarks import evaluate
 
     priors = {"idle.zip": Constant(1), "slower.zip": Constant(2)}
-    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": priors["idle.zip"], "by_path": priors})
+    monkeypatch.setattr(evaluate, "load_models", lambda args: {"prior": priors["idle.zip"], "by_path": priors,
+                                                                "family": {"idle.zip": "DAgger"}})
     args = ["--methods", "MPPI", "Prior", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
             "--validation-episodes", "2", "--prior", *priors, "--out", str(tmp_path)]
     main(args)
@@ -166,8 +167,10 @@ def test_several_priors_run_validation_first_and_every_model(tmp_path, monkeypat
     assert len({tuple(r["initial_ego_state"]) for r in episodes}) == 1  # paired across methods and models
     idle, slower = (next(r["path"][-1] for r in episodes if r["model"] == k) for k in priors)
     assert idle != slower  # each prior drove its own episodes
+    assert {r["model"]: r["family"] for r in episodes} == {"": "", "idle.zip": "DAgger", "slower.zip": ""}
     table = (tmp_path / "table.md").read_text()
     assert "Every model (FHP rule" in table and "`slower.zip`" in table
+    assert "| straight | Prior (DAgger) |" in table and "| straight | Prior |" in table  # rows by family
     main(args)  # nothing left to run: no new session
     assert len((tmp_path / "sessions.jsonl").read_text().splitlines()) == 1
     assert json.loads((tmp_path / "sessions.jsonl").read_text())["validation_episodes_run"] == 4
