@@ -33,6 +33,10 @@ def test_dagger_runs_end_to_end_and_saves_a_prior(tmp_path):
     assert first["expert_share"] == 1.0 and 0.0 < second["expert_share"] < 1.0  # beta 1, then 0.5
     assert second["timesteps"] == first["timesteps"] + second["states_this_iteration"]  # aggregated
     assert (out / "learning_curves.png").stat().st_size > 0
+    from agents.training.curves import main as curves_main
+
+    curves_main([str(out), str(out), "--out", str(tmp_path / "seeds.png")])  # several seeds overlaid
+    assert (tmp_path / "seeds.png").stat().st_size > 0
     model = DQN.load(out / "final_model.zip")
     env = gym.make("holo/Merge-v0", action_type="high")
     obs, _ = env.reset(seed=0)

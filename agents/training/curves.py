@@ -1,5 +1,8 @@
 """Learning curves of a training run (like the paper's figure): ``python -m agents.training.curves RUN_DIR``.
 
+With several runs (``RUN_DIR RUN_DIR ... --out FILE``, e.g. the seeds of one recipe): their
+evaluation success overlaid, and per scenario averaged over them.
+
 Top: training episode return (rolling mean over 100 episodes, from SB3's monitor files) and
 overall evaluation success. Bottom: evaluation success per scenario (``eval.csv``).
 
@@ -122,13 +125,54 @@ def plot_learning_curves(run_dir: Path, out: Path) -> None:
     plt.close(fig)
 
 
+def plot_seed_curves(run_dirs: list[Path], out: Path) -> None:
+    """Several runs (seeds) of one recipe: evaluation success against the step axis of ``eval.csv``,
+    overall for each run (left) and per scenario averaged over the runs (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    per_scenario: dict[str, list[np.ndarray]] = defaultdict(list)
+    steps = None
+    for run_dir in map(Path, run_dirs):
+        evals = evaluations(run_dir)
+        if not evals:
+            continue
+        t = next(iter(evals.values()))[0]
+        left.plot(t, 100 * np.mean([evals[k][1] for k in evals], axis=0), marker="o", ms=3, label=run_dir.name)
+        for name, (_, rate) in evals.items():
+            per_scenario[name].append(rate)
+        steps = t if steps is None or len(t) < len(steps) else steps
+    left.set(title="success, all scenarios (evaluation)", xlabel="steps (eval.csv)", ylabel="%", ylim=(-5, 105))
+    left.legend(fontsize=8)
+    for name in holo_env.SCENARIOS:
+        if per_scenario.get(name):
+            n = min(len(r) for r in per_scenario[name])
+            right.plot(steps[:n], 100 * np.mean([r[:n] for r in per_scenario[name]], axis=0), marker="o", ms=3,
+                       label=name)
+    right.set(title=f"success per scenario, mean over {len(run_dirs)} runs", xlabel="steps (eval.csv)",
+              ylabel="%", ylim=(-5, 105))
+    right.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("run_dirs", type=Path, nargs="+", help="one run, or several runs (seeds) to overlay")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    out = args.out or args.run_dir / "learning_curves.png"
-    plot_learning_curves(args.run_dir, out)
+    if len(args.run_dirs) == 1:
+        out = args.out or args.run_dirs[0] / "learning_curves.png"
+        plot_learning_curves(args.run_dirs[0], out)
+    else:
+        if args.out is None:
+            parser.error("--out is needed with several runs")
+        out = args.out
+        plot_seed_curves(args.run_dirs, out)
     print(f"saved {out}")
 
 
