@@ -33,6 +33,16 @@ def test_dqn_target_update_interval_is_in_env_steps(dqn):
     assert env_steps_between_updates == config.target_update_interval == 10_000
 
 
+def test_dqn_exploration_schedule_is_the_configs(tmp_path):
+    config, model = build(tmp_path, algorithm="dqn", exploration_initial_eps=0.1, exploration_final_eps=0.02,
+                          exploration_fraction=0.5)
+    assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 0.5)
+    assert model.exploration_schedule(1.0) == pytest.approx(0.1)  # SB3's progress runs from 1 down to 0
+    assert model.exploration_schedule(0.0) == pytest.approx(0.02)
+    with pytest.raises(ValueError, match="exploration_initial_eps must be in"):
+        TrainConfig(exploration_initial_eps=1.5)
+
+
 def test_sac_and_dqn_realise_the_replay_ratio(dqn, tmp_path):
     sac = build(tmp_path, algorithm="sac")
     for config, model in (dqn, sac):

@@ -61,7 +61,8 @@ class TrainConfig:
     gamma: float = 0.99  # discount factor
     replay_ratio: float = 6.4  # sampled / collected transitions, the paper's (see module docstring)
     learning_starts: int = 10_000  # [env steps] collected before the first gradient step
-    exploration_fraction: float = 0.2  # DQN: share of the training over which epsilon decays from 1 to its final value
+    exploration_fraction: float = 0.2  # DQN: share of the training over which epsilon decays to its final value
+    exploration_initial_eps: float = 1.0  # DQN: epsilon at the start (SB3's); lower it to fine-tune an --init prior
     exploration_final_eps: float = 0.05  # DQN: epsilon after the decay
     target_update_interval: int = 10_000  # DQN: [env steps] between target network updates, SB3's default
     checkpoint_every: int = 100_000  # [env steps] between checkpoints (model + the buffer's filled rows: ~13 KB each)
@@ -79,6 +80,9 @@ class TrainConfig:
         for name in ("total_steps", "n_envs", "buffer_size", "batch_size", "checkpoint_every", "eval_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"TrainConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
 
     @property
     def action_type(self) -> str:
@@ -124,6 +128,7 @@ def make_model(config: TrainConfig, env):
                   verbose=0)
     if config.algorithm == "dqn":
         model = DQN("MultiInputPolicy", env, exploration_fraction=config.exploration_fraction,
+                    exploration_initial_eps=config.exploration_initial_eps,
                     exploration_final_eps=config.exploration_final_eps,
                     # in env steps: SB3 divides by n_envs itself (DQN._on_step)
                     target_update_interval=config.target_update_interval, **common)
