@@ -127,8 +127,9 @@ class TrafficAwareExpert(GoalSearchPolicy):
         changes = self.route_to_go(chunk_ends.reshape(-1, 4))[1].reshape(len(states), -1)
         to_go = to_go + self.early_change_weight * np.where(np.isfinite(changes), changes, 0).sum(-1)
         score = np.where(arrived, ARRIVED_SCORE + arrival, to_go)
-        score = np.where(conflicted, np.where(arrived, CONFLICT_SCORE, 2 * CONFLICT_SCORE) + score
-                         - ARRIVED_SCORE * arrived - 100.0 * conflict, score)
+        # a conflict moves a plan down a tier (arrived ones above the others), a later one first
+        in_conflict = np.where(arrived, CONFLICT_SCORE + arrival, 2 * CONFLICT_SCORE + to_go) - 100.0 * conflict
+        score = np.where(conflicted, in_conflict, score)
         return np.where(failed, OFFROAD_SCORE - failure, score)
 
     def __call__(self, obs=None) -> int:
