@@ -18,6 +18,7 @@ import json
 import re
 from pathlib import Path
 
+from agents.model_files import FAMILY_NAMES
 from agents.planning.driving_cost import TERMINAL_COSTS  # the one list of terminal forms (this imports torch)
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI", "Expert")
@@ -46,7 +47,7 @@ def record_family(record: dict) -> str:
     if record.get("family"):
         return record["family"]
     match = re.match(r"prior_(bc|dagger|dqn)", Path(record.get("model", "")).name)
-    return {"bc": "BC", "dagger": "DAgger", "dqn": "DQN"}[match.group(1)] if match else ""
+    return FAMILY_NAMES[match.group(1)] if match else ""
 
 
 def job_key(record: dict) -> tuple[str, str, int, str, str]:

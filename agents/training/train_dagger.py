@@ -47,6 +47,7 @@ from agents.training.expert import TrafficAwareExpert
 from agents.training.train_bc import fit_labels, new_prior
 
 OBSERVATION_KEYS = ("kinematics", "image", "goal")
+NEW_STATUS = {"iterations_done": 0, "timesteps": 0, "wall_time_s": 0.0}  # status.json of a run not started
 EVAL_SEED = 10_000  # the held-out evaluation episodes of every training CLI (agents.training.common.evaluate)
 
 
@@ -154,8 +155,7 @@ class DaggerRun:
 
     def status(self) -> dict:
         path = self.out / "status.json"
-        return json.loads(path.read_text()) if path.exists() else {"iterations_done": 0, "history": [],
-                                                                     "wall_time_s": 0.0, "timesteps": 0}
+        return json.loads(path.read_text()) if path.exists() else dict(NEW_STATUS, history=[])
 
     def write_status(self, status: dict) -> None:
         write_atomically(self.out / "status.json", lambda f: f.write(json.dumps(status, indent=2).encode()))
@@ -177,7 +177,7 @@ def train(config: DaggerConfig, resume: bool = False):
 
     torch.set_num_threads(1)
     run = DaggerRun(config)
-    status = run.status() if resume else {"iterations_done": 0, "history": [], "wall_time_s": 0.0, "timesteps": 0}
+    status = run.status() if resume else dict(NEW_STATUS, history=[])
     done = status["iterations_done"]
     if resume and done and zip_problem(run.model_path(done - 1)):
         raise SystemExit(f"cannot resume: {run.model_path(done - 1)} is not a whole model zip "
