@@ -43,6 +43,28 @@ def test_extractor_output_shape_and_config(space):
             "kinematics.attention.in_proj_weight"} <= set(extractor.state_dict())
 
 
+def test_extractor_without_image_ignores_it(space):
+    extractor = HoloFeaturesExtractor(space, {"image_features": 0})
+    assert extractor.image is None and extractor.features_dim == 64 + 16
+    batch = _batch(space)
+    other_image = {**batch, "image": torch.rand_like(batch["image"])}
+    torch.testing.assert_close(extractor(other_image), extractor(batch))
+    with pytest.raises(ValueError, match="image_features must be >= 0"):
+        NetworkConfig(image_features=-1)
+
+
+def test_goal_input_scale_multiplies_the_goal(space):
+    torch.manual_seed(0)
+    plain = HoloFeaturesExtractor(space).eval()
+    scaled = HoloFeaturesExtractor(space, {"goal_input_scale": 20.0}).eval()
+    scaled.load_state_dict(plain.state_dict())  # the scale is no parameter: same weights, same names
+    batch = _batch(space)
+    torch.testing.assert_close(scaled(batch), plain({**batch, "goal": batch["goal"] * 20.0}))
+    assert not torch.allclose(scaled(batch), plain(batch))
+    # a model saved before the option existed has no such key: it loads as scale 1
+    assert HoloFeaturesExtractor(space, {"goal_features": 16}).goal.input_scale == 1.0
+
+
 def test_extractor_is_invariant_to_vehicle_order_and_absent_rows(space):
     torch.manual_seed(0)
     extractor = HoloFeaturesExtractor(space).eval()

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from agents.training import common as training, train_bc, train_dagger, train_prior, train_sac, train_world_model
-from agents.training.cli import add_config_options, command_line, field_docs, parse_bool
+from agents.training.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
 from agents.networks.policy import NetworkConfig
 from agents.training.ship import reconstructed_command
 
@@ -44,7 +44,7 @@ class Options:
     name: str = "a b"  # a value the shell must quote
     rate: float = 0.1  # 10% of the time (a % in a help string)
     count: int = 3
-    network: NetworkConfig = field(default_factory=NetworkConfig)  # a dataclass: no option
+    network: NetworkConfig = field(default_factory=NetworkConfig)  # a dataclass: --network.<field> options
 
 
 def options_parser() -> argparse.ArgumentParser:
@@ -54,14 +54,14 @@ def options_parser() -> argparse.ArgumentParser:
 
 
 def parse(argv: list[str]) -> Options:
-    return Options(**vars(options_parser().parse_args(argv)))
+    return config_from_options(Options, vars(options_parser().parse_args(argv)))
 
 
 def test_field_docs_read_docstrings_and_comments():
     assert field_docs(Options) == {"flag": "a trailing comment", "sizes": "An attribute docstring, over two lines.",
                                    "pair": "fixed length", "name": "a value the shell must quote",
                                    "rate": "10% of the time (a % in a help string)",
-                                   "network": "a dataclass: no option"}
+                                   "network": "a dataclass: --network.<field> options"}
 
 
 @pytest.mark.parametrize("module", PARSERS)
@@ -108,7 +108,14 @@ def test_tuple_options():
         options_parser().parse_args(["--pair", "1"])
     with pytest.raises(argparse.ArgumentError):
         options_parser().parse_args(["--sizes", "1.5"])
+
+
+def test_nested_dataclass_options():
+    assert parse(["--network.image-features", "0"]).network == NetworkConfig(image_features=0)
+    assert parse(["--network.head", "32", "16", "--count", "4"]) == Options(count=4, network=NetworkConfig(head=(32, 16)))
     assert not any(action.dest == "network" for action in options_parser()._actions)
+    with pytest.raises(ValueError, match="image_features must be >= 0"):  # NetworkConfig's own check
+        parse(["--network.image-features", "-1"])
 
 
 def test_unsupported_field_types_are_named():
@@ -121,7 +128,8 @@ def test_unsupported_field_types_are_named():
 
 
 @pytest.mark.parametrize("config", [Options(), Options(flag=True, sizes=(), pair=(2.0, 3.0), name="x y", rate=0.25),
-                                    Options(sizes=(7,), name="", count=-1)])
+                                    Options(sizes=(7,), name="", count=-1),
+                                    Options(network=NetworkConfig(image_features=0, head=(256, 256)))])
 def test_command_line_round_trip(config):
     command = command_line("m", asdict(config), Options())
     assert command_line("m", json.loads(json.dumps(asdict(config))), Options()) == command  # tuples as lists
@@ -133,7 +141,8 @@ def test_command_line_round_trip(config):
 @pytest.mark.parametrize("module, config", [
     ("agents.training.train_prior", training.TrainConfig(algorithm="dqn", out_dir="runs/my prior", n_envs=3,
                                                 learning_rate=1e-5, init="models/prior_bc.zip")),
-    ("agents.training.train_sac", training.TrainConfig(algorithm="sac", vec_env="subproc", gamma=0.9)),
+    ("agents.training.train_sac", training.TrainConfig(algorithm="sac", vec_env="subproc", gamma=0.9,
+                                                        network=NetworkConfig(image_features=0))),
     ("agents.training.train_bc", train_bc.BCConfig(episodes=5, noise=0.0)),
     ("agents.training.train_dagger", train_dagger.DaggerConfig(episodes=8, beta_decay=0.7, out_dir="runs/d s1")),
     ("agents.training.train_world_model", train_world_model.WorldModelTrainConfig(prior="p.zip", updates=7)),
@@ -150,7 +159,7 @@ def test_cli_command_line_round_trip(module, config):
         args.pop(extra, None)
     if module in ("agents.training.train_prior", "agents.training.train_sac"):
         args["algorithm"] = config.algorithm
-    assert type(config)(**args) == config
+    assert config_from_options(type(config), args) == config
 
 
 RECORDS = sorted((Path(__file__).parents[1] / "models").glob("*.json"))

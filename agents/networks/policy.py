@@ -28,17 +28,20 @@ from torch import nn
 class NetworkConfig:
     """Sizes of the encoders; defaults are the paper's output sizes (64 / 64 / 16, head [128, 64])."""
 
-    kinematics_features: int = 64
-    attention_heads: int = 2
-    image_features: int = 64
+    kinematics_features: int = 64  # output size of the ego-attention encoder of the vehicle rows
+    attention_heads: int = 2  # heads of that attention (kinematics_features must be a multiple)
+    image_features: int = 64  # 0: no image encoder (kinematics and goal only: a ~30x cheaper update)
     image_channels: tuple[int, int, int] = (16, 32, 32)  # a lean CNN: the image dominates training cost
-    goal_features: int = 16
-    head: tuple[int, ...] = (128, 64)
+    goal_features: int = 16  # output size of the goal encoder
+    goal_input_scale: float = 1.0  # the goal observation (metres / 100) is multiplied by this before the encoder
+    head: tuple[int, ...] = (128, 64)  # hidden sizes of the MLP head on the features (SB3's net_arch)
 
     def __post_init__(self):
         if self.kinematics_features % self.attention_heads:
             raise ValueError(f"NetworkConfig: kinematics_features ({self.kinematics_features}) must be a "
                              f"multiple of attention_heads ({self.attention_heads})")
+        if self.image_features < 0:
+            raise ValueError(f"NetworkConfig: image_features must be >= 0 (0: no image), got {self.image_features}")
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -103,15 +106,20 @@ class ImageEncoder(nn.Module):
 
 
 class GoalEncoder(nn.Module):
-    """``(B, 2)`` -> ``(B, D)``."""
+    """``(B, 2)`` -> ``(B, D)``; the goal is first multiplied by ``input_scale``.
 
-    def __init__(self, dim: int = 16):
+    Why a scale: the observation is the goal in metres / 100, so a lane (4 m) is 0.04 and the
+    arrival radius 0.015, far below the unit scale of a fresh network's first layer.
+    """
+
+    def __init__(self, dim: int = 16, input_scale: float = 1.0):
         super().__init__()
         self.net = mlp([2, 32, dim])
+        self.input_scale = input_scale
         self.out_dim = dim
 
     def forward(self, goal: torch.Tensor) -> torch.Tensor:
-        return self.net(goal)
+        return self.net(goal * self.input_scale)
 
 
 class HoloFeaturesExtractor(BaseFeaturesExtractor):
@@ -132,12 +140,16 @@ class HoloFeaturesExtractor(BaseFeaturesExtractor):
         dim = config.kinematics_features + config.image_features + config.goal_features
         super().__init__(observation_space, features_dim=dim)
         self.kinematics = EgoAttentionEncoder(kin[-1], config.kinematics_features, config.attention_heads)
-        self.image = ImageEncoder(image, config.image_features, config.image_channels)
-        self.goal = GoalEncoder(config.goal_features)
+        # image_features 0: the image is left unread (and never converted or encoded)
+        self.image = ImageEncoder(image, config.image_features, config.image_channels) \
+            if config.image_features else None
+        self.goal = GoalEncoder(config.goal_features, config.goal_input_scale)
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.kinematics(observations["kinematics"]), self.image(observations["image"]),
-                          self.goal(observations["goal"])], -1)
+        parts = [self.kinematics(observations["kinematics"]), self.goal(observations["goal"])]
+        if self.image is not None:
+            parts.insert(1, self.image(observations["image"]))
+        return torch.cat(parts, -1)
 
 
 def policy_kwargs(config: NetworkConfig = NetworkConfig()) -> dict:

@@ -102,9 +102,12 @@ class ImageResidualNet(nn.Module):
     def __init__(self, kinematics_shape=(10, 7), image_shape=(1, 80, 80), config: NetworkConfig = NetworkConfig(),
                  action_features: int = 16):
         super().__init__()
+        if not config.image_features:
+            raise ValueError("ImageResidualNet predicts the image from its encoding: NetworkConfig.image_features "
+                             "must be > 0")
         self.kinematics = EgoAttentionEncoder(kinematics_shape[-1], config.kinematics_features, config.attention_heads)
         self.image = ImageEncoder(image_shape, config.image_features, config.image_channels)
-        self.goal = GoalEncoder(config.goal_features)
+        self.goal = GoalEncoder(config.goal_features, config.goal_input_scale)
         self.action = mlp([2, 32, action_features])
         c1, c2, c3 = config.image_channels
         with torch.no_grad():

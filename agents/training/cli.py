@@ -101,24 +101,54 @@ def _words(value) -> list[str]:
     return [str(value)]  # str(float) is its repr: exact
 
 
-def _options(defaults, skip: tuple[str, ...]):
-    """The fields of ``defaults`` that ``add_config_options`` makes options of."""
-    return [f for f in fields(defaults)
-            if f.init and f.name not in skip and not is_dataclass(getattr(defaults, f.name))]
+def _options(defaults, skip: tuple[str, ...], prefix: str = ""):
+    """``(option name, dest, owning class, field, default value)`` for each field of ``defaults`` that
+    ``add_config_options`` makes an option of; a field holding a dataclass gives one option per field
+    of it, named ``<field>.<its field>`` (``--network.image-features``), recursively."""
+    for f in fields(defaults):
+        if not f.init or f.name in skip:
+            continue
+        value = getattr(defaults, f.name)
+        if is_dataclass(value):
+            yield from _options(value, (), f"{prefix}{f.name}.")
+        else:
+            yield "--" + (prefix + f.name).replace("_", "-"), prefix + f.name, type(defaults), f.name, value
 
 
 def add_config_options(parser: argparse.ArgumentParser, defaults, skip: tuple[str, ...] = ()) -> None:
     """One ``--option`` per field of the dataclass instance ``defaults`` (``_`` becomes ``-``), its
-    help the field's doc (``field_docs``) and default. Fields holding a dataclass (``network``)
-    are left out, as are those named in ``skip``."""
-    cls = type(defaults)
-    hints, docs = typing.get_type_hints(cls), field_docs(cls)
-    for f in _options(defaults, skip):
-        value = getattr(defaults, f.name)
+    help the field's doc (``field_docs``) and default. A field holding a dataclass (``network``)
+    gives ``--network.<field>`` options (``config_from_options`` nests them back); fields named in
+    ``skip`` are left out."""
+    for option, dest, cls, name, value in _options(defaults, skip):
         shown = shlex.join(_words(value)) or "empty"
-        help_text = f"{docs.get(f.name, '')} (default: {shown})".strip().replace("%", "%%")  # % is argparse's
-        parser.add_argument("--" + f.name.replace("_", "-"), default=value, help=help_text,
-                            **_argument_kwargs(cls, f.name, hints[f.name]))
+        doc = field_docs(cls).get(name, "")
+        help_text = f"{doc} (default: {shown})".strip().replace("%", "%%")  # % is argparse's
+        parser.add_argument(option, dest=dest, default=value, help=help_text,
+                            **_argument_kwargs(cls, name, typing.get_type_hints(cls)[name]))
+
+
+def config_from_options(cls: type, options: dict):
+    """``cls(**options)`` where the dotted keys of ``add_config_options`` (``network.image_features``)
+    become the dataclass fields they name (a ``NetworkConfig`` for ``network``)."""
+    flat, nested = {}, {}
+    for key, value in options.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            flat[key] = value
+    hints = typing.get_type_hints(cls)
+    for head, values in nested.items():
+        flat[head] = config_from_options(hints[head], values)
+    return cls(**flat)
+
+
+def _value_at(config: dict, dest: str):
+    """``config["a"]["b"]`` for ``dest`` ``"a.b"`` (a config.json nests dataclasses as dicts); KeyError if absent."""
+    for key in dest.split("."):
+        config = config[key] if isinstance(config, dict) else getattr(config, key)
+    return config
 
 
 def command_line(module: str, config: dict, defaults, skip: tuple[str, ...] = ()) -> str:
@@ -126,7 +156,11 @@ def command_line(module: str, config: dict, defaults, skip: tuple[str, ...] = ()
     fields, e.g. a run's config.json): the options of ``add_config_options`` whose value differs
     from the default, as ``--name value`` words quoted for a POSIX shell."""
     words = ["python", "-m", module]
-    for f in _options(defaults, skip):
-        if f.name in config and _words(config[f.name]) != _words(getattr(defaults, f.name)):
-            words += ["--" + f.name.replace("_", "-"), *_words(config[f.name])]
+    for option, dest, _, _, default in _options(defaults, skip):
+        try:
+            value = _value_at(config, dest)
+        except (KeyError, AttributeError):  # a record from before the field existed
+            continue
+        if _words(value) != _words(default):
+            words += [option, *_words(value)]
     return shlex.join(words)

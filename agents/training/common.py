@@ -33,7 +33,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.training.cli import add_config_options, command_line  # noqa: F401 (command_line: its former home)
+from agents.training.cli import add_config_options, command_line, config_from_options  # noqa: F401 (command_line: its former home)
 from agents.networks.policy import NetworkConfig, policy_kwargs
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
@@ -68,6 +68,8 @@ class TrainConfig:
     checkpoint_every: int = 100_000  # [env steps] between checkpoints (model + the buffer's filled rows: ~13 KB each)
     eval_every: int = 50_000  # [env steps] between evaluations on every scenario (eval.csv)
     eval_episodes: int = 10  # per scenario and evaluation
+    ent_coef: str = "auto"  # SAC: entropy coefficient, a number or SB3's "auto" / "auto_<initial value>" (tuned)
+    target_entropy: str = "auto"  # SAC: entropy the tuned coefficient aims at; "auto" is SB3's -dim(action) = -2
     torch_threads: int = 1  # torch.set_num_threads
     init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.training.train_bc)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -137,7 +139,16 @@ def make_model(config: TrainConfig, env):
         return model
     if config.init:
         raise ValueError("TrainConfig.init is for DQN priors only")
-    return SAC("MultiInputPolicy", env, **common)
+    return SAC("MultiInputPolicy", env, ent_coef=sb3_number(config.ent_coef),
+               target_entropy=sb3_number(config.target_entropy), **common)
+
+
+def sb3_number(text: str) -> float | str:
+    """``"0.1"`` -> 0.1; SB3's words (``"auto"``, ``"auto_0.1"``) are passed on as they are."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
 
 
 def initial_prior(config: TrainConfig):
@@ -437,7 +448,7 @@ def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConf
     """``(config, resume, progress_bar)`` from the command line (``make_parser``)."""
     args = vars(make_parser(algorithm, description).parse_args(argv))
     resume, no_bar = args.pop("resume"), args.pop("no_progress_bar")
-    return TrainConfig(algorithm=algorithm, **args), resume, not no_bar
+    return config_from_options(TrainConfig, {"algorithm": algorithm, **args}), resume, not no_bar
 
 
 def main(algorithm: str, description: str, argv=None) -> None:

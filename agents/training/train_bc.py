@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from agents.training.cli import add_config_options
-from agents.networks.policy import policy_kwargs
+from agents.networks.policy import NetworkConfig, policy_kwargs
 from agents.training.scripted import GoalSearchPolicy
 
 
@@ -62,11 +62,12 @@ def collect(config: BCConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return {k: np.asarray(v) for k, v in observations.items()}, np.asarray(labels)
 
 
-def new_prior(env, seed: int, learning_rate: float):
-    """An untrained SB3 DQN with the paper's network, the container every meta-action prior ships in."""
+def new_prior(env, seed: int, learning_rate: float, network: NetworkConfig = NetworkConfig()):
+    """An untrained SB3 DQN with the paper's network (``network``'s sizes), the container every
+    meta-action prior ships in."""
     from stable_baselines3 import DQN
 
-    return DQN("MultiInputPolicy", env, policy_kwargs=policy_kwargs(), learning_rate=learning_rate,
+    return DQN("MultiInputPolicy", env, policy_kwargs=policy_kwargs(network), learning_rate=learning_rate,
                buffer_size=1, learning_starts=0, seed=seed, device="cpu")
 
 

@@ -32,7 +32,7 @@ import math
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
@@ -41,7 +41,8 @@ import torch
 from tqdm import tqdm
 
 import holo_env
-from agents.training.cli import add_config_options
+from agents.networks.policy import NetworkConfig
+from agents.training.cli import add_config_options, config_from_options
 from agents.training.common import write_atomically, zip_problem
 from agents.training.expert import TrafficAwareExpert
 from agents.training.train_bc import fit_labels, new_prior
@@ -64,6 +65,7 @@ class DaggerConfig:
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
+    network: NetworkConfig = field(default_factory=NetworkConfig)  # the prior's network (paper's sizes)
 
     def __post_init__(self):
         for name in ("iterations", "episodes", "updates", "batch_size"):
@@ -186,7 +188,7 @@ def train(config: DaggerConfig, resume: bool = False):
               "command": shlex.join(["python", "-m", "agents.training.train_dagger", *sys.argv[1:]])}
     (run.out / "config.json").write_text(json.dumps(record, indent=2))
     env = gym.make("holo/MultiScenario-v0", action_type="high")
-    model = new_prior(env, config.seed, config.learning_rate)
+    model = new_prior(env, config.seed, config.learning_rate, config.network)
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
     if done:
         model.policy.load_state_dict(DQN.load(run.model_path(done - 1), device="cpu").policy.state_dict())
@@ -240,7 +242,7 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> None:
     args = vars(make_parser().parse_args(argv))
     resume = args.pop("resume")
-    train(DaggerConfig(**args), resume=resume)
+    train(config_from_options(DaggerConfig, args), resume=resume)
 
 
 if __name__ == "__main__":
