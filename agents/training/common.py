@@ -45,7 +45,8 @@ BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "don
 
 @dataclass
 class TrainConfig:
-    """One training run. Paper values unless the comment says why not."""
+    """One training run. Paper values unless the comment says why not; the defaults are DQN's
+    (the prior), ``default_config("sac")`` gives SAC's (``SAC_DEFAULTS``)."""
 
     algorithm: str = "dqn"  # "dqn" (high-level prior) or "sac" (low-level baseline)
     env_id: str = "holo/MultiScenario-v0"  # Gymnasium id of the training env
@@ -430,9 +431,24 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     return model
 
 
+# SAC's own defaults (issue 14; measured in docs/training.md#the-sac-baseline). With DQN's schedule
+# (4.3k updates in 700k steps) and SB3's entropy start (alpha 1 against a per-step reward <= 0.02)
+# SAC never left its high-entropy phase; with one update per env step but SB3's entropy settings it
+# learned to stop (timeouts) on Straight. What learned: SB3's one gradient step per env step (at
+# batch 64, a fourth of SB3's 256, for four times the env steps per hour), a low initial entropy
+# coefficient and target entropy (SB3's -2 is a steering noise of about 5 degrees: no lane kept),
+# and the network without the image (~3x cheaper per update) with the goal scaled up (a lane is
+# 0.04 of the raw goal observation).
+SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 64.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
+                "target_entropy": "-6", "network": NetworkConfig(image_features=0, goal_input_scale=20.0)}
+
+
 def default_config(algorithm: str) -> TrainConfig:
-    """The CLI's defaults: ``TrainConfig``'s, writing to ``runs/prior`` (DQN) or ``runs/sac``."""
-    return TrainConfig(algorithm=algorithm, out_dir=f"runs/{'prior' if algorithm == 'dqn' else 'sac'}")
+    """The CLI's defaults: ``TrainConfig``'s for DQN (writing to ``runs/prior``), with
+    ``SAC_DEFAULTS`` for SAC (writing to ``runs/sac``)."""
+    if algorithm == "sac":
+        return TrainConfig(algorithm="sac", out_dir="runs/sac", **SAC_DEFAULTS)
+    return TrainConfig(algorithm=algorithm, out_dir="runs/prior")
 
 
 def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
