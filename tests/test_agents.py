@@ -102,6 +102,7 @@ def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
     assert (out / "final_model.zip").exists() and (out / "learning_curves.png").exists()
     rows = (out / "eval.csv").read_text().splitlines()
     assert rows[0].startswith("timesteps,scenario,success_rate") and len(rows) == 5
+    assert rows[0].endswith(",wall_time_s") and float(rows[1].split(",")[-1]) > 0  # the x axis of training_efficiency
     checkpoint, steps = latest_checkpoint(out)
     assert steps == 300
     assert json.loads((out / "config.json").read_text())["algorithm"] == algorithm

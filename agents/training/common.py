@@ -40,6 +40,7 @@ CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
 SESSION_PATTERN = re.compile(r"session_(\d+)$")
 LEGACY_BUFFER = "replay_buffer.pkl"  # the one buffer of runs from before issue 16, rewritten in place
 # the arrays of an SB3 ReplayBuffer / DictReplayBuffer (the two observation ones are dicts in the latter)
+EVAL_COLUMNS = ["timesteps", "scenario", "success_rate", "mean_return", "episodes", "wall_time_s"]
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
@@ -366,12 +367,16 @@ class TrainingCallback(BaseCallback):
         results = evaluate(self.model, self.config, self.config.eval_episodes)
         path = self.out / "eval.csv"
         new = not path.exists()
+        # wall_time_s (the run's, over its sessions, evaluations included): runs written before it have none
+        header = EVAL_COLUMNS if new else path.read_text().splitlines()[0].split(",")
+        wall = round(self._previous_wall + time.time() - self._start, 1)
         with path.open("a", newline="") as f:
             writer = csv.writer(f)
             if new:
-                writer.writerow(["timesteps", "scenario", "success_rate", "mean_return", "episodes"])
+                writer.writerow(EVAL_COLUMNS)
             for name, r in results.items():
-                writer.writerow([steps, name, r["success_rate"], r["mean_return"], self.config.eval_episodes])
+                row = [steps, name, r["success_rate"], r["mean_return"], self.config.eval_episodes, wall]
+                writer.writerow(row[:len(header)])
                 self.logger.record(f"eval/success_{name}", r["success_rate"])
         overall = float(np.mean([r["success_rate"] for r in results.values()]))
         self.logger.record("eval/success_overall", overall)
