@@ -1,8 +1,10 @@
 """Checkpoints survive a kill and a resume keeps the training history (issue 16)."""
 
 import io
+import json
 import pickle
 import shutil
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -143,3 +145,19 @@ def test_a_resume_continues_the_run_and_its_curves(run, tmp_path):
     # a fresh run in the same directory starts a new history: the sessions before it drop out of the curve
     train(config(out, 100), progress_bar=False)
     assert training_episodes(out)[0].max(initial=0) <= 100
+
+
+def test_max_wall_time_stops_with_a_checkpoint_and_resumes(tmp_path):
+    out = tmp_path / "timed"
+    timed = replace(config(out, 1_000_000), max_wall_time_s=2.0)
+    model = train(timed, progress_bar=False)
+    assert 0 < model.num_timesteps < 1_000_000 and (out / "final_model.zip").exists()
+    _, steps = latest_checkpoint(out)
+    assert steps == model.num_timesteps  # where it stopped: a resume loses nothing
+    status = json.loads((out / "status.json").read_text())
+    assert status["wall_time_s"] >= 2.0
+    # the budget is the run's, over its sessions: a resume of a spent run stops at its first step
+    again = train(timed, resume=True, progress_bar=False)
+    assert model.num_timesteps <= again.num_timesteps <= model.num_timesteps + timed.n_envs
+    with pytest.raises(ValueError, match="max_wall_time_s must be >= 0"):
+        replace(timed, max_wall_time_s=-1.0)

@@ -72,6 +72,7 @@ class TrainConfig:
     eval_episodes: int = 10  # per scenario and evaluation
     ent_coef: str = "auto"  # SAC: entropy coefficient, a number or SB3's "auto" / "auto_<initial value>" (tuned)
     target_entropy: str = "auto"  # SAC: entropy the tuned coefficient aims at; "auto" is SB3's -dim(action) = -2
+    max_wall_time_s: float = 0.0  # [s] stop (checkpoint and final model saved) once the run has trained this long; 0: no limit
     torch_threads: int = 1  # torch.set_num_threads
     init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.training.train_bc)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -84,6 +85,8 @@ class TrainConfig:
         for name in ("total_steps", "n_envs", "buffer_size", "batch_size", "checkpoint_every", "eval_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.max_wall_time_s >= 0:
+            raise ValueError(f"TrainConfig.max_wall_time_s must be >= 0 (0: no limit), got {self.max_wall_time_s!r}")
         for name in ("exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrainConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
@@ -336,7 +339,12 @@ class TrainingCallback(BaseCallback):
         if steps >= self._next_checkpoint:
             self._next_checkpoint += self.config.checkpoint_every
             self.save_checkpoint(steps)
-        return True
+        # False stops model.learn; _on_training_end then checkpoints where it stopped
+        return not (self.config.max_wall_time_s and self.wall_time() >= self.config.max_wall_time_s)
+
+    def wall_time(self) -> float:
+        """[s] the run's training time over all its sessions (status.json's ``wall_time_s``)."""
+        return self._previous_wall + time.time() - self._start
 
     def _on_training_end(self) -> None:
         # a last checkpoint where training stopped, so that resuming to a larger total loses nothing
@@ -369,7 +377,7 @@ class TrainingCallback(BaseCallback):
         new = not path.exists()
         # wall_time_s (the run's, over its sessions, evaluations included): runs written before it have none
         header = EVAL_COLUMNS if new else path.read_text().splitlines()[0].split(",")
-        wall = round(self._previous_wall + time.time() - self._start, 1)
+        wall = round(self.wall_time(), 1)
         with path.open("a", newline="") as f:
             writer = csv.writer(f)
             if new:
@@ -386,7 +394,7 @@ class TrainingCallback(BaseCallback):
 
     def _write_status(self, steps: int, buffer: Path | None = None) -> None:
         status = {"timesteps": steps, "total_steps": self.config.total_steps,
-                  "wall_time_s": round(self._previous_wall + time.time() - self._start, 1),
+                  "wall_time_s": round(self.wall_time(), 1),
                   "checkpoint": f"checkpoints/checkpoint_{steps}_steps.zip"}
         if buffer is not None:
             status["replay_buffer"] = f"checkpoints/{buffer.name}"
