@@ -39,8 +39,8 @@ from agents.networks.policy import NetworkConfig, policy_kwargs
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
 SESSION_PATTERN = re.compile(r"session_(\d+)$")
 LEGACY_BUFFER = "replay_buffer.pkl"  # the one buffer of runs from before issue 16, rewritten in place
-# the arrays of an SB3 ReplayBuffer / DictReplayBuffer (the two observation ones are dicts in the latter)
 EVAL_COLUMNS = ["timesteps", "scenario", "success_rate", "mean_return", "episodes", "wall_time_s"]
+# the arrays of an SB3 ReplayBuffer / DictReplayBuffer (the two observation ones are dicts in the latter)
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
@@ -444,14 +444,15 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     return model
 
 
-# SAC's own defaults (issue 14; measured in docs/training.md#the-sac-baseline). With DQN's schedule
-# (4.3k updates in 700k steps) and SB3's entropy start (alpha 1 against a per-step reward <= 0.02)
-# SAC never left its high-entropy phase; with one update per env step but SB3's entropy settings it
-# learned to stop (timeouts) on Straight. What learned: SB3's one gradient step per env step (at
-# batch 64, a fourth of SB3's 256, for four times the env steps per hour), a low initial entropy
-# coefficient and target entropy (SB3's -2 is a steering noise of about 5 degrees: no lane kept),
-# and the network without the image (~3x cheaper per update) with the goal scaled up (a lane is
-# 0.04 of the raw goal observation).
+# SAC's own defaults (issue 14; the runs behind them: docs/training.md#the-sac-baseline). With DQN's
+# schedule (4.3k updates in 700k steps) SAC never left its high-entropy phase (alpha 0.28 at the
+# end, against a per-step reward <= 0.02). With SB3's one gradient step per env step but its entropy
+# start (alpha 1, 5k random steps first) it learned to stand still on Straight (time-outs), with
+# or without the goal scaled and a lower target entropy. It learned with: one gradient step per
+# env step at batch 64 (a fourth of SB3's 256: ~3x the env steps per hour), alpha starting at
+# 0.05 after 1k random steps, target entropy -6 (SB3's -2 is a steering noise of ~5 degrees, one
+# std; -6 is ~0.7), the network without the image (~3x cheaper per update) and the goal scaled
+# by 20 (a lane is 0.04 of the raw goal observation).
 SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 64.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
                 "target_entropy": "-6", "network": NetworkConfig(image_features=0, goal_input_scale=20.0)}
 
