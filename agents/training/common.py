@@ -449,9 +449,9 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
 # end, against a per-step reward <= 0.02). With SB3's one gradient step per env step but its entropy
 # start (alpha 1, 5k random steps first) it learned to stand still on Straight (time-outs), with
 # or without the goal scaled and a lower target entropy. It learned with: one gradient step per
-# env step at batch 64 (a fourth of SB3's 256: ~3x the env steps per hour), alpha starting at
+# env step at batch 64 (a fourth of SB3's 256: a gradient step ~2.4x cheaper), alpha starting at
 # 0.05 after 1k random steps, target entropy -6 (SB3's -2 is a steering noise of ~5 degrees, one
-# std; -6 is ~0.7), the network without the image (~3x cheaper per update) and the goal scaled
+# std; -6 is ~0.7), the network without the image (2.8x cheaper per update at batch 64) and the goal scaled
 # by 20 (a lane is 0.04 of the raw goal observation).
 SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 64.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
                 "target_entropy": "-6", "network": NetworkConfig(image_features=0, goal_input_scale=20.0)}
