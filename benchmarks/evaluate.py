@@ -6,7 +6,8 @@ Per episode: success (goal reached without collision or leaving the road), contr
 per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
 first difference of the control, the first step against zero). Each finished episode is appended
 to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption). Episodes
-run in ``--workers`` processes with a progress bar; the table is written to ``<out>/table.md``,
+run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
+``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
 every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
 
 Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the meta-action prior through ``g``), ``SAC``,
@@ -232,6 +233,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
         session["collapse_ratio"] = args.collapse_ratio
     if args.previous_plan_share:
         session["previous_plan_share"] = args.previous_plan_share
+    if getattr(args, "backend", "local") != "local":
+        session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
     with (args.out / "sessions.jsonl").open("a") as f:
         f.write(json.dumps(session) + "\n")
@@ -262,12 +265,20 @@ def report_header(out: Path) -> str:
 
 
 def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = None) -> None:
-    """Run ``jobs`` in ``args.workers`` processes, appending each record to ``log`` as it finishes;
-    ``models``: ``load_models(args)`` if the caller has them (one worker uses them, not a reload)."""
+    """Run ``jobs`` in ``args.workers`` processes (or as Ray tasks: ``args.backend``), appending each
+    record to ``log`` as it finishes; ``models``: ``load_models(args)`` if the caller has them (one
+    local worker uses them, not a reload)."""
     if not jobs:
         return
     with log.open("a") as f, tqdm(total=len(jobs), desc=desc, file=sys.stderr) as bar:
-        if args.workers > 1 and len(jobs) > 1:
+        if getattr(args, "backend", "local") == "ray":
+            from benchmarks.ray_backend import run_on_ray
+
+            for record in run_on_ray(jobs, args):
+                f.write(json.dumps(record) + "\n")
+                f.flush()
+                bar.update()
+        elif args.workers > 1 and len(jobs) > 1:
             with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
                 for record in pool.imap_unordered(run_job, jobs):
                     f.write(json.dumps(record) + "\n")
@@ -306,10 +317,24 @@ def main(argv=None) -> None:
     parser.add_argument("--validation-seed", type=int, default=100_000)
     parser.add_argument("--collapse-ratio", type=float, default=0.5,
                         help="FHP rule: collapsed below this share of the best prior's validation success")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2, help="local worker processes (with --backend ray and "
+                        "no --address: the CPUs of the Ray instance started here)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: worker processes here; ray: one Ray task per episode (benchmarks.ray_backend, "
+                             'pip install -e ".[ray]")')
+    parser.add_argument("--address", default=None,
+                        help="--backend ray: the cluster to join (ray start --head prints it; auto: the one on this "
+                             "machine); default: start Ray here")
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
     parser.add_argument("--report", type=Path, default=None, help="also write the tables here (e.g. benchmarks/results/)")
     args = parser.parse_args(argv)
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            parser.error('--backend ray needs Ray: pip install -e ".[ray]"')
+    elif args.address:
+        parser.error("--address is for --backend ray")
     costs = list(SWEEP) if args.sweep else args.costs
     for setting in costs:
         try:

@@ -1,0 +1,122 @@
+"""The episodes of ``benchmarks.evaluate`` as Ray tasks: ``--backend ray [--address ADDR]``.
+
+One task per episode (``benchmarks.evaluate.run_job``), so a cluster of any size stays busy and
+a lost worker costs one episode. The model files (every ``--prior``, ``--sac`` and
+``--world-model``, with the records ``agents.model_files.model_family`` reads beside them) are
+read once by the driver and put in Ray's object store once: a worker on another machine needs
+the installed package (``pip install -e ".[ray]"`` on every node), not the repo's files. Each
+worker process loads them once (cached by their digest) and runs its episodes exactly as a local
+worker does, so a Ray run and a local run of one command log the same records.
+
+Fault tolerance is Ray's: a task whose worker process dies is retried (``max_retries``) on
+another worker; the driver writes each record when its task returns, once, so an episode is
+neither lost nor logged twice. A driver that dies loses only the episodes in flight: the log
+is resumed like a local one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+MAX_RETRIES = 3  # per task, on the death of its worker process (Ray's default for tasks)
+MODEL_OPTIONS = ("prior", "sac", "world_model")
+_LOADED: dict[str, dict] = {}  # per worker process: payload digest -> models keyed as the driver names them
+
+
+def model_payload(args: argparse.Namespace) -> dict[str, dict[str, bytes]]:
+    """``{path as given: {file name: bytes}}``: each model file of ``args`` with the records next to
+    it (``<stem>.json``, the run's ``config.json``) that name its training family."""
+    from benchmarks.evaluate import model_paths
+
+    payload = {}
+    for option in MODEL_OPTIONS:
+        for path in model_paths(getattr(args, option, "")):
+            file = Path(path)
+            files = {file.name: file.read_bytes()}
+            for record in (file.with_suffix(".json"), file.parent / "config.json"):
+                if record.is_file() and record != file:
+                    files[record.name] = record.read_bytes()
+            payload[path] = files
+    return payload
+
+
+def payload_digest(payload: dict[str, dict[str, bytes]]) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(payload):
+        digest.update(path.encode())
+        for name in sorted(payload[path]):
+            digest.update(name.encode() + payload[path][name])
+    return digest.hexdigest()
+
+
+def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]]) -> dict:
+    """``benchmarks.evaluate.load_models(args)`` from the shipped files, keyed by the paths as the
+    driver gave them (the records name those); loaded once per worker process."""
+    from benchmarks.evaluate import load_models, model_paths
+
+    key = payload_digest(payload)
+    if key not in _LOADED:
+        root = Path(tempfile.mkdtemp(prefix="holo_models_"))
+        local = {}  # path as given -> the copy in this worker's temporary folder
+        for i, (path, files) in enumerate(payload.items()):
+            folder = root / str(i)  # one folder per model: its records keep their names beside it
+            folder.mkdir()
+            for name, data in files.items():
+                (folder / name).write_bytes(data)
+            local[path] = str(folder / Path(path).name)
+        shipped = argparse.Namespace(**vars(args))
+        for option in MODEL_OPTIONS:
+            value = getattr(args, option, "")
+            paths = model_paths(value)
+            setattr(shipped, option, [local[p] for p in paths] if isinstance(value, list) else
+                    (local[paths[0]] if paths else value))
+        models = load_models(shipped)
+        given = {copy: path for path, copy in local.items()}
+        for table in ("by_path", "family"):
+            if table in models:
+                models[table] = {given[copy]: value for copy, value in models[table].items()}
+        _LOADED[key] = models
+    return _LOADED[key]
+
+
+def _episode(job, args: argparse.Namespace, payload: dict[str, dict[str, bytes]], runner: Callable | None) -> dict:
+    """The body of one task: ``runner(job, models)`` (default ``benchmarks.evaluate.run_job``)."""
+    from benchmarks.evaluate import run_job
+
+    return (runner or run_job)(job, worker_models(args, payload))
+
+
+def connect(address: str | None, num_cpus: int) -> bool:
+    """Start Ray here with ``num_cpus`` CPUs, or join the cluster at ``address`` (``"auto"``: the one
+    ``ray start --head`` runs on this machine). True when this call started it (the caller shuts it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:
+        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    return True
+
+
+def run_on_ray(jobs: list, args: argparse.Namespace, runner: Callable | None = None) -> Iterator[dict]:
+    """The record of every job, in the order they finish, each from one Ray task (retried on a
+    worker's death). ``runner(job, models)`` replaces ``run_job`` (tests)."""
+    import ray
+
+    started = connect(getattr(args, "address", None), args.workers)
+    try:
+        payload = ray.put(model_payload(args))  # once: every task gets the reference
+        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_episode)
+        pending = [task.remote(job, args, payload, runner) for job in jobs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
