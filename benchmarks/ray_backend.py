@@ -22,7 +22,8 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-MAX_RETRIES = 3  # per task, on the death of its worker process (Ray's default for tasks)
+from agents.ray_cluster import MAX_RETRIES, connect
+
 MODEL_OPTIONS = ("prior", "sac", "world_model")
 _LOADED: dict[str, dict] = {}  # per worker process: payload digest -> models keyed as the driver names them
 
@@ -88,20 +89,6 @@ def _episode(job, args: argparse.Namespace, payload: dict[str, dict[str, bytes]]
     from benchmarks.evaluate import run_job
 
     return (runner or run_job)(job, worker_models(args, payload))
-
-
-def connect(address: str | None, num_cpus: int) -> bool:
-    """Start Ray here with ``num_cpus`` CPUs, or join the cluster at ``address`` (``"auto"``: the one
-    ``ray start --head`` runs on this machine). True when this call started it (the caller shuts it down)."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    if address:
-        ray.init(address=address, log_to_driver=False)
-    else:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
-    return True
 
 
 def run_on_ray(jobs: list, args: argparse.Namespace, runner: Callable | None = None) -> Iterator[dict]:

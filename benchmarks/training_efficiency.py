@@ -25,9 +25,7 @@ import json
 import os
 import platform
 import shlex
-import subprocess
 import sys
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -63,23 +61,14 @@ def spent(run_dir: Path, budget_s: float) -> bool:
 
 def run_study(names: list[str], out: Path, budget_s: float, eval_every: int, jobs: int) -> None:
     """Train each of ``names`` for ``budget_s``, at most ``jobs`` at a time (logs in ``out/<name>.log``)."""
+    from agents.sweep import run_commands
+
     pending = [n for n in names if not spent(out / n, budget_s)]
-    running: list[tuple[str, subprocess.Popen]] = []
-    out.mkdir(parents=True, exist_ok=True)
-    while pending or running:
-        while pending and len(running) < jobs:
-            name = pending.pop(0)
-            resume = (out / name / "checkpoints").exists()
-            log = (out / f"{name}.log").open("a")
-            print(f"{'resuming' if resume else 'starting'} {name} ({budget_s / 60:.0f} min)", file=sys.stderr)
-            running.append((name, subprocess.Popen(command(name, out / name, budget_s, eval_every, resume),
-                                                   stdout=log, stderr=subprocess.STDOUT, cwd=REPO_ROOT)))
-        time.sleep(5)
-        for name, process in list(running):
-            if process.poll() is not None:
-                running.remove((name, process))
-                if process.returncode:
-                    raise SystemExit(f"{name} failed (exit {process.returncode}): see {out / f'{name}.log'}")
+    commands = {n: command(n, out / n, budget_s, eval_every, (out / n / "checkpoints").exists()) for n in pending}
+    failed = {n: code for n, code in run_commands(commands, {n: out / f"{n}.log" for n in pending}, jobs).items()
+              if code}
+    if failed:
+        raise SystemExit(f"failed: {failed} (see the logs in {out})")
 
 
 def monitor_clock(run_dir: Path):
