@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -144,3 +145,17 @@ def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
     dqn = make_model(config, make_envs(config))
     for key, value in model.policy.state_dict().items():
         torch.testing.assert_close(dqn.policy.state_dict()[key], value)
+
+
+def test_init_runs_take_the_init_priors_network(tmp_path):
+    from stable_baselines3 import DQN
+
+    from agents.training.common import prior_network, train
+
+    shipped = Path(__file__).parents[1] / "models" / "prior_dagger.zip"
+    assert prior_network(DQN.load(shipped, device="cpu")).goal_input_scale == 20.0  # trained so
+    config = TrainConfig(n_envs=1, total_steps=20, learning_starts=10, batch_size=8, buffer_size=100,
+                         eval_every=10_000, checkpoint_every=10_000, init=str(shipped), out_dir=str(tmp_path))
+    model = train(config, progress_bar=False)  # config.network says scale 1: the init's 20 wins
+    assert model.policy.q_net.features_extractor.goal.input_scale == 20.0
+    assert json.loads((tmp_path / "config.json").read_text())["network"]["goal_input_scale"] == 20.0

@@ -23,7 +23,7 @@ import tempfile
 import time
 import warnings
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -162,6 +162,13 @@ def initial_prior(config: TrainConfig):
     from agents.model_files import load_sb3_model
 
     return load_sb3_model("prior", config.init, option="--init")
+
+
+def prior_network(model) -> NetworkConfig:
+    """The ``NetworkConfig`` an SB3 model with ``HoloFeaturesExtractor`` was built with."""
+    saved = model.policy_kwargs.get("features_extractor_kwargs", {}).get("config", {})
+    saved = saved if isinstance(saved, dict) else asdict(saved)
+    return NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
 
 
 def zip_problem(path: Path) -> str:
@@ -405,7 +412,9 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
     """Train (or resume) and save ``final_model.zip`` in ``config.out_dir``. Returns the model."""
     torch.set_num_threads(config.torch_threads)
     if config.init and config.algorithm == "dqn" and not resume:
-        initial_prior(config)  # a bad --init fails now, not after the envs are built
+        # a bad --init fails now, not after the envs are built; its network is the run's (the goal
+        # scale is no parameter: weights loaded into another NetworkConfig would act otherwise)
+        config = replace(config, network=prior_network(initial_prior(config)))
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     # temporary files of a checkpoint that a kill interrupted (write_atomically): GBs of nothing
