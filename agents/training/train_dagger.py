@@ -65,7 +65,9 @@ class DaggerConfig:
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
-    network: NetworkConfig = field(default_factory=NetworkConfig)  # the prior's network (paper's sizes)
+    # the prior's network: the paper's sizes, the goal scaled by 20 (docs/training.md#the-policy-network:
+    # 63.2 +- 1.7% on the benchmark against 59.3 +- 8.5% unscaled, four seeds each)
+    network: NetworkConfig = field(default_factory=lambda: NetworkConfig(goal_input_scale=20.0))
 
     def __post_init__(self):
         for name in ("iterations", "episodes", "updates", "batch_size"):
