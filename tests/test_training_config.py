@@ -70,7 +70,7 @@ def test_gradient_schedule_rounds_as_documented(n_envs, batch_size, replay_ratio
 def test_sac_entropy_options_reach_sb3(tmp_path):
     _, model = build(tmp_path, algorithm="sac", ent_coef="auto_0.05", target_entropy="-6")
     assert model.target_entropy == -6.0
-    assert float(model.log_ent_coef.exp()) == pytest.approx(0.05)
+    assert float(model.log_ent_coef.detach().exp()) == pytest.approx(0.05)
     _, fixed = build(tmp_path / "fixed", algorithm="sac", ent_coef="0.01")
     assert fixed.log_ent_coef is None and float(fixed.ent_coef_tensor) == pytest.approx(0.01)
 
