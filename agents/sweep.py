@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.provenance import REPO_ROOT
+from holo_env import SCENARIOS
 
 MODULES = {"dqn": "agents.training.train_prior", "sac": "agents.training.train_sac",
            "dagger": "agents.training.train_dagger"}
-SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 
 
 def seed_command(algorithm: str, seed: int, out_dir: Path, options: list[str]) -> list[str]:

@@ -264,32 +264,32 @@ def report_header(out: Path) -> str:
     return "\n".join(lines) + "\n\n"
 
 
+def job_records(jobs: list[Job], args, models: dict | None = None):
+    """The record of every job as it finishes: as Ray tasks (``args.backend``), in ``args.workers``
+    processes, or here; ``models``: ``load_models(args)`` if the caller has them (one local worker
+    uses them, not a reload)."""
+    if getattr(args, "backend", "local") == "ray":
+        from benchmarks.ray_backend import run_on_ray
+
+        yield from run_on_ray(jobs, args)
+    elif args.workers > 1 and len(jobs) > 1:
+        with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
+            yield from pool.imap_unordered(run_job, jobs)
+    else:
+        models = load_models(args) if models is None else models
+        for job in jobs:
+            yield run_job(job, models)
+
+
 def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = None) -> None:
-    """Run ``jobs`` in ``args.workers`` processes (or as Ray tasks: ``args.backend``), appending each
-    record to ``log`` as it finishes; ``models``: ``load_models(args)`` if the caller has them (one
-    local worker uses them, not a reload)."""
+    """Run ``jobs`` (``job_records``), appending each record to ``log`` as it finishes."""
     if not jobs:
         return
     with log.open("a") as f, tqdm(total=len(jobs), desc=desc, file=sys.stderr) as bar:
-        if getattr(args, "backend", "local") == "ray":
-            from benchmarks.ray_backend import run_on_ray
-
-            for record in run_on_ray(jobs, args):
-                f.write(json.dumps(record) + "\n")
-                f.flush()
-                bar.update()
-        elif args.workers > 1 and len(jobs) > 1:
-            with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
-                for record in pool.imap_unordered(run_job, jobs):
-                    f.write(json.dumps(record) + "\n")
-                    f.flush()
-                    bar.update()
-        else:
-            models = load_models(args) if models is None else models
-            for job in jobs:
-                f.write(json.dumps(run_job(job, models)) + "\n")
-                f.flush()
-                bar.update()
+        for record in job_records(jobs, args, models):
+            f.write(json.dumps(record) + "\n")
+            f.flush()
+            bar.update()
 
 
 def main(argv=None) -> None:

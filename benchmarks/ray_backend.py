@@ -54,12 +54,13 @@ def payload_digest(payload: dict[str, dict[str, bytes]]) -> str:
     return digest.hexdigest()
 
 
-def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]]) -> dict:
+def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]], key: str | None = None) -> dict:
     """``benchmarks.evaluate.load_models(args)`` from the shipped files, keyed by the paths as the
-    driver gave them (the records name those); loaded once per worker process."""
+    driver gave them (the records name those); loaded once per worker process, cached under ``key``
+    (the payload's digest, computed here when not given)."""
     from benchmarks.evaluate import load_models, model_paths
 
-    key = payload_digest(payload)
+    key = key or payload_digest(payload)
     if key not in _LOADED:
         root = Path(tempfile.mkdtemp(prefix="holo_models_"))
         local = {}  # path as given -> the copy in this worker's temporary folder
@@ -84,11 +85,12 @@ def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]]
     return _LOADED[key]
 
 
-def _episode(job, args: argparse.Namespace, payload: dict[str, dict[str, bytes]], runner: Callable | None) -> dict:
+def _episode(job, args: argparse.Namespace, payload: dict[str, dict[str, bytes]], key: str,
+             runner: Callable | None) -> dict:
     """The body of one task: ``runner(job, models)`` (default ``benchmarks.evaluate.run_job``)."""
     from benchmarks.evaluate import run_job
 
-    return (runner or run_job)(job, worker_models(args, payload))
+    return (runner or run_job)(job, worker_models(args, payload, key))
 
 
 def run_on_ray(jobs: list, args: argparse.Namespace, runner: Callable | None = None) -> Iterator[dict]:
@@ -98,9 +100,10 @@ def run_on_ray(jobs: list, args: argparse.Namespace, runner: Callable | None = N
 
     started = connect(getattr(args, "address", None), args.workers)
     try:
-        payload = ray.put(model_payload(args))  # once: every task gets the reference
+        files = model_payload(args)
+        key, payload = payload_digest(files), ray.put(files)  # once: every task gets the reference
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_episode)
-        pending = [task.remote(job, args, payload, runner) for job in jobs]
+        pending = [task.remote(job, args, payload, key, runner) for job in jobs]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             yield ray.get(done[0])

@@ -20,20 +20,21 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
-import glob
 import json
 import os
 import platform
 import shlex
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from agents.provenance import REPO_ROOT, cpu_model, git_commit
+from agents.training.curves import monitor_sessions, session_rows
+from holo_env import SCENARIOS
 
-SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 DQN_SCHEDULE = ["--total-steps", "2000000", "--exploration-fraction", "0.025"]  # epsilon 1 -> 0.05 over 50k steps
 # name -> (algorithm, CLI options); DQN at batch 1024 (the paper's), SAC at batch 64 (its default here)
 STUDY = {
@@ -73,18 +74,17 @@ def run_study(names: list[str], out: Path, budget_s: float, eval_every: int, job
 
 def monitor_clock(run_dir: Path):
     """``timesteps -> wall seconds`` of a one-session run from its monitor files (for an
-    ``eval.csv`` without ``wall_time_s``): every env's episodes ordered by their end time ``t``."""
-    sessions = sorted(glob.glob(str(run_dir / "monitor" / "session_*")))
+    ``eval.csv`` without ``wall_time_s``): every env's episodes in the order they ended, timed from
+    the session's start (its ``session.json``)."""
+    sessions = monitor_sessions(run_dir)
     if len(sessions) != 1:
         raise ValueError(f"{run_dir}: its eval.csv has no wall_time_s and it ran in {len(sessions)} sessions")
-    episodes = []
-    for path in glob.glob(f"{sessions[0]}/*.monitor.csv"):
-        with open(path) as f:
-            next(f)  # SB3's JSON header line
-            episodes += [(float(row["t"]), int(row["l"])) for row in csv.DictReader(f)]
-    episodes.sort()
-    times = np.array([0.0] + [t for t, _ in episodes])
-    steps = np.cumsum([0] + [length for _, length in episodes])
+    rows = session_rows(sessions[0][1])  # (end time, return, length), end times absolute
+    info = sessions[0][1][0].parent / "session.json" if sessions[0][1] else None
+    started = time.mktime(time.strptime(json.loads(info.read_text())["started"], "%Y-%m-%dT%H:%M:%S")) \
+        if info is not None and info.exists() else 0.0
+    times = np.array([0.0] + [t - started for t, _, _ in rows])
+    steps = np.cumsum([0] + [length for _, _, length in rows])
     return lambda timesteps: float(np.interp(timesteps, steps, times))
 
 

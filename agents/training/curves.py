@@ -25,7 +25,7 @@ import numpy as np
 import holo_env
 
 
-def _session_rows(paths) -> list[tuple[float, float, int]]:
+def session_rows(paths) -> list[tuple[float, float, int]]:
     """``(end time, return, length)`` of the episodes in one session's monitor files, in the order they ended."""
     rows = []
     for path in paths:
@@ -65,7 +65,7 @@ def training_episodes(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """
     steps, returns = np.zeros(0, dtype=int), np.zeros(0)
     for start, paths in monitor_sessions(run_dir):
-        rows = _session_rows(paths)
+        rows = session_rows(paths)
         end = steps[-1] if len(steps) else 0
         start = end if start is None else start
         kept = steps <= start
