@@ -10,8 +10,9 @@ One class serves every prior: a high-level SB3 model (``Discrete(5)``) is HOLO-M
 low-level one (``Box``) is SAC + MPPI, ``None`` is vanilla MPPI. Without a trained world model
 (``world_model=None``) the image is predicted by the shift map ``T`` alone.
 
-SB3 priors run traced on tensors in the roll-out (``agents.networks.inference``), which takes the same
-greedy actions as ``model.predict(obs, deterministic=True)`` at a fraction of its overhead.
+SB3 priors and the residual net run compiled in the roll-out (``agents.networks.inference``: ONNX
+Runtime by default), which takes the same greedy actions as ``model.predict(obs,
+deterministic=True)`` at a fraction of its overhead.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from agents.networks.inference import traced_policy
+from agents.networks.inference import compiled_policy
+from agents.planning.compiled_meta_action import meta_action_control_one
 from agents.planning.mppi_policy import MPPIPolicy
 from agents.networks.world_model import HybridWorldModel, ImageResidualNet
 from holo_env.meta_actions import meta_action_control
@@ -35,13 +37,16 @@ class HoloMPPI(MPPIPolicy):
     :param policy: the prior (SB3 model or callable ``obs -> action``; see ``MPPIPolicy``), or ``None``.
     :param env: the env (any wrapper of an ``HoloDrivingEnv`` with the physical action).
     :param world_model: the learned image residual ``F_img``; ``None`` uses ``T`` alone.
-    :param refiner_kwargs: ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``.
+    :param inference_backend: how the prior and ``F_img`` run at batch 1
+        (``agents.networks.inference.BACKENDS``: ``"onnx"``, ``"torchscript"``).
+    :param refiner_kwargs: ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``, ``compiled``.
     """
 
-    def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None, **refiner_kwargs: Any):
+    def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None,
+                 inference_backend: str = "onnx", **refiner_kwargs: Any):
         super().__init__(policy, env, **refiner_kwargs)
-        self.world = HybridWorldModel(world_model, env.unwrapped.config)
-        self._traced = traced_policy(policy) if policy is not None else None
+        self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend)
+        self._traced = compiled_policy(policy, inference_backend) if policy is not None else None
 
     def _prior_action(self, deterministic: bool):
         """The prior's action on the world model's current prediction."""
@@ -58,12 +63,16 @@ class HoloMPPI(MPPIPolicy):
         self.world.reset(obs, state.ego, state.neighbours, state.goal)
         controls = []
         horizon = self.refiner.mppi_config.horizon
-        low, high = self.refiner.solver.low.numpy(), self.refiner.solver.high.numpy()
+        low, high = self.refiner.solver.low.cpu().numpy(), self.refiner.solver.high.cpu().numpy()
         for t in range(horizon):
             action = self._prior_action(deterministic)
             if self.refiner.prior_type == "high":
-                h = np.array([int(np.asarray(action).reshape(()))])
-                control = meta_action_control(state.lane_graph, self.world.ego[None], h, state.meta_action)[0]
+                h = int(np.asarray(action).reshape(()))
+                if self.refiner.compiled:
+                    control = meta_action_control_one(state.lane_graph, self.world.ego, h, state.meta_action)
+                else:
+                    control = meta_action_control(state.lane_graph, self.world.ego[None], np.array([h]),
+                                                  state.meta_action)[0]
             else:
                 control = np.clip(np.asarray(action, dtype=float).reshape(2), low, high)
             controls.append(control)

@@ -48,7 +48,7 @@ import json
 import multiprocessing as mp
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -110,7 +110,8 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     if method == "MPPI":
         from agents.planning.mppi_policy import MPPIPolicy
 
-        planner = MPPIPolicy(None, env, cost_config=cost)
+        planner = MPPIPolicy(None, env, cost_config=cost,
+                             mppi_config=replace(models.get("mppi_config", MPPIConfig()), previous_plan_share=0.0))
         return lambda obs: planner.predict(obs)[0]
     if method == "Prior":
         model = models["prior"]
@@ -146,8 +147,9 @@ def load_models(args) -> dict:
     """
     models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
                                                              holo_env.EnvConfig.simulation_frequency)}}
-    if getattr(args, "previous_plan_share", 0.0):
-        models["mppi_config"] = MPPIConfig(previous_plan_share=args.previous_plan_share)
+    device = getattr(args, "device", "cpu")
+    if getattr(args, "previous_plan_share", 0.0) or device != "cpu":
+        models["mppi_config"] = MPPIConfig(previous_plan_share=getattr(args, "previous_plan_share", 0.0), device=device)
     for kind in ("prior", "sac"):
         paths = model_paths(getattr(args, kind))
         if paths:
@@ -236,6 +238,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
+    if getattr(args, "device", "cpu") != "cpu":
+        session["device"] = args.device
     with (args.out / "sessions.jsonl").open("a") as f:
         f.write(json.dumps(session) + "\n")
 
@@ -317,6 +321,9 @@ def main(argv=None) -> None:
     parser.add_argument("--validation-seed", type=int, default=100_000)
     parser.add_argument("--collapse-ratio", type=float, default=0.5,
                         help="FHP rule: collapsed below this share of the best prior's validation success")
+    parser.add_argument("--device", default="cpu",
+                        help="torch device of the MPPI samples and cost (cuda: the torch path; the batch-1 "
+                             "networks stay on the CPU, where they are faster)")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes (with --backend ray and "
                         "no --address: the CPUs of the Ray instance started here)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local",

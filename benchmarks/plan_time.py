@@ -4,7 +4,9 @@ Problem, per scenario: the state of a seeded episode, its real lane graph and go
 10 neighbours (the nearest ones of the episode, topped up with vehicles parked on lanes within
 40 m when the episode has fewer), K = 1000 samples, H = 8, the paper's cost and hyperparameters.
 One call of ours is what ``agents.planning.mppi_policy.MPPIRefiner`` does each step: build the driving
-cost of the state (local lane graph, neighbour predictions) and run ``MPPI.solve``.
+cost of the state (local lane graph, neighbour predictions) and run ``MPPI.solve``; "ours" is the
+default compiled path (``agents.planning.compiled_cost``), "ours (torch)" the torch reference
+``DrivingCost`` (``compiled=False``), which is also the path of ``--device cuda``.
 
 Reference: the ``pytorch-mppi`` package (benchmark-only dependency) with the same dynamics
 (``bicycle_step``), the same stage terms per step (``DrivingCost.step_terms``: speed, controls,
@@ -19,8 +21,12 @@ warm-up.
 Second table, the paper's Table III: one whole control step (observation in, control out) of
 every method on the same problems, interleaved: SAC and Prior (the network, plus ``g`` for the
 prior), MPPI, SAC + MPPI and HOLO-MPPI (``agents.holo_mppi.HoloMPPI``: the prior rolled out H
-steps through the world model, then MPPI). Median +- std over all scenarios' calls, and the
-median per scenario. A method whose model file is missing is left out.
+steps through the world model, then MPPI), each planner also on its reference path (torch cost,
+TorchScript networks, batched ``g``: "(reference)"). Median +- std over all scenarios' calls, and
+the median per scenario. A method whose model file is missing is left out.
+
+Third table, the tools: each fast path against the path it replaces, one call at a time, pooled
+over the scenarios; a tool stays in the planner only for the gain measured here.
 """
 
 from __future__ import annotations
@@ -49,9 +55,11 @@ from holo_env.geometry import bicycle_step
 NEIGHBOURS = 10
 REQUIRED_MS, GOAL_MS, GOAL_RATIO = 20.0, 3.0, 3.0
 HOLO_GOAL_MS = 10.0  # a whole HOLO-MPPI step (issue 6); the paper: 169 ms
-STEP_METHODS = ("SAC", "Prior", "MPPI", "SAC+MPPI", "HOLO-MPPI")
+STEP_METHODS = ("SAC", "Prior", "MPPI", "SAC+MPPI", "HOLO-MPPI", "MPPI (reference)", "SAC+MPPI (reference)",
+                "HOLO-MPPI (reference)")
 PAPER_STEP_MS = {"SAC": "1.96 ± 0.29", "Prior": "1.64 ± 0.18", "MPPI": "130 ± 16", "SAC+MPPI": "157 ± 16",
                  "HOLO-MPPI": "169 ± 28"}
+REFERENCE = " (reference)"
 
 
 def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +85,7 @@ def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, 
 class Problem:
     """One scenario's planning problem and the two planners timed on it."""
 
-    def __init__(self, name: str, seed: int):
+    def __init__(self, name: str, seed: int, device: str = "cpu"):
         self.name = name
         self.env = gym.make(f"holo/{name.capitalize()}-v0")
         self.obs, _ = self.env.reset(seed=seed)
@@ -85,21 +93,36 @@ class Problem:
         u = self.env.unwrapped
         u.neighbour_states = lambda: (self.neighbours, self.sizes)  # the planner sees exactly these 10
         self.state = u.ego_state()
-        self.config = MPPIConfig()
+        self.config = MPPIConfig(device=device)
         self.cost_config = DrivingCostConfig()
         self.refiner = MPPIRefiner(self.env, "none", self.config, self.cost_config, seed=seed, num_threads=None)
+        self.torch_refiner = MPPIRefiner(self.env, "none", self.config, self.cost_config, seed=seed,
+                                         num_threads=None, compiled=False)
         self.reference = self._pytorch_mppi()
 
     def step_functions(self, models: dict) -> dict[str, Callable[[], None]]:
         """One control step of every method whose models are given (``benchmarks.evaluate.make_policy``)."""
         from benchmarks.evaluate import make_policy
 
+        from agents.holo_mppi import HoloMPPI
+        from agents.planning.mppi_policy import MPPIPolicy
+
         obs = self.obs
         steps = {}
         for method in STEP_METHODS:
+            base = method.removesuffix(REFERENCE)
             needs = {"SAC": ("sac",), "Prior": ("prior",), "SAC+MPPI": ("sac", "world_model"),
-                     "HOLO-MPPI": ("prior", "world_model")}.get(method, ())
-            if all(k in models for k in needs):
+                     "HOLO-MPPI": ("prior", "world_model")}.get(base, ())
+            if not all(k in models for k in needs):
+                continue
+            if method == "MPPI (reference)":
+                planner = MPPIPolicy(None, self.env, compiled=False)
+                steps[method] = lambda planner=planner: planner.predict(obs)
+            elif method.endswith(REFERENCE):
+                planner = HoloMPPI(models["prior" if base == "HOLO-MPPI" else "sac"], self.env,
+                                   world_model=models["world_model"], inference_backend="torchscript", compiled=False)
+                steps[method] = lambda planner=planner: planner.predict(obs)
+            else:
                 policy = make_policy(method, self.env, models)
                 steps[method] = lambda policy=policy: policy(obs)
         return steps
@@ -108,10 +131,48 @@ class Problem:
         self.refiner.reset()
         self.refiner()
 
-    def _cost(self) -> DrivingCost:
+    def ours_torch(self) -> None:
+        self.torch_refiner.reset()
+        self.torch_refiner()
+
+    def tool_functions(self, models: dict) -> dict[str, tuple[Callable[[], None], Callable[[], None]]]:
+        """``{tool: (reference call, fast call)}`` on this problem's state: the roll-out cost of K
+        samples, ``g`` of one state, and each batch-1 network the HOLO-MPPI roll-out calls."""
+        from agents.networks.inference import compiled_policy, compiled_residual
+        from agents.planning.compiled_cost import CompiledDrivingCost
+        from agents.planning.compiled_meta_action import meta_action_control_one
+        from agents.planning.mppi import MPPI
+        from holo_env.meta_actions import meta_action_control
+
+        u = self.env.unwrapped
+        solver = MPPI(lambda x, v: bicycle_step(x, v, self.cost_config.dt), None, MPPIConfig(), seed=0)
+        samples = solver.sample(torch.zeros(self.config.horizon, 2))
+        state = torch.as_tensor(self.state, dtype=torch.float32)
+        reference = self._cost("cpu")
+        fast = CompiledDrivingCost(reference.graph, u.goal, self.neighbours, self.sizes, self.cost_config)
+        graph, ego, action = u.lane_graph, self.state, np.array([1])
+        tools = {"roll-outs + driving cost, K = 1000 (torch -> numba)":
+                 (lambda: reference(solver.rollout(state, samples), samples), lambda: fast.rollout_cost(state, samples)),
+                 "g, one state (numpy -> numba)":
+                 (lambda: meta_action_control(graph, ego[None], action), lambda: meta_action_control_one(graph, ego, 1))}
+        obs = [torch.as_tensor(np.asarray(self.obs[k], dtype=np.float32))[None] for k in ("kinematics", "image", "goal")]
+        obs[1] = obs[1] / 255.0
+        if "prior" in models:
+            prior_script, prior_onnx = (compiled_policy(models["prior"], b) for b in ("torchscript", "onnx"))
+            tools["prior network, batch 1 (TorchScript -> ONNX Runtime)"] = (lambda: prior_script(*obs),
+                                                                             lambda: prior_onnx(*obs))
+        if "world_model" in models:
+            control = torch.zeros(1, 2)
+            residual_script, residual_onnx = (compiled_residual(models["world_model"], b) for b in ("torchscript", "onnx"))
+            tools["image residual network, batch 1 (TorchScript -> ONNX Runtime)"] = (
+                lambda: residual_script(*obs, control), lambda: residual_onnx(*obs, control))
+        return tools
+
+    def _cost(self, device: str | None = None) -> DrivingCost:
         u = self.env.unwrapped
         graph = u.lane_graph.local(self.state[:2], planning_reach(self.state[3], self.config, self.cost_config.dt))
-        return DrivingCost(graph, u.goal, self.neighbours, self.sizes, self.cost_config)
+        return DrivingCost(graph, u.goal, self.neighbours, self.sizes, self.cost_config,
+                           device=device or self.config.device)
 
     def _pytorch_mppi(self) -> Callable[[], None]:
         from pytorch_mppi import MPPI as ReferenceMPPI
@@ -120,7 +181,7 @@ class Problem:
         holder = {}
 
         def running_cost(state, action, t):
-            terms = holder["cost"].step_terms(state[:, None], action[:, None], torch.tensor([t + 1]))
+            terms = holder["cost"].step_terms(state[:, None], action[:, None], torch.tensor([t + 1], device=state.device))
             total = terms["speed"] + terms["accel"] + terms["steer"] + terms["lateral"]
             total = total + weights.w_offroad * terms["offroad"] + weights.w_collision * terms["collision"]
             return total[:, 0]
@@ -132,8 +193,9 @@ class Problem:
             lambda s, u, t: bicycle_step(s, u, weights.dt), running_cost, nx=4,
             noise_sigma=torch.diag(torch.tensor(cfg.noise_std) ** 2), num_samples=cfg.samples,
             horizon=cfg.horizon, lambda_=cfg.temperature, u_min=torch.tensor(cfg.control_low),
-            u_max=torch.tensor(cfg.control_high), terminal_state_cost=final_cost, step_dependent_dynamics=True)
-        state = torch.as_tensor(self.state, dtype=torch.float32)
+            u_max=torch.tensor(cfg.control_high), terminal_state_cost=final_cost, step_dependent_dynamics=True,
+            device=cfg.device)
+        state = torch.as_tensor(self.state, dtype=torch.float32, device=cfg.device)
 
         def call() -> None:
             holder["cost"] = self._cost()
@@ -162,8 +224,30 @@ def time_interleaved(fns: dict[str, Callable[[], None]], calls: int, warmup: int
 
 
 def measure(problem: Problem, calls: int, warmup: int) -> dict[str, tuple[float, float]]:
-    times = time_interleaved({"ours": problem.ours, "pytorch-mppi": problem.reference}, calls, warmup)
+    times = time_interleaved({"ours": problem.ours, "ours (torch)": problem.ours_torch,
+                              "pytorch-mppi": problem.reference}, calls, warmup)
     return {k: median_p90(v) for k, v in times.items()}
+
+
+def measure_tools(problem: Problem, models: dict, calls: int, warmup: int) -> dict[str, dict[str, list[float]]]:
+    """``{tool: {"reference": [s], "fast": [s]}}``, the two calls interleaved."""
+    with torch.no_grad():
+        return {tool: time_interleaved({"reference": slow, "fast": fast}, calls, warmup)
+                for tool, (slow, fast) in problem.tool_functions(models).items()}
+
+
+def render_tools(times: dict[str, dict[str, dict[str, list[float]]]]) -> str:
+    """The tools table: per tool, median of each path over every scenario's calls, and the ratio."""
+    tools = list(next(iter(times.values()), {}))
+    if not tools:
+        return ""
+    lines = ["", "## The fast paths, one call each (pooled over the scenarios)", "",
+             "| tool | reference median (ms) | fast median (ms) | speed-up |", "|---|---:|---:|---:|"]
+    for tool in tools:
+        slow = np.median(1e3 * np.concatenate([times[n][tool]["reference"] for n in times]))
+        fast = np.median(1e3 * np.concatenate([times[n][tool]["fast"] for n in times]))
+        lines.append(f"| {tool} | {slow:.3f} | {fast:.3f} | {slow / fast:.1f}x |")
+    return "\n".join(lines) + "\n"
 
 
 def measure_steps(problem: Problem, models: dict, calls: int, warmup: int) -> dict[str, list[float]]:
@@ -185,11 +269,17 @@ def render_steps(times: dict[str, dict[str, list[float]]], model_paths: dict[str
         pooled = 1e3 * np.concatenate([times[n][method] for n in names])
         cells = [f"{1e3 * np.median(times[n][method]):.2f}" for n in names]
         lines.append(f"| {method} | {np.median(pooled):.2f} ± {np.std(pooled):.2f} | " + " | ".join(cells)
-                     + f" | {PAPER_STEP_MS[method]} |")
-    if "HOLO-MPPI" in methods:
-        worst = max(np.median(1e3 * np.asarray(times[n]["HOLO-MPPI"])) for n in names)
-        lines += ["", f"- Goal: a whole HOLO-MPPI step <= {HOLO_GOAL_MS:.0f} ms median in every scenario: "
-                  f"**{'met' if worst <= HOLO_GOAL_MS else 'not met'}** (worst {worst:.2f} ms)."]
+                     + f" | {PAPER_STEP_MS.get(method, '-')} |")
+    lines.append("")
+    for method in ("HOLO-MPPI", "SAC+MPPI"):
+        if method in methods:
+            worst = max(np.median(1e3 * np.asarray(times[n][method])) for n in names)
+            lines.append(f"- Goal: a whole {method} step <= {HOLO_GOAL_MS:.0f} ms median in every scenario: "
+                         f"**{'met' if worst <= HOLO_GOAL_MS else 'not met'}** (worst {worst:.2f} ms).")
+        if method in methods and method + REFERENCE in methods:
+            ratios = [np.median(times[n][method + REFERENCE]) / np.median(times[n][method]) for n in names]
+            lines.append(f"- {method} against its reference path in the same run: {min(ratios):.1f}x to "
+                         f"{max(ratios):.1f}x faster per scenario.")
     return "\n".join(lines) + "\n"
 
 
@@ -210,11 +300,12 @@ def load_step_models(args) -> tuple[dict, dict[str, str]]:
 def render(results: dict[str, dict[str, tuple[float, float]]], header: list[str]) -> str:
     lines = ["# Planning time: one MPPI call (K = 1000, H = 8, 10 neighbours, one CPU thread)", ""]
     lines += [f"- {h}" for h in header] + [""]
-    lines += ["| scenario | ours median (ms) | ours p90 | pytorch-mppi median (ms) | pytorch-mppi p90 | speed-up |",
-              "|---|---:|---:|---:|---:|---:|"]
+    lines += ["| scenario | ours median (ms) | ours p90 | ours (torch) median | pytorch-mppi median (ms) | "
+              "pytorch-mppi p90 | speed-up vs pytorch-mppi | vs ours (torch) |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r in results.items():
-        (om, op), (rm, rp) = r["ours"], r["pytorch-mppi"]
-        lines.append(f"| {name} | {om:.2f} | {op:.2f} | {rm:.2f} | {rp:.2f} | {rm / om:.1f}x |")
+        (om, op), (tm, _), (rm, rp) = r["ours"], r["ours (torch)"], r["pytorch-mppi"]
+        lines.append(f"| {name} | {om:.2f} | {op:.2f} | {tm:.2f} | {rm:.2f} | {rp:.2f} | {rm / om:.1f}x | {tm / om:.1f}x |")
     worst = max(r["ours"][0] for r in results.values())
     ratio = min(r["pytorch-mppi"][0] / r["ours"][0] for r in results.values())
     lines += ["", f"- Required: median <= {REQUIRED_MS:.0f} ms in every scenario: "
@@ -233,26 +324,30 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the lowest allowed)")
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks/results/plan_time.md")
-    parser.add_argument("--prior", default="models/prior_bc.zip", help="high-level prior (Prior, HOLO-MPPI)")
+    parser.add_argument("--prior", default="models/prior_dagger.zip", help="high-level prior (Prior, HOLO-MPPI)")
     parser.add_argument("--sac", default="models/sac.zip", help="low-level SAC (SAC, SAC+MPPI)")
     parser.add_argument("--world-model", default="models/world_model.pt", help="image residual (the +MPPI methods)")
-    parser.add_argument("--no-steps", action="store_true", help="skip the per-method step table")
+    parser.add_argument("--no-steps", action="store_true", help="skip the per-method step and tools tables")
+    parser.add_argument("--device", default="cpu",
+                        help="torch device of the MPPI-call table (both planners); cuda runs our torch path")
     args = parser.parse_args(argv)
     core = pin_to_one_core(args.cpu)
     torch.set_num_threads(1)
     models, model_paths = ({}, {}) if args.no_steps else load_step_models(args)
-    results, step_times = {}, {}
+    results, step_times, tool_times = {}, {}, {}
     for name in tqdm(holo_env.SCENARIOS, desc="scenarios", file=sys.stderr):
-        problem = Problem(name, args.seed)
+        problem = Problem(name, args.seed, args.device)
         results[name] = measure(problem, args.calls, args.warmup)
-        step_times[name] = measure_steps(problem, models, args.calls, args.warmup) if not args.no_steps else {}
+        if not args.no_steps:
+            step_times[name] = measure_steps(problem, models, args.calls, args.warmup)
+            tool_times[name] = measure_tools(problem, models, args.calls, args.warmup)
     extra = shlex.join(sys.argv[1:] if argv is None else argv)
     header = [f"Command: `python -m benchmarks.plan_time{' ' + extra if extra else ''}`",
               f"Commit: `{git_commit()}`", f"Date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
               f"CPU: {cpu_model()}, pinned to core {core}, torch {torch.__version__} with 1 thread, "
               f"pytorch-mppi {package_version('pytorch-mppi')}, Python {platform.python_version()}",
               f"{args.calls} timed calls per planner and scenario after {args.warmup} warm-up calls, interleaved"]
-    report = render(results, header) + render_steps(step_times, model_paths)
+    report = render(results, header) + render_steps(step_times, model_paths) + render_tools(tool_times)
     print(report)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.networks.inference import clear_cache, traced_policy, traced_residual
+from agents.networks.inference import BACKENDS, clear_cache, compiled_policy, compiled_residual
 from agents.networks.policy import policy_kwargs
 from agents.networks.world_model import ImageResidualNet
 
@@ -26,14 +26,15 @@ def _tensors(obs):
             torch.as_tensor(obs["goal"], dtype=torch.float32)[None])
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("algorithm", ["dqn", "sac"])
-def test_traced_policy_acts_as_sb3_predict(algorithm):
+def test_compiled_policy_acts_as_sb3_predict(algorithm, backend):
     from stable_baselines3 import DQN, SAC
 
     env = gym.make("holo/Straight-v0", action_type="high" if algorithm == "dqn" else "low")
     cls = DQN if algorithm == "dqn" else SAC
     model = cls("MultiInputPolicy", env, buffer_size=10, policy_kwargs=policy_kwargs(), device="cpu", seed=0)
-    traced = traced_policy(model)
+    traced = compiled_policy(model, backend)
     for obs in _observations(env.observation_space):
         expected = model.predict(obs, deterministic=True)[0]
         got = traced(*_tensors(obs))[0].numpy()
@@ -41,15 +42,16 @@ def test_traced_policy_acts_as_sb3_predict(algorithm):
             assert int(got) == int(expected)
         else:
             np.testing.assert_allclose(got, expected, atol=1e-5)
-    assert traced_policy(lambda obs: 0) is None  # plain callables keep their own path
+    assert compiled_policy(lambda obs: 0) is None  # plain callables keep their own path
     env.close()
 
 
-def test_traced_residual_equals_the_net():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_compiled_residual_equals_the_net(backend):
     torch.manual_seed(0)
     net = ImageResidualNet().eval()
     torch.nn.init.normal_(net.up1.weight, std=0.05)  # a non-zero residual
-    traced = traced_residual(net)
+    traced = compiled_residual(net, backend)
     env = gym.make("holo/Roundabout-v0")
     for obs in _observations(env.observation_space, n=4, seed=1):
         kinematics, image, goal = _tensors(obs)
@@ -58,9 +60,14 @@ def test_traced_residual_equals_the_net():
             torch.testing.assert_close(traced(kinematics, image, goal, action), net(kinematics, image, goal, action))
     env.close()
 
-    assert traced_residual(net) is traced  # traced once per model
+    assert compiled_residual(net, backend) is traced  # compiled once per model and backend
     with torch.no_grad():
         net.up1.bias.fill_(0.5)
     clear_cache()
     with torch.no_grad():
-        assert torch.allclose(traced_residual(net)(kinematics, image, goal, action), net(kinematics, image, goal, action))
+        assert torch.allclose(compiled_residual(net, backend)(kinematics, image, goal, action), net(kinematics, image, goal, action))
+
+
+def test_an_unknown_backend_is_named():
+    with pytest.raises(ValueError, match="inference backend must be one of"):
+        compiled_residual(ImageResidualNet(), "tensorrt")

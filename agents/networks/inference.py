@@ -1,14 +1,19 @@
-"""Batch-1 inference in the planner's inner loop: traced SB3 policies and world-model residual.
+"""Batch-1 inference in the planner's inner loop: compiled SB3 policies and world-model residual.
 
 HOLO-MPPI queries the prior and the image residual H times per control step, one observation at
-a time. At batch 1 these small networks cost PyTorch's per-module Python dispatch, not
-arithmetic: ``torch.jit.trace`` followed by ``torch.jit.freeze`` removes it, about halving the
-time of each call on this machine (``benchmarks/plan_time.py`` times the whole step). The traced
-functions take tensors and equal the eager modules (``tests/test_inference.py``).
+a time. At batch 1 these small networks cost PyTorch's per-operator dispatch, not arithmetic
+(the residual net is ~0.4 MFLOP). Two backends remove it:
 
-Each model is traced once per process (about 0.1 s) and the trace is reused for every planner
-built on it. Freezing may fold weights into the graph, so after training a model that was
-already traced, call ``clear_cache()``.
+- ``"onnx"`` (default): the module exported to ONNX (torch's TorchScript-based exporter) and run
+  by ONNX Runtime on one thread: 5-6x faster than TorchScript per call on this machine (residual
+  net 0.18 vs 1.12 ms, prior 0.06 vs 0.35 ms; ``benchmarks/plan_time.py`` times the whole step);
+- ``"torchscript"``: ``torch.jit.trace`` then ``torch.jit.freeze``, about half the time of the
+  eager module; the reference, and the backend of a CUDA planner.
+
+Both take and return tensors and equal the eager modules to float rounding
+(``tests/test_inference.py``). Each model is compiled once per process and backend (0.1-1 s)
+and reused for every planner built on it; they hold a copy of the weights, so after training a
+model that was already compiled, call ``clear_cache()``.
 
 Tensors: kinematics ``(1, 10, 7)``, image ``(1, 1, 80, 80)`` in [0, 1], goal ``(1, 2)``,
 low-level action ``(1, 2)`` (physical units).
@@ -16,6 +21,7 @@ low-level action ``(1, 2)`` (physical units).
 
 from __future__ import annotations
 
+import io
 import warnings
 import weakref
 from collections.abc import Callable
@@ -25,6 +31,7 @@ import torch
 from torch import nn
 
 PolicyFunction = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+BACKENDS = ("onnx", "torchscript")
 
 
 def _example(kinematics_shape=(10, 7), image_shape=(1, 80, 80)) -> tuple[torch.Tensor, ...]:
@@ -33,12 +40,54 @@ def _example(kinematics_shape=(10, 7), image_shape=(1, 80, 80)) -> tuple[torch.T
     return kinematics, torch.zeros(1, *image_shape), torch.zeros(1, 2)
 
 
-_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> its traced function
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {backend: its function}
 
 
 def clear_cache() -> None:
-    """Forget every trace (after changing the weights of a model already traced)."""
+    """Forget every compiled model (after changing the weights of a model already compiled)."""
     _CACHE.clear()
+
+
+def _compile(module: nn.Module, example: tuple[torch.Tensor, ...], backend: str) -> Callable[..., torch.Tensor]:
+    if backend not in BACKENDS:
+        raise ValueError(f"inference backend must be one of {BACKENDS}, got {backend!r}")
+    return _onnx(module, example) if backend == "onnx" else _trace(module, example)
+
+
+def _onnx(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
+    """The module as an ONNX Runtime session on one thread, called with and returning tensors."""
+    import onnxruntime
+
+    names = [f"input{i}" for i in range(len(example))]
+    buffer = io.BytesIO()
+    # the TorchScript-based exporter (dynamo=False): the dynamo one needs onnxscript, a further
+    # dependency, for the same graph; its deprecation and tracer warnings are not the user's concern
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(module.eval(), example, buffer, input_names=names, output_names=["output"],
+                          dynamo=False, opset_version=17)
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1  # batch 1: threads only add latency
+    options.log_severity_level = 3
+    session = onnxruntime.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
+
+    used = {i.name for i in session.get_inputs()}  # the exporter drops unused inputs (a network without the image)
+
+    def run(*inputs: torch.Tensor) -> torch.Tensor:
+        feeds = {n: x.detach().numpy() for n, x in zip(names, inputs) if n in used}
+        return torch.from_numpy(session.run(None, feeds)[0])
+
+    return run
+
+
+def _cached(model: Any, backend: str, build: Callable[[], Callable[..., torch.Tensor]]):
+    try:
+        functions = _CACHE.setdefault(model, {})
+    except TypeError:  # not weak-referenceable: no caching
+        return build()
+    if backend not in functions:
+        functions[backend] = build()
+    return functions[backend]
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
@@ -69,17 +118,12 @@ class _SB3Head(nn.Module):
         return torch.tanh(mean)  # (1, 2) SAC's deterministic action, normalised to [-1, 1]
 
 
-def traced_policy(policy: Any) -> PolicyFunction | None:
-    """``(kinematics, image, goal) -> action`` of a deterministic SB3 DQN or SAC model, traced.
+def compiled_policy(policy: Any, backend: str = "onnx") -> PolicyFunction | None:
+    """``(kinematics, image, goal) -> action`` of a deterministic SB3 DQN or SAC model, compiled.
 
     DQN gives the greedy meta-action ``(1,)``, SAC its normalised mean action ``(1, 2)``.
     ``None`` for anything else (plain callables keep their numpy path).
     """
-    try:
-        if policy in _CACHE:
-            return _CACHE[policy]
-    except TypeError:  # not weak-referenceable: no caching
-        pass
     q_net, actor = getattr(policy, "q_net", None), getattr(policy, "actor", None)
     if isinstance(q_net, nn.Module) and hasattr(policy, "exploration_rate"):
         head = _SB3Head(q_net, "dqn")
@@ -87,15 +131,10 @@ def traced_policy(policy: Any) -> PolicyFunction | None:
         head = _SB3Head(actor, "sac")
     else:
         return None
-    kinematics_shape = policy.observation_space["kinematics"].shape
-    image_shape = policy.observation_space["image"].shape
-    traced = _trace(head, _example(kinematics_shape, image_shape))
-    _CACHE[policy] = traced
-    return traced
+    example = _example(policy.observation_space["kinematics"].shape, policy.observation_space["image"].shape)
+    return _cached(policy, backend, lambda: _compile(head, example, backend))
 
 
-def traced_residual(net: nn.Module) -> Callable[..., torch.Tensor]:
-    """``(kinematics, image, goal, action) -> residual (1, 1, 80, 80)`` of an ``ImageResidualNet``, traced."""
-    if net not in _CACHE:
-        _CACHE[net] = _trace(net, (*_example(), torch.zeros(1, 2)))
-    return _CACHE[net]
+def compiled_residual(net: nn.Module, backend: str = "onnx") -> Callable[..., torch.Tensor]:
+    """``(kinematics, image, goal, action) -> residual (1, 1, 80, 80)`` of an ``ImageResidualNet``, compiled."""
+    return _cached(net, backend, lambda: _compile(net, (*_example(), torch.zeros(1, 2)), backend))

@@ -151,16 +151,18 @@ class HybridWorldModel:
     the env does.
 
     :param net: an ``ImageResidualNet`` (``None``: ``T`` alone, no learned residual). It is put
-        in eval mode and, unless ``trace=False``, traced for batch-1 speed once per process
-        (``agents.networks.inference``): finish training it before building planners on it.
+        in eval mode and compiled for batch-1 speed once per process (``agents.networks.inference``):
+        finish training it before building planners on it.
     :param config: the env's ``EnvConfig`` (observation scales, image scale, control period).
+    :param backend: ``agents.networks.inference.BACKENDS`` (``"onnx"``, ``"torchscript"``), or
+        ``None`` for the eager module.
     """
 
-    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig(), trace: bool = True):
-        from agents.networks.inference import traced_residual
+    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig(), backend: str | None = "onnx"):
+        from agents.networks.inference import compiled_residual
 
         self.net, self.config = net, config
-        self._residual = None if net is None else traced_residual(net) if trace else net.eval()
+        self._residual = None if net is None else net.eval() if backend is None else compiled_residual(net, backend)
 
     def reset(self, obs: dict, ego: np.ndarray, neighbours: np.ndarray, goal: np.ndarray) -> None:
         """Start from the env's observation and states (ego ``(4,)``, neighbours ``(M, 4)``, goal ``(2,)``)."""

@@ -2,7 +2,10 @@
 
 Generic over the dynamics and the cost: ``dynamics(state (K, D), control (K, A)) -> (K, D)`` and
 ``cost(states (K, H + 1, D), controls (K, H, A)) -> (K,)`` (the whole trajectory at once, so a cost
-can vectorise over the horizon too). Names follow the paper: K samples, H horizon, ``Sigma`` the
+can vectorise over the horizon too). A cost may integrate the dynamics itself, for speed:
+``cost.rollout_cost(state (D,), controls (K, H, A)) -> (states (K, H + 1, D), costs (K,))`` is then
+called instead of both (``agents.planning.compiled_cost``: it must integrate the solver's
+dynamics). Names follow the paper: K samples, H horizon, ``Sigma`` the
 per-step sampling covariance (diagonal), ``lambda`` the temperature, ``U_prior`` the nominal
 sequence around which ``U^k ~ N(U_prior, I_H (x) Sigma)`` is sampled.
 
@@ -247,9 +250,13 @@ class MPPI:
             previous = torch.clamp(torch.as_tensor(previous, **kw), self.low, self.high)
         nominal, firsts = self.nominals(prior, previous)
         samples = self.sample(nominal, firsts)
-        states = self.rollout(state, samples)
+        if hasattr(cost, "rollout_cost"):  # a cost that integrates the solver's dynamics itself
+            states, costs = cost.rollout_cost(state, samples)
+        else:
+            states = self.rollout(state, samples)
+            costs = cost(states, samples)
         sizes = torch.diff(torch.tensor(firsts + [cfg.samples]))
-        costs = cost(states, samples) + control_cost(samples, nominal[firsts], (sizes / cfg.samples).to(**kw),
+        costs = costs + control_cost(samples, nominal[firsts], (sizes / cfg.samples).to(**kw),
                                                      self.inv_sigma, cfg.temperature)
         weights = importance_weights(costs, cfg.temperature)
         plan = torch.einsum("k,kha->ha", weights, samples)

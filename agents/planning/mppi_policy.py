@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from agents.planning.compiled_cost import CompiledDrivingCost
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
 from agents.planning.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from holo_env.geometry import bicycle_step
@@ -72,11 +73,14 @@ class MPPIRefiner:
         with ``s`` (Gymnasium's reproducibility contract: same seed, same episode).
     :param num_threads: torch threads for planning (process-wide; one is fastest on a busy
         2-core machine); ``None`` leaves torch's setting alone.
+    :param compiled: roll out and cost the samples with ``agents.planning.compiled_cost`` (numba,
+        CPU, ~5-10x faster than torch at K = 1000); ``False`` uses the torch reference
+        ``DrivingCost``, which is also what a CUDA device gets.
     """
 
     def __init__(self, env: gym.Env, prior_type: str = "none", mppi_config: MPPIConfig = MPPIConfig(),
                  cost_config: DrivingCostConfig = DrivingCostConfig(), seed: int | None = 0,
-                 num_threads: int | None = 1):
+                 num_threads: int | None = 1, compiled: bool = True):
         if prior_type not in PRIOR_TYPES:
             raise ValueError(f"prior_type must be one of {PRIOR_TYPES}, got {prior_type!r}")
         if num_threads is not None:
@@ -88,6 +92,7 @@ class MPPIRefiner:
         mppi_config = replace(mppi_config, control_low=tuple(float(x) for x in u.action_space.low),
                               control_high=tuple(float(x) for x in u.action_space.high))
         self.mppi_config, self.cost_config = mppi_config, cost_config
+        self.compiled = compiled and mppi_config.device == "cpu"
         dt = cost_config.dt
         self.solver = MPPI(lambda x, u: bicycle_step(x, u, dt), None, mppi_config, seed=seed)
         self.last_result: MPPIResult | None = None
@@ -132,11 +137,13 @@ class MPPIRefiner:
             return np.zeros((horizon, 2))
         return shift_plan(self._plan).cpu().numpy()
 
-    def cost(self, state: PlanningState | None = None) -> DrivingCost:
+    def cost(self, state: PlanningState | None = None) -> DrivingCost | CompiledDrivingCost:
         """The driving cost of one planning state (neighbours, goal, lane graph around the ego)."""
         state = state or self.observe()
         graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], self.mppi_config,
                                                                      self.cost_config.dt))
+        if self.compiled:
+            return CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config)
         return DrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
                            device=self.mppi_config.device, dtype=self.mppi_config.dtype)
 

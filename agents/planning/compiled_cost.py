@@ -1,0 +1,158 @@
+"""The driving cost and the roll-outs of MPPI's K samples in one compiled loop (numba): the CPU fast path.
+
+``CompiledDrivingCost`` computes what ``agents.planning.driving_cost.DrivingCost`` computes (same
+terms, early termination and terminal cost; see that module's docstring) and integrates the
+bicycle model itself, so that ``MPPI.solve`` gets the states and the costs of all K samples from
+one call (``rollout_cost``). Why compiled: the torch path evaluates ~40 small tensor operations per
+call, each a few K x H x S elements; at K = 1000 on one CPU thread their dispatch and temporaries
+cost more than the arithmetic (``benchmarks/plan_time.py`` measures both). The loop here also
+stops working on a sample once it has ended (arrived, collided, off-road) and skips the arc
+segments that cannot be the closest lane (a lower bound on the distance), neither of which
+changes a result.
+
+It decides what the reference decides: the arithmetic is the same formulas in float64 instead of
+torch's float32, so costs agree to ~1e-5 relative (``tests/test_compiled_cost.py`` compares costs
+and plans on recorded states, and episodes end the same way). The torch ``DrivingCost`` stays the
+reference, and the path for ``--device cuda``.
+
+Letters: K samples, H horizon, S lane segments of the local graph, N neighbours.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from numba import njit
+
+from agents.planning.driving_cost import DrivingCostConfig
+from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH
+from agents.planning.compiled_lanes import project_point, segment_table
+from holo_env.lane_graph import LaneGraph
+
+@njit(cache=True)
+def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_half_l, b_half_w):
+    """SAT of two oriented rectangles (``holo_env.geometry.rectangles_overlap``, touching overlaps)."""
+    dx, dy = bx - ax, by - ay
+    for k in range(4):
+        if k == 0:
+            nx, ny = a_cos, a_sin
+        elif k == 1:
+            nx, ny = -a_sin, a_cos
+        elif k == 2:
+            nx, ny = b_cos, b_sin
+        else:
+            nx, ny = -b_sin, b_cos
+        ra = a_half_l * abs(a_cos * nx + a_sin * ny) + a_half_w * abs(-a_sin * nx + a_cos * ny)
+        rb = b_half_l * abs(b_cos * nx + b_sin * ny) + b_half_w * abs(-b_sin * nx + b_cos * ny)
+        if abs(dx * nx + dy * ny) > ra + rb:
+            return False
+    return True
+
+
+@njit(cache=True)
+def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weights, dt, half_wheelbase):
+    """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
+
+    :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32.
+    :param seg: ``(S, 17)`` ``segment_table``; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
+    :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
+    :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated]``.
+    :return: states ``(K, H + 1, 4)`` float32 and costs ``(K,)`` float64.
+    """
+    k_count, horizon = controls.shape[0], controls.shape[1]
+    w_v, v_star, w_a, w_delta, w_lat, w_off, w_col, w_term, radius, saturated = (
+        weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6], weights[7],
+        weights[8], weights[9])
+    n = neighbours.shape[0]
+    # the neighbours at each step, constant velocity in the world frame
+    others = np.empty((horizon, n, 2))
+    cos_n, sin_n = np.cos(neighbours[:, 2]), np.sin(neighbours[:, 2])
+    for t in range(horizon):
+        for i in range(n):
+            time = (t + 1) * dt
+            others[t, i, 0] = neighbours[i, 0] + time * neighbours[i, 3] * cos_n[i]
+            others[t, i, 1] = neighbours[i, 1] + time * neighbours[i, 3] * sin_n[i]
+    ego_half_l, ego_half_w = 0.5 * ego_size[0], 0.5 * ego_size[1]
+    ego_radius = 0.5 * math.sqrt(ego_size[0] ** 2 + ego_size[1] ** 2)
+    reach_sq = np.empty(n)
+    for i in range(n):
+        reach = ego_radius + 0.5 * math.sqrt(sizes[i, 0] ** 2 + sizes[i, 1] ** 2)
+        reach_sq[i] = reach * reach
+    states = np.empty((k_count, horizon + 1, 4), dtype=np.float32)
+    costs = np.empty(k_count)
+    for k in range(k_count):
+        px, py, psi, v = state[0], state[1], state[2], state[3]
+        states[k, 0, 0], states[k, 0, 1], states[k, 0, 2], states[k, 0, 3] = px, py, psi, v
+        total, frozen, ended = 0.0, 0.0, False
+        final_x, final_y = px, py
+        for t in range(horizon):
+            accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
+            beta = math.atan(0.5 * math.tan(steer))
+            prev_x, prev_y = px, py
+            px, py = px + v * math.cos(psi + beta) * dt, py + v * math.sin(psi + beta) * dt
+            psi, v = psi + v * math.sin(beta) / half_wheelbase * dt, v + accel * dt
+            states[k, t + 1, 0], states[k, t + 1, 1], states[k, t + 1, 2], states[k, t + 1, 3] = px, py, psi, v
+            if ended:  # frozen: a failure's penalty again, nothing after an arrival
+                total += frozen
+                continue
+            _, _, lateral, _, on_road = project_point(px, py, psi, seg)
+            collision = False
+            if n:
+                c, s = math.cos(psi), math.sin(psi)
+                for i in range(n):
+                    dx, dy = px - others[t, i, 0], py - others[t, i, 1]
+                    if dx * dx + dy * dy <= reach_sq[i] and _overlap(
+                            px, py, c, s, ego_half_l, ego_half_w, others[t, i, 0], others[t, i, 1],
+                            cos_n[i], sin_n[i], 0.5 * sizes[i, 0], 0.5 * sizes[i, 1]):
+                        collision = True
+                        break
+            # swept arrival: the goal within the radius of the segment travelled this step
+            sx, sy = px - prev_x, py - prev_y
+            length_sq = sx * sx + sy * sy
+            along = ((goal[0] - prev_x) * sx + (goal[1] - prev_y) * sy) / (length_sq if length_sq > 0 else 1.0)
+            along = min(max(along, 0.0), 1.0)
+            arrived = math.sqrt((goal[0] - prev_x - along * sx) ** 2 + (goal[1] - prev_y - along * sy) ** 2) <= radius
+            penalty = (w_off if not on_road else 0.0) + (w_col if collision else 0.0)
+            total += (w_v * (v - v_star) ** 2 + w_a * accel * accel + w_delta * steer * steer
+                      + w_lat * lateral * lateral + penalty)
+            final_x, final_y = px, py
+            if arrived or collision or not on_road:
+                ended, frozen = True, penalty
+        distance = math.sqrt((final_x - goal[0]) ** 2 + (final_y - goal[1]) ** 2)
+        costs[k] = total + w_term * (100.0 * distance / (10.0 + distance) if saturated else distance)
+    return states, costs
+
+
+class CompiledDrivingCost:
+    """``DrivingCost``'s arguments and result, compiled: ``rollout_cost(state, controls)``.
+
+    :param lane_graph: the episode's lane graph (a local view: only its segments are searched).
+    :param goal: ``(2,)`` world goal [m]; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
+    :param config: the cost weights; ``config.dt`` is also the roll-outs' step (the solver's).
+    :param ego_size: ``[length, width]`` [m].
+    """
+
+    def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
+                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), half_wheelbase: float = HALF_WHEELBASE):
+        self.config = config
+        self.segments = segment_table(lane_graph)
+        self.goal = np.asarray(goal, dtype=np.float64).reshape(2)
+        self.neighbours = np.ascontiguousarray(np.asarray(neighbours, dtype=np.float64).reshape(-1, 4))
+        self.sizes = np.ascontiguousarray(np.asarray(sizes, dtype=np.float64).reshape(-1, 2))
+        self.ego_size = np.asarray(ego_size, dtype=np.float64)
+        self.half_wheelbase = float(half_wheelbase)
+        c = config
+        self.weights = np.array([c.w_speed, c.target_speed, c.w_accel, c.w_steer, c.w_lateral, c.w_offroad,
+                                 c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated")])
+
+    def rollout_cost(self, state: torch.Tensor, controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """States ``(K, H + 1, 4)`` and costs ``(K,)`` (without the control term) of ``controls``
+        ``(K, H, 2)`` from ``state`` ``(4,)``, CPU tensors in ``controls``' dtype."""
+        states, costs = rollout_costs(
+            np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy(),
+                                                                                     dtype=np.float32),
+            self.segments, self.neighbours, self.sizes, self.ego_size, self.goal, self.weights, float(self.config.dt),
+            self.half_wheelbase)
+        return torch.from_numpy(states).to(controls.dtype), torch.from_numpy(costs).to(controls.dtype)

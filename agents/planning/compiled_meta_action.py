@@ -1,0 +1,88 @@
+"""The meta-action model ``g`` for one state, compiled (numba): the HOLO-MPPI roll-out's fast path.
+
+HOLO-MPPI evaluates ``g(x_t, h_t)`` once per predicted step, H times per control step, each time for
+a single state. ``holo_env.meta_actions.meta_action_control`` is batched numpy/torch and spends
+~0.2 ms per single-state call in dispatch; this is the same controller (its docstring has the
+equations) as one compiled function of ~2 us. ``tests/test_compiled.py`` compares both on states
+of every scenario.
+
+Departure: the current lane is searched over every segment of the graph; the batched query looks
+up a spatial grid instead when the graph has more than ``lane_graph.BROADCAST_SEGMENTS`` segments
+(none of the four scenarios has), which is exact within ~3 m of a lane.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import numpy as np
+from numba import njit
+
+from agents.planning.compiled_lanes import (LANE, lane_heading, project_on_lane, project_point, segment_table,
+                                            wrap_to_pi)
+from holo_env.lane_graph import LaneGraph
+from holo_env.meta_actions import DEFAULT_CONFIG, MetaAction, MetaActionConfig
+
+_TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # LaneGraph -> its tables (graphs are immutable)
+
+
+@njit(cache=True)
+def _control(px, py, psi, v, action, query, segments, lane_first, lane_length, left, right, grid, gains):
+    speed_gain, max_accel, lookahead, lateral_gain, max_correction, heading_gain, max_steer, tan_margin, \
+        min_speed, half_wheelbase = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6], \
+        gains[7], gains[8], gains[9]
+    # longitudinal: the next speed of the grid up or down from the nearest one
+    nearest, gap = 0, math.inf
+    for i in range(grid.shape[0]):
+        if abs(grid[i] - v) < gap:
+            nearest, gap = i, abs(grid[i] - v)
+    index = nearest + (1 if action == 3 else -1 if action == 4 else 0)
+    index = min(max(index, 0), grid.shape[0] - 1)
+    accel = min(max(speed_gain * (grid[index] - v), -max_accel), max_accel)
+    # lateral: the target lane, then the cascaded lane-tracking controller
+    row = project_point(px, py, psi, query)[0]
+    lane = int(query[row, LANE])
+    if action == 0:
+        lane = left[lane]
+    elif action == 2:
+        lane = right[lane]
+    first, last = lane_first[lane], lane_first[lane + 1]
+    s, d = project_on_lane(px, py, segments, first, last)
+    heading_ahead = lane_heading(segments, first, last, lane_length[lane], s + v * lookahead)
+    nz_speed = max(abs(v), min_speed) if v >= 0 else -max(abs(v), min_speed)
+    correction = min(max(math.asin(min(max(-lateral_gain * d / nz_speed, -1.0), 1.0)), -max_correction),
+                     max_correction)
+    yaw_rate = heading_gain * wrap_to_pi(heading_ahead + correction - psi)
+    slip = math.asin(min(max(half_wheelbase * yaw_rate / nz_speed, -1.0), 1.0))
+    slip = min(max(slip, -math.pi / 2 + tan_margin), math.pi / 2 - tan_margin)
+    steer = min(max(math.atan(2.0 * math.tan(slip)), -max_steer), max_steer)
+    return accel, steer
+
+
+def _tables(graph: LaneGraph) -> tuple:
+    tables = _TABLES.get(graph)
+    if tables is None:
+        tables = (segment_table(graph), segment_table(graph, query_order=False),
+                  np.asarray(graph.lane_first_segment, dtype=np.int64), np.asarray(graph.lengths, dtype=np.float64),
+                  np.asarray(graph.left_choice, dtype=np.int64), np.asarray(graph.right_choice, dtype=np.int64))
+        _TABLES[graph] = tables
+    return tables
+
+
+def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaActionConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``g`` of one state: ``meta_action_control(graph, state[None], [action])[0]``, compiled.
+
+    :param graph: the episode's (full) lane graph; ``state``: ``(4,)`` ``[px, py, psi, v]``.
+    :param action: a meta-action index in ``0..4``.
+    :return: ``(2,)`` ``[a, delta]``.
+    """
+    action = int(action)
+    if not 0 <= action <= 4:
+        raise ValueError(f"meta_action_control_one: the meta-action must be in 0..4 ({', '.join(a.name for a in MetaAction)}), "
+                         f"got {action}")
+    px, py, psi, v = (float(x) for x in np.asarray(state, dtype=np.float64).reshape(4))
+    c = config
+    gains = np.array([c.speed_gain, c.max_accel, c.lookahead_time, c.lateral_gain, c.max_heading_correction,
+                      c.heading_gain, c.max_steer, c.tan_margin, c.min_speed, c.half_wheelbase])
+    return np.array(_control(px, py, psi, v, action, *_tables(graph), np.asarray(c.speed_grid, dtype=np.float64), gains))

@@ -1,0 +1,156 @@
+"""The compiled fast paths (numba cost and g, ONNX Runtime networks) decide what the reference paths decide.
+
+Tolerances: costs agree to 1e-4 relative (float64 here, float32 in torch); g to 1e-9 (both
+float64); a whole planning step's control to 1e-3 (the same samples; the weights are
+exp(-cost / 0.01), so a cost difference of 1e-5 moves the plan by ~1e-3 of a sample's spread).
+"""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import holo_env
+from agents.holo_mppi import HoloMPPI
+from agents.networks.policy import policy_kwargs
+from agents.networks.world_model import ImageResidualNet
+from agents.planning.compiled_cost import CompiledDrivingCost
+from agents.planning.compiled_lanes import project_point, segment_table
+from agents.planning.compiled_meta_action import meta_action_control_one
+from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
+from agents.planning.mppi import MPPI, MPPIConfig
+from agents.planning.mppi_policy import MPPIRefiner, planning_reach
+from holo_env.geometry import bicycle_step
+from holo_env.meta_actions import meta_action_control
+
+
+def _near_lane_states(graph, rng, n):
+    """``(n, 4)`` states scattered around the lanes: up to a lane off, headings and speeds varied."""
+    lanes = rng.integers(graph.num_lanes, size=n)
+    s = rng.uniform(0, graph.lengths[lanes])
+    xy = graph.position(lanes, s) + rng.normal(0, 2.5, (n, 2))
+    heading = graph.lane_heading(lanes, s) + rng.normal(0, 0.6, n)
+    return np.column_stack([xy, heading, rng.uniform(-1, 12, n)])
+
+
+def _recorded_states(scenario, steps=25, seed=0):
+    """Planning states of an MPPI-driven episode (the reference planner), every 5th step."""
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    env.reset(seed=seed)
+    planner = MPPIRefiner(env, "none", compiled=False)
+    states = []
+    for step in range(steps):
+        if step % 5 == 0:
+            states.append(env.unwrapped.planning_state())
+        _, _, terminated, truncated, _ = env.step(planner())
+        if terminated or truncated:
+            break
+    env.close()
+    return states
+
+
+@pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
+def test_project_point_matches_the_lane_graph(scenario):
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    env.reset(seed=0)
+    graph = env.unwrapped.lane_graph
+    points = _near_lane_states(graph, np.random.default_rng(1), 500)
+    projection, on_road = graph.project_with_on_road(points[:, :2], points[:, 2])
+    table = segment_table(graph)
+    for i, (x, y, psi, _) in enumerate(points):
+        row, _, d, heading, inside = project_point(x, y, psi, table)
+        assert int(table[row, 16]) == projection.lane[i]
+        assert d == pytest.approx(projection.d[i], abs=1e-9) and heading == pytest.approx(projection.heading[i], abs=1e-9)
+        assert inside == on_road[i]
+    assert 0.3 < on_road.mean() < 0.95  # both outcomes tested
+    env.close()
+
+
+@pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
+def test_compiled_meta_action_model_equals_g(scenario):
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    env.reset(seed=0)
+    graph = env.unwrapped.lane_graph
+    rng = np.random.default_rng(2)
+    states = _near_lane_states(graph, rng, 300)
+    actions = rng.integers(5, size=len(states))
+    expected = meta_action_control(graph, states, actions)
+    got = np.stack([meta_action_control_one(graph, x, a) for x, a in zip(states, actions)])
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    assert np.abs(expected[:, 1]).max() > 0.1  # the lateral controller is exercised, not just idle
+    with pytest.raises(ValueError, match="must be in 0..4"):
+        meta_action_control_one(graph, states[0], 5)
+    env.close()
+
+
+@pytest.mark.parametrize("terminal", ["linear", "saturated"])
+@pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
+def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal):
+    config = DrivingCostConfig(terminal=terminal)
+    mppi = MPPIConfig()
+    solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, mppi, seed=0)
+    events = 0
+    for state in _recorded_states(scenario):
+        graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], mppi, config.dt))
+        reference = DrivingCost(graph, state.goal, state.neighbours, state.sizes, config)
+        compiled = CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, config)
+        samples = solver.sample(torch.zeros(mppi.horizon, 2))
+        x0 = torch.as_tensor(state.ego, dtype=torch.float32)
+        rollouts = solver.rollout(x0, samples)
+        states, costs = compiled.rollout_cost(x0, samples)
+        expected = reference(rollouts, samples)
+        torch.testing.assert_close(states, rollouts, atol=1e-4, rtol=0)
+        torch.testing.assert_close(costs, expected, rtol=1e-4, atol=1e-4)
+        assert int(costs.argmin()) == int(expected.argmin())
+        terms = reference.terms(rollouts, samples)
+        events += int((terms["offroad"] | terms["collision"] | terms["arrived"]).any(1).sum())
+    assert events > 0  # early termination exercised
+
+
+def _holo_planners(env, seed=0):
+    from stable_baselines3 import DQN
+
+    torch.manual_seed(seed)
+    high = gym.make("holo/Straight-v0", action_type="high")
+    prior = DQN("MultiInputPolicy", high, buffer_size=10, policy_kwargs=policy_kwargs(), device="cpu", seed=seed)
+    world = ImageResidualNet().eval()
+    torch.nn.init.normal_(world.up1.weight, std=0.02)  # a non-zero residual
+    fast = HoloMPPI(prior, env, world_model=world)
+    reference = HoloMPPI(prior, env, world_model=world, inference_backend="torchscript", compiled=False)
+    return fast, reference
+
+
+def test_fast_holo_mppi_plans_what_the_reference_plans():
+    env = gym.make("holo/Merge-v0")
+    obs, _ = env.reset(seed=4)
+    fast, reference = _holo_planners(env)
+    for step in range(20):
+        controls = []
+        for planner in (fast, reference):
+            planner.refiner.start_step()
+            planner.refiner.solver.generator.manual_seed(step)  # the same samples for both
+            moment = planner.refiner.observe()
+            controls.append(planner.refiner.plan(planner.rollout_prior(obs, True, moment), moment))
+        np.testing.assert_allclose(controls[0], controls[1], atol=1e-3)
+        obs, _, terminated, truncated, _ = env.step(controls[1])
+        if terminated or truncated:
+            break
+    env.close()
+
+
+@pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
+def test_seeded_mppi_episodes_end_the_same_way_on_both_paths(scenario):
+    outcomes = []
+    for compiled in (True, False):
+        env = gym.make(f"holo/{scenario.capitalize()}-v0")
+        env.reset(seed=7)
+        planner = MPPIRefiner(env, "none", compiled=compiled)
+        terminated = truncated = False
+        while not (terminated or truncated):
+            _, _, terminated, truncated, info = env.step(planner())
+        outcomes.append(((info["arrived"], info["crashed"], info["offroad"]), env.unwrapped.steps))
+        env.close()
+    # float rounding grows along a closed loop (after ~100 steps the paths are ~0.3 m apart), so
+    # the episodes are compared by how they end, not state by state
+    assert outcomes[0][0] == outcomes[1][0]
+    assert abs(outcomes[0][1] - outcomes[1][1]) <= 3
