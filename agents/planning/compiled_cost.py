@@ -82,17 +82,25 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
         reach_sq[i] = reach * reach
     states = np.empty((k_count, horizon + 1, 4), dtype=np.float32)
     costs = np.empty(k_count)
+    start_cos, start_sin = math.cos(state[2]), math.sin(state[2])
     for k in range(k_count):
         px, py, psi, v = state[0], state[1], state[2], state[3]
+        cos_psi, sin_psi = start_cos, start_sin
         states[k, 0, 0], states[k, 0, 1], states[k, 0, 2], states[k, 0, 3] = px, py, psi, v
         total, frozen, ended = 0.0, 0.0, False
         final_x, final_y = px, py
         for t in range(horizon):
             accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
-            beta = math.atan(0.5 * math.tan(steer))
+            # bicycle_step with beta = atan(tan(delta) / 2) through its tangent, and cos / sin of
+            # psi + beta by the sum formulas: 3 transcendental calls per step instead of 7
+            tan_beta = 0.5 * math.tan(steer)
+            cos_beta = 1.0 / math.sqrt(1.0 + tan_beta * tan_beta)
+            sin_beta = tan_beta * cos_beta
             prev_x, prev_y = px, py
-            px, py = px + v * math.cos(psi + beta) * dt, py + v * math.sin(psi + beta) * dt
-            psi, v = psi + v * math.sin(beta) / half_wheelbase * dt, v + accel * dt
+            px = px + v * (cos_psi * cos_beta - sin_psi * sin_beta) * dt
+            py = py + v * (sin_psi * cos_beta + cos_psi * sin_beta) * dt
+            psi, v = psi + v * sin_beta / half_wheelbase * dt, v + accel * dt
+            cos_psi, sin_psi = math.cos(psi), math.sin(psi)
             states[k, t + 1, 0], states[k, t + 1, 1], states[k, t + 1, 2], states[k, t + 1, 3] = px, py, psi, v
             if ended:  # frozen: a failure's penalty again, nothing after an arrival
                 total += frozen
@@ -100,11 +108,10 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
             _, _, lateral, _, on_road = project_point(px, py, psi, seg)
             collision = False
             if n:
-                c, s = math.cos(psi), math.sin(psi)
                 for i in range(n):
                     dx, dy = px - others[t, i, 0], py - others[t, i, 1]
                     if dx * dx + dy * dy <= reach_sq[i] and _overlap(
-                            px, py, c, s, ego_half_l, ego_half_w, others[t, i, 0], others[t, i, 1],
+                            px, py, cos_psi, sin_psi, ego_half_l, ego_half_w, others[t, i, 0], others[t, i, 1],
                             cos_n[i], sin_n[i], 0.5 * sizes[i, 0], 0.5 * sizes[i, 1]):
                         collision = True
                         break
