@@ -7,7 +7,8 @@ scratch with the repo's CLI for the same wall-clock budget (``--budget-min``; th
 (``eval.csv``: 10 seeded episodes per scenario every ``--eval-every`` steps, the run's wall time
 included) are plotted against hours. A run already in ``--out`` is resumed to the budget, or just
 read when it has spent it. ``--include NAME=RUN_DIR`` adds a run trained elsewhere (e.g. the
-shipped SAC run), cut at the same budget.
+shipped SAC run, or a DAgger run of ``agents.training.train_dagger``, timed by its iterations),
+cut at the same budget.
 
 Update ratio: sampled per collected transition (``TrainConfig.replay_ratio``); gradient steps per
 env step are that over the batch size. DQN runs decay epsilon over their first 50k steps (the
@@ -88,8 +89,18 @@ def monitor_clock(run_dir: Path):
     return lambda timesteps: float(np.interp(timesteps, steps, times))
 
 
+def dagger_curve(run_dir: Path) -> list[tuple[float, int, dict[str, float]]]:
+    """A DAgger run (``agents.training.train_dagger``): one evaluation per iteration, at the sum of
+    the iterations' wall times so far (``status.json``'s history); timesteps: the states driven."""
+    history = json.loads((Path(run_dir) / "status.json").read_text())["history"]
+    clock = np.cumsum([h["wall_time_s"] for h in history])
+    return [(t / 3600, h["timesteps"], h["eval_success"]) for t, h in zip(clock, history)]
+
+
 def success_curve(run_dir: Path) -> list[tuple[float, int, dict[str, float]]]:
     """``(wall hours, timesteps, {scenario: success})`` per evaluation of ``run_dir/eval.csv``."""
+    if run_settings(run_dir)["algorithm"] == "dagger":
+        return dagger_curve(run_dir)
     with (Path(run_dir) / "eval.csv").open() as f:
         rows = list(csv.DictReader(f))
     clock = None if rows and "wall_time_s" in rows[0] else monitor_clock(Path(run_dir))
@@ -112,8 +123,9 @@ def at_budget(curve, budget_h: float, last: int = 2):
 
 
 def run_settings(run_dir: Path) -> dict:
+    """Algorithm, batch, update ratio (``None`` for DAgger: supervised steps on expert labels) and image input."""
     config = json.loads((Path(run_dir) / "config.json").read_text())
-    return {"algorithm": config["algorithm"], "batch": config["batch_size"], "ratio": config["replay_ratio"],
+    return {"algorithm": config["algorithm"], "batch": config["batch_size"], "ratio": config.get("replay_ratio"),
             "image": config.get("network", {}).get("image_features", 64) != 0}
 
 
@@ -160,9 +172,10 @@ def report(runs: dict[str, Path], budget_h: float, figure: Path, report_path: Pa
         steps, success = at_budget(curves[name], budget_h)
         cells = [f"{100 * success[s]:.0f}%" for s in SCENARIOS] if success else ["-"] * len(SCENARIOS)
         overall = f"**{100 * np.mean(list(success.values())):.1f}%**" if success else "-"
-        lines.append(f"| {name} | {settings['algorithm']} | {settings['batch']} | {settings['ratio']:g} | "
-                     f"{settings['ratio'] / settings['batch']:.3g} | {'yes' if settings['image'] else 'no'} | "
-                     f"{steps or 0:,} | " + " | ".join(cells) + f" | {overall} |")
+        ratio = settings["ratio"]
+        schedule = f"{ratio:g} | {ratio / settings['batch']:.3g}" if ratio is not None else "- | -"
+        lines.append(f"| {name} | {settings['algorithm']} | {settings['batch']} | {schedule} | "
+                     f"{'yes' if settings['image'] else 'no'} | {steps or 0:,} | " + " | ".join(cells) + f" | {overall} |")
     return "\n".join(lines) + "\n"
 
 

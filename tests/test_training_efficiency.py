@@ -52,3 +52,18 @@ def test_report_names_every_run_and_its_schedule(tmp_path, monkeypatch):
     assert (tmp_path / "f.png").exists() and "abc1234" in text
     assert "| sac | sac | 64 | 64 | 1 | no | 20,000 | 60% | 60% | 60% | 60% | **60.0%** |" in text
     assert "| dqn | dqn | 1024 | 6.4 | 0.00625 | no | 10,000 |" in text
+
+
+def test_a_dagger_run_is_timed_by_its_iterations(tmp_path):
+    run = tmp_path / "dagger"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"algorithm": "dagger", "batch_size": 256, "network": {}}))
+    history = [{"iteration": i, "timesteps": 3000 * (i + 1), "wall_time_s": 600.0,
+                "eval_success": dict.fromkeys(te.SCENARIOS, 0.2 * i)} for i in range(3)]
+    (run / "status.json").write_text(json.dumps({"history": history}))
+    curve = te.success_curve(run)
+    assert [(round(c[0] * 3600), c[1]) for c in curve] == [(600, 3000), (1200, 6000), (1800, 9000)]
+    steps, success = te.at_budget(curve, budget_h=1 / 3)  # 20 min: iterations 0 and 1
+    assert steps == 6000 and success == {s: pytest.approx(0.1) for s in te.SCENARIOS}
+    text = te.report({"dagger": run}, budget_h=1 / 3, figure=tmp_path / "f.png", report_path=tmp_path / "r.md", argv=[])
+    assert "| dagger | dagger | 256 | - | - | yes | 6,000 |" in text
