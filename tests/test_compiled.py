@@ -154,3 +154,15 @@ def test_seeded_mppi_episodes_end_the_same_way_on_both_paths(scenario):
     # the episodes are compared by how they end, not state by state
     assert outcomes[0][0] == outcomes[1][0]
     assert abs(outcomes[0][1] - outcomes[1][1]) <= 3
+
+
+def test_compiled_cost_keeps_float64_controls_in_float64():
+    state = _recorded_states("straight", steps=1)[0]
+    graph = state.lane_graph.local(state.ego[:2], 60.0)
+    cost = CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes)
+    controls = torch.zeros(3, 8, 2, dtype=torch.float64)
+    controls[1, :, 0] = 1.0 / 3.0  # not a float32 number
+    states, costs = cost.rollout_cost(torch.as_tensor(state.ego), controls)
+    assert states.dtype == costs.dtype == torch.float64
+    expected = state.ego[3] + 0.2 * 8 / 3.0
+    assert float(states[1, -1, 3]) == pytest.approx(expected, abs=1e-12)

@@ -11,7 +11,7 @@ segments that cannot be the closest lane (a lower bound on the distance), neithe
 changes a result.
 
 It decides what the reference decides: the arithmetic is the same formulas in float64 instead of
-torch's float32, so costs agree to ~1e-5 relative (``tests/test_compiled_cost.py`` compares costs
+torch's float32, so costs agree to ~1e-5 relative (``tests/test_compiled.py`` compares costs
 and plans on recorded states, and episodes end the same way). The torch ``DrivingCost`` stays the
 reference, and the path for ``--device cuda``.
 
@@ -55,11 +55,11 @@ def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_h
 def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weights, dt, half_wheelbase):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
-    :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32.
+    :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
     :param seg: ``(S, 17)`` ``segment_table``; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
     :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
     :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated]``.
-    :return: states ``(K, H + 1, 4)`` float32 and costs ``(K,)`` float64.
+    :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
     """
     k_count, horizon = controls.shape[0], controls.shape[1]
     w_v, v_star, w_a, w_delta, w_lat, w_off, w_col, w_term, radius, saturated = (
@@ -80,7 +80,7 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
     for i in range(n):
         reach = ego_radius + 0.5 * math.sqrt(sizes[i, 0] ** 2 + sizes[i, 1] ** 2)
         reach_sq[i] = reach * reach
-    states = np.empty((k_count, horizon + 1, 4), dtype=np.float32)
+    states = np.empty((k_count, horizon + 1, 4), dtype=controls.dtype)
     costs = np.empty(k_count)
     start_cos, start_sin = math.cos(state[2]), math.sin(state[2])
     for k in range(k_count):
@@ -158,8 +158,7 @@ class CompiledDrivingCost:
         """States ``(K, H + 1, 4)`` and costs ``(K,)`` (without the control term) of ``controls``
         ``(K, H, 2)`` from ``state`` ``(4,)``, CPU tensors in ``controls``' dtype."""
         states, costs = rollout_costs(
-            np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy(),
-                                                                                     dtype=np.float32),
+            np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
             self.segments, self.neighbours, self.sizes, self.ego_size, self.goal, self.weights, float(self.config.dt),
             self.half_wheelbase)
-        return torch.from_numpy(states).to(controls.dtype), torch.from_numpy(costs).to(controls.dtype)
+        return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)
