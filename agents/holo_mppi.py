@@ -45,7 +45,8 @@ class HoloMPPI(MPPIPolicy):
     def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None,
                  inference_backend: str = "onnx", **refiner_kwargs: Any):
         super().__init__(policy, env, **refiner_kwargs)
-        self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend)
+        self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend,
+                                      compiled=self.refiner.compiled)
         self._traced = compiled_policy(policy, inference_backend) if policy is not None else None
 
     def _prior_action(self, deterministic: bool):

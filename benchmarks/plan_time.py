@@ -139,6 +139,7 @@ class Problem:
         """``{tool: (reference call, fast call)}`` on this problem's state: the roll-out cost of K
         samples, ``g`` of one state, and each batch-1 network the HOLO-MPPI roll-out calls."""
         from agents.networks.inference import compiled_policy, compiled_residual
+        from agents.networks.world_model import HybridWorldModel
         from agents.planning.compiled_cost import CompiledDrivingCost
         from agents.planning.compiled_meta_action import meta_action_control_one
         from agents.planning.mppi import MPPI
@@ -155,6 +156,15 @@ class Problem:
                  (lambda: reference(solver.rollout(state, samples), samples), lambda: fast.rollout_cost(state, samples)),
                  "g, one state (numpy -> numba)":
                  (lambda: meta_action_control(graph, ego[None], action), lambda: meta_action_control_one(graph, ego, 1))}
+        worlds = [HybridWorldModel(None, u.config, compiled=c) for c in (False, True)]  # the analytic half only
+        moment = u.planning_state()
+
+        def world_step(world):
+            world.reset(self.obs, moment.ego, moment.neighbours, moment.goal)
+            world.advance(np.array([1.0, 0.1]))
+
+        tools["world-model step without the network: states, image shift, observations (numpy/torch -> numba)"] = (
+            lambda: world_step(worlds[0]), lambda: world_step(worlds[1]))
         obs = [torch.as_tensor(np.asarray(self.obs[k], dtype=np.float32))[None] for k in ("kinematics", "image", "goal")]
         obs[1] = obs[1] / 255.0
         if "prior" in models:

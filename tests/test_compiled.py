@@ -166,3 +166,35 @@ def test_compiled_cost_keeps_float64_controls_in_float64():
     assert states.dtype == costs.dtype == torch.float64
     expected = state.ego[3] + 0.2 * 8 / 3.0
     assert float(states[1, -1, 3]) == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
+def test_compiled_world_model_step_equals_the_reference(scenario):
+    from agents.networks.world_model import HybridWorldModel
+
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    obs, _ = env.reset(seed=5)
+    for _ in range(10):  # into the traffic
+        obs, *_ = env.step(np.array([1.0, 0.0], dtype=np.float32))
+    state = env.unwrapped.planning_state()
+    torch.manual_seed(0)
+    net = ImageResidualNet().eval()
+    torch.nn.init.normal_(net.up1.weight, std=0.05)  # residuals that push pixels past 0 and 1
+    rng = np.random.default_rng(3)
+    for residual_net in (net, None):
+        models = [HybridWorldModel(residual_net, env.unwrapped.config, backend="torchscript", compiled=c)
+                  for c in (True, False)]
+        for model in models:
+            model.reset(obs, state.ego, state.neighbours, state.goal)
+        for _ in range(8):
+            action = rng.uniform([-5, -0.5], [5, 0.5])
+            for model in models:
+                model.advance(action)
+            fast, reference = models
+            np.testing.assert_allclose(fast.ego, reference.ego, atol=1e-12)
+            np.testing.assert_allclose(fast.neighbours, reference.neighbours, atol=1e-12)
+            torch.testing.assert_close(fast.kinematics, reference.kinematics, atol=1e-6, rtol=0)
+            torch.testing.assert_close(fast.goal_observation, reference.goal_observation, atol=1e-6, rtol=0)
+            torch.testing.assert_close(fast.image, reference.image, atol=1e-6, rtol=0)
+        assert int((reference.kinematics[0, :, 0] > 0).sum()) > 1  # other vehicles in the rows
+    env.close()

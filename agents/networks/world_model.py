@@ -27,8 +27,8 @@ from torch import nn
 from agents.networks.policy import EgoAttentionEncoder, GoalEncoder, ImageEncoder, NetworkConfig, mlp
 from holo_env.bev import ego_pixel
 from holo_env.config import EnvConfig
-from holo_env.geometry import bicycle_step, constant_velocity
-from holo_env.observation import goal_observation, kinematics_observation
+from holo_env.geometry import HALF_WHEELBASE, bicycle_step, constant_velocity
+from holo_env.observation import GOAL_BOUND, goal_observation, kinematics_observation
 
 
 def shift_image(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
@@ -156,12 +156,15 @@ class HybridWorldModel:
     :param config: the env's ``EnvConfig`` (observation scales, image scale, control period).
     :param backend: ``agents.networks.inference.BACKENDS`` (``"onnx"``, ``"torchscript"``), or
         ``None`` for the eager module.
+    :param compiled: the states, the image shift and the observations of each step in one compiled
+        call (``agents.networks.compiled_world_model.world_step``); ``False``: the reference functions.
     """
 
-    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig(), backend: str | None = "onnx"):
+    def __init__(self, net: ImageResidualNet | None, config: EnvConfig = EnvConfig(), backend: str | None = "onnx",
+                 compiled: bool = True):
         from agents.networks.inference import compiled_residual
 
-        self.net, self.config = net, config
+        self.net, self.config, self.compiled = net, config, compiled
         self._residual = None if net is None else net.eval() if backend is None else compiled_residual(net, backend)
 
     def reset(self, obs: dict, ego: np.ndarray, neighbours: np.ndarray, goal: np.ndarray) -> None:
@@ -185,6 +188,8 @@ class HybridWorldModel:
         """Advance by one control period under low-level ``action`` ``[a, delta]`` (physical units)."""
         cfg = self.config
         action = np.asarray(action, dtype=float).reshape(2)
+        if self.compiled:
+            return self._advance_compiled(action)
         next_ego, self.neighbours, shift = predicted_step(self.ego, self.neighbours, action, cfg)
         shift = torch.as_tensor(shift)[None]
         residual = None
@@ -194,6 +199,22 @@ class HybridWorldModel:
         self.ego, self.image = next_ego, next_image(self.image, shift, residual)
         self.kinematics = torch.from_numpy(kinematics_observation(self.ego, self.neighbours, cfg))[None]
         self.goal_observation = torch.from_numpy(goal_observation(self.ego, self.goal, cfg))[None]
+
+    def _advance_compiled(self, action: np.ndarray) -> None:
+        from agents.networks.compiled_world_model import world_step
+
+        cfg = self.config
+        residual = np.zeros((0, 0), np.float32)
+        if self._residual is not None:
+            control = torch.as_tensor(action, dtype=torch.float32)[None]
+            residual = self._residual(self.kinematics, self.image, self.goal_observation, control)[0, 0].numpy()
+        self.ego, self.neighbours, image, kinematics, goal = world_step(
+            self.ego, self.neighbours, action, self.image[0, 0].numpy(), residual, self.goal, cfg.dt,
+            HALF_WHEELBASE, cfg.image_scale, cfg.max_vehicles, cfg.perception_range, cfg.position_scale,
+            cfg.speed_scale, GOAL_BOUND)
+        self.image = torch.from_numpy(image)[None, None]
+        self.kinematics = torch.from_numpy(kinematics)[None]
+        self.goal_observation = torch.from_numpy(goal)[None]
 
     def step(self, action) -> dict:
         """``advance(action)``, then the predicted observation."""
