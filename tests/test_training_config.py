@@ -75,15 +75,15 @@ def test_sac_entropy_options_reach_sb3(tmp_path):
     assert fixed.log_ent_coef is None and float(fixed.ent_coef_tensor) == pytest.approx(0.01)
 
 
-def test_sac_defaults_take_one_gradient_step_per_env_step(tmp_path):
+def test_sac_defaults_take_a_quarter_gradient_step_per_env_step(tmp_path):
     config = replace(default_config("sac"), n_envs=8, buffer_size=8, out_dir=str(tmp_path))
     env = make_envs(config)
     try:
         model = make_model(config, env)
     finally:
         env.close()
-    assert (model.train_freq.frequency, model.gradient_steps, model.batch_size) == (1, 8, config.batch_size)
-    assert model.gradient_steps / (model.train_freq.frequency * model.n_envs) == 1.0  # per env step
+    assert (model.train_freq.frequency, model.gradient_steps, model.batch_size) == (1, 2, config.batch_size)
+    assert model.gradient_steps / (model.train_freq.frequency * model.n_envs) == 0.25  # per env step
     assert sampled_per_collected(model) == pytest.approx(config.replay_ratio)
     assert model.target_entropy == float(config.target_entropy)
     dqn = default_config("dqn")  # the paper's: one batch of 1024 per 160 env steps

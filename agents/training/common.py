@@ -461,8 +461,11 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
 # env step at batch 64 (a fourth of SB3's 256: a gradient step ~2.4x cheaper), alpha starting at
 # 0.05 after 1k random steps, target entropy -6 (SB3's -2 is a steering noise of ~5 degrees, one
 # std; -6 is ~0.7), the network without the image (2.8x cheaper per update at batch 64) and the goal scaled
-# by 20 (a lane is 0.04 of the raw goal observation).
-SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 64.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
+# by 20 (a lane is 0.04 of the raw goal observation). Then the replay ratio: on this machine's
+# wall clock a quarter of a gradient step per env step (ratio 16) beats one (ratio 64): 23.8%
+# against 2.5% held-out success after 20 min (Straight 95% against 10%; 140k against 40k env steps:
+# benchmarks/results/training_efficiency.md).
+SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 16.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
                 "target_entropy": "-6", "network": NetworkConfig(image_features=0, goal_input_scale=20.0)}
 
 
