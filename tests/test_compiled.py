@@ -62,6 +62,8 @@ def test_project_point_matches_the_lane_graph(scenario):
         assert int(table[row, 16]) == projection.lane[i]
         assert d == pytest.approx(projection.d[i], abs=1e-9) and heading == pytest.approx(projection.heading[i], abs=1e-9)
         assert inside == on_road[i]
+        hinted = project_point(x, y, psi, table, (i * 7) % len(table))  # any hint: the same answer
+        assert hinted[0] == row and hinted[2] == d and hinted[4] == inside
     assert 0.3 < on_road.mean() < 0.95  # both outcomes tested
     env.close()
 

@@ -88,6 +88,7 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
         cos_psi, sin_psi = start_cos, start_sin
         states[k, 0, 0], states[k, 0, 1], states[k, 0, 2], states[k, 0, 3] = px, py, psi, v
         total, frozen, ended = 0.0, 0.0, False
+        row = -1  # the segment the previous step chose: scored first (project_point's hint)
         final_x, final_y = px, py
         for t in range(horizon):
             accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
@@ -105,7 +106,7 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
             if ended:  # frozen: a failure's penalty again, nothing after an arrival
                 total += frozen
                 continue
-            _, _, lateral, _, on_road = project_point(px, py, psi, seg)
+            row, _, lateral, _, on_road = project_point(px, py, psi, seg, row)
             collision = False
             if n:
                 for i in range(n):

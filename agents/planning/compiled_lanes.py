@@ -75,29 +75,43 @@ def segment_coordinates(px, py, seg, j):
 
 
 @njit(cache=True)
-def project_point(px, py, psi, seg):
+def _distance_bound(px, py, seg, j):
+    """A lower bound on the distance of a point to segment row ``j``, cheaper than the distance:
+    to the line through a line segment, to the circle of an arc."""
+    if seg[j, IS_ARC] == 0.0:
+        return abs(seg[j, 2] * (py - seg[j, 1]) - seg[j, 3] * (px - seg[j, 0]))
+    tx, ty = px - seg[j, 9], py - seg[j, 10]
+    return abs(math.sqrt(tx * tx + ty * ty) - seg[j, RADIUS])
+
+
+@njit(cache=True)
+def project_point(px, py, psi, seg, hint=-1):
     """The closest valid lane of one point over every row of ``seg`` (``LaneGraph.project`` with the
     heading, and ``on_road``): ``(row, t along it, lateral offset d, lane heading, on_road)``.
 
-    An arc whose circle is farther than the best score so far cannot be the closest lane (the
-    heading term is >= 0) and is skipped unless it could still put the point on the road.
+    A segment whose distance bound is beyond the best score so far cannot be the closest lane (the
+    heading term is >= 0) and is skipped unless it could still put the point on the road; ``hint``
+    (e.g. the row a roll-out's previous point chose) is scored first, so that most are skipped.
+    Ties go to the lowest row, as the reference's argmin.
     """
     best, best_score = -1, math.inf
     best_t = best_d = best_heading = 0.0
     on_road = False
-    for j in range(seg.shape[0]):
+    for i in range(-1, seg.shape[0]):
+        j = hint if i < 0 else i
+        if j < 0 or (i >= 0 and j == hint):
+            continue
         half_width = 0.5 * seg[j, WIDTH]
-        if seg[j, IS_ARC] != 0.0:
-            tx, ty = px - seg[j, 9], py - seg[j, 10]
-            bound = abs(math.sqrt(tx * tx + ty * ty) - seg[j, RADIUS])  # <= the distance to the arc
-            if bound >= best_score and (on_road or bound > half_width):
+        if best >= 0:
+            bound = _distance_bound(px, py, seg, j)
+            if (bound > best_score or (bound == best_score and j > best)) and (on_road or bound > half_width):
                 continue
         t, lateral, distance = segment_coordinates(px, py, seg, j)
         if distance <= half_width:
             on_road = True
         heading = seg[j, HEADING] + seg[j, HEADING_CHANGE] * t / seg[j, LENGTH]
         score = distance + HEADING_WEIGHT * abs(wrap_to_pi(psi - heading))
-        if score < best_score:
+        if score < best_score or (score == best_score and j < best):
             best, best_score, best_t, best_d, best_heading = j, score, t, lateral, heading
     return best, best_t, best_d, best_heading, on_road
 
