@@ -6,12 +6,12 @@ bicycle model itself, so that ``MPPI.solve`` gets the states and the costs of al
 one call (``rollout_cost``). Why compiled: the torch path evaluates ~40 small tensor operations per
 call, each a few K x H x S elements; at K = 1000 on one CPU thread their dispatch and temporaries
 cost more than the arithmetic (``benchmarks/plan_time.py`` measures both). The loop here also
-stops working on a sample once it has ended (arrived, collided, off-road) and skips the arc
-segments that cannot be the closest lane (a lower bound on the distance), neither of which
-changes a result.
+stops working on a sample once it has ended (arrived, collided, off-road), scores first the lane
+segment the sample's previous state chose and skips the segments that cannot be closer (a lower
+bound on the distance), none of which changes a result.
 
-It decides what the reference decides: the arithmetic is the same formulas in float64 instead of
-torch's float32, so costs agree to ~1e-5 relative (``tests/test_compiled.py`` compares costs
+It decides what the reference decides: the same model and terms in float64 instead of torch's
+float32 (the bicycle step's ``cos(psi + beta)`` by the sum formula), so costs agree to ~1e-5 relative (``tests/test_compiled.py`` compares costs
 and plans on recorded states, and episodes end the same way). The torch ``DrivingCost`` stays the
 reference, and the path for ``--device cuda``.
 
@@ -26,10 +26,11 @@ import numpy as np
 import torch
 from numba import njit
 
+from agents.planning.compiled_lanes import project_point, segment_table
 from agents.planning.driving_cost import DrivingCostConfig
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH
-from agents.planning.compiled_lanes import project_point, segment_table
 from holo_env.lane_graph import LaneGraph
+
 
 @njit(cache=True)
 def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_half_l, b_half_w):
@@ -56,7 +57,7 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
-    :param seg: ``(S, 17)`` ``segment_table``; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
+    :param seg: ``(S, C)`` ``compiled_lanes.segment_table``; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
     :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
     :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated]``.
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.

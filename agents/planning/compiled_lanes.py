@@ -7,7 +7,8 @@ compiled cost (``agents.planning.compiled_cost``) and the compiled meta-action m
 formulas as ``LaneGraph`` (lines and exact arcs), in float64; ``tests/test_compiled.py`` checks
 them against it.
 
-The graph is passed as a ``segment_table``: one row per segment, columns ``SEGMENT_COLUMNS``.
+The graph is passed as a ``segment_table``: one row per segment, columns ``SEGMENT_COLUMNS`` (the
+constants below name the ones read by position).
 """
 
 from __future__ import annotations
