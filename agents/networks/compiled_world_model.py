@@ -15,6 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
+from agents.planning.compiled_dynamics import bicycle_step_one
+
 
 @njit(cache=True)
 def _to_ego_frame(x, y, cos_psi, sin_psi):
@@ -38,11 +40,8 @@ def world_step(ego, neighbours, action, image, residual, goal, dt, half_wheelbas
         (max_vehicles, 7) float32, goal observation (2,) float32)``.
     """
     px, py, psi, v = ego[0], ego[1], ego[2], ego[3]
-    beta = math.atan(0.5 * math.tan(action[1]))  # holo_env.geometry.bicycle_step
-    nx = px + v * math.cos(psi + beta) * dt
-    ny = py + v * math.sin(psi + beta) * dt
-    npsi = psi + v * math.sin(beta) / half_wheelbase * dt
-    nv = v + action[0] * dt
+    nx, ny, npsi, nv, cos_psi, sin_psi = bicycle_step_one(px, py, psi, math.cos(psi), math.sin(psi), v, action[0],
+                                                          action[1], dt, half_wheelbase)
     next_ego = np.array([nx, ny, npsi, nv])
     m = neighbours.shape[0]
     others = neighbours.copy()
@@ -62,7 +61,6 @@ def world_step(ego, neighbours, action, image, residual, goal, dt, half_wheelbas
             for c in range(n_cols):
                 next_image[r, c] = min(max(next_image[r, c] + residual[r, c], np.float32(0.0)), np.float32(1.0))
     # the observations of the new states (holo_env.observation)
-    cos_psi, sin_psi = math.cos(npsi), math.sin(npsi)
     kinematics = np.zeros((max_vehicles, 7), dtype=np.float32)
     kinematics[0, 0], kinematics[0, 3], kinematics[0, 5], kinematics[0, 6] = 1.0, nv / speed_scale, cos_psi, sin_psi
     distance = np.empty(m)

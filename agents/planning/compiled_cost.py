@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from numba import njit
 
+from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import project_point, segment_table
 from agents.planning.driving_cost import DrivingCostConfig
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH
@@ -93,16 +94,9 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
         final_x, final_y = px, py
         for t in range(horizon):
             accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
-            # bicycle_step with beta = atan(tan(delta) / 2) through its tangent, and cos / sin of
-            # psi + beta by the sum formulas: 3 transcendental calls per step instead of 7
-            tan_beta = 0.5 * math.tan(steer)
-            cos_beta = 1.0 / math.sqrt(1.0 + tan_beta * tan_beta)
-            sin_beta = tan_beta * cos_beta
             prev_x, prev_y = px, py
-            px = px + v * (cos_psi * cos_beta - sin_psi * sin_beta) * dt
-            py = py + v * (sin_psi * cos_beta + cos_psi * sin_beta) * dt
-            psi, v = psi + v * sin_beta / half_wheelbase * dt, v + accel * dt
-            cos_psi, sin_psi = math.cos(psi), math.sin(psi)
+            px, py, psi, v, cos_psi, sin_psi = bicycle_step_one(px, py, psi, cos_psi, sin_psi, v, accel, steer, dt,
+                                                                half_wheelbase)
             states[k, t + 1, 0], states[k, t + 1, 1], states[k, t + 1, 2], states[k, t + 1, 3] = px, py, psi, v
             if ended:  # frozen: a failure's penalty again, nothing after an arrival
                 total += frozen

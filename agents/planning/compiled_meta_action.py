@@ -13,6 +13,7 @@ up a spatial grid instead when the graph has more than ``lane_graph.BROADCAST_SE
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 
@@ -70,6 +71,14 @@ def _tables(graph: LaneGraph) -> tuple:
     return tables
 
 
+@functools.lru_cache(maxsize=8)
+def _gains(c: MetaActionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The speed grid and the gains of ``g`` as arrays (a config is frozen: built once)."""
+    return np.asarray(c.speed_grid, dtype=np.float64), np.array(
+        [c.speed_gain, c.max_accel, c.lookahead_time, c.lateral_gain, c.max_heading_correction, c.heading_gain,
+         c.max_steer, c.tan_margin, c.min_speed, c.half_wheelbase])
+
+
 def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaActionConfig = DEFAULT_CONFIG) -> np.ndarray:
     """``g`` of one state: ``meta_action_control(graph, state[None], [action])[0]``, compiled.
 
@@ -82,7 +91,4 @@ def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaAc
         raise ValueError(f"meta_action_control_one: the meta-action must be in 0..4 ({', '.join(a.name for a in MetaAction)}), "
                          f"got {action}")
     px, py, psi, v = (float(x) for x in np.asarray(state, dtype=np.float64).reshape(4))
-    c = config
-    gains = np.array([c.speed_gain, c.max_accel, c.lookahead_time, c.lateral_gain, c.max_heading_correction,
-                      c.heading_gain, c.max_steer, c.tan_margin, c.min_speed, c.half_wheelbase])
-    return np.array(_control(px, py, psi, v, action, *_tables(graph), np.asarray(c.speed_grid, dtype=np.float64), gains))
+    return np.array(_control(px, py, psi, v, action, *_tables(graph), *_gains(config)))
