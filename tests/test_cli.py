@@ -175,3 +175,37 @@ def test_shipped_commands_still_parse(record):
     module = MOVED.get(words[2], words[2])
     assert words[:2] == ["python", "-m"] and module in PARSERS
     PARSERS[module]().parse_args(words[3:])
+
+
+@pytest.mark.parametrize("module", ["agents.training.train_sac", "agents.training.train_dagger",
+                                    "agents.training.train_world_model"])
+def test_resume_takes_the_runs_own_options(module, tmp_path):
+    """``--resume --out-dir D`` goes on with D's config.json, not the CLI's defaults; an option given
+    on the resuming command line (even one equal to its default) overrides the record."""
+    from agents.training.cli import parse_resumable
+
+    run = str(tmp_path / "run")
+    first = {"agents.training.train_sac": ["--eval-every", "1234", "--network.goal-input-scale", "3.5",
+                                           "--network.head", "32", "16"],
+             "agents.training.train_dagger": ["--updates", "77", "--network.head", "32", "16"],
+             "agents.training.train_world_model": ["--updates", "77"]}[module]
+    parser = PARSERS[module]
+    options = vars(parser().parse_args(["--out-dir", run, *first]))
+    Path(run).mkdir()
+    record = {"command": "python -m x"}  # as the CLIs write it: dataclass fields nested
+    for dest, value in options.items():
+        head, _, rest = dest.partition(".")
+        (record.setdefault(head, {}).__setitem__(rest, value) if rest else record.__setitem__(dest, value))
+    Path(run, "config.json").write_text(json.dumps(record))
+
+    resumed = parse_resumable(parser(), ["--out-dir", run, "--resume"])
+    for dest in options:
+        if dest != "resume":
+            assert resumed[dest] == options[dest], dest
+    assert resumed["resume"] is True
+    default = vars(parser().parse_args([]))
+    name, dest = ("--eval-every", "eval_every") if module.endswith("sac") else ("--updates", "updates")
+    overridden = parse_resumable(parser(), ["--out-dir", run, "--resume", name, str(default[dest])])
+    assert overridden[dest] == default[dest] != options[dest]
+    fresh = parse_resumable(parser(), ["--out-dir", run])  # not resuming: the defaults as ever
+    assert fresh[dest] == default[dest]

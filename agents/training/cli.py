@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import argparse
 import ast
+import copy
 import functools
 import inspect
 import io
+import json
 import shlex
 import textwrap
 import tokenize
 import typing
 from dataclasses import fields, is_dataclass
+from pathlib import Path
 
 TRUE, FALSE = ("true", "1", "yes"), ("false", "0", "no")
 
@@ -142,6 +145,34 @@ def config_from_options(cls: type, options: dict):
     for head, values in nested.items():
         flat[head] = config_from_options(hints[head], values)
     return cls(**flat)
+
+
+def parse_resumable(parser: argparse.ArgumentParser, argv=None, out_dir_dest: str = "out_dir") -> dict:
+    """``vars(parser.parse_args(argv))``, where with ``--resume`` every option the command line does
+    not name takes the value in the run's ``config.json`` (``<out dir>/config.json``) instead of its
+    default: ``--resume --out-dir D`` continues D's run as configured, and an option given (a larger
+    ``--total-steps``) overrides it. Options the record lacks (older runs) keep their defaults."""
+    options = vars(parser.parse_args(argv))
+    record = Path(options[out_dir_dest]) / "config.json"
+    if not options.get("resume") or not record.exists():
+        return options
+    try:
+        saved = json.loads(record.read_text())
+    except (OSError, ValueError) as error:
+        parser.error(f"--resume: cannot read {record} ({error})")
+    unset = object()  # (not a str: argparse would run a str default through the option's type)
+    probe = copy.deepcopy(parser)  # the same options defaulting to `unset`: which ones argv names
+    probe.set_defaults(**dict.fromkeys(options, unset))
+    given = {dest for dest, value in vars(probe.parse_args(argv)).items() if value is not unset}
+    for dest in options:
+        if dest in given:
+            continue
+        try:
+            value = _value_at(saved, dest)
+        except (KeyError, AttributeError, TypeError):
+            continue
+        options[dest] = tuple(value) if isinstance(options[dest], tuple) and isinstance(value, list) else value
+    return options
 
 
 def _value_at(config: dict, dest: str):

@@ -33,7 +33,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.training.cli import add_config_options, command_line, config_from_options  # noqa: F401 (command_line: its former home)
+from agents.training.cli import add_config_options, command_line, config_from_options, parse_resumable  # noqa: F401 (command_line: its former home)
 from agents.networks.policy import NetworkConfig, policy_kwargs
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
@@ -488,7 +488,7 @@ def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
 
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
     """``(config, resume, progress_bar)`` from the command line (``make_parser``)."""
-    args = vars(make_parser(algorithm, description).parse_args(argv))
+    args = parse_resumable(make_parser(algorithm, description), argv)  # --resume: the run's own options unless given
     resume, no_bar = args.pop("resume"), args.pop("no_progress_bar")
     return config_from_options(TrainConfig, {"algorithm": algorithm, **args}), resume, not no_bar
 

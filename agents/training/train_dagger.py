@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 import holo_env
 from agents.networks.policy import NetworkConfig
-from agents.training.cli import add_config_options, config_from_options
+from agents.training.cli import add_config_options, config_from_options, parse_resumable
 from agents.training.common import write_atomically, zip_problem
 from agents.training.expert import TrafficAwareExpert
 from agents.training.train_bc import fit_labels, new_prior
@@ -242,7 +242,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> None:
-    args = vars(make_parser().parse_args(argv))
+    args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
     train(config_from_options(DaggerConfig, args), resume=resume)
 

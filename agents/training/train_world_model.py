@@ -234,7 +234,9 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> None:
-    args = vars(make_parser().parse_args(argv))
+    from agents.training.cli import parse_resumable
+
+    args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
     train(WorldModelTrainConfig(**args), resume=resume)
 
