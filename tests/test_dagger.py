@@ -75,6 +75,22 @@ def test_dagger_resumes_after_an_interruption(tmp_path, monkeypatch):
     assert (out / "data" / "iteration_2.npz").stat().st_mtime_ns == iteration_2_data
 
 
+def test_dagger_fits_other_runs_labelled_states_too(tmp_path):
+    """``--extra-data``: another run's states join the aggregated data set; a directory without
+    data, or the run's own, fails at once naming it."""
+    other, out = tmp_path / "other", tmp_path / "run"
+    train_dagger.main(["--out-dir", str(other), "--iterations", "1", "--eval-episodes", "0", *TINY[:-2]])
+    extra = json.loads((other / "status.json").read_text())["timesteps"]
+    train_dagger.main(["--out-dir", str(out), "--iterations", "1", "--extra-data", str(other), *TINY])
+    (entry,) = json.loads((out / "status.json").read_text())["history"]
+    assert entry["extra_states"] == extra > 0
+    assert entry["timesteps"] == entry["states_this_iteration"] + extra
+    with pytest.raises(SystemExit, match="no labelled states"):
+        train_dagger.main(["--out-dir", str(tmp_path / "c"), "--extra-data", str(tmp_path / "empty"), *TINY])
+    with pytest.raises(SystemExit, match="own out dir"):
+        train_dagger.main(["--out-dir", str(out), "--resume", "--iterations", "2", "--extra-data", str(out), *TINY])
+
+
 def test_dagger_config_rejects_bad_values():
     with pytest.raises(ValueError, match="beta_decay"):
         train_dagger.DaggerConfig(beta_decay=1.5)

@@ -65,6 +65,8 @@ class DaggerConfig:
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
+    # other DAgger runs' out dirs: their labelled states (data/iteration_*.npz) join the aggregated data set
+    extra_data: tuple[str, ...] = ()
     # the prior's network: the paper's sizes, the goal scaled by 20 (docs/training.md#the-policy-network:
     # 63.2 +- 1.7% on the benchmark against 59.3 +- 8.5% unscaled, four seeds each)
     network: NetworkConfig = field(default_factory=lambda: NetworkConfig(goal_input_scale=20.0))
@@ -142,6 +144,28 @@ def _load_npz(path: Path) -> dict[str, np.ndarray] | None:
         return None
 
 
+def load_extra_data(run_dirs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
+    """The labelled states of other DAgger runs (``--extra-data``), every ``data/iteration_*.npz``.
+
+    Why: the prior generalises poorly from one run's ~34k states (87% training against 79% held-out
+    label accuracy); fitted to the four shipped runs' ~130k, held-out accuracy was 86%
+    (docs/training.md#the-traffic-aware-expert-and-dagger)."""
+    data = []
+    for run_dir in run_dirs:
+        path = Path(run_dir)
+        files = sorted((path / "data").glob("iteration_*.npz"))
+        if path.resolve() == own.resolve():
+            raise SystemExit(f"--extra-data {run_dir}: that is this run's own out dir")
+        if not files:
+            raise SystemExit(f"--extra-data {run_dir}: no labelled states there ({path / 'data'}/iteration_*.npz)")
+        for file in files:
+            arrays = _load_npz(file)
+            if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
+                raise SystemExit(f"--extra-data: {file} is not a whole DAgger data file")
+            data.append({k: arrays[k] for k in (*OBSERVATION_KEYS, "label")})
+    return data
+
+
 class DaggerRun:
     """The files of one run (see the module docstring) and where it stands."""
 
@@ -199,6 +223,7 @@ def train(config: DaggerConfig, resume: bool = False):
     data = [_load_npz(run.data_path(i)) for i in range(done)]
     if any(d is None for d in data):
         raise SystemExit(f"cannot resume: a data file of {run.out / 'data'} is unreadable")
+    extra = load_extra_data(config.extra_data, run.out)
     for i in tqdm(range(done, config.iterations), desc="DAgger iterations", file=sys.stderr,
                   initial=done, total=config.iterations):
         start = time.time()
@@ -207,8 +232,8 @@ def train(config: DaggerConfig, resume: bool = False):
             collected = collect(config, i, model if i > 0 else None)
             _save_npz(run.data_path(i), collected)
         data.append(collected)
-        observations = {k: np.concatenate([d[k] for d in data]) for k in OBSERVATION_KEYS}
-        labels = np.concatenate([d["label"] for d in data])
+        observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
+        labels = np.concatenate([d["label"] for d in data + extra])
         epochs = max(1, round(config.updates / math.ceil(len(labels) / config.batch_size)))
         fit = fit_labels(model, observations, labels, epochs, config.batch_size, optimiser, generator,
                          desc=f"iteration {i} epochs")
@@ -219,6 +244,7 @@ def train(config: DaggerConfig, resume: bool = False):
             "states_this_iteration": int(len(collected["label"])),
             "rollout_success": float(collected["success"].mean()),
             "expert_share": float(collected["expert_executed"].mean()),
+            "extra_states": int(sum(len(d["label"]) for d in extra)),
             "epochs": epochs, "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
             "wall_time_s": round(time.time() - start, 1)})
         status.update(iterations_done=i + 1, timesteps=int(len(labels)),
