@@ -117,6 +117,14 @@ def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
     assert isinstance(loaded, type(model)) and interface == ("high" if algorithm == "dqn" else "low")
     assert 450 <= model.num_timesteps <= 450 + 2 * 2  # SB3 stops at the end of a vec step
     assert len((out / "sessions.csv").read_text().splitlines()) == 2
+    from agents.training.ship import main as ship
+
+    ship([str(out), "--name", "m", "--models-dir", str(tmp_path / "models")])
+    record = json.loads((tmp_path / "models" / "m.json").read_text())
+    first, resumed = record["sessions"]  # a resumed run's record: both sessions' commands
+    assert first["start_timesteps"] == 0 and "--resume" not in first["command"] and " 300 " in first["command"]
+    assert resumed["start_timesteps"] == 300 and "--resume" in resumed["command"] and " 450 " in resumed["command"]
+    assert record["command"] == resumed["command"]
 
 
 def test_evaluate_reference_policies_run_paired_episodes():

@@ -70,6 +70,11 @@ def test_dagger_resumes_after_an_interruption(tmp_path, monkeypatch):
     status = json.loads((out / "status.json").read_text())
     assert status["iterations_done"] == 3 and [h["iteration"] for h in status["history"]] == [0, 1, 2]
     assert len(eval_rows(out)) == 3 * 4
+    from agents.training.ship import training_sessions
+
+    first, resumed = training_sessions(out)  # which command ran which iterations
+    assert first["iterations"] == [0] and "--resume" not in first["command"]
+    assert resumed["iterations"] == [1, 2] and "--resume" in resumed["command"]
     # the finished iteration's data and the interrupted one's were reused, not collected again
     assert (out / "data" / "iteration_0.npz").stat().st_mtime_ns == first_data
     assert (out / "data" / "iteration_2.npz").stat().st_mtime_ns == iteration_2_data

@@ -408,8 +408,10 @@ class TrainingCallback(BaseCallback):
         (self.out / "status.json").write_text(json.dumps(status, indent=2))
 
 
-def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
-    """Train (or resume) and save ``final_model.zip`` in ``config.out_dir``. Returns the model."""
+def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, argv: list[str] | None = None):
+    """Train (or resume) and save ``final_model.zip`` in ``config.out_dir``. Returns the model.
+
+    :param argv: the command-line words that gave ``config`` (recorded; default ``sys.argv[1:]``)."""
     torch.set_num_threads(config.torch_threads)
     if config.init and config.algorithm == "dqn" and not resume:
         # a bad --init fails now, not after the envs are built; its network is the run's (the goal
@@ -433,12 +435,14 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True):
         if resume:
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
-    # where this session's monitor files start on the run's step axis (agents.training.curves)
+    module = f"agents.training.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
+    command = shlex.join(["python", "-m", module, *(sys.argv[1:] if argv is None else argv)])
+    # where this session's monitor files start on the run's step axis (agents.training.curves), and
+    # its command (a resumed run's shipped record lists every session's: agents.training.ship)
     (session / "session.json").write_text(json.dumps(
         {"start_timesteps": model.num_timesteps, "resumed_from": str(checkpoint) if checkpoint else None,
-         "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=2))
-    module = f"agents.training.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
-    record = {**asdict(config), "command": shlex.join(["python", "-m", module, *sys.argv[1:]])}
+         "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "command": command}, indent=2))
+    record = {**asdict(config), "command": command}
     (out / "config.json").write_text(json.dumps(record, indent=2, default=str))
     remaining = config.total_steps - model.num_timesteps
     start = time.time()
@@ -498,7 +502,7 @@ def main(algorithm: str, description: str, argv=None) -> None:
 
     config, resume, progress_bar = parse_config(algorithm, description, argv)
     try:
-        train(config, resume=resume, progress_bar=progress_bar)
+        train(config, resume=resume, progress_bar=progress_bar, argv=argv)
     except ModelError as error:
         raise SystemExit(f"error: {error}") from None
 

@@ -29,6 +29,25 @@ def reconstructed_command(config: dict) -> str:
     return command_line(module, config, default_config(config["algorithm"]), skip=("algorithm",))
 
 
+def training_sessions(run_dir: Path) -> list[dict]:
+    """Each session of a run (the first and every ``--resume``) with its command, oldest first:
+    ``{"start_timesteps", "command"}`` for a DQN / SAC run (``monitor/session_<n>/session.json``),
+    ``{"iterations", "command"}`` for a DAgger run (``status.json``'s history). A session recorded
+    before commands were (session 8) has ``command`` None."""
+    sessions = []
+    folders = sorted((run_dir / "monitor").glob("session_*"), key=lambda p: int(p.name.rpartition("_")[2]))
+    for folder in folders:
+        info = json.loads((folder / "session.json").read_text()) if (folder / "session.json").exists() else {}
+        sessions.append({"start_timesteps": info.get("start_timesteps"), "command": info.get("command")})
+    status = run_dir / "status.json"
+    for entry in (json.loads(status.read_text()).get("history", []) if status.exists() else []):
+        if sessions and "iterations" in sessions[-1] and sessions[-1]["command"] == entry.get("command"):
+            sessions[-1]["iterations"].append(entry["iteration"])
+        else:
+            sessions.append({"iterations": [entry["iteration"]], "command": entry.get("command")})
+    return sessions
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
@@ -54,6 +73,7 @@ def main(argv=None) -> None:
         # (runs started before status.json had the cumulative figure recorded this session's only)
         "wall_time_s": status.get("wall_time_s", status.get("wall_time_s_this_session")),
         "command": config.get("command") or reconstructed_command(config),
+        "sessions": training_sessions(args.run_dir),  # a resumed run: every session's command
         "config": config, "shipped": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(),
     }

@@ -197,8 +197,10 @@ class DaggerRun:
         write_atomically(self.out / "eval.csv", write)
 
 
-def train(config: DaggerConfig, resume: bool = False):
-    """Run (or resume) DAgger; returns the final learner (an SB3 DQN)."""
+def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = None):
+    """Run (or resume) DAgger; returns the final learner (an SB3 DQN).
+
+    :param argv: the command-line words that gave ``config`` (recorded; default ``sys.argv[1:]``)."""
     from stable_baselines3 import DQN
 
     from agents.training.curves import plot_learning_curves
@@ -211,7 +213,8 @@ def train(config: DaggerConfig, resume: bool = False):
         raise SystemExit(f"cannot resume: {run.model_path(done - 1)} is not a whole model zip "
                          f"({zip_problem(run.model_path(done - 1))})")
     record = {**asdict(config), "algorithm": "dagger",
-              "command": shlex.join(["python", "-m", "agents.training.train_dagger", *sys.argv[1:]])}
+              "command": shlex.join(["python", "-m", "agents.training.train_dagger",
+                                     *(sys.argv[1:] if argv is None else argv)])}
     (run.out / "config.json").write_text(json.dumps(record, indent=2))
     env = gym.make("holo/MultiScenario-v0", action_type="high")
     model = new_prior(env, config.seed, config.learning_rate, config.network)
@@ -245,7 +248,7 @@ def train(config: DaggerConfig, resume: bool = False):
             "rollout_success": float(collected["success"].mean()),
             "expert_share": float(collected["expert_executed"].mean()),
             "extra_states": int(sum(len(d["label"]) for d in extra)),
-            "epochs": epochs, "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
+            "epochs": epochs, "command": record["command"], "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
             "wall_time_s": round(time.time() - start, 1)})
         status.update(iterations_done=i + 1, timesteps=int(len(labels)),
                       wall_time_s=round(status["wall_time_s"] + time.time() - start, 1))
@@ -270,7 +273,7 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> None:
     args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
-    train(config_from_options(DaggerConfig, args), resume=resume)
+    train(config_from_options(DaggerConfig, args), resume=resume, argv=argv)
 
 
 if __name__ == "__main__":
