@@ -104,8 +104,9 @@ FAMILY_NAMES = {"bc": "BC", "dagger": "DAgger", "dqn": "DQN", "sac": "SAC"}  # c
 
 
 def model_family(path: str) -> str:
-    """How a model file was trained, as the tables name it: ``"BC"``, ``"DAgger"``, ``"DQN"``, or
-    ``"<init's family>+DQN"`` for DQN started from another prior (``--init``); ``""`` when unknown.
+    """How a model file was trained, as the tables name it: ``"BC"``, ``"DAgger"``, ``"DAgger pooled"``
+    (DAgger that also fitted other runs' states, ``--extra-data``), ``"DQN"``, or ``"<init's
+    family>+DQN"`` for DQN started from another prior (``--init``); ``""`` when unknown.
 
     Read from the record ``agents.training.ship`` writes next to a shipped model
     (``models/<name>.json``) or from the ``config.json`` of the run directory that holds it.
@@ -120,6 +121,8 @@ def model_family(path: str) -> str:
             config = data.get("config", data) if isinstance(data, dict) else {}
             family = FAMILY_NAMES.get(str(config.get("algorithm", "")).lower(), "")
             init = config.get("init") or ""
+            if family == "DAgger" and config.get("extra_data"):
+                return "DAgger pooled"
             if family == "DQN" and init:
                 start = model_family(init)
                 return f"{start}+DQN" if start else family

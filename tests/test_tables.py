@@ -131,6 +131,7 @@ def test_model_family_reads_the_shipped_record_or_the_run_config(tmp_path):
     import json
 
     from agents.model_files import model_family
+    from benchmarks.tables import row_order
 
     (tmp_path / "prior_x.json").write_text(json.dumps({"config": {"algorithm": "dagger"}}))
     assert model_family(str(tmp_path / "prior_x.zip")) == "DAgger"
@@ -139,6 +140,9 @@ def test_model_family_reads_the_shipped_record_or_the_run_config(tmp_path):
     (run / "config.json").write_text(json.dumps({"algorithm": "dqn", "init": str(tmp_path / "prior_x.zip")}))
     assert model_family(str(run / "final_model.zip")) == "DAgger+DQN"
     assert model_family(str(tmp_path / "nothing" / "m.zip")) == ""
+    (tmp_path / "prior_p.json").write_text(json.dumps({"config": {"algorithm": "dagger", "extra_data": ["runs/a"]}}))
+    assert model_family(str(tmp_path / "prior_p.zip")) == "DAgger pooled"  # fitted other runs' states too
+    assert row_order("Prior (DAgger)") < row_order("Prior (DAgger pooled)") < row_order("HOLO-MPPI (BC prior)")
 
 
 def test_outcome_table_counts_how_episodes_ended():
