@@ -123,3 +123,21 @@ def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
     with pytest.raises(ModelError, match=f"--init {path}"):
         train(config, progress_bar=False)
     assert not (tmp_path / "dqn").exists()  # failed before building anything
+
+
+def test_label_accuracy_scores_a_fit_on_held_out_iterations(tmp_path):
+    from benchmarks import label_accuracy
+
+    run = tmp_path / "run"
+    train_dagger.main(["--out-dir", str(run), "--iterations", "2", "--eval-episodes", "0", *TINY[:-2]])
+    history = json.loads((run / "status.json").read_text())["history"]
+    out = tmp_path / "accuracy.json"
+    label_accuracy.main(["--train", f"{run}:0", "--test", f"{run}:1-1", "--updates", "2", "--batch-size", "64",
+                         "--image-features", "0", "--out", str(out)])
+    record = json.loads(out.read_text())
+    assert record["train_states"] == history[0]["states_this_iteration"]
+    assert record["test_states"] == history[1]["states_this_iteration"]
+    assert record["network"]["image_features"] == 0 and "--image-features 0" in record["command"]
+    assert all(0.0 <= h["test_accuracy"] <= 1.0 for h in record["history"]) and record["history"][-1]["updates"] >= 2
+    with pytest.raises(SystemExit, match="no DAgger data"):
+        label_accuracy.main(["--train", f"{run}:5-6", "--test", str(run)])

@@ -1,0 +1,125 @@
+"""How well the prior network generalises from DAgger labels: ``python -m benchmarks.label_accuracy --help``.
+
+Fits a fresh prior network (``agents.training.train_bc.new_prior``, cross-entropy as DAgger fits
+it) to the labelled states of some DAgger iterations and scores it, every ~1000 updates, on the
+states of others (a later learner's visits: the states it must get right). A question about the
+network and the data, asked in minutes instead of a DAgger run and a benchmark:
+
+    python -m benchmarks.label_accuracy --train runs/dagger_g20_s0:0-7 --test runs/dagger_g20_s0:8-9
+    python -m benchmarks.label_accuracy --train runs/dagger_g20_s0:0-7 runs/dagger_g20_s1 \\
+        runs/dagger_g20_s2 runs/dagger_g20_s3 --test runs/dagger_g20_s0:8-9 --updates 8000
+
+A data set is ``RUN_DIR`` (all its ``data/iteration_*.npz``) or ``RUN_DIR:A-B`` (iterations A to B).
+``--network.*`` options change the network (``NetworkConfig``; default: the DAgger priors'). Prints
+one line per evaluation and writes them to ``--out`` (JSON, with the command and the commit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+OBSERVATION_KEYS = ("kinematics", "image", "goal")
+SLOWER = 2  # MetaAction.SLOWER: the braking the priors miss before crashes (docs/training.md)
+
+
+def data_files(spec: str) -> list[Path]:
+    """``RUN_DIR`` or ``RUN_DIR:A-B`` -> its iteration files, in order; SystemExit if none."""
+    run, _, span = spec.partition(":")
+    files = sorted((Path(run) / "data").glob("iteration_*.npz"), key=lambda p: int(p.stem.rpartition("_")[2]))
+    if span:
+        first, _, last = span.partition("-")
+        wanted = range(int(first), int(last or first) + 1)
+        files = [f for f in files if int(f.stem.rpartition("_")[2]) in wanted]
+    if not files:
+        raise SystemExit(f"{spec}: no DAgger data there ({Path(run) / 'data'}/iteration_*.npz)")
+    return files
+
+
+def load(specs: list[str]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The observations ``{key: (N, ...)}`` and labels ``(N,)`` of the data sets ``specs``."""
+    parts = []
+    for spec in specs:
+        for file in data_files(spec):
+            with np.load(file) as data:
+                parts.append({k: data[k] for k in (*OBSERVATION_KEYS, "label")})
+    return ({k: np.concatenate([p[k] for p in parts]) for k in OBSERVATION_KEYS},
+            np.concatenate([p["label"] for p in parts]))
+
+
+def predictions(model, observations: dict[str, np.ndarray], batch: int = 1024) -> np.ndarray:
+    import torch
+
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(observations["goal"]), batch):
+            tensors = model.policy.obs_to_tensor({k: v[i:i + batch] for k, v in observations.items()})[0]
+            out.append(model.policy.q_net(tensors).argmax(-1).numpy())
+    return np.concatenate(out)
+
+
+def main(argv=None) -> None:
+    import gymnasium as gym
+    import torch
+
+    import holo_env  # noqa: F401 (registers the envs)
+    from agents.networks.policy import NetworkConfig
+    from agents.provenance import git_commit
+    from agents.training.cli import add_config_options, config_from_options
+    from agents.training.train_bc import fit_labels, new_prior
+    from agents.training.train_dagger import DaggerConfig
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--train", nargs="+", required=True, help="data sets to fit: RUN_DIR or RUN_DIR:A-B")
+    parser.add_argument("--test", nargs="+", required=True, help="data sets to score on")
+    parser.add_argument("--updates", type=int, default=4000, help="gradient steps of --batch-size")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--learning-rate", type=float, default=3e-4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, help="JSON of the evaluations (default: print only)")
+    add_config_options(parser, DaggerConfig().network)  # --goal-input-scale, --image-features ...
+    args = vars(parser.parse_args(argv))
+    fixed = {k: args.pop(k) for k in ("train", "test", "updates", "batch_size", "learning_rate", "seed", "out")}
+    network = config_from_options(NetworkConfig, args)
+
+    torch.set_num_threads(1)
+    train_obs, train_labels = load(fixed["train"])
+    test_obs, test_labels = load(fixed["test"])
+    model = new_prior(gym.make("holo/MultiScenario-v0", action_type="high"), fixed["seed"], fixed["learning_rate"],
+                      network)
+    optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=fixed["learning_rate"])
+    generator = torch.Generator().manual_seed(fixed["seed"])
+    batches = math.ceil(len(train_labels) / fixed["batch_size"])
+    epochs_per_evaluation = max(1, round(1000 / batches))
+    history, updates, start = [], 0, time.time()
+    slower = test_labels == SLOWER
+    print(f"{len(train_labels)} training states, {len(test_labels)} test states", file=sys.stderr)
+    while updates < fixed["updates"]:
+        fit = fit_labels(model, train_obs, train_labels, epochs_per_evaluation, fixed["batch_size"], optimiser,
+                         generator, desc="epochs")
+        updates += epochs_per_evaluation * batches
+        predicted = predictions(model, test_obs)
+        history.append({"updates": updates, "train_accuracy": round(fit[-1]["accuracy"], 4),
+                        "test_accuracy": round(float((predicted == test_labels).mean()), 4),
+                        "slower_recall": round(float((predicted[slower] == SLOWER).mean()), 4) if slower.any() else None,
+                        "wall_time_s": round(time.time() - start, 1)})
+        print(json.dumps(history[-1]), flush=True)
+    if fixed["out"]:
+        record = {"command": shlex.join(["python", "-m", "benchmarks.label_accuracy", *argv]), "commit": git_commit(),
+                  "train_states": int(len(train_labels)), "test_states": int(len(test_labels)),
+                  "network": asdict(network), "history": history}
+        fixed["out"].parent.mkdir(parents=True, exist_ok=True)
+        fixed["out"].write_text(json.dumps(record, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
