@@ -31,21 +31,10 @@ OBSERVATION_KEYS = ("kinematics", "image", "goal")
 SLOWER = 2  # MetaAction.SLOWER: the braking the priors miss before crashes (docs/training.md)
 
 
-def data_files(spec: str) -> list[Path]:
-    """``RUN_DIR`` or ``RUN_DIR:A-B`` -> its iteration files, in order; SystemExit if none."""
-    run, _, span = spec.partition(":")
-    files = sorted((Path(run) / "data").glob("iteration_*.npz"), key=lambda p: int(p.stem.rpartition("_")[2]))
-    if span:
-        first, _, last = span.partition("-")
-        wanted = range(int(first), int(last or first) + 1)
-        files = [f for f in files if int(f.stem.rpartition("_")[2]) in wanted]
-    if not files:
-        raise SystemExit(f"{spec}: no DAgger data there ({Path(run) / 'data'}/iteration_*.npz)")
-    return files
-
-
 def load(specs: list[str]) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The observations ``{key: (N, ...)}`` and labels ``(N,)`` of the data sets ``specs``."""
+    from agents.training.train_dagger import data_files
+
     parts = []
     for spec in specs:
         for file in data_files(spec):

@@ -90,6 +90,11 @@ def test_dagger_fits_other_runs_labelled_states_too(tmp_path):
     (entry,) = json.loads((out / "status.json").read_text())["history"]
     assert entry["extra_states"] == extra > 0
     assert entry["timesteps"] == entry["states_this_iteration"] + extra
+    from agents.training.train_dagger import data_files
+
+    assert [f.name for f in data_files(f"{other}:0")] == [f.name for f in data_files(str(other))] == ["iteration_0.npz"]
+    with pytest.raises(SystemExit, match="no labelled states"):
+        data_files(f"{other}:1-3")  # a run of one iteration has no iterations 1-3
     with pytest.raises(SystemExit, match="no labelled states"):
         train_dagger.main(["--out-dir", str(tmp_path / "c"), "--extra-data", str(tmp_path / "empty"), *TINY])
     with pytest.raises(SystemExit, match="own out dir"):
@@ -139,5 +144,5 @@ def test_label_accuracy_scores_a_fit_on_held_out_iterations(tmp_path):
     assert record["test_states"] == history[1]["states_this_iteration"]
     assert record["network"]["image_features"] == 0 and "--image-features 0" in record["command"]
     assert all(0.0 <= h["test_accuracy"] <= 1.0 for h in record["history"]) and record["history"][-1]["updates"] >= 2
-    with pytest.raises(SystemExit, match="no DAgger data"):
+    with pytest.raises(SystemExit, match="no labelled states"):
         label_accuracy.main(["--train", f"{run}:5-6", "--test", str(run)])

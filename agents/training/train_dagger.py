@@ -65,7 +65,8 @@ class DaggerConfig:
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
-    # other DAgger runs' out dirs: their labelled states (data/iteration_*.npz) join the aggregated data set
+    # other DAgger runs' labelled states that join the aggregated data set: RUN_DIR (all its
+    # data/iteration_*.npz) or RUN_DIR:A-B (iterations A to B)
     extra_data: tuple[str, ...] = ()
     # the prior's network: the paper's sizes, the goal scaled by 20 (docs/training.md#the-policy-network:
     # 63.2 +- 1.7% on the benchmark against 59.3 +- 8.5% unscaled, four seeds each)
@@ -144,21 +145,31 @@ def _load_npz(path: Path) -> dict[str, np.ndarray] | None:
         return None
 
 
-def load_extra_data(run_dirs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
-    """The labelled states of other DAgger runs (``--extra-data``), every ``data/iteration_*.npz``.
+def data_files(spec: str) -> list[Path]:
+    """A DAgger data set, ``RUN_DIR`` (all its ``data/iteration_*.npz``) or ``RUN_DIR:A-B``
+    (iterations A to B; ``RUN_DIR:A`` one), as its files in order; SystemExit naming it if none."""
+    run, _, span = spec.partition(":")
+    files = sorted((Path(run) / "data").glob("iteration_*.npz"), key=lambda p: int(p.stem.rpartition("_")[2]))
+    if span:
+        first, _, last = span.partition("-")
+        wanted = range(int(first), int(last or first) + 1)
+        files = [f for f in files if int(f.stem.rpartition("_")[2]) in wanted]
+    if not files:
+        raise SystemExit(f"{spec}: no labelled states there ({Path(run) / 'data'}/iteration_*.npz)")
+    return files
+
+
+def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
+    """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
 
     Why: the prior generalises poorly from one run's ~34k states (87% training against 79% held-out
     label accuracy); fitted to the four shipped runs' ~130k, held-out accuracy was 86%
-    (docs/training.md#the-traffic-aware-expert-and-dagger)."""
+    (docs/training.md#more-data-the-pooled-dagger-priors)."""
     data = []
-    for run_dir in run_dirs:
-        path = Path(run_dir)
-        files = sorted((path / "data").glob("iteration_*.npz"))
-        if path.resolve() == own.resolve():
-            raise SystemExit(f"--extra-data {run_dir}: that is this run's own out dir")
-        if not files:
-            raise SystemExit(f"--extra-data {run_dir}: no labelled states there ({path / 'data'}/iteration_*.npz)")
-        for file in files:
+    for spec in specs:
+        if Path(spec.partition(":")[0]).resolve() == own.resolve():
+            raise SystemExit(f"--extra-data {spec}: that is this run's own out dir")
+        for file in data_files(spec):
             arrays = _load_npz(file)
             if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
                 raise SystemExit(f"--extra-data: {file} is not a whole DAgger data file")
