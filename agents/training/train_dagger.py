@@ -163,7 +163,7 @@ def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndar
     """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
 
     Why: the prior generalises poorly from one run's ~34k states (87% training against 79% held-out
-    label accuracy); fitted to the four shipped runs' ~130k, held-out accuracy was 86%
+    label accuracy); fitted to the four shipped runs' ~126k, held-out accuracy was 87%
     (docs/training.md#more-data-the-pooled-dagger-priors)."""
     data = []
     for spec in specs:
