@@ -65,9 +65,7 @@ class DaggerConfig:
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
-    # other DAgger runs' labelled states that join the aggregated data set: RUN_DIR (all its
-    # data/iteration_*.npz) or RUN_DIR:A-B (iterations A to B)
-    extra_data: tuple[str, ...] = ()
+    extra_data: tuple[str, ...] = ()  # other runs' labelled states to fit too: RUN_DIR (all its iterations) or RUN_DIR:A-B
     # the prior's network: the paper's sizes, the goal scaled by 20 (docs/training.md#the-policy-network:
     # 63.2 +- 1.7% on the benchmark against 59.3 +- 8.5% unscaled, four seeds each)
     network: NetworkConfig = field(default_factory=lambda: NetworkConfig(goal_input_scale=20.0))
