@@ -27,19 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-OBSERVATION_KEYS = ("kinematics", "image", "goal")
-SLOWER = 2  # MetaAction.SLOWER: the braking the priors miss before crashes (docs/training.md)
-
-
 def load(specs: list[str]) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The observations ``{key: (N, ...)}`` and labels ``(N,)`` of the data sets ``specs``."""
-    from agents.training.train_dagger import data_files
+    from agents.training.train_dagger import OBSERVATION_KEYS, load_data
 
-    parts = []
-    for spec in specs:
-        for file in data_files(spec):
-            with np.load(file) as data:
-                parts.append({k: data[k] for k in (*OBSERVATION_KEYS, "label")})
+    parts = load_data(specs)
     return ({k: np.concatenate([p[k] for p in parts]) for k in OBSERVATION_KEYS},
             np.concatenate([p["label"] for p in parts]))
 
@@ -65,6 +57,7 @@ def main(argv=None) -> None:
     from agents.training.cli import add_config_options, config_from_options
     from agents.training.train_bc import fit_labels, new_prior
     from agents.training.train_dagger import DaggerConfig
+    from holo_env.meta_actions import MetaAction
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -90,7 +83,7 @@ def main(argv=None) -> None:
     batches = math.ceil(len(train_labels) / fixed["batch_size"])
     epochs_per_evaluation = max(1, round(1000 / batches))
     history, updates, start = [], 0, time.time()
-    slower = test_labels == SLOWER
+    slower = test_labels == MetaAction.SLOWER  # the braking the priors miss before crashes (docs/training.md)
     print(f"{len(train_labels)} training states, {len(test_labels)} test states", file=sys.stderr)
     while updates < fixed["updates"]:
         fit = fit_labels(model, train_obs, train_labels, epochs_per_evaluation, fixed["batch_size"], optimiser,
@@ -99,7 +92,7 @@ def main(argv=None) -> None:
         predicted = predictions(model, test_obs)
         history.append({"updates": updates, "train_accuracy": round(fit[-1]["accuracy"], 4),
                         "test_accuracy": round(float((predicted == test_labels).mean()), 4),
-                        "slower_recall": round(float((predicted[slower] == SLOWER).mean()), 4) if slower.any() else None,
+                        "slower_recall": round(float((predicted[slower] == MetaAction.SLOWER).mean()), 4) if slower.any() else None,
                         "wall_time_s": round(time.time() - start, 1)})
         print(json.dumps(history[-1]), flush=True)
     if fixed["out"]:

@@ -157,22 +157,28 @@ def data_files(spec: str) -> list[Path]:
     return files
 
 
-def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
-    """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
-
-    Why: the prior generalises poorly from one run's ~34k states (87% training against 79% held-out
-    label accuracy); fitted to the four shipped runs' ~126k, held-out accuracy was 87%
-    (docs/training.md#more-data-the-pooled-dagger-priors)."""
+def load_data(specs) -> list[dict[str, np.ndarray]]:
+    """The observations and labels of the DAgger data sets ``specs`` (``data_files``), one dict per file."""
     data = []
     for spec in specs:
-        if Path(spec.partition(":")[0]).resolve() == own.resolve():
-            raise SystemExit(f"--extra-data {spec}: that is this run's own out dir")
         for file in data_files(spec):
             arrays = _load_npz(file)
             if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
-                raise SystemExit(f"--extra-data: {file} is not a whole DAgger data file")
+                raise SystemExit(f"{file} is not a whole DAgger data file")
             data.append({k: arrays[k] for k in (*OBSERVATION_KEYS, "label")})
     return data
+
+
+def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
+    """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
+
+    Why: the prior generalises poorly from one run's ~34k states (89% training against 79% held-out
+    label accuracy); fitted to the four shipped runs' ~126k, held-out accuracy was 87%
+    (docs/training.md#more-data-the-pooled-dagger-priors)."""
+    for spec in specs:
+        if Path(spec.partition(":")[0]).resolve() == own.resolve():
+            raise SystemExit(f"--extra-data {spec}: that is this run's own out dir")
+    return load_data(specs)
 
 
 class DaggerRun:
