@@ -263,7 +263,8 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
             "rollout_success": float(collected["success"].mean()),
             "expert_share": float(collected["expert_executed"].mean()),
             "extra_states": int(sum(len(d["label"]) for d in extra)),
-            "epochs": epochs, "command": record["command"], "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"], "eval_success": evaluation,
+            "epochs": epochs, "command": record["command"], "loss": fit[-1]["loss"], "accuracy": fit[-1]["accuracy"],
+            "eval_success": evaluation,
             "wall_time_s": round(time.time() - start, 1)})
         status.update(iterations_done=i + 1, timesteps=int(len(labels)),
                       wall_time_s=round(status["wall_time_s"] + time.time() - start, 1))
