@@ -106,7 +106,8 @@ FAMILY_NAMES = {"bc": "BC", "dagger": "DAgger", "dqn": "DQN", "sac": "SAC"}  # c
 def model_family(path: str) -> str:
     """How a model file was trained, as the tables name it: ``"BC"``, ``"DAgger"``, ``"DAgger pooled"``
     (DAgger that also fitted other runs' states, ``--extra-data``), ``"DQN"``, or ``"<init's
-    family>+DQN"`` for DQN started from another prior (``--init``); ``""`` when unknown.
+    family>+DQN"`` / ``"<init's family>+DAgger"`` for DQN or DAgger started from another prior
+    (``--init``); ``""`` when unknown.
 
     Read from the record ``agents.training.ship`` writes next to a shipped model
     (``models/<name>.json``) or from the ``config.json`` of the run directory that holds it.
@@ -121,10 +122,10 @@ def model_family(path: str) -> str:
             config = data.get("config", data) if isinstance(data, dict) else {}
             family = FAMILY_NAMES.get(str(config.get("algorithm", "")).lower(), "")
             init = config.get("init") or ""
+            if family in ("DQN", "DAgger") and init:
+                start = model_family(init)
+                return f"{start}+{family}" if start else family
             if family == "DAgger" and config.get("extra_data"):
                 return "DAgger pooled"
-            if family == "DQN" and init:
-                start = model_family(init)
-                return f"{start}+DQN" if start else family
             return family
     return ""

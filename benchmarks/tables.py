@@ -19,7 +19,8 @@ from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLAN
 COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
 ROWS = ("Expert", "MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
 PLANNING_ROWS = (*PLANNING_METHODS, "FHP+MPPI")  # the rows with a terminal-cost setting
-FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger+DQN")  # rows of one method: by how its prior was trained
+# rows of one method: by how its prior was trained (agents.model_files.model_family)
+FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger pooled+DAgger", "DAgger+DQN")
 
 
 def row_base(row: str) -> str:

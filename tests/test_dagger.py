@@ -8,6 +8,7 @@ import json
 import gymnasium as gym
 import pytest
 
+from agents.model_files import ModelError
 from agents.training import train_dagger
 from agents.training.common import TrainConfig, train
 
@@ -101,9 +102,39 @@ def test_dagger_fits_other_runs_labelled_states_too(tmp_path):
         train_dagger.main(["--out-dir", str(out), "--resume", "--iterations", "2", "--extra-data", str(out), *TINY])
 
 
+def test_dagger_starts_from_an_init_prior_in_the_scenarios_named(tmp_path, monkeypatch):
+    """``--init`` with ``--beta-start 0``: the given prior drives iteration 0 (no expert action
+    executed) with its own weights; ``--scenarios`` names the roll-outs' scenarios, repeats weigh."""
+    import numpy as np
+    import torch
+    from stable_baselines3 import DQN
+
+    first = tmp_path / "first"
+    train_dagger.main(["--out-dir", str(first), "--iterations", "1", "--eval-episodes", "0", *TINY[:-2],
+                       "--network.goal-input-scale", "5"])
+    monkeypatch.setattr(train_dagger, "fit_labels", lambda *args, **kwargs: [{"loss": 0.0, "accuracy": 0.0}])
+    out = tmp_path / "run"
+    train_dagger.main(["--out-dir", str(out), "--iterations", "1", "--init", str(first / "final_model.zip"),
+                       "--beta-start", "0", "--scenarios", "roundabout", "roundabout", "merge", *TINY])
+    (entry,) = json.loads((out / "status.json").read_text())["history"]
+    assert entry["beta"] == 0.0 and entry["expert_share"] == 0.0
+    with np.load(out / "data" / "iteration_0.npz") as data:
+        assert data["scenario"].tolist() == [2, 2, 1, 2]  # cycled: roundabout, roundabout, merge, ...
+    # not fitted (fit_labels patched out): the saved learner is the --init prior, with its network
+    assert json.loads((out / "config.json").read_text())["network"]["goal_input_scale"] == 5.0
+    saved, given = (DQN.load(path / "final_model.zip").policy.state_dict() for path in (out, first))
+    assert all(torch.equal(saved[k], given[k]) for k in given)
+    with pytest.raises(ModelError, match="--init"):
+        train_dagger.main(["--out-dir", str(tmp_path / "bad"), "--init", str(tmp_path / "nothing.zip"), *TINY])
+
+
 def test_dagger_config_rejects_bad_values():
     with pytest.raises(ValueError, match="beta_decay"):
         train_dagger.DaggerConfig(beta_decay=1.5)
+    with pytest.raises(ValueError, match="beta_start"):
+        train_dagger.DaggerConfig(beta_start=-0.1)
+    with pytest.raises(ValueError, match="scenarios"):
+        train_dagger.DaggerConfig(scenarios=("roundabout", "highway"))
     with pytest.raises(ValueError, match="iterations"):
         train_dagger.DaggerConfig(iterations=0)
 
@@ -119,8 +150,6 @@ def sac_zip(tmp_path_factory):
 
 @pytest.mark.parametrize("case", ["missing", "corrupt", "not a prior"])
 def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
-    from agents.model_files import ModelError
-
     path = {"missing": tmp_path / "nothing.zip", "corrupt": tmp_path / "corrupt.zip", "not a prior": sac_zip}[case]
     if case == "corrupt":
         path.write_bytes(b"PK\x03\x04 truncated")

@@ -142,7 +142,11 @@ def test_model_family_reads_the_shipped_record_or_the_run_config(tmp_path):
     assert model_family(str(tmp_path / "nothing" / "m.zip")) == ""
     (tmp_path / "prior_p.json").write_text(json.dumps({"config": {"algorithm": "dagger", "extra_data": ["runs/a"]}}))
     assert model_family(str(tmp_path / "prior_p.zip")) == "DAgger pooled"  # fitted other runs' states too
-    assert row_order("Prior (DAgger)") < row_order("Prior (DAgger pooled)") < row_order("HOLO-MPPI (BC prior)")
+    (run / "config.json").write_text(json.dumps({"algorithm": "dagger", "init": str(tmp_path / "prior_p.zip"),
+                                                 "extra_data": ["runs/b"]}))
+    assert model_family(str(run / "final_model.zip")) == "DAgger pooled+DAgger"  # DAgger continued from it
+    assert row_order("Prior (DAgger)") < row_order("Prior (DAgger pooled)") < row_order("Prior (DAgger pooled+DAgger)") \
+        < row_order("HOLO-MPPI (BC prior)")
 
 
 def test_outcome_table_counts_how_episodes_ended():

@@ -1,9 +1,10 @@
 """A meta-action prior by DAgger on the traffic-aware expert: ``python -m agents.training.train_dagger --help``.
 
 DAgger (Ross et al., 2011) against the covariate shift of plain imitation: iteration ``i`` drives
-``--episodes`` episodes (balanced over the scenarios) with the mixture that executes the expert's
-meta-action with probability ``beta_i = beta_decay ** i`` and the learner's otherwise (iteration 0
-is the expert alone, i.e. behaviour cloning); **every** visited state is labelled with the expert's
+``--episodes`` episodes (cycling through ``--scenarios``, by default each once) with the mixture
+that executes the expert's meta-action with probability ``beta_i = beta_start * beta_decay ** i``
+and the learner's otherwise (iteration 0 is the expert alone, i.e. behaviour cloning, unless
+``--init`` gives a learner to start from); **every** visited state is labelled with the expert's
 choice (``agents.training.expert.TrafficAwareExpert``, canonical labels) and added to the
 aggregated data set; the learner (the paper's network, ``agents.networks.policy``, as an SB3 DQN
 ``q_net``) then takes about ``--updates`` gradient steps of cross-entropy (whole passes over all of
@@ -32,7 +33,7 @@ import math
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -60,7 +61,10 @@ class DaggerConfig:
     seed: int = 0  # random seed of the episodes, the mixture, the network and the batch order
     iterations: int = 10  # DAgger iterations (iteration 0 drives the expert alone)
     episodes: int = 48  # episodes per iteration, balanced over the scenarios
-    beta_decay: float = 0.5  # beta_i = beta_decay ** i: the probability of executing the expert's action
+    beta_decay: float = 0.5  # beta_i = beta_start * beta_decay ** i: the probability of executing the expert's action
+    beta_start: float = 1.0  # beta of iteration 0 (with --init below 1: the given prior drives from the start)
+    init: str = ""  # start the learner from this meta-action prior (a DAgger or BC zip; its network is the run's)
+    scenarios: tuple[str, ...] = holo_env.SCENARIOS  # roll-outs cycle through these (one named twice: 2x the episodes)
     updates: int = 1000  # gradient steps after each iteration, as whole passes over the aggregated data (at least one)
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
@@ -74,8 +78,13 @@ class DaggerConfig:
         for name in ("iterations", "episodes", "updates", "batch_size"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"DaggerConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
-        if not 0.0 <= self.beta_decay <= 1.0:
-            raise ValueError(f"DaggerConfig.beta_decay must be in [0, 1], got {self.beta_decay!r}")
+        for name in ("beta_decay", "beta_start"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"DaggerConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        unknown = [name for name in self.scenarios if name not in holo_env.SCENARIOS]
+        if unknown or not self.scenarios:
+            raise ValueError(f"DaggerConfig.scenarios must name some of {', '.join(holo_env.SCENARIOS)}, "
+                             f"got {' '.join(self.scenarios) or 'none'}")
         if self.eval_episodes < 0 or self.learning_rate <= 0:
             raise ValueError("DaggerConfig: eval_episodes must be >= 0 and learning_rate > 0")
 
@@ -86,28 +95,33 @@ def episode_seed(config: DaggerConfig, iteration: int, episode: int) -> int:
     return 1_000_000 * (config.seed + 1) + 1_000 * iteration + episode
 
 
+def beta(config: DaggerConfig, iteration: int) -> float:
+    """The probability that the mixture of ``iteration`` executes the expert's meta-action."""
+    return config.beta_start * config.beta_decay ** iteration
+
+
 def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarray]:
-    """One iteration's roll-outs with the beta-mixture; every state labelled by the expert.
+    """One iteration's roll-outs with the beta-mixture (``learner`` None: the expert alone), episode
+    ``e`` in scenario ``config.scenarios[e % len]``; every state labelled by the expert.
 
     :return: ``kinematics (N, 10, 7)``, ``image (N, 1, 80, 80)``, ``goal (N, 2)``, ``label (N,)``,
         ``expert_executed (N,)`` and the roll-outs' ``success (E,)``, ``scenario (E,)`` indices.
     """
-    beta = config.beta_decay ** iteration
+    mixture = beta(config, iteration)
     rng = np.random.default_rng([config.seed, iteration])
-    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high") for name in holo_env.SCENARIOS}
+    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high") for name in set(config.scenarios)}
     experts = {name: TrafficAwareExpert(env) for name, env in envs.items()}
     rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed")}
     success, scenario = [], []
-    for episode in tqdm(range(config.episodes), desc=f"iteration {iteration} roll-outs (beta {beta:.3f})",
+    for episode in tqdm(range(config.episodes), desc=f"iteration {iteration} roll-outs (beta {mixture:.3f})",
                         file=sys.stderr, leave=False):
-        index = episode % len(holo_env.SCENARIOS)
-        name = holo_env.SCENARIOS[index]
+        name = config.scenarios[episode % len(config.scenarios)]
         env, expert = envs[name], experts[name]
         obs, _ = env.reset(seed=episode_seed(config, iteration, episode))
         done = False
         while not done:
             label = expert()
-            use_expert = learner is None or rng.uniform() < beta
+            use_expert = learner is None or rng.uniform() < mixture
             action = label if use_expert else int(learner.predict(obs, deterministic=True)[0])
             for key in OBSERVATION_KEYS:
                 rows[key].append(obs[key])
@@ -116,7 +130,7 @@ def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarr
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
         success.append(bool(info["is_success"]))
-        scenario.append(index)
+        scenario.append(holo_env.SCENARIOS.index(name))
     for env in envs.values():
         env.close()
     return {**{k: np.asarray(v) for k, v in rows.items()}, "success": np.asarray(success),
@@ -224,6 +238,15 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
     run = DaggerRun(config)
     status = run.status() if resume else dict(NEW_STATUS, history=[])
     done = status["iterations_done"]
+    initial = None
+    if config.init and not done:
+        # a bad --init fails now; its network is the run's (weights loaded into another
+        # NetworkConfig, e.g. another goal scale, would act otherwise)
+        from agents.model_files import load_sb3_model
+        from agents.training.common import prior_network
+
+        initial = load_sb3_model("prior", config.init, option="--init")
+        config = replace(config, network=prior_network(initial))
     if resume and done and zip_problem(run.model_path(done - 1)):
         raise SystemExit(f"cannot resume: {run.model_path(done - 1)} is not a whole model zip "
                          f"({zip_problem(run.model_path(done - 1))})")
@@ -234,6 +257,9 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
     env = gym.make("holo/MultiScenario-v0", action_type="high")
     model = new_prior(env, config.seed, config.learning_rate, config.network)
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
+    if initial is not None:
+        model.policy.load_state_dict(initial.policy.state_dict())
+        print(f"learner starts from {config.init}", file=sys.stderr)
     if done:
         model.policy.load_state_dict(DQN.load(run.model_path(done - 1), device="cpu").policy.state_dict())
         print(f"resumed after iteration {done - 1} ({status['timesteps']} labelled states)", file=sys.stderr)
@@ -247,7 +273,7 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
         start = time.time()
         collected = _load_npz(run.data_path(i)) if resume else None  # collected before a kill
         if collected is None:
-            collected = collect(config, i, model if i > 0 else None)
+            collected = collect(config, i, model if i > 0 or config.init else None)
             _save_npz(run.data_path(i), collected)
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
@@ -258,7 +284,7 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
         model.save(run.model_path(i))
         evaluation = evaluate_learner(model, config.eval_episodes) if config.eval_episodes else {}
         status["history"].append({
-            "iteration": i, "beta": config.beta_decay ** i, "timesteps": int(len(labels)),
+            "iteration": i, "beta": beta(config, i), "timesteps": int(len(labels)),
             "states_this_iteration": int(len(collected["label"])),
             "rollout_success": float(collected["success"].mean()),
             "expert_share": float(collected["expert_executed"].mean()),
