@@ -8,7 +8,6 @@ import json
 import gymnasium as gym
 import pytest
 
-from agents.model_files import ModelError
 from agents.training import train_dagger
 from agents.training.common import TrainConfig, train
 
@@ -124,7 +123,7 @@ def test_dagger_starts_from_an_init_prior_in_the_scenarios_named(tmp_path, monke
     assert json.loads((out / "config.json").read_text())["network"]["goal_input_scale"] == 5.0
     saved, given = (DQN.load(path / "final_model.zip").policy.state_dict() for path in (out, first))
     assert all(torch.equal(saved[k], given[k]) for k in given)
-    with pytest.raises(ModelError, match="--init"):
+    with pytest.raises(SystemExit, match="--init .*nothing.zip"):
         train_dagger.main(["--out-dir", str(tmp_path / "bad"), "--init", str(tmp_path / "nothing.zip"), *TINY])
 
 
@@ -150,6 +149,8 @@ def sac_zip(tmp_path_factory):
 
 @pytest.mark.parametrize("case", ["missing", "corrupt", "not a prior"])
 def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
+    from agents.model_files import ModelError
+
     path = {"missing": tmp_path / "nothing.zip", "corrupt": tmp_path / "corrupt.zip", "not a prior": sac_zip}[case]
     if case == "corrupt":
         path.write_bytes(b"PK\x03\x04 truncated")

@@ -59,8 +59,8 @@ class DaggerConfig:
 
     out_dir: str = "runs/dagger"  # data, per-iteration models, eval.csv, final_model.zip, status.json
     seed: int = 0  # random seed of the episodes, the mixture, the network and the batch order
-    iterations: int = 10  # DAgger iterations (iteration 0 drives the expert alone)
-    episodes: int = 48  # episodes per iteration, balanced over the scenarios
+    iterations: int = 10  # DAgger iterations (iteration 0 drives the expert alone, unless --init)
+    episodes: int = 48  # episodes per iteration, cycling through --scenarios
     beta_decay: float = 0.5  # beta_i = beta_start * beta_decay ** i: the probability of executing the expert's action
     beta_start: float = 1.0  # beta of iteration 0 (with --init below 1: the given prior drives from the start)
     init: str = ""  # start the learner from this meta-action prior (a DAgger or BC zip; its network is the run's)
@@ -109,7 +109,7 @@ def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarr
     """
     mixture = beta(config, iteration)
     rng = np.random.default_rng([config.seed, iteration])
-    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high") for name in set(config.scenarios)}
+    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high") for name in dict.fromkeys(config.scenarios)}
     experts = {name: TrafficAwareExpert(env) for name, env in envs.items()}
     rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed")}
     success, scenario = [], []
@@ -313,9 +313,14 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> None:
+    from agents.model_files import ModelError
+
     args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
-    train(config_from_options(DaggerConfig, args), resume=resume, argv=argv)
+    try:
+        train(config_from_options(DaggerConfig, args), resume=resume, argv=argv)
+    except ModelError as error:  # a bad --init: a usage error naming it, not a traceback
+        raise SystemExit(f"error: {error}") from None
 
 
 if __name__ == "__main__":
