@@ -109,7 +109,8 @@ def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarr
     """
     mixture = beta(config, iteration)
     rng = np.random.default_rng([config.seed, iteration])
-    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high") for name in dict.fromkeys(config.scenarios)}
+    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high")
+            for name in dict.fromkeys(config.scenarios)}  # each named scenario once, in a fixed order
     experts = {name: TrafficAwareExpert(env) for name, env in envs.items()}
     rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed")}
     success, scenario = [], []
