@@ -20,7 +20,8 @@ COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the m
 ROWS = ("Expert", "MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
 PLANNING_ROWS = (*PLANNING_METHODS, "FHP+MPPI")  # the rows with a terminal-cost setting
 # rows of one method: by how its prior was trained (agents.model_files.model_family)
-FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger pooled+DAgger", "DAgger+DQN")
+FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger pooled+DAgger", "DAgger pooled+DAgger+DAgger",
+                "DAgger+DQN")
 
 
 def row_base(row: str) -> str:

@@ -145,8 +145,12 @@ def test_model_family_reads_the_shipped_record_or_the_run_config(tmp_path):
     (run / "config.json").write_text(json.dumps({"algorithm": "dagger", "init": str(tmp_path / "prior_p.zip"),
                                                  "extra_data": ["runs/b"]}))
     assert model_family(str(run / "final_model.zip")) == "DAgger pooled+DAgger"  # DAgger continued from it
+    second = tmp_path / "second"
+    second.mkdir()
+    (second / "config.json").write_text(json.dumps({"algorithm": "dagger", "init": str(run / "final_model.zip")}))
+    assert model_family(str(second / "final_model.zip")) == "DAgger pooled+DAgger+DAgger"  # and once more
     assert row_order("Prior (DAgger)") < row_order("Prior (DAgger pooled)") < row_order("Prior (DAgger pooled+DAgger)") \
-        < row_order("HOLO-MPPI (BC prior)")
+        < row_order("Prior (DAgger pooled+DAgger+DAgger)") < row_order("HOLO-MPPI (BC prior)")
 
 
 def test_outcome_table_counts_how_episodes_ended():
