@@ -65,7 +65,7 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
     groups = [*holo_env.SCENARIOS, "overall"]
     width = 0.8 / max(1, len(methods))
     colours = row_colours(methods)
-    fig, ax = plt.subplots(figsize=(8, 3.8))
+    fig, ax = plt.subplots(figsize=(9, 3.8))
     for k, method in enumerate(methods):
         rates, errors = [], []
         for group in groups:
@@ -82,11 +82,12 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
     several = any(len({r.get("model", "") for r in records if r["method"] == m}) > 1 for m in methods)
     ax.set_ylabel("success (%)" + ("\nbars: ± std over models" if several else ""))
     ax.set_ylim(0, 100)
-    ax.legend(fontsize=8, ncols=min(3, len(methods)), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
+    # rows named by their prior's family get long: two columns, and the saved area grows to hold them
+    ax.legend(fontsize=8, ncols=min(2, len(methods)), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
