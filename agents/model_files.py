@@ -8,11 +8,22 @@ load their models here.
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 
 class ModelError(ValueError):
     """A model option names no usable model (``main`` turns it into a usage error)."""
+
+
+@contextmanager
+def model_errors_exit():
+    """A command line's body: a ``ModelError`` ends it as ``SystemExit("error: ...")``, naming the
+    option and the file, instead of a traceback."""
+    try:
+        yield
+    except ModelError as error:
+        raise SystemExit(f"error: {error}") from None
 
 
 # a non-editable install (``pip install .``) ships the code only, so the README's paths do not exist there

@@ -498,13 +498,11 @@ def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConf
 
 
 def main(algorithm: str, description: str, argv=None) -> None:
-    from agents.model_files import ModelError
+    from agents.model_files import model_errors_exit
 
     config, resume, progress_bar = parse_config(algorithm, description, argv)
-    try:
+    with model_errors_exit():  # a bad --init: a usage error naming it, not a traceback
         train(config, resume=resume, progress_bar=progress_bar, argv=argv)
-    except ModelError as error:
-        raise SystemExit(f"error: {error}") from None
 
 
 __all__ = ["TrainConfig", "train", "evaluate", "latest_checkpoint", "resume_checkpoint", "save_replay_buffer",

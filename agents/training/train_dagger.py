@@ -314,14 +314,12 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> None:
-    from agents.model_files import ModelError
+    from agents.model_files import model_errors_exit
 
     args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
-    try:
+    with model_errors_exit():  # a bad --init: a usage error naming it, not a traceback
         train(config_from_options(DaggerConfig, args), resume=resume, argv=argv)
-    except ModelError as error:  # a bad --init: a usage error naming it, not a traceback
-        raise SystemExit(f"error: {error}") from None
 
 
 if __name__ == "__main__":
