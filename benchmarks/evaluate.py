@@ -55,7 +55,7 @@ import numpy as np
 from tqdm import tqdm
 
 import holo_env
-from agents.planning.driving_cost import TERMINAL_COSTS, DrivingCostConfig
+from agents.planning.driving_cost import NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
 from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
 from agents.planning.mppi import MPPIConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
@@ -67,12 +67,17 @@ from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_
 
 
 def parse_cost(setting: str) -> DrivingCostConfig:
-    """``"saturated:5"`` -> the driving cost with that terminal form and weight."""
-    form, _, weight = setting.partition(":")
+    """``"saturated:5"`` -> the driving cost with that terminal form and weight; a third field
+    names the neighbours' prediction (``"linear:1:route"``; default the paper's constant velocity)."""
     try:
-        return DrivingCostConfig(terminal=form, w_terminal=float(weight))
+        form, weight, *prediction = setting.split(":")  # a ValueError on fewer than two fields
+        if len(prediction) > 1:
+            raise ValueError("too many fields")
+        return DrivingCostConfig(terminal=form, w_terminal=float(weight),
+                                 neighbour_prediction=prediction[0] if prediction else "constant_velocity")
     except ValueError as error:
-        raise ValueError(f"a cost setting is 'form:w_term' with form in {TERMINAL_COSTS}, got {setting!r}") from error
+        raise ValueError(f"a cost setting is 'form:w_term[:prediction]' with form in {TERMINAL_COSTS} and "
+                         f"prediction in {NEIGHBOUR_PREDICTIONS}, got {setting!r}") from error
 
 
 def episode_seed(base: int, scenario: str, episode: int) -> int:

@@ -30,8 +30,8 @@ centre-line). Truncation: ``EnvConfig.time_limit`` per scenario (20 / 30 / 35 / 
 straight / merge / roundabout / intersection).
 
 Planner-facing access (not in the observation): ``planning_state()`` (all of the following in
-one ``holo_env.PlanningState``), ``lane_graph``, ``ego_state()``, ``neighbour_states()``, ``goal``
-(world), ``scenario``.
+one ``holo_env.PlanningState``), ``lane_graph``, ``ego_state()``, ``neighbour_states()``,
+``neighbour_paths(times)``, ``goal`` (world), ``scenario``.
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ from holo_env.geometry import point_segment_distance
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import meta_action_control
 from holo_env.planning_state import PlanningState
+from holo_env.prediction import predict_paths
 from holo_env.observation import GOAL_BOUND, KINEMATICS_FEATURES, goal_observation, kinematics_observation
 from holo_env.reward import REWARD_TERMS, reward_terms
 from holo_env.scenarios import BUILDERS, Scenario
@@ -208,11 +209,21 @@ class HoloDrivingEnv(gym.Env):
         sizes = np.array([[o.LENGTH, o.WIDTH] for o in others])
         return states, sizes
 
-    def planning_state(self) -> PlanningState:
-        """What a planner needs now, in one value: ego, neighbours and sizes, goal, lane graph."""
+    def neighbour_paths(self, times, braking: float = 0.0) -> np.ndarray:
+        """``(T, M, G, 3)`` ``[px, py, psi]`` of the vehicles and obstacles of ``neighbour_states()``
+        (same order) at ``times`` ``(T,)`` [s] from now, each vehicle along its lanes and route at
+        constant speed and, with ``braking`` [m/s^2] > 0, braking to a stop (G = 2;
+        ``holo_env.prediction.predict_paths``)."""
+        return predict_paths(self._others(), times, braking=braking)
+
+    def planning_state(self, prediction_times=None, braking: float = 0.0) -> PlanningState:
+        """What a planner needs now, in one value: ego, neighbours and sizes, goal, lane graph;
+        with ``prediction_times`` ``(T,)`` [s] also the neighbours' paths along their routes
+        (``neighbour_paths(prediction_times, braking)``)."""
         neighbours, sizes = self.neighbour_states()
+        paths = None if prediction_times is None else self.neighbour_paths(prediction_times, braking)
         return PlanningState(self.ego_state(), neighbours, sizes, self.goal.copy(), self.lane_graph,
-                             self.config.meta_action)
+                             self.config.meta_action, neighbour_paths=paths)
 
     def _require(self) -> Scenario:
         if self._scenario is None:

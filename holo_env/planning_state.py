@@ -25,6 +25,9 @@ class PlanningState:
     :param goal: ``(2,)`` [m].
     :param lane_graph: the episode's lane graph (``holo_env.lane_graph.LaneGraph``).
     :param meta_action: the gains of ``g`` (to roll meta-actions out).
+    :param neighbour_paths: ``(T, M, G, 3)`` ``[px, py, psi]`` of the neighbours predicted along their
+        routes at ``dt, 2 dt, ... T dt``, G hypotheses each (``holo_env.prediction``), or ``None``:
+        the planner's ``neighbour_prediction="route"`` needs them, constant velocity does not.
     """
 
     ego: np.ndarray
@@ -33,6 +36,7 @@ class PlanningState:
     goal: np.ndarray
     lane_graph: LaneGraph
     meta_action: MetaActionConfig = DEFAULT_META
+    neighbour_paths: np.ndarray | None = None
 
     def __post_init__(self):
         shapes = {"ego": (self.ego, (4,)), "goal": (self.goal, (2,))}
@@ -44,3 +48,8 @@ class PlanningState:
         if np.shape(self.neighbours) != (m, 4) or np.shape(self.sizes) != (m, 2):
             raise ValueError(f"PlanningState: neighbours must be (M, 4) and sizes (M, 2), got "
                              f"{np.shape(self.neighbours)} and {np.shape(self.sizes)}")
+        paths = self.neighbour_paths
+        if paths is not None and (np.ndim(paths) != 4 or np.shape(paths)[1] != m or np.shape(paths)[3] != 3
+                                  or not np.all(np.isfinite(paths))):
+            raise ValueError(f"PlanningState.neighbour_paths: expected a finite (T, {m}, G, 3) array for the {m} "
+                             f"neighbours, got shape {np.shape(paths)}")

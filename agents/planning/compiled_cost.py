@@ -28,8 +28,8 @@ from numba import njit
 
 from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import project_point, segment_table
-from agents.planning.driving_cost import DrivingCostConfig
-from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH
+from agents.planning.driving_cost import DrivingCostConfig, checked_paths
+from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
 
@@ -54,11 +54,12 @@ def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_h
 
 
 @njit(cache=True)
-def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weights, dt, half_wheelbase):
+def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
-    :param seg: ``(S, C)`` ``compiled_lanes.segment_table``; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
+    :param seg: ``(S, C)`` ``compiled_lanes.segment_table``.
+    :param others: ``(H, N, 3)`` the neighbours' predicted ``[px, py, psi]`` at steps 1..H; ``sizes``: ``(N, 2)``.
     :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
     :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated]``.
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
@@ -67,15 +68,8 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
     w_v, v_star, w_a, w_delta, w_lat, w_off, w_col, w_term, radius, saturated = (
         weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6], weights[7],
         weights[8], weights[9])
-    n = neighbours.shape[0]
-    # the neighbours at each step, constant velocity in the world frame
-    others = np.empty((horizon, n, 2))
-    cos_n, sin_n = np.cos(neighbours[:, 2]), np.sin(neighbours[:, 2])
-    for t in range(horizon):
-        for i in range(n):
-            time = (t + 1) * dt
-            others[t, i, 0] = neighbours[i, 0] + time * neighbours[i, 3] * cos_n[i]
-            others[t, i, 1] = neighbours[i, 1] + time * neighbours[i, 3] * sin_n[i]
+    n = others.shape[1]
+    cos_n, sin_n = np.cos(others[:, :, 2]), np.sin(others[:, :, 2])  # (H, N)
     ego_half_l, ego_half_w = 0.5 * ego_size[0], 0.5 * ego_size[1]
     ego_radius = 0.5 * math.sqrt(ego_size[0] ** 2 + ego_size[1] ** 2)
     reach_sq = np.empty(n)
@@ -108,7 +102,7 @@ def rollout_costs(state, controls, seg, neighbours, sizes, ego_size, goal, weigh
                     dx, dy = px - others[t, i, 0], py - others[t, i, 1]
                     if dx * dx + dy * dy <= reach_sq[i] and _overlap(
                             px, py, cos_psi, sin_psi, ego_half_l, ego_half_w, others[t, i, 0], others[t, i, 1],
-                            cos_n[i], sin_n[i], 0.5 * sizes[i, 0], 0.5 * sizes[i, 1]):
+                            cos_n[t, i], sin_n[t, i], 0.5 * sizes[i, 0], 0.5 * sizes[i, 1]):
                         collision = True
                         break
             # swept arrival: the goal within the radius of the segment travelled this step
@@ -135,26 +129,39 @@ class CompiledDrivingCost:
     :param goal: ``(2,)`` world goal [m]; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
     :param config: the cost weights; ``config.dt`` is also the roll-outs' step (the solver's).
     :param ego_size: ``[length, width]`` [m].
+    :param neighbour_paths: ``(T, N, G, 3)``, T >= H: as for ``DrivingCost``.
     """
 
     def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
-                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), half_wheelbase: float = HALF_WHEELBASE):
+                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), half_wheelbase: float = HALF_WHEELBASE,
+                 neighbour_paths=None):
         self.config = config
         self.segments = segment_table(lane_graph)
         self.goal = np.asarray(goal, dtype=np.float64).reshape(2)
         self.neighbours = np.ascontiguousarray(np.asarray(neighbours, dtype=np.float64).reshape(-1, 4))
-        self.sizes = np.ascontiguousarray(np.asarray(sizes, dtype=np.float64).reshape(-1, 2))
+        paths, sizes = checked_paths(neighbour_paths, sizes, config)
+        self.paths = paths  # (T, N G, 3) or None (constant velocity)
+        self.sizes = np.ascontiguousarray(sizes)  # one row per predicted pose of a step
         self.ego_size = np.asarray(ego_size, dtype=np.float64)
         self.half_wheelbase = float(half_wheelbase)
         c = config
         self.weights = np.array([c.w_speed, c.target_speed, c.w_accel, c.w_steer, c.w_lateral, c.w_offroad,
                                  c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated")])
 
+    def neighbour_poses(self, horizon: int) -> np.ndarray:
+        """``(H, N, 3)`` the neighbours' ``[px, py, psi]`` at steps 1..H (the config's prediction)."""
+        if self.paths is None:
+            times = float(self.config.dt) * np.arange(1, horizon + 1)[:, None, None]
+            return np.ascontiguousarray(constant_velocity(self.neighbours, times)[..., :3])
+        if horizon > len(self.paths):
+            raise ValueError(f"the neighbours' paths cover {len(self.paths)} steps, the roll-outs {horizon}")
+        return np.ascontiguousarray(self.paths[:horizon])
+
     def rollout_cost(self, state: torch.Tensor, controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """States ``(K, H + 1, 4)`` and costs ``(K,)`` (without the control term) of ``controls``
         ``(K, H, 2)`` from ``state`` ``(4,)``, CPU tensors in ``controls``' dtype."""
         states, costs = rollout_costs(
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
-            self.segments, self.neighbours, self.sizes, self.ego_size, self.goal, self.weights, float(self.config.dt),
+            self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights, float(self.config.dt),
             self.half_wheelbase)
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

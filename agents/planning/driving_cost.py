@@ -8,7 +8,8 @@ last control is judged too; the paper's Algorithm 1 writes ``l(x_t, o_t, u_t)``)
 ``d_lat`` is the lateral offset to the closest valid lane centre-line of the lane graph (with the
 heading, ``LaneGraph.project``), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
 rule), collision the SAT test of ``holo_env.geometry.rectangles_overlap`` against every neighbour
-predicted at constant velocity in the world frame.
+predicted at constant velocity in the world frame (the paper), or along its lanes and route
+(``neighbour_prediction="route"``, ``holo_env.prediction``: the paths come with the planning state).
 
 Early termination: a roll-out ends at the first step that reaches the goal (the 1.5 m swept check
 of the env), collides or leaves the road. After that it is frozen: a roll-out that ended by
@@ -36,6 +37,7 @@ from holo_env.lane_graph import LaneGraph
 from holo_env.limits import LIMITS
 
 TERMINAL_COSTS = ("linear", "saturated")
+NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
 
 
 @dataclass(frozen=True)
@@ -52,11 +54,18 @@ class DrivingCostConfig:
     terminal: str = "linear"  # or "saturated" (eq. terminal_cost)
     w_terminal: float = 1.0  # the paper sweeps {1, 5, 10}
     arrival_radius: float = LIMITS.arrival_radius  # [m]
-    dt: float = LIMITS.control_period  # [s] for the neighbours' constant-velocity prediction
+    dt: float = LIMITS.control_period  # [s] the step of the neighbours' prediction
+    neighbour_prediction: str = "constant_velocity"  # the paper's; "route" (ours) along their lanes
+    neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
 
     def __post_init__(self):
         if self.terminal not in TERMINAL_COSTS:
             raise ValueError(f"DrivingCostConfig.terminal must be one of {TERMINAL_COSTS}, got {self.terminal!r}")
+        if self.neighbour_prediction not in NEIGHBOUR_PREDICTIONS:
+            raise ValueError(f"DrivingCostConfig.neighbour_prediction must be one of {NEIGHBOUR_PREDICTIONS}, "
+                             f"got {self.neighbour_prediction!r}")
+        if not self.neighbour_braking >= 0:
+            raise ValueError(f"DrivingCostConfig.neighbour_braking must be >= 0 [m/s^2], got {self.neighbour_braking!r}")
 
 
 def terminal_cost(distance: torch.Tensor, config: DrivingCostConfig) -> torch.Tensor:
@@ -76,6 +85,23 @@ def predict_neighbours(states: torch.Tensor, steps: torch.Tensor, dt: float) -> 
     return predicted[..., :2], predicted[..., 2]
 
 
+def checked_paths(paths, sizes, config: DrivingCostConfig):
+    """What a cost of ``config`` checks collisions against: ``(None, sizes)`` for constant velocity
+    (the cost predicts it), else every hypothesis as a neighbour of its own, ``(T, N G, 3)`` poses
+    and their ``(N G, 2)`` sizes, from ``paths`` ``(T, N, G, 3)`` (required then) and ``sizes`` ``(N, 2)``."""
+    sizes = np.asarray(sizes, dtype=float).reshape(-1, 2)
+    if config.neighbour_prediction != "route":
+        return None, sizes
+    if paths is None:
+        raise ValueError("neighbour_prediction='route' needs the neighbours' paths: plan on "
+                         "env.planning_state(prediction_times=...) (MPPIRefiner.observe does)")
+    paths = np.asarray(paths, dtype=float)
+    if paths.ndim != 4 or paths.shape[1] != len(sizes) or paths.shape[3] != 3:
+        raise ValueError(f"neighbour paths must be (T, {len(sizes)}, G, 3), got {paths.shape}")
+    t, n, g, _ = paths.shape
+    return paths.reshape(t, n * g, 3), np.repeat(sizes, g, axis=0)
+
+
 class DrivingCost:
     """``J(states (K, H + 1, 4), controls (K, H, 2)) -> (K,)`` for one planning step.
 
@@ -83,16 +109,21 @@ class DrivingCost:
     :param goal: ``(2,)`` world goal [m].
     :param neighbours: ``(N, 4)`` neighbour states ``[px, py, psi, v]`` now; ``sizes``: ``(N, 2)``.
     :param ego_size: ``[length, width]`` [m].
+    :param neighbour_paths: ``(T, N, G, 3)`` ``[px, py, psi]`` at steps 1..T, T >= H, G hypotheses
+        (``PlanningState.neighbour_paths``): what ``config.neighbour_prediction="route"`` checks
+        collisions against; unused otherwise.
     """
 
     def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
-                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32):
+                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32, neighbour_paths=None):
         kw = dict(device=device, dtype=dtype)
         self.config = config
         self.graph = lane_graph
         self.goal = torch.as_tensor(np.asarray(goal), **kw)
         self.neighbours = torch.as_tensor(np.asarray(neighbours).reshape(-1, 4), **kw)
-        self.sizes = torch.as_tensor(np.asarray(sizes).reshape(-1, 2), **kw)
+        paths, sizes = checked_paths(neighbour_paths, sizes, config)
+        self.paths = None if paths is None else torch.as_tensor(paths, **kw)
+        self.sizes = torch.as_tensor(sizes, **kw)  # one row per predicted pose of a step
         self.ego_size = torch.as_tensor(ego_size, **kw)
 
     def terms(self, states: torch.Tensor, controls: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -120,7 +151,7 @@ class DrivingCost:
         }
         offroad = ~on_road.reshape(k, t_count)
         collision = torch.zeros_like(offroad)
-        if len(self.neighbours):
+        if len(self.sizes):
             collision = self.collisions(states, steps)
         if previous_xy is None:
             arrived = torch.zeros_like(offroad)
@@ -134,7 +165,7 @@ class DrivingCost:
         SAT runs only on the pairs whose bounding circles touch (a handful of the K x T x N), so
         the cost is one distance per pair plus SAT on the close ones.
         """
-        positions, headings = predict_neighbours(self.neighbours, steps, self.config.dt)  # (T, N, 2)
+        positions, headings = self.neighbour_poses(steps)  # (T, N, 2), (T, N)
         ego_radius = 0.5 * torch.linalg.norm(self.ego_size)
         reach = ego_radius + 0.5 * torch.linalg.norm(self.sizes, dim=-1)  # (N,)
         dx = states[:, :, None, 0] - positions[None, :, :, 0]
@@ -146,6 +177,15 @@ class DrivingCost:
                                      positions[t, n], headings[t, n], self.sizes[n])
             collision[k[hit], t[hit]] = True
         return collision
+
+    def neighbour_poses(self, steps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Positions ``(T, N, 2)`` and headings ``(T, N)`` of the neighbours at ``steps`` ``(T,)`` (>= 1)."""
+        if self.paths is None:
+            return predict_neighbours(self.neighbours, steps, self.config.dt)
+        if int(steps.max()) > len(self.paths):
+            raise ValueError(f"the neighbours' paths cover {len(self.paths)} steps, the roll-outs {int(steps.max())}")
+        at = self.paths[steps - 1]
+        return at[..., :2], at[..., 2]
 
     def __call__(self, states: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
         cfg = self.config

@@ -120,8 +120,12 @@ class MPPIRefiner:
         self._episode = u.episode
 
     def observe(self) -> PlanningState:
-        """The env's current ``PlanningState`` (one call per control step)."""
-        return self.env.unwrapped.planning_state()
+        """The env's current ``PlanningState`` (one call per control step), with the neighbours'
+        paths over the horizon when the cost predicts them along their routes."""
+        if self.cost_config.neighbour_prediction != "route":
+            return self.env.unwrapped.planning_state()
+        times = self.cost_config.dt * np.arange(1, self.mppi_config.horizon + 1)
+        return self.env.unwrapped.planning_state(prediction_times=times, braking=self.cost_config.neighbour_braking)
 
     def prior(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI) from ``state``
@@ -143,9 +147,11 @@ class MPPIRefiner:
         graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], self.mppi_config,
                                                                      self.cost_config.dt))
         if self.compiled:
-            return CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config)
+            return CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
+                                       neighbour_paths=state.neighbour_paths)
         return DrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
-                           device=self.mppi_config.device, dtype=self.mppi_config.dtype)
+                           device=self.mppi_config.device, dtype=self.mppi_config.dtype,
+                           neighbour_paths=state.neighbour_paths)
 
     def __call__(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """The physical ``[a, delta]`` to execute now."""

@@ -1,0 +1,92 @@
+"""Where the other vehicles will be over a plan's horizon: the planner's neighbour prediction.
+
+Two models (``agents.planning.driving_cost.NEIGHBOUR_PREDICTIONS``):
+
+- ``"constant_velocity"`` (the paper's "Online rollout"): each vehicle keeps its world heading and
+  speed (``holo_env.geometry.constant_velocity``);
+- ``"route"`` (ours, ``route_paths``): a lane-following vehicle keeps its speed *along the lanes it
+  follows*: its target lane, then the rest of its planned route, with its lateral offset from the
+  target lane's centre decaying at the vehicle's own lateral time constant (highway-env's
+  ``ControlledVehicle.TAU_LATERAL``, the gain its steering applies). Anything without lanes (an
+  obstacle) falls back to constant velocity. With ``braking > 0`` each vehicle has a second
+  hypothesis, braking along its route to a stop, and a plan must avoid both.
+
+Why a second model: on curved lanes a straight-line prediction leaves the lane within the
+horizon. Measured 1.6 s ahead (H = 8 steps of 0.2 s) on vanilla-MPPI episodes, the error of the
+predicted position against the simulated one (``benchmarks/neighbour_prediction.py``): in the
+Roundabout median 2.33 m with constant velocity against 0.31 m along the route, in the
+Intersection a 99th percentile of 9.9 m against 3.4 m. The speed stays constant in both, so IDM's
+braking and yielding remain unpredicted: HOLO-MPPI's Roundabout crashes were mostly into a leader
+~5 m ahead that had slowed to 0-2 m/s, the planner's cost jumping to a collision 2-3 steps
+before, which the braking hypothesis makes it keep the gap for. The paper names learned neighbour behaviour "a natural
+extension"; this one needs no learning because the simulator's vehicles follow their lanes.
+
+Privileged, like the rest of ``PlanningState``: the routes come from the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from holo_env.geometry import constant_velocity
+
+
+def route_paths(vehicle, times: np.ndarray, deceleration: float = 0.0) -> np.ndarray:
+    """``(T, 3)`` ``[px, py, psi]`` of a highway-env ``ControlledVehicle`` at ``times`` ``(T,)`` [s] from now,
+    at constant speed or braking at ``deceleration`` [m/s^2] (> 0) until it stops.
+
+    highway-env's own ``predict_trajectory_constant_speed`` snaps the vehicle onto its current
+    lane's centre and fails on a route edge with fewer lanes than the current one (an index
+    error in roundabouts); here the lane is the one the vehicle steers to (``target_lane_index``)
+    and a lane id missing on the next edge falls back to that edge's last lane.
+    """
+    network = vehicle.road.network
+    index = vehicle.target_lane_index
+    s, lateral = network.get_lane(index).local_coordinates(vehicle.position)
+    route = list(vehicle.route or [])
+    if not route or route[0][:2] != index[:2]:
+        route = [index] + route
+    lanes = []
+    for start, end, lane_id in route:
+        edge = network.graph[start][end]
+        lanes.append(edge[min(index[2] if lane_id is None else lane_id, len(edge) - 1)])
+    tau = getattr(vehicle, "TAU_LATERAL", 0.6)
+    paths = np.empty((len(times), 3))
+    speed = max(float(vehicle.speed), 0.0)
+    for row, time in enumerate(np.asarray(times, dtype=float)):
+        moving = min(time, speed / deceleration) if deceleration > 0 else time
+        along, k = s + speed * moving - 0.5 * deceleration * moving**2, 0
+        while k + 1 < len(lanes) and along > lanes[k].length:
+            along -= lanes[k].length
+            k += 1
+        paths[row, :2] = lanes[k].position(along, lateral * math.exp(-time / tau))
+        paths[row, 2] = lanes[k].heading_at(along)
+    return paths
+
+
+def predict_paths(others: list, times: np.ndarray, model: str = "route", braking: float = 0.0) -> np.ndarray:
+    """``(T, M, G, 3)`` ``[px, py, psi]`` of the highway-env vehicles and objects ``others`` at
+    ``times`` ``(T,)``: G hypotheses per vehicle, each of which a plan must avoid.
+
+    :param model: ``"route"`` (``route_paths`` for every vehicle that follows lanes) or
+        ``"constant_velocity"`` (all of them).
+    :param braking: [m/s^2] with ``> 0``, a second hypothesis (G = 2): the vehicle brakes at this
+        rate along its route until it stops (an obstacle's second is its first: it stands still).
+    """
+    if model not in ("route", "constant_velocity"):
+        raise ValueError(f"predict_paths: model must be 'route' or 'constant_velocity', got {model!r}")
+    if not braking >= 0:
+        raise ValueError(f"predict_paths: braking must be >= 0 [m/s^2], got {braking!r}")
+    times = np.asarray(times, dtype=float).reshape(-1)
+    decelerations = (0.0, braking) if braking > 0 else (0.0,)
+    paths = np.empty((len(times), len(others), len(decelerations), 3))
+    for i, other in enumerate(others):
+        if model == "route" and getattr(other, "target_lane_index", None) is not None:
+            for g, deceleration in enumerate(decelerations):
+                paths[:, i, g] = route_paths(other, times, deceleration)
+        else:
+            state = np.array([other.position[0], other.position[1], other.heading, getattr(other, "speed", 0.0)])
+            paths[:, i] = constant_velocity(state, times[:, None])[:, None, :3]
+    return paths
