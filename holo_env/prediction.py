@@ -14,7 +14,7 @@ Two models (``agents.planning.driving_cost.NEIGHBOUR_PREDICTIONS``):
 Why a second model: on curved lanes a straight-line prediction leaves the lane within the
 horizon. Measured 1.6 s ahead (H = 8 steps of 0.2 s) on vanilla-MPPI episodes, the error of the
 predicted position against the simulated one (``benchmarks/neighbour_prediction.py``): in the
-Roundabout median 2.33 m with constant velocity against 0.31 m along the route, in the
+Roundabout median 2.33 m with constant velocity against 0.33 m along the route, in the
 Intersection a 99th percentile of 9.9 m against 3.4 m. The speed stays constant in both, so IDM's
 braking and yielding remain unpredicted: HOLO-MPPI's Roundabout crashes were mostly into a leader
 ~5 m ahead that had slowed to 0-2 m/s, the planner's cost jumping to a collision 2-3 steps

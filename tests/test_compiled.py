@@ -33,15 +33,16 @@ def _near_lane_states(graph, rng, n):
     return np.column_stack([xy, heading, rng.uniform(-1, 12, n)])
 
 
-def _recorded_states(scenario, steps=25, seed=0):
-    """Planning states of an MPPI-driven episode (the reference planner), every 5th step."""
+def _recorded_states(scenario, steps=25, seed=0, prediction_times=None):
+    """Planning states of an MPPI-driven episode (the reference planner), every 5th step (with the
+    neighbours' paths along their routes at ``prediction_times``, if given)."""
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     env.reset(seed=seed)
     planner = MPPIRefiner(env, "none", compiled=False)
     states = []
     for step in range(steps):
         if step % 5 == 0:
-            states.append(env.unwrapped.planning_state())
+            states.append(env.unwrapped.planning_state(prediction_times, braking=5.0))
         _, _, terminated, truncated, _ = env.step(planner())
         if terminated or truncated:
             break
@@ -85,17 +86,21 @@ def test_compiled_meta_action_model_equals_g(scenario):
     env.close()
 
 
-@pytest.mark.parametrize("terminal", ["linear", "saturated"])
+@pytest.mark.parametrize("terminal, prediction", [("linear", "constant_velocity"), ("saturated", "constant_velocity"),
+                                                  ("linear", "route")])
 @pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
-def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal):
-    config = DrivingCostConfig(terminal=terminal)
+def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal, prediction):
+    config = DrivingCostConfig(terminal=terminal, neighbour_prediction=prediction)
     mppi = MPPIConfig()
     solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, mppi, seed=0)
     events = 0
-    for state in _recorded_states(scenario):
+    times = config.dt * np.arange(1, mppi.horizon + 1) if prediction == "route" else None
+    for state in _recorded_states(scenario, prediction_times=times):
         graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], mppi, config.dt))
-        reference = DrivingCost(graph, state.goal, state.neighbours, state.sizes, config)
-        compiled = CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, config)
+        reference = DrivingCost(graph, state.goal, state.neighbours, state.sizes, config,
+                                neighbour_paths=state.neighbour_paths)
+        compiled = CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, config,
+                                       neighbour_paths=state.neighbour_paths)
         samples = solver.sample(torch.zeros(mppi.horizon, 2))
         x0 = torch.as_tensor(state.ego, dtype=torch.float32)
         rollouts = solver.rollout(x0, samples)
