@@ -99,8 +99,10 @@ def test_a_plan_holding_its_speed_behind_a_leader_collides_only_if_the_leader_br
         rollout[0, t + 1] = bicycle_step(rollout[0, t:t + 1], controls[0, t:t + 1], DT)[0]
     graph = state.lane_graph.local(state.ego[:2], planning_reach(9.0, MPPIConfig(), DT))
     costs = {}
-    for name, config in {"paper": DrivingCostConfig(), "route": DrivingCostConfig(neighbour_prediction="route")}.items():
-        cost = cost_class(graph, state.goal, state.neighbours, state.sizes, config, neighbour_paths=state.neighbour_paths)
+    configs = {"paper": DrivingCostConfig(), "route": DrivingCostConfig(neighbour_prediction="route")}
+    for name, config in configs.items():
+        cost = cost_class(graph, state.goal, state.neighbours, state.sizes, config,
+                          neighbour_paths=state.neighbour_paths)
         costs[name] = float(cost.rollout_cost(x0, controls)[1][0] if cost_class is CompiledDrivingCost
                             else cost(rollout, controls)[0])
     # constant velocity: the gap stays 10 m; braking at 5 m/s^2 the leader is hit within 1.6 s

@@ -162,6 +162,6 @@ class CompiledDrivingCost:
         ``(K, H, 2)`` from ``state`` ``(4,)``, CPU tensors in ``controls``' dtype."""
         states, costs = rollout_costs(
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
-            self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights, float(self.config.dt),
-            self.half_wheelbase)
+            self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights,
+            float(self.config.dt), self.half_wheelbase)
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

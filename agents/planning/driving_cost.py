@@ -65,7 +65,8 @@ class DrivingCostConfig:
             raise ValueError(f"DrivingCostConfig.neighbour_prediction must be one of {NEIGHBOUR_PREDICTIONS}, "
                              f"got {self.neighbour_prediction!r}")
         if not self.neighbour_braking >= 0:
-            raise ValueError(f"DrivingCostConfig.neighbour_braking must be >= 0 [m/s^2], got {self.neighbour_braking!r}")
+            raise ValueError("DrivingCostConfig.neighbour_braking must be >= 0 [m/s^2], "
+                             f"got {self.neighbour_braking!r}")
 
 
 def terminal_cost(distance: torch.Tensor, config: DrivingCostConfig) -> torch.Tensor:
