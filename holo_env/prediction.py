@@ -33,9 +33,10 @@ import numpy as np
 from holo_env.geometry import constant_velocity
 
 
-def route_paths(vehicle, times: np.ndarray, deceleration: float = 0.0) -> np.ndarray:
-    """``(T, 3)`` ``[px, py, psi]`` of a highway-env ``ControlledVehicle`` at ``times`` ``(T,)`` [s] from now,
-    at constant speed or braking at ``deceleration`` [m/s^2] (> 0) until it stops.
+def route_paths(vehicle, times: np.ndarray, decelerations=(0.0,)) -> np.ndarray:
+    """``(T, G, 3)`` ``[px, py, psi]`` of a highway-env ``ControlledVehicle`` at ``times`` ``(T,)`` [s]
+    from now, one column per hypothesis of ``decelerations`` ``(G,)`` [m/s^2]: 0 keeps its speed, a
+    positive one brakes at that rate until it stops.
 
     highway-env's own ``predict_trajectory_constant_speed`` snaps the vehicle onto its current
     lane's centre and fails on a route edge with fewer lanes than the current one (an index
@@ -53,16 +54,19 @@ def route_paths(vehicle, times: np.ndarray, deceleration: float = 0.0) -> np.nda
         edge = network.graph[start][end]
         lanes.append(edge[min(index[2] if lane_id is None else lane_id, len(edge) - 1)])
     tau = getattr(vehicle, "TAU_LATERAL", 0.6)
-    paths = np.empty((len(times), 3))
+    times = np.asarray(times, dtype=float).reshape(-1)
+    paths = np.empty((len(times), len(decelerations), 3))
     speed = max(float(vehicle.speed), 0.0)
-    for row, time in enumerate(np.asarray(times, dtype=float)):
-        moving = min(time, speed / deceleration) if deceleration > 0 else time
-        along, k = s + speed * moving - 0.5 * deceleration * moving**2, 0
-        while k + 1 < len(lanes) and along > lanes[k].length:
-            along -= lanes[k].length
-            k += 1
-        paths[row, :2] = lanes[k].position(along, lateral * math.exp(-time / tau))
-        paths[row, 2] = lanes[k].heading_at(along)
+    for row, time in enumerate(times):
+        offset = lateral * math.exp(-time / tau)
+        for g, deceleration in enumerate(decelerations):
+            moving = min(time, speed / deceleration) if deceleration > 0 else time
+            along, k = s + speed * moving - 0.5 * deceleration * moving**2, 0
+            while k + 1 < len(lanes) and along > lanes[k].length:
+                along -= lanes[k].length
+                k += 1
+            paths[row, g, :2] = lanes[k].position(along, offset)
+            paths[row, g, 2] = lanes[k].heading_at(along)
     return paths
 
 
@@ -84,8 +88,7 @@ def predict_paths(others: list, times: np.ndarray, model: str = "route", braking
     paths = np.empty((len(times), len(others), len(decelerations), 3))
     for i, other in enumerate(others):
         if model == "route" and getattr(other, "target_lane_index", None) is not None:
-            for g, deceleration in enumerate(decelerations):
-                paths[:, i, g] = route_paths(other, times, deceleration)
+            paths[:, i] = route_paths(other, times, decelerations)
         else:
             state = np.array([other.position[0], other.position[1], other.heading, getattr(other, "speed", 0.0)])
             paths[:, i] = constant_velocity(state, times[:, None])[:, None, :3]

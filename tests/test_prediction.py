@@ -57,7 +57,7 @@ def test_the_braking_hypothesis_stops_after_the_braking_distance():
     env.reset(seed=0)
     vehicle = next(v for v in env.unwrapped._others() if hasattr(v, "target_lane_index") and v.speed > 3)
     times = np.linspace(0.05, 6.0, 120)
-    braking, constant = route_paths(vehicle, times, deceleration=5.0), route_paths(vehicle, times)
+    constant, braking = route_paths(vehicle, times, decelerations=(0.0, 5.0)).transpose(1, 0, 2)
     start = vehicle.position
     travelled = np.linalg.norm(braking[:, :2] - start, axis=1)
     assert np.all(np.diff(travelled) >= -1e-9)  # never backwards
