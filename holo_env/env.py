@@ -223,7 +223,8 @@ class HoloDrivingEnv(gym.Env):
         neighbours, sizes = self.neighbour_states()
         paths = None if prediction_times is None else self.neighbour_paths(prediction_times, braking)
         return PlanningState(self.ego_state(), neighbours, sizes, self.goal.copy(), self.lane_graph,
-                             self.config.meta_action, neighbour_paths=paths)
+                             self.config.meta_action, neighbour_paths=paths,
+                             goal_lane=self._require().goal_region[0])
 
     def _require(self) -> Scenario:
         if self._scenario is None:

@@ -61,6 +61,7 @@ class LaneGraph:
     - ``left_neighbour (L,)``, ``right_neighbour (L,)``: lane number of the adjacent lane on the
       same road (highway-env's side lanes, id - 1 / id + 1), ``-1`` where there is none;
     - ``line_types (L, 2)``: highway-env ``LineType`` of the left and right lane borders;
+      ``crossable (L, 2)``: whether a lane change may cross them (not a continuous line);
     - ``after_fork (L,)``: the lane starts where several roads branch (intersection, ring exits);
     - ``left_choice (L,)``, ``right_choice (L,)``: the lane LANE_LEFT / LANE_RIGHT target from
       each lane (itself when there is none; see ``_lane_choices`` for the rule);
@@ -103,6 +104,8 @@ class LaneGraph:
         self.widths = np.asarray([lane.width_at(0.0) for lane in lanes])
         self.seg_width = self.widths[self.seg_lane]
         self.line_types = np.asarray([list(lane.line_types) for lane in lanes])
+        # (L, 2): the left / right border may be crossed (not a continuous line)
+        self.crossable = ~np.isin(self.line_types, [LineType.CONTINUOUS, LineType.CONTINUOUS_LINE])
         self.outline = tuple(_centre_line(lane)[0] for lane in lanes)  # (P, 2) samples, for drawing
         # Global, strictly increasing coordinate for batched "which segment holds s on lane l"
         self.lane_offset = np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
@@ -135,6 +138,7 @@ class LaneGraph:
         # chosen its branch, e.g. it is inside the intersection or on the ring past an exit.
         self.after_fork = np.asarray([len(network.graph[index[0]]) > 1 for index in lane_ids])
         self._tensor_cache: dict = {}
+        self._goal_lane_cache: dict = {}  # lane_changes_to's answers, shared with local views
         self._local_index: np.ndarray | None = None  # set on views made by ``local``
         self._local_cache: dict = {}
         self._query_has_arcs = self.has_arcs
@@ -153,6 +157,11 @@ class LaneGraph:
             tuple(dict.fromkeys([*near[i], *[c for n in near[i] for c in self.successors[n]]]))
             for i in range(len(lane_ids))
         )
+        # (L, L) bool: [i, j] when j is one of local_candidates[i]
+        self.candidate_matrix = np.zeros((len(lane_ids), len(lane_ids)), dtype=bool)
+        for i, candidates in enumerate(self.local_candidates):
+            self.candidate_matrix[i, list(candidates)] = True
+        self.candidate_matrix.setflags(write=False)
 
     def _lane_choices(self) -> tuple[np.ndarray, np.ndarray]:
         """The lane a LANE_LEFT / LANE_RIGHT command targets from each lane (the branch rule).
@@ -172,7 +181,7 @@ class LaneGraph:
         left = np.arange(n)
         right = np.arange(n)
         start = self.seg_start[self.seg_first[:-1]]
-        crossable = ~np.isin(self.line_types, [LineType.CONTINUOUS, LineType.CONTINUOUS_LINE])
+        crossable = self.crossable
         for i in range(n):
             if self.left_neighbour[i] >= 0 and crossable[i, 0]:
                 left[i] = self.left_neighbour[i]
@@ -196,6 +205,38 @@ class LaneGraph:
             if right[i] == i and more_right:
                 right[i] = min(more_right, key=offset.get)
         return left, right
+
+    def lane_changes_to(self, goal_lane: int) -> np.ndarray:
+        """``(L,)`` float: the fewest lane changes from each lane to ``goal_lane``, ``inf`` where it
+        cannot be reached.
+
+        A lane reaches the goal lane through its successors (free) and through changes to a side
+        lane across a border that may be crossed (``crossable``; one change each): a 0-1 shortest
+        path on the reversed graph. Cached per goal lane (the graph is immutable).
+        """
+        goal_lane = int(goal_lane)
+        if not 0 <= goal_lane < self.num_lanes:
+            raise ValueError(f"LaneGraph.lane_changes_to: lane {goal_lane} is not one of the {self.num_lanes} lanes")
+        if goal_lane not in self._goal_lane_cache:
+            changes = np.full(self.num_lanes, np.inf)
+            changes[goal_lane] = 0.0
+            for _ in range(self.num_lanes):  # Bellman-Ford: at most L rounds on L lanes
+                before = changes.copy()
+                for i in range(self.num_lanes):
+                    options = [changes[j] for j in self.successors[i]]
+                    options += [changes[n] + 1.0 for n in self.side_lanes(i)]
+                    changes[i] = min([changes[i], *options])
+                if np.array_equal(before, changes):
+                    break
+            changes.setflags(write=False)
+            self._goal_lane_cache[goal_lane] = changes
+        return self._goal_lane_cache[goal_lane]
+
+    def side_lanes(self, lane: int) -> list[int]:
+        """The side lanes of ``lane`` that a lane change may reach (left first): a neighbour on the
+        same road across a border that is not a continuous line (``_lane_choices`` rule 1)."""
+        return [int(n[lane]) for n, ok in ((self.left_neighbour, self.crossable[:, 0]),
+                                           (self.right_neighbour, self.crossable[:, 1])) if n[lane] >= 0 and ok[lane]]
 
     # ------------------------------------------------------------------ helpers
     @property

@@ -28,6 +28,8 @@ class PlanningState:
     :param neighbour_paths: ``(T, M, G, 3)`` ``[px, py, psi]`` of the neighbours predicted along their
         routes at ``dt, 2 dt, ... T dt``, G hypotheses each (``holo_env.prediction``), or ``None``:
         the planner's ``neighbour_prediction="route"`` needs them, constant velocity does not.
+    :param goal_lane: the lane number of the goal (the env's own; ``None``: the lane closest to
+        ``goal``), what a cost with ``w_goal_lane > 0`` measures the way to.
     """
 
     ego: np.ndarray
@@ -37,6 +39,7 @@ class PlanningState:
     lane_graph: LaneGraph
     meta_action: MetaActionConfig = DEFAULT_META
     neighbour_paths: np.ndarray | None = None
+    goal_lane: int | None = None
 
     def __post_init__(self):
         shapes = {"ego": (self.ego, (4,)), "goal": (self.goal, (2,))}
@@ -53,3 +56,8 @@ class PlanningState:
                                   or not np.all(np.isfinite(paths))):
             raise ValueError(f"PlanningState.neighbour_paths: expected a finite (T, {m}, G, 3) array for the {m} "
                              f"neighbours, got shape {np.shape(paths)}")
+        if self.goal_lane is None:  # frozen: set once, as if passed
+            object.__setattr__(self, "goal_lane", int(self.lane_graph.closest_lane(np.reshape(self.goal, (1, 2)))[0]))
+        elif not 0 <= int(self.goal_lane) < self.lane_graph.num_lanes:
+            raise ValueError(f"PlanningState.goal_lane: {self.goal_lane} is not one of the "
+                             f"{self.lane_graph.num_lanes} lanes")

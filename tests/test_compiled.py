@@ -86,11 +86,12 @@ def test_compiled_meta_action_model_equals_g(scenario):
     env.close()
 
 
-@pytest.mark.parametrize("terminal, prediction", [("linear", "constant_velocity"), ("saturated", "constant_velocity"),
-                                                  ("linear", "route")])
+@pytest.mark.parametrize("terminal, prediction, w_goal_lane", [
+    ("linear", "constant_velocity", 0.0), ("saturated", "constant_velocity", 0.0), ("linear", "route", 0.0),
+    ("linear", "constant_velocity", 2.0)])
 @pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
-def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal, prediction):
-    config = DrivingCostConfig(terminal=terminal, neighbour_prediction=prediction)
+def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal, prediction, w_goal_lane):
+    config = DrivingCostConfig(terminal=terminal, neighbour_prediction=prediction, w_goal_lane=w_goal_lane)
     mppi = MPPIConfig()
     solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, mppi, seed=0)
     events = 0
@@ -98,9 +99,9 @@ def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, term
     for state in _recorded_states(scenario, prediction_times=times):
         graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], mppi, config.dt))
         reference = DrivingCost(graph, state.goal, state.neighbours, state.sizes, config,
-                                neighbour_paths=state.neighbour_paths)
+                                neighbour_paths=state.neighbour_paths, goal_lane=state.goal_lane)
         compiled = CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, config,
-                                       neighbour_paths=state.neighbour_paths)
+                                       neighbour_paths=state.neighbour_paths, goal_lane=state.goal_lane)
         samples = solver.sample(torch.zeros(mppi.horizon, 2))
         x0 = torch.as_tensor(state.ego, dtype=torch.float32)
         rollouts = solver.rollout(x0, samples)

@@ -27,8 +27,8 @@ import torch
 from numba import njit
 
 from agents.planning.compiled_dynamics import bicycle_step_one
-from agents.planning.compiled_lanes import project_point, segment_table
-from agents.planning.driving_cost import DrivingCostConfig, checked_paths
+from agents.planning.compiled_lanes import LANE, project_point, segment_table
+from agents.planning.driving_cost import DrivingCostConfig, checked_goal_lane, checked_paths, goal_lane_tables
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
@@ -54,20 +54,29 @@ def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_h
 
 
 @njit(cache=True)
-def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase):
+def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase, goal_lane,
+                  candidates):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
     :param seg: ``(S, C)`` ``compiled_lanes.segment_table``.
     :param others: ``(H, N, 3)`` the neighbours' predicted ``[px, py, psi]`` at steps 1..H; ``sizes``: ``(N, 2)``.
     :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
-    :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated]``.
+    :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated,
+        w_goal_lane]``.
+    :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` and ``candidates`` ``(L, L)``
+        ``LaneGraph.candidate_matrix`` (``(3, 0)`` and ``(0, 0)`` when ``w_goal_lane`` is 0).
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
     """
     k_count, horizon = controls.shape[0], controls.shape[1]
     w_v, v_star, w_a, w_delta, w_lat, w_off, w_col, w_term, radius, saturated = (
         weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6], weights[7],
         weights[8], weights[9])
+    w_goal_lane = weights[10]
+    start_lane = -1
+    if w_goal_lane > 0.0:
+        start_row = project_point(state[0], state[1], state[2], seg, -1)[0]
+        start_lane = int(seg[start_row, LANE])
     n = others.shape[1]
     cos_n, sin_n = np.cos(others[:, :, 2]), np.sin(others[:, :, 2])  # (H, N)
     ego_half_l, ego_half_w = 0.5 * ego_size[0], 0.5 * ego_size[1]
@@ -86,6 +95,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         total, frozen, ended = 0.0, 0.0, False
         row = -1  # the segment the previous step chose: scored first (project_point's hint)
         final_x, final_y = px, py
+        final_row, final_lateral = -1, 0.0
         for t in range(horizon):
             accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
             prev_x, prev_y = px, py
@@ -114,11 +124,18 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             penalty = (w_off if not on_road else 0.0) + (w_col if collision else 0.0)
             total += (w_v * (v - v_star) ** 2 + w_a * accel * accel + w_delta * steer * steer
                       + w_lat * lateral * lateral + penalty)
-            final_x, final_y = px, py
+            final_x, final_y, final_row, final_lateral = px, py, row, lateral
             if arrived or collision or not on_road:
                 ended, frozen = True, penalty
         distance = math.sqrt((final_x - goal[0]) ** 2 + (final_y - goal[1]) ** 2)
         costs[k] = total + w_term * (100.0 * distance / (10.0 + distance) if saturated else distance)
+        if w_goal_lane > 0.0:
+            lane = int(seg[final_row, LANE])
+            if candidates[start_lane, lane]:  # driving_cost.goal_lane_offset
+                toward = goal_lane[2, lane] if final_lateral > 0 else goal_lane[1, lane]
+                costs[k] += w_goal_lane * (goal_lane[0, lane] + toward * abs(final_lateral))
+            else:
+                costs[k] += w_goal_lane * goal_lane[0, start_lane]
     return states, costs
 
 
@@ -129,12 +146,12 @@ class CompiledDrivingCost:
     :param goal: ``(2,)`` world goal [m]; ``neighbours``: ``(N, 4)`` now; ``sizes``: ``(N, 2)``.
     :param config: the cost weights; ``config.dt`` is also the roll-outs' step (the solver's).
     :param ego_size: ``[length, width]`` [m].
-    :param neighbour_paths: ``(T, N, G, 3)``, T >= H: as for ``DrivingCost``.
+    :param neighbour_paths: ``(T, N, G, 3)``, T >= H; ``goal_lane``: as for ``DrivingCost``.
     """
 
     def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
                  ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), half_wheelbase: float = HALF_WHEELBASE,
-                 neighbour_paths=None):
+                 neighbour_paths=None, goal_lane: int | None = None):
         self.config = config
         self.segments = segment_table(lane_graph)
         self.goal = np.asarray(goal, dtype=np.float64).reshape(2)
@@ -146,7 +163,12 @@ class CompiledDrivingCost:
         self.half_wheelbase = float(half_wheelbase)
         c = config
         self.weights = np.array([c.w_speed, c.target_speed, c.w_accel, c.w_steer, c.w_lateral, c.w_offroad,
-                                 c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated")])
+                                 c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated"),
+                                 c.w_goal_lane])
+        self.goal_lane, self.candidates = np.zeros((3, 0)), np.zeros((0, 0), dtype=bool)
+        if c.w_goal_lane > 0:
+            self.goal_lane = goal_lane_tables(lane_graph, checked_goal_lane(goal_lane))
+            self.candidates = np.ascontiguousarray(lane_graph.candidate_matrix)
 
     def neighbour_poses(self, horizon: int) -> np.ndarray:
         """``(H, N, 3)`` the neighbours' ``[px, py, psi]`` at steps 1..H (the config's prediction)."""
@@ -163,5 +185,5 @@ class CompiledDrivingCost:
         states, costs = rollout_costs(
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
             self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights,
-            float(self.config.dt), self.half_wheelbase)
+            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates)
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

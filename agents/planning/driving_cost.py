@@ -21,6 +21,14 @@ again at every remaining step (so failing earlier costs more, never less). The t
 
 with ``g_H`` the goal in the ego frame (its norm is the world distance to the goal).
 
+Extension, off by default (``w_goal_lane = 0``, the paper): ``Phi`` also charges
+``w_goal_lane * goal_lane_offset(x_H)``, the lateral way [m] the last live state still has to go
+to the goal's lane (``goal_lane_offset``). Why: the distance ``||g_H||`` hardly tells lanes apart
+far from the goal (one lane off 100 m ahead adds 0.08 m), while ``w_lat d_lat^2`` charges the
+first metres of every lane change, so MPPI on the paper's cost holds its lane until the goal is
+a few steps away and then misses it by a lane when the gap is taken (vanilla MPPI's Straight
+time-outs), and overrules a prior that changes lanes early.
+
 Letters: K samples, H horizon, N neighbours.
 """
 
@@ -57,6 +65,7 @@ class DrivingCostConfig:
     dt: float = LIMITS.control_period  # [s] the step of the neighbours' prediction
     neighbour_prediction: str = "constant_velocity"  # the paper's; "route" (ours) along their lanes
     neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
+    w_goal_lane: float = 0.0  # [1/m] terminal: the lateral way left to the goal's lane (ours; paper: 0)
 
     def __post_init__(self):
         if self.terminal not in TERMINAL_COSTS:
@@ -64,6 +73,8 @@ class DrivingCostConfig:
         if self.neighbour_prediction not in NEIGHBOUR_PREDICTIONS:
             raise ValueError(f"DrivingCostConfig.neighbour_prediction must be one of {NEIGHBOUR_PREDICTIONS}, "
                              f"got {self.neighbour_prediction!r}")
+        if not self.w_goal_lane >= 0:
+            raise ValueError(f"DrivingCostConfig.w_goal_lane must be >= 0, got {self.w_goal_lane!r}")
         if not self.neighbour_braking >= 0:
             raise ValueError("DrivingCostConfig.neighbour_braking must be >= 0 [m/s^2], "
                              f"got {self.neighbour_braking!r}")
@@ -74,6 +85,53 @@ def terminal_cost(distance: torch.Tensor, config: DrivingCostConfig) -> torch.Te
     if config.terminal == "linear":
         return config.w_terminal * distance
     return config.w_terminal * 100.0 * distance / (10.0 + distance)
+
+
+def goal_lane_offset(lanes, d, tables, start_lane: int, candidates):
+    """``(N,)`` the lateral way [m] left to the goal's lane from lane coordinates.
+
+    ``n width + a_right max(d, 0) + a_left max(-d, 0)`` on a lane ``n`` changes from the goal
+    lane (``goal_lane_tables``), ``a_side`` -1 where the side lane is a change closer, +1 where it
+    is one farther, 0 else: it falls continuously as the ego moves toward the goal lane (each
+    border is half a width from both sides), is 0 on the centre of any lane that reaches the goal
+    lane without a change, and grows as it drifts toward a lane farther away. A lane the roll-out
+    cannot have reached from ``start_lane`` in a horizon (not in its ``LaneGraph.local_candidates``,
+    e.g. the main road seen from the merge ramp, with no crossable border between them) counts as
+    ``start_lane``'s centre: the closest lane of a point near the edge may be such a lane, and
+    crediting it would draw the plans to that edge and off the road.
+
+    :param lanes: ``(N,)`` lane numbers; ``d``: ``(N,)`` [m], positive to the right;
+        ``tables``: ``(3, L)`` ``[n width, a_left, a_right]``; ``candidates``: ``(L, L)`` bool
+        (``LaneGraph.candidate_matrix``); all in the type of ``d`` (torch or numpy).
+    """
+    xp = torch if torch.is_tensor(d) else np
+    base, toward_left, toward_right = tables[0][lanes], tables[1][lanes], tables[2][lanes]
+    offset = base + toward_right * xp.clip(d, 0, None) + toward_left * xp.clip(-d, 0, None)
+    return xp.where(candidates[start_lane][lanes], offset, tables[0][start_lane])
+
+
+def checked_goal_lane(goal_lane) -> int:
+    """``goal_lane`` as an int, or a message naming where a cost with ``w_goal_lane > 0`` gets it."""
+    if goal_lane is None:
+        raise ValueError("w_goal_lane > 0 needs the goal's lane: pass goal_lane= "
+                         "(PlanningState.goal_lane; MPPIRefiner.cost does)")
+    return int(goal_lane)
+
+
+def goal_lane_tables(graph: LaneGraph, goal_lane: int) -> np.ndarray:
+    """``(3, L)`` float ``[n width, a_left, a_right]`` of ``goal_lane_offset``: each lane's
+    ``LaneGraph.lane_changes_to`` (a lane that cannot reach the goal lane counts one change more
+    than the farthest that can) times its width [m], and the sign of the change to each side lane
+    (0 where there is none)."""
+    changes = graph.lane_changes_to(goal_lane)
+    reachable = np.isfinite(changes)
+    changes = np.where(reachable, changes, changes[reachable].max() + 1.0)
+    toward = np.zeros((2, graph.num_lanes))
+    for side, neighbours in enumerate((graph.left_neighbour, graph.right_neighbour)):
+        for i in range(graph.num_lanes):
+            if neighbours[i] >= 0 and graph.crossable[i, side]:
+                toward[side, i] = np.sign(changes[neighbours[i]] - changes[i])
+    return np.concatenate([(changes * graph.widths)[None], toward])
 
 
 def predict_neighbours(states: torch.Tensor, steps: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -113,11 +171,18 @@ class DrivingCost:
     :param neighbour_paths: ``(T, N, G, 3)`` ``[px, py, psi]`` at steps 1..T, T >= H, G hypotheses
         (``PlanningState.neighbour_paths``): what ``config.neighbour_prediction="route"`` checks
         collisions against; unused otherwise.
+    :param goal_lane: the lane number of the goal (``PlanningState.goal_lane``): what
+        ``config.w_goal_lane > 0`` measures the lateral way left to; unused otherwise.
     """
 
     def __init__(self, lane_graph: LaneGraph, goal, neighbours, sizes, config: DrivingCostConfig = DrivingCostConfig(),
-                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32, neighbour_paths=None):
+                 ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32, neighbour_paths=None,
+                 goal_lane: int | None = None):
         kw = dict(device=device, dtype=dtype)
+        self.goal_lane = None  # (tables, candidates) of goal_lane_offset when the cost measures the way to it
+        if config.w_goal_lane > 0:
+            self.goal_lane = (torch.as_tensor(goal_lane_tables(lane_graph, checked_goal_lane(goal_lane)), **kw),
+                              torch.tensor(np.array(lane_graph.candidate_matrix), device=device))
         self.config = config
         self.graph = lane_graph
         self.goal = torch.as_tensor(np.asarray(goal), **kw)
@@ -206,5 +271,15 @@ class DrivingCost:
         # Terminal cost at the last live state: the first ending step, else x_H.
         last = torch.where(ended.any(1), first_end.to(torch.long).argmax(1), torch.full_like(stage, states.shape[1] - 2,
                                                                                               dtype=torch.long))
-        final_xy = states[torch.arange(states.shape[0]), last + 1, :2]
-        return stage + terminal_cost(torch.linalg.norm(final_xy - self.goal, dim=-1), cfg)
+        rows = torch.arange(states.shape[0])
+        final_xy = states[rows, last + 1, :2]
+        terminal = terminal_cost(torch.linalg.norm(final_xy - self.goal, dim=-1), cfg)
+        if self.goal_lane is not None:
+            terminal = terminal + cfg.w_goal_lane * self.goal_lane_offset(states[rows, last + 1], states[0, 0])
+        return stage + terminal
+
+    def goal_lane_offset(self, states: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` ``goal_lane_offset`` [m] of states ``(N, 4)`` reached from ``start`` ``(4,)``."""
+        start_lane = int(self.graph.project(start[None, :2], start[None, 2]).lane[0])
+        projection = self.graph.project(states[:, :2], states[:, 2])
+        return goal_lane_offset(projection.lane, projection.d, *self.goal_lane[:1], start_lane, self.goal_lane[1])

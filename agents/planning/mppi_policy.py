@@ -148,10 +148,10 @@ class MPPIRefiner:
                                                                      self.cost_config.dt))
         if self.compiled:
             return CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
-                                       neighbour_paths=state.neighbour_paths)
+                                       neighbour_paths=state.neighbour_paths, goal_lane=state.goal_lane)
         return DrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
                            device=self.mppi_config.device, dtype=self.mppi_config.dtype,
-                           neighbour_paths=state.neighbour_paths)
+                           neighbour_paths=state.neighbour_paths, goal_lane=state.goal_lane)
 
     def __call__(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """The physical ``[a, delta]`` to execute now."""
