@@ -55,7 +55,7 @@ import numpy as np
 from tqdm import tqdm
 
 import holo_env
-from agents.planning.driving_cost import NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
+from agents.planning.driving_cost import LANE_REFERENCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
 from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
 from agents.planning.mppi import MPPIConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
@@ -69,21 +69,23 @@ from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_
 def parse_cost(setting: str) -> DrivingCostConfig:
     """``"saturated:5"`` -> the driving cost with that terminal form and weight. More fields, in any
     order: the neighbours' prediction by name (``"linear:1:route"``; default the paper's constant
-    velocity) and ``goal_lane=W``, the weight of the lateral way left to the goal's lane
-    (``"linear:1:route:goal_lane=2"``; default 0, the paper)."""
+    velocity), ``goal_lane=W``, the weight of the lateral way left to the goal's lane
+    (``"linear:1:route:goal_lane=2"``; default 0, the paper) and ``lanes=forward``, the lateral
+    offset never to an oncoming lane (default ``closest``, the paper)."""
     try:
         form, weight, *extras = setting.split(":")  # a ValueError on fewer than two fields
         options = {"terminal": form, "w_terminal": float(weight)}
         for extra in extras:
             name, _, value = extra.partition("=")
-            key = {"goal_lane": "w_goal_lane"}.get(name) if value else "neighbour_prediction"
+            key = {"goal_lane": "w_goal_lane", "lanes": "lane_reference"}.get(name) if value else "neighbour_prediction"
             if key is None or key in options:
                 raise ValueError(f"unknown or repeated field {extra!r}")
-            options[key] = float(value) if value else name
+            options[key] = (float(value) if key == "w_goal_lane" else value) if value else name
         return DrivingCostConfig(**options)
     except ValueError as error:
-        raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W]' with form in {TERMINAL_COSTS} "
-                         f"and prediction in {NEIGHBOUR_PREDICTIONS}, got {setting!r}") from error
+        raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W][:lanes=L]' with form in "
+                         f"{TERMINAL_COSTS}, prediction in {NEIGHBOUR_PREDICTIONS} and L in {LANE_REFERENCES}, "
+                         f"got {setting!r}") from error
 
 
 def episode_seed(base: int, scenario: str, episode: int) -> int:
@@ -319,7 +321,8 @@ def main(argv=None) -> None:
     parser.add_argument("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
     parser.add_argument("--world-model", default="", help="ImageResidualNet state dict")
     parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
-                        help="cost settings form:w_term[:prediction][:goal_lane=W] for the MPPI methods; Table I uses the first")
+                        help="cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward] for the MPPI methods; "
+                             "Table I uses the first")
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "

@@ -381,7 +381,7 @@ class LaneGraph:
             raise ValueError(f"LaneGraph: expected points of shape (N, 2), got {shape}")
 
     # ------------------------------------------------------------------ queries
-    def project(self, points, heading=None, lanes=None) -> LaneProjection:
+    def project(self, points, heading=None, lanes=None, oncoming: float = 0.0) -> LaneProjection:
         """Project N points on their closest lane.
 
         :param points: ``(N, 2)`` world positions [m], numpy or torch.
@@ -393,17 +393,21 @@ class LaneGraph:
             of a lane; farther, the nearest among the lanes near its grid cell.
         :param lanes: optional ``(N,)`` lane numbers: project each point on that lane instead
             (exact at any distance).
+        :param oncoming: [m] with ``heading``, added to the score of a lane heading more than 90
+            degrees away from the point's (an oncoming lane), so that it is "closest" only where
+            no lane of the point's direction is within that much more; 0 (the default): the rule
+            above.
         :return: a ``LaneProjection`` of ``(N,)`` arrays.
         """
-        return self._project(points, heading, lanes)[0]
+        return self._project(points, heading, lanes, oncoming)[0]
 
-    def project_with_on_road(self, points, heading=None) -> tuple[LaneProjection, object]:
-        """``project(points, heading)`` and ``on_road(points)`` from one pass over the candidates."""
-        projection, distance, seg, arr = self._project(points, heading, None)
+    def project_with_on_road(self, points, heading=None, oncoming: float = 0.0) -> tuple[LaneProjection, object]:
+        """``project(points, heading, oncoming=)`` and ``on_road(points)`` from one pass over the candidates."""
+        projection, distance, seg, arr = self._project(points, heading, None, oncoming)
         margin = distance - 0.5 * self._take(arr, "seg_width", seg)
         return projection, (margin.amin(-1) if is_torch(points) else margin.min(-1)) <= 0.0
 
-    def _project(self, points, heading, lanes):
+    def _project(self, points, heading, lanes, oncoming=0.0):
         self._check_points(points)
         xp = array_module(points)
         if heading is not None and is_torch(points) and not is_torch(heading):
@@ -419,7 +423,10 @@ class LaneGraph:
             * t / self._take(arr, "seg_len", seg)
         score = distance
         if heading is not None and lanes is None:
-            score = score + HEADING_WEIGHT * xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
+            mismatch = xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
+            score = score + HEADING_WEIGHT * mismatch
+            if oncoming:
+                score = score + oncoming * (mismatch > 0.5 * np.pi)
         best = score.argmin(-1)
         rows = xp.arange(points.shape[0])
         chosen = best if seg is None else seg[rows, best]

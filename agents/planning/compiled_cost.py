@@ -28,7 +28,8 @@ from numba import njit
 
 from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import LANE, project_point, segment_table
-from agents.planning.driving_cost import DrivingCostConfig, checked_goal_lane, checked_paths, goal_lane_tables
+from agents.planning.driving_cost import (DrivingCostConfig, checked_goal_lane, checked_paths, goal_lane_tables,
+                                          oncoming_score)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
@@ -55,7 +56,7 @@ def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_h
 
 @njit(cache=True)
 def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase, goal_lane,
-                  candidates):
+                  candidates, oncoming):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
@@ -66,6 +67,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         w_goal_lane]``.
     :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` and ``candidates`` ``(L, L)``
         ``LaneGraph.candidate_matrix`` (``(3, 0)`` and ``(0, 0)`` when ``w_goal_lane`` is 0).
+    :param oncoming: [m] the lane projections' ``oncoming`` (``driving_cost.oncoming_score``).
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
     """
     k_count, horizon = controls.shape[0], controls.shape[1]
@@ -75,7 +77,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
     w_goal_lane = weights[10]
     start_lane = -1
     if w_goal_lane > 0.0:
-        start_row = project_point(state[0], state[1], state[2], seg, -1)[0]
+        start_row = project_point(state[0], state[1], state[2], seg, -1, oncoming)[0]
         start_lane = int(seg[start_row, LANE])
     n = others.shape[1]
     cos_n, sin_n = np.cos(others[:, :, 2]), np.sin(others[:, :, 2])  # (H, N)
@@ -105,7 +107,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             if ended:  # frozen: a failure's penalty again, nothing after an arrival
                 total += frozen
                 continue
-            row, _, lateral, _, on_road = project_point(px, py, psi, seg, row)
+            row, _, lateral, _, on_road = project_point(px, py, psi, seg, row, oncoming)
             collision = False
             if n:
                 for i in range(n):
@@ -185,5 +187,5 @@ class CompiledDrivingCost:
         states, costs = rollout_costs(
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
             self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights,
-            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates)
+            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates, oncoming_score(self.config))
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

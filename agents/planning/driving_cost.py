@@ -6,7 +6,10 @@ last control is judged too; the paper's Algorithm 1 writes ``l(x_t, o_t, u_t)``)
     w_v (v - v*)^2 + w_a a^2 + w_delta delta^2 + w_lat d_lat^2 + w_off 1[offroad] + w_col 1[collision]
 
 ``d_lat`` is the lateral offset to the closest valid lane centre-line of the lane graph (with the
-heading, ``LaneGraph.project``), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
+heading, ``LaneGraph.project``; with ``lane_reference="forward"``, ours, not to an oncoming lane:
+by highway-env's heading rule an oncoming lane 4 m away scores 0 + pi against 4 m for the ego's own, so
+the paper's d_lat is ~0 for a plan driving against the traffic on it, e.g. on a roundabout
+arm's exit lane beside its entry), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
 rule), collision the SAT test of ``holo_env.geometry.rectangles_overlap`` against every neighbour
 predicted at constant velocity in the world frame (the paper), or along its lanes and route
 (``neighbour_prediction="route"``, ``holo_env.prediction``: the paths come with the planning state).
@@ -46,6 +49,8 @@ from holo_env.limits import LIMITS
 
 TERMINAL_COSTS = ("linear", "saturated")
 NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
+LANE_REFERENCES = ("closest", "forward")  # which lanes d_lat may be measured to (DrivingCostConfig.lane_reference)
+ONCOMING_SCORE = 100.0  # [m] "forward": an oncoming lane is the reference only with no other lane this near
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,7 @@ class DrivingCostConfig:
     neighbour_prediction: str = "constant_velocity"  # the paper's; "route" (ours) along their lanes
     neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
     w_goal_lane: float = 0.0  # [1/m] terminal: the lateral way left to the goal's lane (ours; paper: 0)
+    lane_reference: str = "closest"  # the paper's closest valid lane; "forward" (ours): not an oncoming one
 
     def __post_init__(self):
         if self.terminal not in TERMINAL_COSTS:
@@ -73,6 +79,9 @@ class DrivingCostConfig:
         if self.neighbour_prediction not in NEIGHBOUR_PREDICTIONS:
             raise ValueError(f"DrivingCostConfig.neighbour_prediction must be one of {NEIGHBOUR_PREDICTIONS}, "
                              f"got {self.neighbour_prediction!r}")
+        if self.lane_reference not in LANE_REFERENCES:
+            raise ValueError(f"DrivingCostConfig.lane_reference must be one of {LANE_REFERENCES}, "
+                             f"got {self.lane_reference!r}")
         if not self.w_goal_lane >= 0:
             raise ValueError(f"DrivingCostConfig.w_goal_lane must be >= 0, got {self.w_goal_lane!r}")
         if not self.neighbour_braking >= 0:
@@ -108,6 +117,11 @@ def goal_lane_offset(lanes, d, tables, start_lane: int, candidates):
     base, toward_left, toward_right = tables[0][lanes], tables[1][lanes], tables[2][lanes]
     offset = base + toward_right * xp.clip(d, 0, None) + toward_left * xp.clip(-d, 0, None)
     return xp.where(candidates[start_lane][lanes], offset, tables[0][start_lane])
+
+
+def oncoming_score(config: DrivingCostConfig) -> float:
+    """The ``oncoming`` [m] of the cost's lane projections (``LaneGraph.project``) for ``config``."""
+    return ONCOMING_SCORE if config.lane_reference == "forward" else 0.0
 
 
 def checked_goal_lane(goal_lane) -> int:
@@ -179,6 +193,7 @@ class DrivingCost:
                  ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32, neighbour_paths=None,
                  goal_lane: int | None = None):
         kw = dict(device=device, dtype=dtype)
+        self.oncoming = oncoming_score(config)
         self.goal_lane = None  # (tables, candidates) of goal_lane_offset when the cost measures the way to it
         if config.w_goal_lane > 0:
             self.goal_lane = (torch.as_tensor(goal_lane_tables(lane_graph, checked_goal_lane(goal_lane)), **kw),
@@ -208,7 +223,7 @@ class DrivingCost:
         cfg = self.config
         k, t_count, _ = states.shape
         flat = states.reshape(-1, 4)
-        projection, on_road = self.graph.project_with_on_road(flat[:, :2], flat[:, 2])
+        projection, on_road = self.graph.project_with_on_road(flat[:, :2], flat[:, 2], oncoming=self.oncoming)
         terms = {
             "speed": cfg.w_speed * (states[..., 3] - cfg.target_speed) ** 2,
             "accel": cfg.w_accel * controls[..., 0] ** 2,
@@ -280,6 +295,6 @@ class DrivingCost:
 
     def goal_lane_offset(self, states: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         """``(N,)`` ``goal_lane_offset`` [m] of states ``(N, 4)`` reached from ``start`` ``(4,)``."""
-        start_lane = int(self.graph.project(start[None, :2], start[None, 2]).lane[0])
-        projection = self.graph.project(states[:, :2], states[:, 2])
+        start_lane = int(self.graph.project(start[None, :2], start[None, 2], oncoming=self.oncoming).lane[0])
+        projection = self.graph.project(states[:, :2], states[:, 2], oncoming=self.oncoming)
         return goal_lane_offset(projection.lane, projection.d, *self.goal_lane[:1], start_lane, self.goal_lane[1])
