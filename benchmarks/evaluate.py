@@ -66,6 +66,9 @@ from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_
                                timing_table, validation_success)
 
 
+COST_FIELDS = {"goal_lane": "w_goal_lane", "lanes": "lane_reference"}  # a cost setting's name=value fields
+
+
 def parse_cost(setting: str) -> DrivingCostConfig:
     """``"saturated:5"`` -> the driving cost with that terminal form and weight. More fields, in any
     order: the neighbours' prediction by name (``"linear:1:route"``; default the paper's constant
@@ -75,9 +78,9 @@ def parse_cost(setting: str) -> DrivingCostConfig:
     try:
         form, weight, *extras = setting.split(":")  # a ValueError on fewer than two fields
         options = {"terminal": form, "w_terminal": float(weight)}
-        for extra in extras:
+        for extra in extras:  # "name=value", or a bare name: the neighbours' prediction
             name, _, value = extra.partition("=")
-            key = {"goal_lane": "w_goal_lane", "lanes": "lane_reference"}.get(name) if value else "neighbour_prediction"
+            key = COST_FIELDS.get(name) if value else "neighbour_prediction"
             if key is None or key in options:
                 raise ValueError(f"unknown or repeated field {extra!r}")
             options[key] = (float(value) if key == "w_goal_lane" else value) if value else name
@@ -321,8 +324,8 @@ def main(argv=None) -> None:
     parser.add_argument("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
     parser.add_argument("--world-model", default="", help="ImageResidualNet state dict")
     parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
-                        help="cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward] for the MPPI methods; "
-                             "Table I uses the first")
+                        help="cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward] for the MPPI "
+                             "methods; Table I uses the first")
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "

@@ -194,10 +194,11 @@ class DrivingCost:
                  goal_lane: int | None = None):
         kw = dict(device=device, dtype=dtype)
         self.oncoming = oncoming_score(config)
-        self.goal_lane = None  # (tables, candidates) of goal_lane_offset when the cost measures the way to it
+        self.goal_lane_tables = None  # (tables, candidates) of goal_lane_offset when w_goal_lane > 0
         if config.w_goal_lane > 0:
-            self.goal_lane = (torch.as_tensor(goal_lane_tables(lane_graph, checked_goal_lane(goal_lane)), **kw),
-                              torch.tensor(np.array(lane_graph.candidate_matrix), device=device))
+            self.goal_lane_tables = (
+                torch.as_tensor(goal_lane_tables(lane_graph, checked_goal_lane(goal_lane)), **kw),
+                torch.tensor(np.array(lane_graph.candidate_matrix), device=device))
         self.config = config
         self.graph = lane_graph
         self.goal = torch.as_tensor(np.asarray(goal), **kw)
@@ -289,7 +290,7 @@ class DrivingCost:
         rows = torch.arange(states.shape[0])
         final_xy = states[rows, last + 1, :2]
         terminal = terminal_cost(torch.linalg.norm(final_xy - self.goal, dim=-1), cfg)
-        if self.goal_lane is not None:
+        if self.goal_lane_tables is not None:
             terminal = terminal + cfg.w_goal_lane * self.goal_lane_offset(states[rows, last + 1], states[0, 0])
         return stage + terminal
 
@@ -297,4 +298,5 @@ class DrivingCost:
         """``(N,)`` ``goal_lane_offset`` [m] of states ``(N, 4)`` reached from ``start`` ``(4,)``."""
         start_lane = int(self.graph.project(start[None, :2], start[None, 2], oncoming=self.oncoming).lane[0])
         projection = self.graph.project(states[:, :2], states[:, 2], oncoming=self.oncoming)
-        return goal_lane_offset(projection.lane, projection.d, *self.goal_lane[:1], start_lane, self.goal_lane[1])
+        tables, candidates = self.goal_lane_tables
+        return goal_lane_offset(projection.lane, projection.d, tables, start_lane, candidates)
