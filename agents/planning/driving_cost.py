@@ -140,11 +140,9 @@ def goal_lane_tables(graph: LaneGraph, goal_lane: int) -> np.ndarray:
     changes = graph.lane_changes_to(goal_lane)
     reachable = np.isfinite(changes)
     changes = np.where(reachable, changes, changes[reachable].max() + 1.0)
-    toward = np.zeros((2, graph.num_lanes))
-    for side, neighbours in enumerate((graph.left_neighbour, graph.right_neighbour)):
-        for i in range(graph.num_lanes):
-            if neighbours[i] >= 0 and graph.crossable[i, side]:
-                toward[side, i] = np.sign(changes[neighbours[i]] - changes[i])
+    neighbours = np.stack([graph.left_neighbour, graph.right_neighbour])  # (2, L), -1: none
+    changeable = (neighbours >= 0) & graph.crossable.T  # LaneGraph.side_lanes, as a mask
+    toward = np.where(changeable, np.sign(changes[neighbours] - changes), 0.0)
     return np.concatenate([(changes * graph.widths)[None], toward])
 
 
