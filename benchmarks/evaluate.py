@@ -55,7 +55,8 @@ import numpy as np
 from tqdm import tqdm
 
 import holo_env
-from agents.planning.driving_cost import LANE_REFERENCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
+from agents.planning.driving_cost import (GOAL_DISTANCES, LANE_REFERENCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS,
+                                          DrivingCostConfig)
 from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
 from agents.planning.mppi import MPPIConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
@@ -66,15 +67,16 @@ from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_
                                timing_table, validation_success)
 
 
-COST_FIELDS = {"goal_lane": "w_goal_lane", "lanes": "lane_reference"}  # a cost setting's name=value fields
+COST_FIELDS = {"goal_lane": "w_goal_lane", "lanes": "lane_reference", "distance": "goal_distance"}  # a cost setting's name=value fields
 
 
 def parse_cost(setting: str) -> DrivingCostConfig:
     """``"saturated:5"`` -> the driving cost with that terminal form and weight. More fields, in any
     order: the neighbours' prediction by name (``"linear:1:route"``; default the paper's constant
     velocity), ``goal_lane=W``, the weight of the lateral way left to the goal's lane
-    (``"linear:1:route:goal_lane=2"``; default 0, the paper) and ``lanes=forward``, the lateral
-    offset never to an oncoming lane (default ``closest``, the paper)."""
+    (``"linear:1:route:goal_lane=2"``; default 0, the paper), ``lanes=forward``, the lateral
+    offset never to an oncoming lane (default ``closest``, the paper) and ``distance=road``, the
+    terminal distance along the road (default ``euclidean``, the paper)."""
     try:
         form, weight, *extras = setting.split(":")  # a ValueError on fewer than two fields
         options = {"terminal": form, "w_terminal": float(weight)}
@@ -86,9 +88,9 @@ def parse_cost(setting: str) -> DrivingCostConfig:
             options[key] = (float(value) if key == "w_goal_lane" else value) if value else name
         return DrivingCostConfig(**options)
     except ValueError as error:
-        raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W][:lanes=L]' with form in "
-                         f"{TERMINAL_COSTS}, prediction in {NEIGHBOUR_PREDICTIONS} and L in {LANE_REFERENCES}, "
-                         f"got {setting!r}") from error
+        raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W][:lanes=L][:distance=D]' with "
+                         f"form in {TERMINAL_COSTS}, prediction in {NEIGHBOUR_PREDICTIONS}, L in {LANE_REFERENCES} "
+                         f"and D in {GOAL_DISTANCES}, got {setting!r}") from error
 
 
 def episode_seed(base: int, scenario: str, episode: int) -> int:

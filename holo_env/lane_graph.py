@@ -37,6 +37,7 @@ GRID_CELL = 5.0  # [m] side of a spatial-index cell
 GRID_MARGIN = 6.5  # [m] a cell lists every segment within this distance of it
 CONTINUITY_TOLERANCE = 1.0  # [m] a successor lane starts this close to the end of its predecessor
 BRANCH_LOOKAHEAD = 10.0  # [m] where branches leaving a fork are compared, left to right
+UNREACHABLE_DISTANCE = 100.0  # [m] road_distance_table: a lane that cannot reach the goal's, beyond the farthest
 
 
 @dataclass
@@ -231,6 +232,55 @@ class LaneGraph:
             changes.setflags(write=False)
             self._goal_lane_cache[goal_lane] = changes
         return self._goal_lane_cache[goal_lane]
+
+    def road_distance_table(self, goal_lane: int, goal_s: float) -> np.ndarray:
+        """``(L, 3, 2)`` float: the way [m] along the road from a point of each lane to arc length
+        ``goal_s`` of ``goal_lane``, as ``min_j (table[l, j, 0] - table[l, j, 1] * s)`` over the
+        lane's three options: its own successors (slope 1) and a change now to its left / right
+        side lane (``side_lanes``, slope ``length(side) / length(l)``: the same fraction along it).
+        A missing option has base ``inf``; a lane that cannot reach the goal lane gets one base,
+        ``UNREACHABLE_DISTANCE`` more than the farthest that can, slope 0.
+
+        A lane change is free here (what it costs is ``lane_changes_to``'s business); the road's
+        way is what the straight-line distance misses: in a roundabout the exit three arms on is
+        near across the island and far along the ring (77 m against 151 m from the entry of the
+        Roundabout's seed 27). On the goal lane the way is
+        ``|goal_s - s|`` (``driving_cost.road_distance``), its own option is ``goal_s - s``.
+        Bellman-Ford on the lane starts, cached per ``(goal_lane, goal_s)``.
+        """
+        goal_lane = int(goal_lane)
+        if not 0 <= goal_lane < self.num_lanes:
+            raise ValueError(f"LaneGraph.road_distance_table: lane {goal_lane} is not one of the "
+                             f"{self.num_lanes} lanes")
+        key = ("route", goal_lane, float(goal_s))
+        if key not in self._goal_lane_cache:
+            lengths = self.lengths
+            from_start = np.full(self.num_lanes, np.inf)  # the way from each lane's start
+            from_start[goal_lane] = goal_s
+            for _ in range(2 * self.num_lanes):
+                before = from_start.copy()
+                for i in range(self.num_lanes):
+                    if i == goal_lane:
+                        continue
+                    options = [lengths[i] + from_start[j] for j in self.successors[i]]
+                    options += [from_start[n] for n in self.side_lanes(i)]
+                    from_start[i] = min([from_start[i], *options])
+                if np.array_equal(before, from_start):
+                    break
+            table = np.zeros((self.num_lanes, 3, 2))
+            table[:, :, 0] = np.inf
+            for i in range(self.num_lanes):
+                ends = [from_start[j] for j in self.successors[i]]
+                table[i, 0] = (goal_s, 1.0) if i == goal_lane else (lengths[i] + min(ends, default=np.inf), 1.0)
+                for column, side in ((1, self.left_neighbour[i]), (2, self.right_neighbour[i])):
+                    if side >= 0 and side in self.side_lanes(i):
+                        table[i, column] = (from_start[side], lengths[side] / lengths[i])
+            unreachable = ~np.isfinite(from_start)
+            table[unreachable] = (np.inf, 0.0)
+            table[unreachable, 0] = (from_start[~unreachable].max() + UNREACHABLE_DISTANCE, 0.0)
+            table.setflags(write=False)
+            self._goal_lane_cache[key] = table
+        return self._goal_lane_cache[key]
 
     def side_lanes(self, lane: int) -> list[int]:
         """The side lanes of ``lane`` that a lane change may reach (left first): a neighbour on the

@@ -87,14 +87,16 @@ def test_compiled_meta_action_model_equals_g(scenario):
     env.close()
 
 
-@pytest.mark.parametrize("terminal, prediction, w_goal_lane, lane_reference", [
-    ("linear", "constant_velocity", 0.0, "closest"), ("saturated", "constant_velocity", 0.0, "closest"),
-    ("linear", "route", 0.0, "closest"), ("linear", "route", 2.0, "forward")])
+@pytest.mark.parametrize("terminal, prediction, w_goal_lane, lane_reference, goal_distance", [
+    ("linear", "constant_velocity", 0.0, "closest", "euclidean"),
+    ("saturated", "constant_velocity", 0.0, "closest", "euclidean"),
+    ("linear", "route", 0.0, "closest", "euclidean"), ("linear", "route", 2.0, "forward", "euclidean"),
+    ("saturated", "route", 1.0, "closest", "road")])
 @pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
 def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal, prediction, w_goal_lane,
-                                                                   lane_reference):
+                                                                   lane_reference, goal_distance):
     config = DrivingCostConfig(terminal=terminal, neighbour_prediction=prediction, w_goal_lane=w_goal_lane,
-                               lane_reference=lane_reference)
+                               lane_reference=lane_reference, goal_distance=goal_distance)
     mppi = MPPIConfig()
     solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, mppi, seed=0)
     events = 0

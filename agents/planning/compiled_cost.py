@@ -27,9 +27,9 @@ import torch
 from numba import njit
 
 from agents.planning.compiled_dynamics import bicycle_step_one
-from agents.planning.compiled_lanes import LANE, project_point, segment_table
-from agents.planning.driving_cost import (DrivingCostConfig, checked_goal_lane, checked_paths, goal_lane_tables,
-                                          oncoming_score)
+from agents.planning.compiled_lanes import LANE, S0, project_point, segment_table
+from agents.planning.driving_cost import (DrivingCostConfig, checked_goal_lane, checked_paths, goal_arc_length,
+                                          goal_lane_tables, oncoming_score, uses_goal_lane)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
@@ -55,8 +55,19 @@ def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_h
 
 
 @njit(cache=True)
+def _road_distance(route, lane, s, goal_lane, goal_s):
+    """``driving_cost.road_distance`` of one point (lane number, arc length [m])."""
+    if lane == goal_lane:
+        return abs(goal_s - s)
+    best = math.inf
+    for j in range(route.shape[1]):
+        best = min(best, route[lane, j, 0] - route[lane, j, 1] * s)
+    return best
+
+
+@njit(cache=True)
 def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase, goal_lane,
-                  candidates, oncoming):
+                  candidates, oncoming, route):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
@@ -64,21 +75,26 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
     :param others: ``(H, N, 3)`` the neighbours' predicted ``[px, py, psi]`` at steps 1..H; ``sizes``: ``(N, 2)``.
     :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
     :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated,
-        w_goal_lane]``.
-    :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` and ``candidates`` ``(L, L)``
-        ``LaneGraph.candidate_matrix`` (``(3, 0)`` and ``(0, 0)`` when ``w_goal_lane`` is 0).
+        w_goal_lane, route distance (1.0 or 0.0), the goal's lane, its arc length]``.
+    :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` (``(3, 0)`` when ``w_goal_lane``
+        is 0) and ``candidates`` ``(L, L)`` ``LaneGraph.candidate_matrix``.
     :param oncoming: [m] the lane projections' ``oncoming`` (``driving_cost.oncoming_score``).
+    :param route: ``(L, 3, 2)`` ``LaneGraph.road_distance_table`` (``(0, 3, 2)`` for the straight line).
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
     """
     k_count, horizon = controls.shape[0], controls.shape[1]
     w_v, v_star, w_a, w_delta, w_lat, w_off, w_col, w_term, radius, saturated = (
         weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6], weights[7],
         weights[8], weights[9])
-    w_goal_lane = weights[10]
-    start_lane = -1
-    if w_goal_lane > 0.0:
-        start_row = project_point(state[0], state[1], state[2], seg, -1, oncoming)[0]
+    w_goal_lane, along_road = weights[10], weights[11] > 0.0
+    road_goal_lane, road_goal_s = int(weights[12]), weights[13]
+    start_lane, start_way = -1, 0.0
+    if w_goal_lane > 0.0 or along_road:
+        start_row, start_t = project_point(state[0], state[1], state[2], seg, -1, oncoming)[:2]
         start_lane = int(seg[start_row, LANE])
+        if along_road:
+            start_way = _road_distance(route, start_lane, seg[start_row, S0] + start_t, road_goal_lane,
+                                          road_goal_s)
     n = others.shape[1]
     cos_n, sin_n = np.cos(others[:, :, 2]), np.sin(others[:, :, 2])  # (H, N)
     ego_half_l, ego_half_w = 0.5 * ego_size[0], 0.5 * ego_size[1]
@@ -97,7 +113,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         total, frozen, ended = 0.0, 0.0, False
         row = -1  # the segment the previous step chose: scored first (project_point's hint)
         final_x, final_y = px, py
-        final_row, final_lateral = -1, 0.0
+        final_row, final_t, final_lateral = -1, 0.0, 0.0
         for t in range(horizon):
             accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
             prev_x, prev_y = px, py
@@ -107,7 +123,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             if ended:  # frozen: a failure's penalty again, nothing after an arrival
                 total += frozen
                 continue
-            row, _, lateral, _, on_road = project_point(px, py, psi, seg, row, oncoming)
+            row, along_row, lateral, _, on_road = project_point(px, py, psi, seg, row, oncoming)
             collision = False
             if n:
                 for i in range(n):
@@ -126,10 +142,16 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             penalty = (w_off if not on_road else 0.0) + (w_col if collision else 0.0)
             total += (w_v * (v - v_star) ** 2 + w_a * accel * accel + w_delta * steer * steer
                       + w_lat * lateral * lateral + penalty)
-            final_x, final_y, final_row, final_lateral = px, py, row, lateral
+            final_x, final_y, final_row, final_t, final_lateral = px, py, row, along_row, lateral
             if arrived or collision or not on_road:
                 ended, frozen = True, penalty
         distance = math.sqrt((final_x - goal[0]) ** 2 + (final_y - goal[1]) ** 2)
+        if along_road:  # driving_cost.road_distance, a lane not reached from the start: the start's
+            lane = int(seg[final_row, LANE])
+            way = start_way
+            if candidates[start_lane, lane]:
+                way = _road_distance(route, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
+            distance = max(distance, way)
         costs[k] = total + w_term * (100.0 * distance / (10.0 + distance) if saturated else distance)
         if w_goal_lane > 0.0:
             lane = int(seg[final_row, LANE])
@@ -166,11 +188,18 @@ class CompiledDrivingCost:
         c = config
         self.weights = np.array([c.w_speed, c.target_speed, c.w_accel, c.w_steer, c.w_lateral, c.w_offroad,
                                  c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated"),
-                                 c.w_goal_lane])
+                                 c.w_goal_lane, 0.0, -1.0, 0.0])
         self.goal_lane, self.candidates = np.zeros((3, 0)), np.zeros((0, 0), dtype=bool)
-        if c.w_goal_lane > 0:
-            self.goal_lane = goal_lane_tables(lane_graph, checked_goal_lane(goal_lane))
+        self.road_table = np.zeros((0, 3, 2))
+        if uses_goal_lane(c):
+            goal_lane = checked_goal_lane(goal_lane)
             self.candidates = np.ascontiguousarray(lane_graph.candidate_matrix)
+        if c.w_goal_lane > 0:
+            self.goal_lane = goal_lane_tables(lane_graph, goal_lane)
+        if c.goal_distance == "road":
+            goal_s = goal_arc_length(lane_graph, goal, goal_lane)
+            self.road_table = np.ascontiguousarray(lane_graph.road_distance_table(goal_lane, goal_s))
+            self.weights[11:] = 1.0, goal_lane, goal_s
 
     def neighbour_poses(self, horizon: int) -> np.ndarray:
         """``(H, N, 3)`` the neighbours' ``[px, py, psi]`` at steps 1..H (the config's prediction)."""
@@ -187,5 +216,6 @@ class CompiledDrivingCost:
         states, costs = rollout_costs(
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
             self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights,
-            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates, oncoming_score(self.config))
+            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates, oncoming_score(self.config),
+            self.road_table)
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

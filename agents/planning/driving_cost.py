@@ -51,6 +51,7 @@ TERMINAL_COSTS = ("linear", "saturated")
 NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
 LANE_REFERENCES = ("closest", "forward")  # which lanes d_lat may be measured to (DrivingCostConfig.lane_reference)
 ONCOMING_SCORE = 100.0  # [m] "forward": an oncoming lane is the reference only with no other lane this near
+GOAL_DISTANCES = ("euclidean", "road")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class DrivingCostConfig:
     neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
     w_goal_lane: float = 0.0  # [1/m] terminal: the lateral way left to the goal's lane (ours; paper: 0)
     lane_reference: str = "closest"  # the paper's closest valid lane; "forward" (ours): not an oncoming one
+    goal_distance: str = "euclidean"  # the paper's ||g_H||; "road" (ours): along the road, >= the straight line
 
     def __post_init__(self):
         if self.terminal not in TERMINAL_COSTS:
@@ -82,6 +84,9 @@ class DrivingCostConfig:
         if self.lane_reference not in LANE_REFERENCES:
             raise ValueError(f"DrivingCostConfig.lane_reference must be one of {LANE_REFERENCES}, "
                              f"got {self.lane_reference!r}")
+        if self.goal_distance not in GOAL_DISTANCES:
+            raise ValueError(f"DrivingCostConfig.goal_distance must be one of {GOAL_DISTANCES}, "
+                             f"got {self.goal_distance!r}")
         if not self.w_goal_lane >= 0:
             raise ValueError(f"DrivingCostConfig.w_goal_lane must be >= 0, got {self.w_goal_lane!r}")
         if not self.neighbour_braking >= 0:
@@ -119,17 +124,37 @@ def goal_lane_offset(lanes, d, tables, start_lane: int, candidates):
     return xp.where(candidates[start_lane][lanes], offset, tables[0][start_lane])
 
 
+def road_distance(lanes, s, table, goal_lane: int, goal_s: float):
+    """``(N,)`` the way [m] along the road to the goal from lane coordinates ``lanes``, ``s``
+    ``(N,)`` (``LaneGraph.road_distance_table`` ``(L, 3, 2)`` in the type of ``s``): the best of
+    the lane's options, ``|goal_s - s|`` on the goal lane."""
+    xp = torch if torch.is_tensor(s) else np
+    options = table[lanes, :, 0] - table[lanes, :, 1] * s[:, None]
+    along = options.amin(-1) if xp is torch else options.min(-1)
+    return xp.where(lanes == goal_lane, xp.abs(goal_s - s), along)
+
+
+def uses_goal_lane(config: DrivingCostConfig) -> bool:
+    """A cost of ``config`` needs the goal's lane (``PlanningState.goal_lane``)."""
+    return config.w_goal_lane > 0 or config.goal_distance == "road"
+
+
 def oncoming_score(config: DrivingCostConfig) -> float:
     """The ``oncoming`` [m] of the cost's lane projections (``LaneGraph.project``) for ``config``."""
     return ONCOMING_SCORE if config.lane_reference == "forward" else 0.0
 
 
 def checked_goal_lane(goal_lane) -> int:
-    """``goal_lane`` as an int, or a message naming where a cost with ``w_goal_lane > 0`` gets it."""
+    """``goal_lane`` as an int, or a message naming where a cost that ``uses_goal_lane`` gets it."""
     if goal_lane is None:
-        raise ValueError("w_goal_lane > 0 needs the goal's lane: pass goal_lane= "
+        raise ValueError("w_goal_lane > 0 and goal_distance='road' need the goal's lane: pass goal_lane= "
                          "(PlanningState.goal_lane; MPPIRefiner.cost does)")
     return int(goal_lane)
+
+
+def goal_arc_length(graph: LaneGraph, goal, goal_lane: int) -> float:
+    """The arc length [m] of ``goal`` ``(2,)`` on ``goal_lane`` (``road_distance``'s ``goal_s``)."""
+    return float(graph.project_on_lane(np.asarray(goal, dtype=float).reshape(1, 2), goal_lane).s[0])
 
 
 def goal_lane_tables(graph: LaneGraph, goal_lane: int) -> np.ndarray:
@@ -192,11 +217,16 @@ class DrivingCost:
                  goal_lane: int | None = None):
         kw = dict(device=device, dtype=dtype)
         self.oncoming = oncoming_score(config)
-        self.goal_lane_tables = None  # (tables, candidates) of goal_lane_offset when w_goal_lane > 0
+        self.goal_lane = checked_goal_lane(goal_lane) if uses_goal_lane(config) else None
+        self.candidates = torch.tensor(np.array(lane_graph.candidate_matrix), device=device)
+        self.goal_lane_tables = None  # goal_lane_offset's when w_goal_lane > 0
         if config.w_goal_lane > 0:
-            self.goal_lane_tables = (
-                torch.as_tensor(goal_lane_tables(lane_graph, checked_goal_lane(goal_lane)), **kw),
-                torch.tensor(np.array(lane_graph.candidate_matrix), device=device))
+            self.goal_lane_tables = torch.as_tensor(goal_lane_tables(lane_graph, self.goal_lane), **kw)
+        self.road_table = None  # road_distance's when goal_distance == "road"
+        if config.goal_distance == "road":
+            self.goal_s = goal_arc_length(lane_graph, goal, self.goal_lane)
+            table = np.array(lane_graph.road_distance_table(self.goal_lane, self.goal_s))  # writable: torch shares it
+            self.road_table = torch.as_tensor(table, **kw)
         self.config = config
         self.graph = lane_graph
         self.goal = torch.as_tensor(np.asarray(goal), **kw)
@@ -286,15 +316,21 @@ class DrivingCost:
         last = torch.where(ended.any(1), first_end.to(torch.long).argmax(1), torch.full_like(stage, states.shape[1] - 2,
                                                                                               dtype=torch.long))
         rows = torch.arange(states.shape[0])
-        final_xy = states[rows, last + 1, :2]
-        terminal = terminal_cost(torch.linalg.norm(final_xy - self.goal, dim=-1), cfg)
+        final = states[rows, last + 1]
+        distance = torch.linalg.norm(final[:, :2] - self.goal, dim=-1)
+        if self.goal_lane is None:
+            return stage + terminal_cost(distance, cfg)
+        start = self.graph.project(states[:1, 0, :2], states[:1, 0, 2], oncoming=self.oncoming)
+        projection = self.graph.project(final[:, :2], final[:, 2], oncoming=self.oncoming)
+        start_lane = int(start.lane[0])
+        if self.road_table is not None:
+            # a lane the roll-out cannot have reached (not a local candidate) counts as the start
+            along = road_distance(projection.lane, projection.s, self.road_table, self.goal_lane, self.goal_s)
+            from_start = road_distance(start.lane, start.s, self.road_table, self.goal_lane, self.goal_s)
+            along = torch.where(self.candidates[start_lane][projection.lane], along, from_start)
+            distance = torch.maximum(distance, along)
+        terminal = terminal_cost(distance, cfg)
         if self.goal_lane_tables is not None:
-            terminal = terminal + cfg.w_goal_lane * self.goal_lane_offset(states[rows, last + 1], states[0, 0])
+            offset = goal_lane_offset(projection.lane, projection.d, self.goal_lane_tables, start_lane, self.candidates)
+            terminal = terminal + cfg.w_goal_lane * offset
         return stage + terminal
-
-    def goal_lane_offset(self, states: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
-        """``(N,)`` ``goal_lane_offset`` [m] of states ``(N, 4)`` reached from ``start`` ``(4,)``."""
-        start_lane = int(self.graph.project(start[None, :2], start[None, 2], oncoming=self.oncoming).lane[0])
-        projection = self.graph.project(states[:, :2], states[:, 2], oncoming=self.oncoming)
-        tables, candidates = self.goal_lane_tables
-        return goal_lane_offset(projection.lane, projection.d, tables, start_lane, candidates)
