@@ -37,7 +37,6 @@ GRID_CELL = 5.0  # [m] side of a spatial-index cell
 GRID_MARGIN = 6.5  # [m] a cell lists every segment within this distance of it
 CONTINUITY_TOLERANCE = 1.0  # [m] a successor lane starts this close to the end of its predecessor
 BRANCH_LOOKAHEAD = 10.0  # [m] where branches leaving a fork are compared, left to right
-UNREACHABLE_DISTANCE = 100.0  # [m] road_distance_table: a lane that cannot reach the goal's, beyond the farthest
 
 
 @dataclass
@@ -238,8 +237,8 @@ class LaneGraph:
         ``goal_s`` of ``goal_lane``, as ``min_j (table[l, j, 0] - table[l, j, 1] * s)`` over the
         lane's three options: its own successors (slope 1) and a change now to its left / right
         side lane (``side_lanes``, slope ``length(side) / length(l)``: the same fraction along it).
-        A missing option has base ``inf``; a lane that cannot reach the goal lane gets one base,
-        ``UNREACHABLE_DISTANCE`` more than the farthest that can, slope 0.
+        A missing option has base ``inf`` and slope 0: a lane that cannot reach the goal lane has
+        no finite one.
 
         A lane change is free here (what it costs is ``lane_changes_to``'s business); the road's
         way is what the straight-line distance misses: in a roundabout the exit three arms on is
@@ -275,9 +274,7 @@ class LaneGraph:
                 for column, side in ((1, self.left_neighbour[i]), (2, self.right_neighbour[i])):
                     if side >= 0 and side in self.side_lanes(i):
                         table[i, column] = (from_start[side], lengths[side] / lengths[i])
-            unreachable = ~np.isfinite(from_start)
-            table[unreachable] = (np.inf, 0.0)
-            table[unreachable, 0] = (from_start[~unreachable].max() + UNREACHABLE_DISTANCE, 0.0)
+            table[~np.isfinite(from_start)] = (np.inf, 0.0)
             table.setflags(write=False)
             self._goal_lane_cache[key] = table
         return self._goal_lane_cache[key]

@@ -28,8 +28,8 @@ from numba import njit
 
 from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import LANE, S0, project_point, segment_table
-from agents.planning.driving_cost import (DrivingCostConfig, checked_goal_lane, checked_paths, goal_arc_length,
-                                          goal_lane_tables, oncoming_score, uses_goal_lane)
+from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCostConfig, checked_goal_lane, checked_paths,
+                                          goal_arc_length, goal_lane_tables, oncoming_score, uses_goal_lane)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
@@ -146,12 +146,12 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             if arrived or collision or not on_road:
                 ended, frozen = True, penalty
         distance = math.sqrt((final_x - goal[0]) ** 2 + (final_y - goal[1]) ** 2)
-        if along_road:  # driving_cost.road_distance, a lane not reached from the start: the start's
+        if along_road:  # driving_cost.goal_distance_along_road; a lane not reached from the start: >= the start's
             lane = int(seg[final_row, LANE])
-            way = start_way
-            if candidates[start_lane, lane]:
-                way = _road_distance(route, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
-            distance = max(distance, way)
+            way = _road_distance(route, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
+            if not candidates[start_lane, lane]:
+                way = max(way, start_way)
+            distance = max(distance, way) if way < math.inf else distance + UNREACHABLE_DISTANCE
         costs[k] = total + w_term * (100.0 * distance / (10.0 + distance) if saturated else distance)
         if w_goal_lane > 0.0:
             lane = int(seg[final_row, LANE])

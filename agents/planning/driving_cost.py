@@ -52,6 +52,7 @@ NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction sa
 LANE_REFERENCES = ("closest", "forward")  # which lanes d_lat may be measured to (DrivingCostConfig.lane_reference)
 ONCOMING_SCORE = 100.0  # [m] "forward": an oncoming lane is the reference only with no other lane this near
 GOAL_DISTANCES = ("euclidean", "road")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
+UNREACHABLE_DISTANCE = 100.0  # [m] "road": added to the straight line on a lane that does not lead to the goal
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,16 @@ def road_distance(lanes, s, table, goal_lane: int, goal_s: float):
     options = table[lanes, :, 0] - table[lanes, :, 1] * s[:, None]
     along = options.amin(-1) if xp is torch else options.min(-1)
     return xp.where(lanes == goal_lane, xp.abs(goal_s - s), along)
+
+
+def goal_distance_along_road(straight, way):
+    """The terminal cost's distance [m] (``goal_distance="road"``) from the straight-line distance
+    and ``road_distance`` (``inf`` on a lane that does not reach the goal lane), any shape: the way
+    along the road, never less than the straight line; on a lane that leads elsewhere (the wrong
+    branch at a fork, an oncoming lane) the straight line plus ``UNREACHABLE_DISTANCE``, so that
+    the plans still see which way the goal is (a constant would leave them no direction)."""
+    xp = torch if torch.is_tensor(straight) else np
+    return xp.where(xp.isfinite(way), xp.maximum(straight, way), straight + UNREACHABLE_DISTANCE)
 
 
 def uses_goal_lane(config: DrivingCostConfig) -> bool:
@@ -324,11 +335,13 @@ class DrivingCost:
         projection = self.graph.project(final[:, :2], final[:, 2], oncoming=self.oncoming)
         start_lane = int(start.lane[0])
         if self.road_table is not None:
-            # a lane the roll-out cannot have reached (not a local candidate) counts as the start
+            # a lane the roll-out cannot have reached (not a local candidate) gives no credit: at
+            # least the start's way (the main road seen from the merge ramp's edge; an oncoming lane
+            # beside the ego's, which does not reach the goal lane at all, keeps its larger way)
             along = road_distance(projection.lane, projection.s, self.road_table, self.goal_lane, self.goal_s)
             from_start = road_distance(start.lane, start.s, self.road_table, self.goal_lane, self.goal_s)
-            along = torch.where(self.candidates[start_lane][projection.lane], along, from_start)
-            distance = torch.maximum(distance, along)
+            along = torch.where(self.candidates[start_lane][projection.lane], along, torch.maximum(along, from_start))
+            distance = goal_distance_along_road(distance, along)
         terminal = terminal_cost(distance, cfg)
         if self.goal_lane_tables is not None:
             offset = goal_lane_offset(projection.lane, projection.d, self.goal_lane_tables, start_lane, self.candidates)

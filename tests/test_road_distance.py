@@ -1,0 +1,113 @@
+"""The terminal distance along the road (``DrivingCostConfig.goal_distance="road"``, an extension)
+and the lane-graph table behind it (``LaneGraph.road_distance_table``)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import holo_env  # noqa: F401  (registers the envs)
+from agents.planning.compiled_cost import CompiledDrivingCost
+from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCost, DrivingCostConfig, goal_arc_length,
+                                          road_distance)
+from agents.planning.mppi import MPPI, MPPIConfig
+from benchmarks.evaluate import parse_cost
+from holo_env.geometry import bicycle_step
+
+
+def _episode(scenario, manoeuvre, **layout):
+    """The planning state of the first seed whose episode asks ``manoeuvre`` (and ``layout``)."""
+    env = gym.make(f"holo/{scenario}-v0")
+    for seed in range(300):
+        env.reset(seed=seed)
+        s = env.unwrapped._scenario
+        if s.manoeuvre == manoeuvre and all(s.layout.get(k) == v for k, v in layout.items()):
+            return env, env.unwrapped.planning_state()
+    raise AssertionError(f"no {scenario} episode with {manoeuvre} {layout} in 300 seeds")
+
+
+def _way(graph, table, goal_lane, goal_s, lane, s):
+    return float(road_distance(np.array([lane]), np.array([s]), table, goal_lane, goal_s)[0])
+
+
+def test_the_way_along_a_one_lane_roundabout_is_the_length_of_the_lanes_driven():
+    env, state = _episode("Roundabout", "exit_3", ring_lanes=1)
+    graph, goal_lane = state.lane_graph, state.goal_lane
+    goal_s = goal_arc_length(graph, state.goal, goal_lane)
+    table = graph.road_distance_table(goal_lane, goal_s)
+    start = graph.project(state.ego[None, :2], state.ego[None, 2])
+    lane, s = int(start.lane[0]), float(start.s[0])
+    way = _way(graph, table, goal_lane, goal_s, lane, s)
+    driven = 0.0
+    for _ in range(graph.num_lanes):  # follow the successor the table says is nearer, to the goal lane
+        if lane == goal_lane:
+            break
+        driven += graph.lengths[lane] - s
+        at_end = _way(graph, table, goal_lane, goal_s, lane, graph.lengths[lane])
+        lane = min(graph.successors[lane], key=lambda j: _way(graph, table, goal_lane, goal_s, j, 0.0))
+        s = 0.0
+        assert _way(graph, table, goal_lane, goal_s, lane, 0.0) == pytest.approx(at_end)  # continuous at nodes
+    assert lane == goal_lane
+    assert way == pytest.approx(driven + goal_s)
+    # three quarters of the ring: much longer than the straight line across the island
+    assert way > 1.5 * np.linalg.norm(state.ego[:2] - state.goal)
+    env.close()
+
+
+def test_on_a_straight_road_the_cost_is_the_papers():
+    """Along a straight road the way is never longer than the straight line: the max keeps it."""
+    env, state = _episode("Straight", "lane_change_left")
+    mppi = MPPIConfig()
+    solver = MPPI(lambda x, u: bicycle_step(x, u, DrivingCostConfig().dt), None, mppi, seed=0)
+    samples = solver.sample(torch.zeros(mppi.horizon, 2))
+    x0 = torch.as_tensor(state.ego, dtype=torch.float32)
+    rollouts = solver.rollout(x0, samples)
+    for cost in (DrivingCost, CompiledDrivingCost):
+        costs = [cost(state.lane_graph, state.goal, state.neighbours, state.sizes,
+                      DrivingCostConfig(w_goal_lane=1.0, goal_distance=distance), goal_lane=state.goal_lane)
+                 for distance in ("euclidean", "road")]
+        if cost is DrivingCost:
+            torch.testing.assert_close(costs[1](rollouts, samples), costs[0](rollouts, samples))
+        else:
+            torch.testing.assert_close(costs[1].rollout_cost(x0, samples)[1], costs[0].rollout_cost(x0, samples)[1])
+    env.close()
+
+
+def test_the_oncoming_lane_beside_a_roundabout_entry_leads_nowhere():
+    """The ego on the exit lane beside its entry, heading in: the paper's distance says it is as
+    near to the goal as on the entry; along the road the exit lane does not reach the goal."""
+    env, state = _episode("Roundabout", "exit_3")
+    graph = state.lane_graph
+    arm = env.unwrapped._scenario.layout["entry"]
+    entry = graph.lane_number[(f"{arm}er", f"{arm}es", 0)]
+    on_entry = graph.position(np.array([entry]), np.array([20.0]))[0]
+    heading = float(graph.lane_heading(np.array([entry]), np.array([20.0]))[0])
+    beside = on_entry + 4.0 * np.array([np.sin(heading), -np.cos(heading)])
+    terminal = {}
+    for distance in ("euclidean", "road"):
+        config = DrivingCostConfig(goal_distance=distance, w_speed=0.0, w_lateral=0.0)
+        cost = DrivingCost(graph, state.goal, state.neighbours[:0], state.sizes[:0], config, dtype=torch.float64,
+                           goal_lane=state.goal_lane)
+        rollouts = torch.tensor([[[*state.ego[:2], heading, 0.0], [*on_entry, heading, 0.0]],
+                                 [[*state.ego[:2], heading, 0.0], [*beside, heading, 0.0]]], dtype=torch.float64)
+        terminal[distance] = cost(rollouts, torch.zeros(2, 1, 2, dtype=torch.float64)).numpy()
+    assert terminal["euclidean"][1] < terminal["euclidean"][0]  # the paper's: the wrong way is nearer
+    assert terminal["road"][1] > terminal["road"][0]  # along the road: the entry is
+    # the exit lane does not lead to the goal: the straight line plus the penalty
+    assert terminal["road"][1] == pytest.approx(terminal["euclidean"][1] + UNREACHABLE_DISTANCE)
+    env.close()
+
+
+def test_bad_settings_fail_with_a_message():
+    env, state = _episode("Straight", "lane_change_left")
+    with pytest.raises(ValueError, match="goal_distance must be one of"):
+        DrivingCostConfig(goal_distance="manhattan")
+    for cost in (DrivingCost, CompiledDrivingCost):
+        with pytest.raises(ValueError, match="goal_lane="):
+            cost(state.lane_graph, state.goal, state.neighbours, state.sizes, DrivingCostConfig(goal_distance="road"))
+    with pytest.raises(ValueError, match="not one of the"):
+        state.lane_graph.road_distance_table(state.lane_graph.num_lanes, 0.0)
+    assert parse_cost("linear:1:route:goal_lane=1:distance=road").goal_distance == "road"
+    with pytest.raises(ValueError, match="distance=D"):
+        parse_cost("linear:1:distance")
+    env.close()
