@@ -52,7 +52,7 @@ NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction sa
 LANE_REFERENCES = ("closest", "forward")  # which lanes d_lat may be measured to (DrivingCostConfig.lane_reference)
 ONCOMING_SCORE = 100.0  # [m] "forward": an oncoming lane is the reference only with no other lane this near
 GOAL_DISTANCES = ("euclidean", "road")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
-UNREACHABLE_DISTANCE = 100.0  # [m] "road": added to the straight line on a lane that does not lead to the goal
+UNREACHABLE_DISTANCE = 1000.0  # [m] "road": added to the straight line on a lane that does not lead to the goal
 
 
 @dataclass(frozen=True)
