@@ -75,7 +75,9 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
     :param others: ``(H, N, 3)`` the neighbours' predicted ``[px, py, psi]`` at steps 1..H; ``sizes``: ``(N, 2)``.
     :param ego_size: ``(2,)``; ``goal``: ``(2,)`` world [m].
     :param weights: ``[w_v, v*, w_a, w_delta, w_lat, w_off, w_col, w_term, arrival radius, saturated,
-        w_goal_lane, route distance (1.0 or 0.0), the goal's lane, its arc length]``.
+        w_goal_lane, road distance (1.0 or 0.0), the goal's lane, its arc length,
+        driving_cost.UNREACHABLE_DISTANCE]`` (an argument, not a global: numba's cache would keep
+        a global of another module as it was compiled).
     :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` (``(3, 0)`` when ``w_goal_lane``
         is 0) and ``candidates`` ``(L, L)`` ``LaneGraph.candidate_matrix``.
     :param oncoming: [m] the lane projections' ``oncoming`` (``driving_cost.oncoming_score``).
@@ -87,7 +89,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         weights[0], weights[1], weights[2], weights[3], weights[4], weights[5], weights[6], weights[7],
         weights[8], weights[9])
     w_goal_lane, along_road = weights[10], weights[11] > 0.0
-    road_goal_lane, road_goal_s = int(weights[12]), weights[13]
+    road_goal_lane, road_goal_s, unreachable = int(weights[12]), weights[13], weights[14]
     start_lane, start_way = -1, 0.0
     if w_goal_lane > 0.0 or along_road:
         start_row, start_t = project_point(state[0], state[1], state[2], seg, -1, oncoming)[:2]
@@ -151,7 +153,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             way = _road_distance(route, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
             if not candidates[start_lane, lane]:
                 way = max(way, start_way)
-            distance = max(distance, way) if way < math.inf else distance + UNREACHABLE_DISTANCE
+            distance = max(distance, way) if way < math.inf else distance + unreachable
         costs[k] = total + w_term * (100.0 * distance / (10.0 + distance) if saturated else distance)
         if w_goal_lane > 0.0:
             lane = int(seg[final_row, LANE])
@@ -188,7 +190,7 @@ class CompiledDrivingCost:
         c = config
         self.weights = np.array([c.w_speed, c.target_speed, c.w_accel, c.w_steer, c.w_lateral, c.w_offroad,
                                  c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated"),
-                                 c.w_goal_lane, 0.0, -1.0, 0.0])
+                                 c.w_goal_lane, 0.0, -1.0, 0.0, UNREACHABLE_DISTANCE])
         self.goal_lane, self.candidates = np.zeros((3, 0)), np.zeros((0, 0), dtype=bool)
         self.road_table = np.zeros((0, 3, 2))
         if uses_goal_lane(c):
@@ -199,7 +201,7 @@ class CompiledDrivingCost:
         if c.goal_distance == "road":
             goal_s = goal_arc_length(lane_graph, goal, goal_lane)
             self.road_table = np.ascontiguousarray(lane_graph.road_distance_table(goal_lane, goal_s))
-            self.weights[11:] = 1.0, goal_lane, goal_s
+            self.weights[11:14] = 1.0, goal_lane, goal_s
 
     def neighbour_poses(self, horizon: int) -> np.ndarray:
         """``(H, N, 3)`` the neighbours' ``[px, py, psi]`` at steps 1..H (the config's prediction)."""
