@@ -32,6 +32,14 @@ first metres of every lane change, so MPPI on the paper's cost holds its lane un
 a few steps away and then misses it by a lane when the gap is taken (vanilla MPPI's Straight
 time-outs), and overrules a prior that changes lanes early.
 
+Extension, off by default (``goal_distance="euclidean"``, the paper): with ``"road"`` the
+distance in ``Phi`` is the way along the road (``road_distance``, from
+``LaneGraph.road_distance_table``), never less than the straight line, and the straight line plus
+``UNREACHABLE_DISTANCE`` on a lane that does not lead to the goal (``goal_distance_along_road``).
+Why: in the roundabout the straight line points across the island, so it draws the plans the
+wrong way round onto the exit lane beside the entry, and a wrong exit at a fork costs no more than
+the right one.
+
 Letters: K samples, H horizon, N neighbours.
 """
 
