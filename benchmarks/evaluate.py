@@ -67,7 +67,8 @@ from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_
                                timing_table, validation_success)
 
 
-COST_FIELDS = {"goal_lane": "w_goal_lane", "lanes": "lane_reference", "distance": "goal_distance"}  # a cost setting's name=value fields
+# a cost setting's name=value fields
+COST_FIELDS = {"goal_lane": "w_goal_lane", "lanes": "lane_reference", "distance": "goal_distance"}
 
 
 def parse_cost(setting: str) -> DrivingCostConfig:
@@ -326,8 +327,8 @@ def main(argv=None) -> None:
     parser.add_argument("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
     parser.add_argument("--world-model", default="", help="ImageResidualNet state dict")
     parser.add_argument("--costs", nargs="+", default=[DEFAULT_COST],
-                        help="cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward] for the MPPI "
-                             "methods; Table I uses the first")
+                        help="cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward][:distance=road] "
+                             "for the MPPI methods; Table I uses the first")
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "

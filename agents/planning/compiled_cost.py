@@ -55,19 +55,19 @@ def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_h
 
 
 @njit(cache=True)
-def _road_distance(route, lane, s, goal_lane, goal_s):
+def _road_distance(road_table, lane, s, goal_lane, goal_s):
     """``driving_cost.road_distance`` of one point (lane number, arc length [m])."""
     if lane == goal_lane:
         return abs(goal_s - s)
     best = math.inf
-    for j in range(route.shape[1]):
-        best = min(best, route[lane, j, 0] - route[lane, j, 1] * s)
+    for j in range(road_table.shape[1]):
+        best = min(best, road_table[lane, j, 0] - road_table[lane, j, 1] * s)
     return best
 
 
 @njit(cache=True)
 def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase, goal_lane,
-                  candidates, oncoming, route):
+                  candidates, oncoming, road_table):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
@@ -81,7 +81,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
     :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` (``(3, 0)`` when ``w_goal_lane``
         is 0) and ``candidates`` ``(L, L)`` ``LaneGraph.candidate_matrix``.
     :param oncoming: [m] the lane projections' ``oncoming`` (``driving_cost.oncoming_score``).
-    :param route: ``(L, 3, 2)`` ``LaneGraph.road_distance_table`` (``(0, 3, 2)`` for the straight line).
+    :param road_table: ``(L, 3, 2)`` ``LaneGraph.road_distance_table`` (``(0, 3, 2)`` for the straight line).
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
     """
     k_count, horizon = controls.shape[0], controls.shape[1]
@@ -95,8 +95,8 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         start_row, start_t = project_point(state[0], state[1], state[2], seg, -1, oncoming)[:2]
         start_lane = int(seg[start_row, LANE])
         if along_road:
-            start_way = _road_distance(route, start_lane, seg[start_row, S0] + start_t, road_goal_lane,
-                                          road_goal_s)
+            start_s = seg[start_row, S0] + start_t
+            start_way = _road_distance(road_table, start_lane, start_s, road_goal_lane, road_goal_s)
     n = others.shape[1]
     cos_n, sin_n = np.cos(others[:, :, 2]), np.sin(others[:, :, 2])  # (H, N)
     ego_half_l, ego_half_w = 0.5 * ego_size[0], 0.5 * ego_size[1]
@@ -150,7 +150,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         distance = math.sqrt((final_x - goal[0]) ** 2 + (final_y - goal[1]) ** 2)
         if along_road:  # driving_cost.goal_distance_along_road; a lane not reached from the start: >= the start's
             lane = int(seg[final_row, LANE])
-            way = _road_distance(route, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
+            way = _road_distance(road_table, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
             if not candidates[start_lane, lane]:
                 way = max(way, start_way)
             distance = max(distance, way) if way < math.inf else distance + unreachable
