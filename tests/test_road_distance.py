@@ -26,7 +26,7 @@ def _episode(scenario, manoeuvre, **layout):
     raise AssertionError(f"no {scenario} episode with {manoeuvre} {layout} in 300 seeds")
 
 
-def _way(graph, table, goal_lane, goal_s, lane, s):
+def _way(table, goal_lane, goal_s, lane, s):
     return float(road_distance(np.array([lane]), np.array([s]), table, goal_lane, goal_s)[0])
 
 
@@ -37,16 +37,16 @@ def test_the_way_along_a_one_lane_roundabout_is_the_length_of_the_lanes_driven()
     table = graph.road_distance_table(goal_lane, goal_s)
     start = graph.project(state.ego[None, :2], state.ego[None, 2])
     lane, s = int(start.lane[0]), float(start.s[0])
-    way = _way(graph, table, goal_lane, goal_s, lane, s)
+    way = _way(table, goal_lane, goal_s, lane, s)
     driven = 0.0
     for _ in range(graph.num_lanes):  # follow the successor the table says is nearer, to the goal lane
         if lane == goal_lane:
             break
         driven += graph.lengths[lane] - s
-        at_end = _way(graph, table, goal_lane, goal_s, lane, graph.lengths[lane])
-        lane = min(graph.successors[lane], key=lambda j: _way(graph, table, goal_lane, goal_s, j, 0.0))
+        at_end = _way(table, goal_lane, goal_s, lane, graph.lengths[lane])
+        lane = min(graph.successors[lane], key=lambda j: _way(table, goal_lane, goal_s, j, 0.0))
         s = 0.0
-        assert _way(graph, table, goal_lane, goal_s, lane, 0.0) == pytest.approx(at_end)  # continuous at nodes
+        assert _way(table, goal_lane, goal_s, lane, 0.0) == pytest.approx(at_end)  # continuous at nodes
     assert lane == goal_lane
     assert way == pytest.approx(driven + goal_s)
     # three quarters of the ring: much longer than the straight line across the island

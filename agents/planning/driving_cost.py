@@ -237,6 +237,7 @@ class DrivingCost:
         kw = dict(device=device, dtype=dtype)
         self.oncoming = oncoming_score(config)
         self.goal_lane = checked_goal_lane(goal_lane) if uses_goal_lane(config) else None
+        self.candidates = None  # LaneGraph.candidate_matrix, for the terms that use the goal lane
         if self.goal_lane is not None:
             self.candidates = torch.tensor(np.array(lane_graph.candidate_matrix), device=device)
         self.goal_lane_tables = None  # goal_lane_offset's when w_goal_lane > 0
