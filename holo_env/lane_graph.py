@@ -138,7 +138,7 @@ class LaneGraph:
         # chosen its branch, e.g. it is inside the intersection or on the ring past an exit.
         self.after_fork = np.asarray([len(network.graph[index[0]]) > 1 for index in lane_ids])
         self._tensor_cache: dict = {}
-        self._goal_lane_cache: dict = {}  # lane_changes_to's answers, shared with local views
+        self._goal_lane_cache: dict = {}  # lane_changes_to's and the goal's tables, shared with local views
         self._local_index: np.ndarray | None = None  # set on views made by ``local``
         self._local_cache: dict = {}
         self._query_has_arcs = self.has_arcs
@@ -231,6 +231,15 @@ class LaneGraph:
             changes.setflags(write=False)
             self._goal_lane_cache[goal_lane] = changes
         return self._goal_lane_cache[goal_lane]
+
+    def arc_length_on(self, lane: int, point) -> float:
+        """The arc length [m] of ``point`` ``(2,)`` projected on ``lane`` (``project_on_lane``),
+        cached per lane and point: the planner asks it for the goal at every step."""
+        point = np.asarray(point, dtype=float).reshape(2)
+        key = ("arc length", int(lane), float(point[0]), float(point[1]))
+        if key not in self._goal_lane_cache:
+            self._goal_lane_cache[key] = float(self.project_on_lane(point[None], int(lane)).s[0])
+        return self._goal_lane_cache[key]
 
     def road_distance_table(self, goal_lane: int, goal_s: float) -> np.ndarray:
         """``(L, 3, 2)`` float: the way [m] along the road from a point of each lane to arc length

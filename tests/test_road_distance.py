@@ -8,8 +8,7 @@ import torch
 
 import holo_env  # noqa: F401  (registers the envs)
 from agents.planning.compiled_cost import CompiledDrivingCost
-from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCost, DrivingCostConfig, goal_arc_length,
-                                          road_distance)
+from agents.planning.driving_cost import UNREACHABLE_DISTANCE, DrivingCost, DrivingCostConfig, road_distance
 from agents.planning.mppi import MPPI, MPPIConfig
 from benchmarks.evaluate import parse_cost
 from holo_env.geometry import bicycle_step
@@ -33,7 +32,7 @@ def _way(table, goal_lane, goal_s, lane, s):
 def test_the_way_along_a_one_lane_roundabout_is_the_length_of_the_lanes_driven():
     env, state = _episode("Roundabout", "exit_3", ring_lanes=1)
     graph, goal_lane = state.lane_graph, state.goal_lane
-    goal_s = goal_arc_length(graph, state.goal, goal_lane)
+    goal_s = graph.arc_length_on(goal_lane, state.goal)
     table = graph.road_distance_table(goal_lane, goal_s)
     start = graph.project(state.ego[None, :2], state.ego[None, 2])
     lane, s = int(start.lane[0]), float(start.s[0])

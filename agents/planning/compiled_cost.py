@@ -29,7 +29,7 @@ from numba import njit
 from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import LANE, S0, project_point, segment_table
 from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCostConfig, checked_goal_lane, checked_paths,
-                                          goal_arc_length, goal_lane_tables, oncoming_score, uses_goal_lane)
+                                          goal_lane_tables, oncoming_score, uses_goal_lane)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
@@ -199,7 +199,7 @@ class CompiledDrivingCost:
         if c.w_goal_lane > 0:
             self.goal_lane = goal_lane_tables(lane_graph, goal_lane)
         if c.goal_distance == "road":
-            goal_s = goal_arc_length(lane_graph, goal, goal_lane)
+            goal_s = lane_graph.arc_length_on(goal_lane, goal)
             self.road_table = np.ascontiguousarray(lane_graph.road_distance_table(goal_lane, goal_s))
             self.weights[11:14] = 1.0, goal_lane, goal_s
 

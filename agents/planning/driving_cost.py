@@ -171,11 +171,6 @@ def checked_goal_lane(goal_lane) -> int:
     return int(goal_lane)
 
 
-def goal_arc_length(graph: LaneGraph, goal, goal_lane: int) -> float:
-    """The arc length [m] of ``goal`` ``(2,)`` on ``goal_lane`` (``road_distance``'s ``goal_s``)."""
-    return float(graph.project_on_lane(np.asarray(goal, dtype=float).reshape(1, 2), goal_lane).s[0])
-
-
 def goal_lane_tables(graph: LaneGraph, goal_lane: int) -> np.ndarray:
     """``(3, L)`` float ``[n width, a_left, a_right]`` of ``goal_lane_offset``: each lane's
     ``LaneGraph.lane_changes_to`` (a lane that cannot reach the goal lane counts one change more
@@ -245,7 +240,7 @@ class DrivingCost:
             self.goal_lane_tables = torch.as_tensor(goal_lane_tables(lane_graph, self.goal_lane), **kw)
         self.road_table = None  # road_distance's when goal_distance == "road"
         if config.goal_distance == "road":
-            self.goal_s = goal_arc_length(lane_graph, goal, self.goal_lane)
+            self.goal_s = lane_graph.arc_length_on(self.goal_lane, goal)
             table = np.array(lane_graph.road_distance_table(self.goal_lane, self.goal_s))  # writable: torch shares it
             self.road_table = torch.as_tensor(table, **kw)
         self.config = config
