@@ -167,8 +167,10 @@ def load_models(args) -> dict:
     models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
                                                              holo_env.EnvConfig.simulation_frequency)}}
     device = getattr(args, "device", "cpu")
-    if getattr(args, "previous_plan_share", 0.0) or device != "cpu":
-        models["mppi_config"] = MPPIConfig(previous_plan_share=getattr(args, "previous_plan_share", 0.0), device=device)
+    noise_std = getattr(args, "noise_std", None)
+    if getattr(args, "previous_plan_share", 0.0) or device != "cpu" or noise_std:
+        models["mppi_config"] = MPPIConfig(previous_plan_share=getattr(args, "previous_plan_share", 0.0), device=device,
+                                           noise_std=tuple(noise_std or MPPIConfig.noise_std))
     for kind in ("prior", "sac"):
         paths = model_paths(getattr(args, kind))
         if paths:
@@ -254,6 +256,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
         session["collapse_ratio"] = args.collapse_ratio
     if args.previous_plan_share:
         session["previous_plan_share"] = args.previous_plan_share
+    if getattr(args, "noise_std", None):
+        session["noise_std"] = list(args.noise_std)
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
@@ -278,6 +282,8 @@ def report_header(out: Path) -> str:
                            for k, v in s["models"].items()) or "none"
         if s.get("previous_plan_share"):
             models += f"; previous_plan_share {s['previous_plan_share']}"
+        if s.get("noise_std"):
+            models += f"; MPPI noise std {', '.join(f'{v:g}' for v in s['noise_std'])}"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
@@ -333,6 +339,9 @@ def main(argv=None) -> None:
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
                              "(an extension, agents.planning.mppi; the paper: 0). Use its own --out")
+    parser.add_argument("--noise-std", type=float, nargs=2, metavar=("ACCEL", "STEER"), default=None,
+                        help="the MPPI methods' sampling std sqrt(diag(Sigma)) [m/s^2] [rad] (default the paper's "
+                             "0.8 0.157). Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")
@@ -368,6 +377,8 @@ def main(argv=None) -> None:
             parse_cost(setting)
         except ValueError as error:
             parser.error(str(error))
+    if args.noise_std and min(args.noise_std) < 0:
+        parser.error(f"--noise-std must be >= 0, got {' '.join(f'{v:g}' for v in args.noise_std)}")
     if args.episodes > 1000 or args.validation_episodes > 1000:
         parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
     models = {kind: model_paths(getattr(args, kind)) for kind in ("prior", "sac")}

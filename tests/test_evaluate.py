@@ -187,6 +187,18 @@ def test_bad_model_and_seed_options_are_refused(tmp_path):
         main(["--methods", "MPPI", "--episodes", "1001", "--out", str(tmp_path)])
 
 
+def test_the_sampling_std_reaches_the_planner_and_is_recorded(tmp_path):
+    # without noise every sample is vanilla MPPI's nominal, the shifted previous plan from zero: it never moves
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--noise-std", "0", "0", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[0])
+    assert record["effort"] == 0.0
+    session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
+    assert session["noise_std"] == [0.0, 0.0]
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--noise-std", "-0.5", "0.1", "--out", str(tmp_path / "bad")])
+
+
 def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):
     (tmp_path / "episodes.jsonl").write_text(json.dumps(record("Prior", "", True)).replace('"model": "", ', "") + "\n")
     main(["--methods", "MPPI", "--episodes", "0", "--out", str(tmp_path)])
