@@ -377,8 +377,11 @@ def main(argv=None) -> None:
             parse_cost(setting)
         except ValueError as error:
             parser.error(str(error))
-    if args.noise_std and min(args.noise_std) < 0:
-        parser.error(f"--noise-std must be >= 0, got {' '.join(f'{v:g}' for v in args.noise_std)}")
+    if args.noise_std:
+        try:
+            MPPIConfig(noise_std=tuple(args.noise_std))  # its own checks, before any worker starts
+        except ValueError as error:
+            parser.error(f"--noise-std: {error}")
     if args.episodes > 1000 or args.validation_episodes > 1000:
         parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
     models = {kind: model_paths(getattr(args, kind)) for kind in ("prior", "sac")}
