@@ -168,9 +168,11 @@ def load_models(args) -> dict:
                                                              holo_env.EnvConfig.simulation_frequency)}}
     device = getattr(args, "device", "cpu")
     noise_std = getattr(args, "noise_std", None)
-    if getattr(args, "previous_plan_share", 0.0) or device != "cpu" or noise_std:
+    brake_levels = tuple(getattr(args, "brake_levels", None) or ())
+    if getattr(args, "previous_plan_share", 0.0) or device != "cpu" or noise_std or brake_levels:
         models["mppi_config"] = MPPIConfig(previous_plan_share=getattr(args, "previous_plan_share", 0.0), device=device,
-                                           noise_std=tuple(noise_std or MPPIConfig.noise_std))
+                                           noise_std=tuple(noise_std or MPPIConfig.noise_std),
+                                           brake_levels=brake_levels)
     for kind in ("prior", "sac"):
         paths = model_paths(getattr(args, kind))
         if paths:
@@ -258,6 +260,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
         session["previous_plan_share"] = args.previous_plan_share
     if getattr(args, "noise_std", None):
         session["noise_std"] = list(args.noise_std)
+    if getattr(args, "brake_levels", None):
+        session["brake_levels"] = list(args.brake_levels)
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
@@ -284,6 +288,8 @@ def report_header(out: Path) -> str:
             models += f"; previous_plan_share {s['previous_plan_share']}"
         if s.get("noise_std"):
             models += f"; MPPI noise std {', '.join(f'{v:g}' for v in s['noise_std'])}"
+        if s.get("brake_levels"):
+            models += f"; MPPI brake samples at {', '.join(f'{v:g}' for v in s['brake_levels'])} of a_max"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
@@ -342,6 +348,10 @@ def main(argv=None) -> None:
     parser.add_argument("--noise-std", type=float, nargs=2, metavar=("ACCEL", "STEER"), default=None,
                         help="the MPPI methods' sampling std sqrt(diag(Sigma)) [m/s^2] [rad] (default the paper's "
                              "0.8 0.157). Use its own --out")
+    parser.add_argument("--brake-levels", type=float, nargs="+", metavar="SHARE", default=None,
+                        help="the MPPI methods: noise-free samples braking at these shares of a_max over the horizon, "
+                             "steering as the prior (an extension, agents.planning.mppi; the paper: none). "
+                             "Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")
@@ -377,11 +387,12 @@ def main(argv=None) -> None:
             parse_cost(setting)
         except ValueError as error:
             parser.error(str(error))
-    if args.noise_std:
-        try:
-            MPPIConfig(noise_std=tuple(args.noise_std))  # its own checks, before any worker starts
-        except ValueError as error:
-            parser.error(f"--noise-std: {error}")
+    for flag, field in (("--noise-std", "noise_std"), ("--brake-levels", "brake_levels")):
+        if getattr(args, field):
+            try:
+                MPPIConfig(**{field: tuple(getattr(args, field))})  # its own checks, before any worker starts
+            except ValueError as error:
+                parser.error(f"{flag}: {error}")
     if args.episodes > 1000 or args.validation_episodes > 1000:
         parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
     models = {kind: model_paths(getattr(args, kind)) for kind in ("prior", "sac")}

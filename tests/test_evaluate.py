@@ -1,9 +1,11 @@
+import argparse
 import json
 
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import Job, control_metrics, episode_seed, main, parse_cost, read_log, run_job
+from benchmarks.evaluate import (Job, control_metrics, episode_seed, load_models, main, parse_cost, read_log,
+                                 report_header, run_job)
 from benchmarks.tables import collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table
 
 
@@ -197,6 +199,18 @@ def test_the_sampling_std_reaches_the_planner_and_is_recorded(tmp_path):
     assert session["noise_std"] == [0.0, 0.0]
     with pytest.raises(SystemExit):
         main(["--methods", "MPPI", "--noise-std", "-0.5", "0.1", "--out", str(tmp_path / "bad")])
+
+
+def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--brake-levels", "1", "--out", str(tmp_path)])
+    session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
+    assert session["brake_levels"] == [1.0]
+    assert "brake samples at 1 of a_max" in report_header(tmp_path)
+    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, brake_levels=[1.0, 0.5]))
+    assert models["mppi_config"].brake_levels == (1.0, 0.5)
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--brake-levels", "1.5", "--out", str(tmp_path / "bad")])
 
 
 def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):

@@ -117,6 +117,30 @@ def test_previous_plan_share_samples_around_both_nominals():
         MPPIConfig(previous_plan_share=1.0)
 
 
+def _point_mass_step(x, u):
+    """``x = [position, speed]``, ``u = [a, delta]`` (delta unused), 5 Hz, no reversing."""
+    speed = torch.clamp(x[:, 1] + 0.2 * u[:, 0], min=0.0)
+    return torch.stack([x[:, 0] + 0.2 * speed, speed], 1)
+
+
+def test_brake_samples_find_the_stop_the_noise_around_a_fast_prior_misses():
+    """10 m/s, a wall 14 m ahead, a prior that holds the speed (16 m in the horizon): under the paper's
+    noise a sample short of the wall needs a 4.4-sigma brake; the brake samples reach 8.8 m (full)
+    and 12.4 m (half), and the half one, further along, wins."""
+    wall = 14.0
+    cost = lambda x, u: torch.where((x[:, :, 0] > wall).any(1), 1e6, 0.0) - x[:, -1, 0]  # noqa: E731
+    prior, state = torch.tensor([[0.0, 0.03]] * 8), torch.tensor([0.0, 10.0])
+    paper = MPPI(_point_mass_step, cost, MPPIConfig(samples=200), seed=0).solve(state, prior)
+    braking = MPPI(_point_mass_step, cost, MPPIConfig(samples=200, brake_levels=(1.0, 0.5)), seed=0).solve(state, prior)
+    assert float(paper.costs.min()) > 1e5 and float(braking.costs.min()) < 1e5
+    assert float(braking.action[0]) == pytest.approx(-2.5, abs=1e-3)
+    torch.testing.assert_close(braking.samples[1], torch.tensor([[-5.0, 0.03]] * 8))  # with the prior's steering
+    torch.testing.assert_close(braking.samples[2, :, 0], torch.full((8,), -2.5))
+    torch.testing.assert_close(braking.samples[3:], paper.samples[3:])  # the other draws are the paper's
+    with pytest.raises(ValueError, match="brake_levels"):
+        MPPIConfig(brake_levels=(0.0,))
+
+
 @pytest.fixture
 def road_cost():
     net = RoadNetwork()

@@ -24,6 +24,15 @@ Departure from the paper: the first sample is the prior itself (``include_prior`
 update is never worse than the prior under the model's cost; with ``lambda = 0.01`` the
 effective sample size is a handful and MPPI is close to "keep the best sample".
 
+Extension, off by default (``brake_levels = ()``, the paper): noise-free samples that brake at
+these fractions of the full deceleration ``u_min[0]`` over the whole horizon, with the prior's
+steering (input 0 is the acceleration, as in the driving instantiation's ``[a, delta]``). They take
+the places of samples 1, 2, ... (the solver's K stays) and are weighted like draws from q, as the
+prior's own sample is. Why: the noise is N(0, 0.8^2) per step around a prior that says IDLE or
+FASTER, so a sequence that brakes hard over the whole horizon is ~1e-6 likely per sample, and when
+the prior's own plan is predicted to collide the cheapest sample is a swerve (measured in the
+Intersection and the Roundabout: ``docs/planning.md``, "The brake samples").
+
 Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
 drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
 its first one noise-free; all K are weighted together. A learned prior that changes its mind
@@ -91,6 +100,7 @@ class MPPIConfig:
     control_high: tuple[float, ...] = LIMITS.control_high  # u_max
     include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
     previous_plan_share: float = 0.0  # samples around the shifted previous plan (extension; paper: 0)
+    brake_levels: tuple[float, ...] = ()  # noise-free braking samples, shares of a_max (extension; paper: none)
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -106,6 +116,9 @@ class MPPIConfig:
             raise ValueError("MPPIConfig: noise_std must be >= 0 and control_low <= control_high")
         if not 0.0 <= self.previous_plan_share < 1.0:
             raise ValueError(f"MPPIConfig.previous_plan_share must be in [0, 1), got {self.previous_plan_share}")
+        if any(not 0.0 < level <= 1.0 for level in self.brake_levels) or len(self.brake_levels) >= self.samples:
+            raise ValueError(f"MPPIConfig.brake_levels must be in (0, 1] and fewer than the samples, got "
+                             f"{self.brake_levels}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
@@ -210,13 +223,21 @@ class MPPI:
 
     def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,)) -> torch.Tensor:
         """``(K, H, A)`` clipped samples around ``nominal`` (``(H, A)`` or per sample ``(K, H, A)``);
-        with ``include_prior`` the samples ``firsts`` are their nominal itself."""
+        with ``include_prior`` the samples ``firsts`` are their nominal itself; with ``brake_levels``
+        samples 1, 2, ... brake at those levels over the horizon, steering as sample 0's nominal."""
         cfg = self.config
+        nominal = nominal[None].expand(cfg.samples, -1, -1) if nominal.dim() == 2 else nominal
         noise = torch.randn((cfg.samples, cfg.horizon, cfg.control_dim), generator=self.generator,
                             device=nominal.device, dtype=nominal.dtype) * self.noise_std
         if cfg.include_prior:
             noise[list(firsts)] = 0.0
-        return torch.clamp((nominal[None] if nominal.dim() == 2 else nominal) + noise, self.low, self.high)
+        samples = torch.clamp(nominal + noise, self.low, self.high)
+        if cfg.brake_levels:
+            rows = slice(1, 1 + len(cfg.brake_levels))
+            levels = torch.tensor(cfg.brake_levels, device=nominal.device, dtype=nominal.dtype)
+            samples[rows, :, 0] = levels[:, None] * self.low[0]
+            samples[rows, :, 1:] = nominal[0, :, 1:]
+        return samples
 
     def rollout(self, state: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
         """``(K, H + 1, D)`` states from ``state`` ``(D,)`` under ``controls`` ``(K, H, A)``."""
