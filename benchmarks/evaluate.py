@@ -5,7 +5,9 @@ Every method drives the same episodes: episode ``i`` of scenario ``s`` is reset 
 Per episode: success (goal reached without collision or leaving the road), control effort (mean
 per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
 first difference of the control, the first step against zero). Each finished episode is appended
-to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption). Episodes
+to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption), and one
+whose settings outside that key (simulation rate, MPPI noise, previous-plan share, brake samples)
+differ from an earlier invocation's there is refused (``settings_conflict``). Episodes
 run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
 ``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
 every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
@@ -239,6 +241,38 @@ def done_jobs(path: Path) -> set[tuple[str, str, int, str, str]]:
     return {job_key(r) for r in read_log(path)}
 
 
+def run_settings(record: dict, planning: bool = True) -> dict:
+    """The settings that change how episodes end, none of them in the resume key: the simulation rate
+    and, with ``planning``, the MPPI methods' (``record``: a session of ``sessions.jsonl`` or
+    ``vars(args)``; a field it lacks was the default then: 5 Hz before #12, the paper's MPPI)."""
+    settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0)}
+    if planning:
+        settings.update({"previous-plan share": float(record.get("previous_plan_share") or 0.0),
+                         "noise std": tuple(record.get("noise_std") or MPPIConfig.noise_std),
+                         "brake levels": tuple(record.get("brake_levels") or ())})
+    return settings
+
+
+def settings_conflict(out: Path, args, planning: bool) -> str | None:
+    """Why this run must not add episodes to ``out`` (``None``: it may): an earlier invocation there
+    ran with other settings, and the resume key (method, scenario, episode, cost, model) would mix
+    its episodes with these, or skip these as done. ``planning``: this run has MPPI-method jobs."""
+    path = out / "sessions.jsonl"
+    for line in path.read_text().splitlines() if path.exists() else []:
+        session = json.loads(line)
+        tokens = session["command"].split()
+        # sessions before "methods" was recorded: the paper's five unless the command named others
+        ran = session.get("methods") or ([m for m in PLANNING_METHODS if m in tokens] if "--methods" in tokens
+                                         else PLANNING_METHODS)
+        both = planning and any(m in PLANNING_METHODS for m in ran)
+        before, now = run_settings(session, both), run_settings(vars(args), both)
+        if before != now:
+            changed = ", ".join(f"{k} {before[k]} there, {now[k]} now" for k in before if before[k] != now[k])
+            return (f"--out {out} holds episodes of `{session['command']}` with other settings ({changed}); "
+                    "give this run an --out of its own")
+    return None
+
+
 def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jobs: int = 0,
                    commit: str | None = None) -> None:
     """Append this invocation (command, commit, machine, models, wall time) to ``<out>/sessions.jsonl``;
@@ -250,7 +284,7 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
 
     command = "python -m benchmarks.evaluate " + shlex.join(sys.argv[1:] if argv is None else argv)
     session = {"command": command, "commit": commit or git_commit(), "cpu": cpu_model(), "workers": args.workers,
-               "episodes_run": jobs, "wall_time_s": round(wall_time_s, 1),
+               "methods": list(args.methods), "episodes_run": jobs, "wall_time_s": round(wall_time_s, 1),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                "models": {k: getattr(args, k) for k in ("prior", "sac", "world_model") if getattr(args, k)}}
     if validation_jobs:
@@ -417,6 +451,10 @@ def main(argv=None) -> None:
     jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p) for s in args.scenarios for i in range(args.episodes)
             for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST])
             for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""]) if (m, s, i, c, p) not in finished]
+    conflict = settings_conflict(args.out, args, any(job.method in PLANNING_METHODS for job in jobs)) \
+        if jobs or validation else None
+    if conflict:
+        parser.error(conflict)
     from agents.provenance import git_commit
 
     started, commit = time.time(), git_commit()

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from benchmarks.evaluate import (Job, control_metrics, episode_seed, load_models, main, parse_cost, read_log,
-                                 report_header, run_job)
+                                 report_header, run_job, settings_conflict)
 from benchmarks.tables import collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table
 
 
@@ -211,6 +211,21 @@ def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
     assert models["mppi_config"].brake_levels == (1.0, 0.5)
     with pytest.raises(SystemExit):
         main(["--methods", "MPPI", "--brake-levels", "1.5", "--out", str(tmp_path / "bad")])
+
+
+def test_a_run_with_other_settings_does_not_resume_into_the_same_out(tmp_path):
+    """The resume key has no MPPI settings: adding --brake-levels to a finished run's --out would skip
+    its episodes as done and label the old ones with the new settings."""
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "2", "--workers", "1",
+              "--brake-levels", "1", "--out", str(tmp_path)])
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
+    args = argparse.Namespace(simulation_frequency=15.0, previous_plan_share=0.0, noise_std=None, brake_levels=[1.0])
+    assert "brake levels () there, (1.0,) now" in settings_conflict(tmp_path, args, planning=True)
+    assert settings_conflict(tmp_path, args, planning=False) is None  # a Prior run is not changed by them
+    args.simulation_frequency = 5.0
+    assert "simulation frequency" in settings_conflict(tmp_path, args, planning=False)
 
 
 def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):
