@@ -97,6 +97,68 @@ def test_the_oncoming_lane_beside_a_roundabout_entry_leads_nowhere():
     env.close()
 
 
+def _on_lane(graph, lane, s, speed=8.0):
+    position = graph.position(np.array([lane]), np.array([s]))[0]
+    return [*position, float(graph.lane_heading(np.array([lane]), np.array([s]))[0]), speed]
+
+
+def test_a_swerve_onto_a_turn_earns_nothing_from_a_crossing_lane_that_leads_to_the_goal():
+    """Straight through the Intersection: a roll-out that swerves onto a turn (which leads
+    elsewhere) and ends where another arm's lane to the goal's exit crosses it would be credited
+    with that lane's way; what it could have reached from its start is the turn: unreachable."""
+    env, state = _episode("Intersection", "straight")
+    graph, goal_lane = state.lane_graph, state.goal_lane
+    goal_s = graph.arc_length_on(goal_lane, state.goal)
+    table = graph.road_distance_table(goal_lane, goal_s)
+    start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+    leads = lambda j: np.isfinite(_way(table, goal_lane, goal_s, j, 0.0))  # noqa: E731
+    ahead = next(j for j in graph.successors[start] if leads(j))
+    turn = next(j for j in graph.successors[start] if not leads(j))
+    bend = np.array(_on_lane(graph, turn, 6.0)[:2])
+    crossing = min((j for j in range(graph.num_lanes) if leads(j) and j not in graph.local_candidates[start]),
+                   key=lambda j: abs(float(graph.project(bend[None], lanes=[j]).d[0])))
+    end = float(graph.project(bend[None], lanes=[crossing]).s[0])
+    config = DrivingCostConfig(goal_distance="road", w_speed=0.0, w_lateral=0.0)
+    cost = DrivingCost(graph, state.goal, state.neighbours[:0], state.sizes[:0], config, dtype=torch.float64,
+                       goal_lane=goal_lane)
+    rollouts = torch.tensor([[list(state.ego), _on_lane(graph, lane, 2.0), _on_lane(graph, lane, 4.0),
+                              _on_lane(graph, crossing, end)] for lane in (turn, ahead)], dtype=torch.float64)
+    swerve, straight = cost(rollouts, torch.zeros(2, 3, 2, dtype=torch.float64)).numpy()
+    assert swerve > UNREACHABLE_DISTANCE
+    assert straight == pytest.approx(max(_way(table, goal_lane, goal_s, ahead, 4.0),
+                                         _way(table, goal_lane, goal_s, crossing, end)))
+    env.close()
+
+
+def test_the_compiled_cost_agrees_on_swerves_at_a_junction():
+    """3 m before the Intersection's node at 9.4 m/s, the steering of a logged swerve (benchmark
+    episode 4, seed 203004) ends on another arm's lane to the goal's exit, after a turn that leads
+    elsewhere: unreachable in both implementations, which agree on it and on wide samples."""
+    env, state = _episode("Intersection", "straight")
+    graph = state.lane_graph
+    start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+    ego = torch.tensor(_on_lane(graph, start, graph.lengths[start] - 3.0, speed=9.4), dtype=torch.float32)
+    config = parse_cost("linear:1:goal_lane=1:distance=road")  # no traffic: no routes to predict
+    args = (graph, state.goal, state.neighbours[:0], state.sizes[:0], config)
+    reference = DrivingCost(*args, goal_lane=state.goal_lane)
+    compiled = CompiledDrivingCost(*args, goal_lane=state.goal_lane)
+    solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, MPPIConfig(samples=500, noise_std=(2.0, 0.4)),
+                  seed=0)
+    swerve = torch.tensor([[0.0, -0.42], [0.0, -0.31], [0.0, -0.18], [0.0, 0.19], [0.0, -0.02], [0.0, 0.23],
+                           [0.0, -0.19], [0.0, -0.07]])
+    samples = torch.cat([swerve[None], solver.sample(torch.zeros(8, 2))])
+    states, costs = compiled.rollout_cost(ego, samples)
+    expected = reference(solver.rollout(ego, samples), samples)
+    torch.testing.assert_close(costs, expected.to(costs.dtype), rtol=1e-4, atol=1e-3)
+    final = graph.project(states[:1, -1, :2].numpy(), states[:1, -1, 2].numpy())
+    goal_s = graph.arc_length_on(state.goal_lane, state.goal)
+    end_way = road_distance(final.lane, final.s, graph.road_distance_table(state.goal_lane, goal_s),
+                            state.goal_lane, goal_s)
+    assert int(final.lane[0]) not in graph.local_candidates[start] and np.isfinite(end_way[0])
+    assert float(costs[0]) > UNREACHABLE_DISTANCE
+    env.close()
+
+
 def test_bad_settings_fail_with_a_message():
     env, state = _episode("Straight", "lane_change_left")
     with pytest.raises(ValueError, match="goal_distance must be one of"):

@@ -116,6 +116,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         row = -1  # the segment the previous step chose: scored first (project_point's hint)
         final_x, final_y = px, py
         final_row, final_t, final_lateral = -1, 0.0, 0.0
+        reached_row, reached_t = -1, 0.0  # the last live state on a lane reachable from the start's
         for t in range(horizon):
             accel, steer = np.float64(controls[k, t, 0]), np.float64(controls[k, t, 1])
             prev_x, prev_y = px, py
@@ -145,14 +146,19 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             total += (w_v * (v - v_star) ** 2 + w_a * accel * accel + w_delta * steer * steer
                       + w_lat * lateral * lateral + penalty)
             final_x, final_y, final_row, final_t, final_lateral = px, py, row, along_row, lateral
+            if along_road and candidates[start_lane, int(seg[row, LANE])]:
+                reached_row, reached_t = row, along_row
             if arrived or collision or not on_road:
                 ended, frozen = True, penalty
         distance = math.sqrt((final_x - goal[0]) ** 2 + (final_y - goal[1]) ** 2)
-        if along_road:  # driving_cost.goal_distance_along_road; a lane not reached from the start: >= the start's
-            lane = int(seg[final_row, LANE])
+        if along_road:  # driving_cost.goal_distance_along_road; a lane not reached from the start: >= the way
+            lane = int(seg[final_row, LANE])  # from the last state on one that could be (the start at worst)
             way = _road_distance(road_table, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
             if not candidates[start_lane, lane]:
-                way = max(way, start_way)
+                reached_way = start_way if reached_row < 0 else _road_distance(
+                    road_table, int(seg[reached_row, LANE]), seg[reached_row, S0] + reached_t, road_goal_lane,
+                    road_goal_s)
+                way = max(way, reached_way)
             distance = max(distance, way) if way < math.inf else distance + unreachable
         costs[k] = total + w_term * (100.0 * distance / (10.0 + distance) if saturated else distance)
         if w_goal_lane > 0.0:

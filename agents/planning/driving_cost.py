@@ -283,7 +283,8 @@ class DrivingCost:
             arrived = torch.zeros_like(offroad)
         else:
             arrived = point_segment_distance(self.goal, previous_xy, states[..., :2]) <= cfg.arrival_radius
-        return {**terms, "offroad": offroad, "collision": collision, "arrived": arrived}
+        return {**terms, "offroad": offroad, "collision": collision, "arrived": arrived,
+                "lane": projection.lane.reshape(k, t_count), "s": projection.s.reshape(k, t_count)}
 
     def collisions(self, states: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
         """``(K, T)`` bool: the ego at ``states`` ``(K, T, 4)`` overlaps a neighbour at ``steps``.
@@ -341,11 +342,21 @@ class DrivingCost:
         start_lane = int(start.lane[0])
         if self.road_table is not None:
             # a lane the roll-out cannot have reached (not a local candidate) gives no credit: at
-            # least the start's way (the main road seen from the merge ramp's edge; an oncoming lane
+            # least the way from its last live state on a lane it could have reached, the start at
+            # worst (the main road seen from the merge ramp's edge; a crossing lane of another arm
+            # that leads to the goal, seen from a swerve onto a turn that does not; an oncoming lane
             # beside the ego's, which does not reach the goal lane at all, keeps its larger way)
             along = road_distance(projection.lane, projection.s, self.road_table, self.goal_lane, self.goal_s)
             from_start = road_distance(start.lane, start.s, self.road_table, self.goal_lane, self.goal_s)
-            along = torch.where(self.candidates[start_lane][projection.lane], along, torch.maximum(along, from_start))
+            k, horizon = t["lane"].shape
+            ways = road_distance(t["lane"].reshape(-1), t["s"].reshape(-1), self.road_table, self.goal_lane,
+                                 self.goal_s).reshape(k, horizon)
+            ways = torch.cat([from_start.expand(k, 1), ways], 1)  # column 0: the start
+            reachable = self.candidates[start_lane][t["lane"]] & ~ended_before
+            steps = torch.arange(1, horizon + 1, device=ways.device)
+            last_reached = torch.where(reachable, steps, torch.zeros_like(steps)).amax(1)  # 0: none after the start
+            reached = ways[rows, last_reached]
+            along = torch.where(self.candidates[start_lane][projection.lane], along, torch.maximum(along, reached))
             distance = goal_distance_along_road(distance, along)
         terminal = terminal_cost(distance, cfg)
         if self.goal_lane_tables is not None:
