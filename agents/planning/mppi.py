@@ -29,7 +29,7 @@ these fractions of the full deceleration ``u_min[0]`` over the whole horizon, wi
 steering (input 0 is the acceleration, as in the driving instantiation's ``[a, delta]``). They take
 the places of samples 1, 2, ... (the solver's K stays) and are weighted like draws from q, as the
 prior's own sample is. Why: the noise is N(0, 0.8^2) per step around a prior that says IDLE or
-FASTER, so a sequence that brakes hard over the whole horizon is ~1e-6 likely per sample, and when
+FASTER, so a sequence that brakes hard over the whole horizon is a 4-sigma draw, and when
 the prior's own plan is predicted to collide the cheapest sample is a swerve (measured in the
 Intersection and the Roundabout: ``docs/planning.md``, "The brake samples").
 
