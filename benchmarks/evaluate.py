@@ -159,6 +159,18 @@ def model_paths(value) -> list[str]:
     return [value] if isinstance(value, str) and value else [str(v) for v in value or []]
 
 
+# the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
+PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels")
+
+
+def planner_overrides(source) -> dict:
+    """The ``PLANNER_FIELDS`` that ``source`` sets (the parsed args, or a session of ``sessions.jsonl``),
+    as ``MPPIConfig`` keyword arguments; a field unset or empty keeps ``MPPIConfig``'s, the paper's."""
+    values = source if isinstance(source, dict) else vars(source)
+    return {field: tuple(value) if isinstance(value, (list, tuple)) else float(value)
+            for field in PLANNER_FIELDS if (value := values.get(field))}
+
+
 def load_models(args) -> dict:
     """The models named in ``args``, and the MPPI config of the prior-driven planners.
 
@@ -169,12 +181,9 @@ def load_models(args) -> dict:
     models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
                                                              holo_env.EnvConfig.simulation_frequency)}}
     device = getattr(args, "device", "cpu")
-    noise_std = getattr(args, "noise_std", None)
-    brake_levels = tuple(getattr(args, "brake_levels", None) or ())
-    if getattr(args, "previous_plan_share", 0.0) or device != "cpu" or noise_std or brake_levels:
-        models["mppi_config"] = MPPIConfig(previous_plan_share=getattr(args, "previous_plan_share", 0.0), device=device,
-                                           noise_std=tuple(noise_std or MPPIConfig.noise_std),
-                                           brake_levels=brake_levels)
+    overrides = planner_overrides(args)
+    if overrides or device != "cpu":
+        models["mppi_config"] = MPPIConfig(device=device, **overrides)
     for kind in ("prior", "sac"):
         paths = model_paths(getattr(args, kind))
         if paths:
@@ -247,9 +256,8 @@ def run_settings(record: dict, planning: bool = True) -> dict:
     ``vars(args)``; a field it lacks was the default then: 5 Hz before #12, the paper's MPPI)."""
     settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0)}
     if planning:
-        settings.update({"previous-plan share": float(record.get("previous_plan_share") or 0.0),
-                         "noise std": tuple(record.get("noise_std") or MPPIConfig.noise_std),
-                         "brake levels": tuple(record.get("brake_levels") or ())})
+        config = MPPIConfig(**planner_overrides(record))
+        settings.update({field.replace("_", " "): getattr(config, field) for field in PLANNER_FIELDS})
     return settings
 
 
@@ -290,12 +298,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
     if validation_jobs:
         session["validation_episodes_run"] = validation_jobs
         session["collapse_ratio"] = args.collapse_ratio
-    if args.previous_plan_share:
-        session["previous_plan_share"] = args.previous_plan_share
-    if getattr(args, "noise_std", None):
-        session["noise_std"] = list(args.noise_std)
-    if getattr(args, "brake_levels", None):
-        session["brake_levels"] = list(args.brake_levels)
+    session.update({field: list(value) if isinstance(value, tuple) else value
+                    for field, value in planner_overrides(args).items()})
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
@@ -421,12 +425,10 @@ def main(argv=None) -> None:
             parse_cost(setting)
         except ValueError as error:
             parser.error(str(error))
-    for flag, field in (("--noise-std", "noise_std"), ("--brake-levels", "brake_levels")):
-        if getattr(args, field):
-            try:
-                MPPIConfig(**{field: tuple(getattr(args, field))})  # its own checks, before any worker starts
-            except ValueError as error:
-                parser.error(f"{flag}: {error}")
+    try:
+        MPPIConfig(**planner_overrides(args))  # its own checks, before any worker starts
+    except ValueError as error:
+        parser.error(str(error))
     if args.episodes > 1000 or args.validation_episodes > 1000:
         parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
     models = {kind: model_paths(getattr(args, kind)) for kind in ("prior", "sac")}
