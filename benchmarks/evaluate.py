@@ -6,7 +6,7 @@ Per episode: success (goal reached without collision or leaving the road), contr
 per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
 first difference of the control, the first step against zero). Each finished episode is appended
 to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption), and one
-whose settings outside that key (simulation rate, MPPI noise, previous-plan share, brake samples)
+whose settings outside that key (simulation rate, MPPI noise, previous-plan share, brake and meta-action samples)
 differ from an earlier invocation's there is refused (``settings_conflict``). Episodes
 run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
 ``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
@@ -61,6 +61,7 @@ from agents.planning.driving_cost import (GOAL_DISTANCES, LANE_REFERENCES, NEIGH
                                           DrivingCostConfig)
 from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
 from agents.planning.mppi import MPPIConfig
+from holo_env.meta_actions import MetaAction
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
 # module); its names stay importable from here, as tests and older scripts import them
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS,  # noqa: F401
@@ -160,7 +161,7 @@ def model_paths(value) -> list[str]:
 
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
-PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels")
+PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples")
 
 
 def planner_overrides(source) -> dict:
@@ -169,6 +170,15 @@ def planner_overrides(source) -> dict:
     values = source if isinstance(source, dict) else vars(source)
     return {field: tuple(value) if isinstance(value, (list, tuple)) else float(value)
             for field in PLANNER_FIELDS if (value := values.get(field))}
+
+
+def meta_action_index(text: str) -> int:
+    """A meta-action named on the command line (``LANE_LEFT`` or ``0``) as its index."""
+    try:
+        return int(MetaAction[text.upper()]) if not text.isdigit() else int(MetaAction(int(text)))
+    except (KeyError, ValueError):
+        raise argparse.ArgumentTypeError(f"not a meta-action: {text!r} (one of "
+                                         f"{', '.join(f'{a.value} {a.name}' for a in MetaAction)})") from None
 
 
 def load_models(args) -> dict:
@@ -328,6 +338,8 @@ def report_header(out: Path) -> str:
             models += f"; MPPI noise std {', '.join(f'{v:g}' for v in s['noise_std'])}"
         if s.get("brake_levels"):
             models += f"; MPPI brake samples at {', '.join(f'{v:g}' for v in s['brake_levels'])} of a_max"
+        if s.get("meta_action_samples"):
+            models += f"; MPPI samples of the held {', '.join(MetaAction(h).name for h in s['meta_action_samples'])}"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
@@ -390,6 +402,10 @@ def main(argv=None) -> None:
                         help="the MPPI methods: noise-free samples braking at these shares of a_max over the horizon, "
                              "steering as the prior (an extension, agents.planning.mppi; the paper: none). "
                              "Use its own --out")
+    parser.add_argument("--meta-action-samples", type=meta_action_index, nargs="+", metavar="META_ACTION", default=None,
+                        help="the MPPI methods: the plans of these meta-actions (names or indices, e.g. LANE_LEFT "
+                             "LANE_RIGHT), each held over the horizon, as noise-free samples (an extension, "
+                             "agents.planning.mppi_policy; the paper: none). Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")

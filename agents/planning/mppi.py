@@ -83,6 +83,7 @@ from typing import Callable
 import torch
 
 from holo_env.limits import LIMITS
+from holo_env.meta_actions import MetaAction
 
 Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 Cost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -101,6 +102,9 @@ class MPPIConfig:
     include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
     previous_plan_share: float = 0.0  # samples around the shifted previous plan (extension; paper: 0)
     brake_levels: tuple[float, ...] = ()  # noise-free braking samples, shares of a_max (extension; paper: none)
+    # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
+    # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
+    meta_action_samples: tuple[int, ...] = ()
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -119,6 +123,12 @@ class MPPIConfig:
         if any(not 0.0 < level <= 1.0 for level in self.brake_levels) or len(self.brake_levels) >= self.samples:
             raise ValueError(f"MPPIConfig.brake_levels must be in (0, 1] and fewer than the samples, got "
                              f"{self.brake_levels}")
+        if (any(int(h) != h or not 0 <= h < len(MetaAction) for h in self.meta_action_samples)
+                or len(set(self.meta_action_samples)) < len(self.meta_action_samples)
+                or 1 + len(self.brake_levels) + len(self.meta_action_samples) > self.samples):
+            raise ValueError("MPPIConfig.meta_action_samples must be distinct meta-action indices in "
+                             f"0..{len(MetaAction) - 1} ({', '.join(f'{a.value} {a.name}' for a in MetaAction)}), "
+                             f"fewer than the samples with the brake levels, got {self.meta_action_samples}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
@@ -221,10 +231,11 @@ class MPPI:
         nominal[split:] = previous
         return nominal, [0] if split in (0, cfg.samples) else [0, split]
 
-    def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,)) -> torch.Tensor:
+    def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,), fixed: torch.Tensor | None = None) -> torch.Tensor:
         """``(K, H, A)`` clipped samples around ``nominal`` (``(H, A)`` or per sample ``(K, H, A)``);
         with ``include_prior`` the samples ``firsts`` are their nominal itself; with ``brake_levels``
-        samples 1, 2, ... brake at those levels over the horizon, steering as sample 0's nominal."""
+        samples 1, 2, ... brake at those levels over the horizon, steering as sample 0's nominal;
+        ``fixed`` ``(M, H, A)`` (the plans of ``meta_action_samples``) take the next M places."""
         cfg = self.config
         nominal = nominal[None].expand(cfg.samples, -1, -1) if nominal.dim() == 2 else nominal
         noise = torch.randn((cfg.samples, cfg.horizon, cfg.control_dim), generator=self.generator,
@@ -237,6 +248,9 @@ class MPPI:
             levels = torch.tensor(cfg.brake_levels, device=nominal.device, dtype=nominal.dtype)
             samples[rows, :, 0] = levels[:, None] * self.low[0]
             samples[rows, :, 1:] = nominal[0, :, 1:]
+        if fixed is not None and len(fixed):
+            start = 1 + len(cfg.brake_levels)
+            samples[start:start + len(fixed)] = torch.clamp(fixed, self.low, self.high)
         return samples
 
     def rollout(self, state: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
@@ -248,11 +262,13 @@ class MPPI:
             states.append(x)
         return torch.stack(states, 1)
 
-    def solve(self, state, prior=None, cost: Cost | None = None, previous=None) -> MPPIResult:
+    def solve(self, state, prior=None, cost: Cost | None = None, previous=None, fixed=None) -> MPPIResult:
         """One MPPI update around ``prior`` ``(H, A)`` (zeros if ``None``) from ``state`` ``(D,)``.
 
         ``cost`` replaces the solver's cost for this call (a planner builds one per time step).
         ``previous`` ``(H, A)``: the second nominal of ``previous_plan_share`` (ignored when it is 0).
+        ``fixed`` ``(M, H, A)``: noise-free samples that replace M draws after the prior's and the
+        brake samples (the planner's plans of ``meta_action_samples``), weighted like any draw.
         """
         cfg = self.config
         cost = cost or self.cost
@@ -269,8 +285,15 @@ class MPPI:
         prior = torch.clamp(prior, self.low, self.high)
         if previous is not None:
             previous = torch.clamp(torch.as_tensor(previous, **kw), self.low, self.high)
+        if fixed is not None:
+            fixed = torch.as_tensor(fixed, **kw)
+            if fixed.dim() != 3 or tuple(fixed.shape[1:]) != (cfg.horizon, cfg.control_dim) or \
+                    1 + len(cfg.brake_levels) + len(fixed) > cfg.samples:
+                raise ValueError(f"MPPI.solve: fixed must have shape (M, {cfg.horizon}, {cfg.control_dim}) with "
+                                 f"1 + {len(cfg.brake_levels)} brake samples + M <= {cfg.samples}, "
+                                 f"got {tuple(fixed.shape)}")
         nominal, firsts = self.nominals(prior, previous)
-        samples = self.sample(nominal, firsts)
+        samples = self.sample(nominal, firsts, fixed)
         if hasattr(cost, "rollout_cost"):  # a cost that integrates the solver's dynamics itself
             states, costs = cost.rollout_cost(state, samples)
         else:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from agents.planning.compiled_cost import CompiledDrivingCost
+from agents.planning.compiled_meta_action import meta_action_control_one
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
 from agents.planning.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from holo_env.geometry import bicycle_step
@@ -38,14 +39,25 @@ PRIOR_TYPES = ("none", "high", "low")
 def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon: int, dt: float = LIMITS.control_period,
                       config: MetaActionConfig = DEFAULT_META) -> np.ndarray:
     """``(H, 2)`` controls of meta-action ``action`` held for H steps from ``state`` ``(4,)``."""
-    x = np.asarray(state, dtype=float)[None]
-    h = np.array([int(action)])
+    return meta_action_plans(graph, state, [action], horizon, dt, config)[0]
+
+
+def meta_action_plans(graph: LaneGraph, state: np.ndarray, actions, horizon: int, dt: float = LIMITS.control_period,
+                      config: MetaActionConfig = DEFAULT_META, compiled: bool = False) -> np.ndarray:
+    """``(M, H, 2)``: for each of the M meta-actions ``actions``, its controls held for H steps
+    from ``state`` ``(4,)`` along the analytic model (traffic ignored). ``compiled``: ``g`` by
+    ``meta_action_control_one`` (~20x faster for a few states than the batched numpy call)."""
+    h = np.asarray(actions, dtype=int).reshape(-1)
+    x = np.repeat(np.asarray(state, dtype=float).reshape(1, 4), len(h), axis=0)
     controls = []
     for _ in range(horizon):
-        u = meta_action_control(graph, x, h, config)
-        controls.append(u[0])
+        if compiled:
+            u = np.stack([meta_action_control_one(graph, x_m, h_m, config) for x_m, h_m in zip(x, h)])
+        else:
+            u = meta_action_control(graph, x, h, config)
+        controls.append(u)
         x = bicycle_step(x, u, dt)
-    return np.stack(controls)
+    return np.stack(controls, axis=1)
 
 
 def planning_reach(speed: float, config: MPPIConfig, dt: float, margin: float = 10.0) -> float:
@@ -162,10 +174,17 @@ class MPPIRefiner:
     def plan(self, prior: np.ndarray, state: PlanningState | None = None) -> np.ndarray:
         """MPPI around ``prior`` ``(H, 2)`` from ``state`` (default: the env's now); the first
         refined control. The previous plan (kept between calls) is the second nominal of
-        ``previous_plan_share`` and vanilla MPPI's next prior."""
+        ``previous_plan_share`` and vanilla MPPI's next prior. With ``meta_action_samples`` the
+        held plans of those meta-actions (``meta_action_plans``) are noise-free samples, for any
+        prior type (vanilla MPPI too: they need only the lane graph)."""
         state = state or self.observe()
         previous = shift_plan(self._plan) if self._plan is not None and self.prior_type != "none" else None
-        result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous)
+        fixed = None
+        if self.mppi_config.meta_action_samples:
+            fixed = meta_action_plans(state.lane_graph, state.ego, self.mppi_config.meta_action_samples,
+                                      self.mppi_config.horizon, self.cost_config.dt, state.meta_action,
+                                      compiled=self.compiled)
+        result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous, fixed=fixed)
         self.last_prior, self.last_result, self._plan = prior, result, result.plan
         return result.action.cpu().numpy().astype(np.float32)
 
