@@ -213,6 +213,19 @@ def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
         main(["--methods", "MPPI", "--brake-levels", "1.5", "--out", str(tmp_path / "bad")])
 
 
+def test_meta_action_samples_reach_the_planner_and_are_recorded(tmp_path):
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--meta-action-samples", "lane_left", "4", "--out", str(tmp_path)])
+    session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
+    assert session["meta_action_samples"] == [0, 4]
+    assert "samples of the held LANE_LEFT, SLOWER" in report_header(tmp_path)
+    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, meta_action_samples=[0, 2]))
+    assert models["mppi_config"].meta_action_samples == (0, 2)
+    for bad in ("LEFT", "5"):
+        with pytest.raises(SystemExit):
+            main(["--methods", "MPPI", "--meta-action-samples", bad, "--out", str(tmp_path / "bad")])
+
+
 def test_a_run_with_other_settings_does_not_resume_into_the_same_out(tmp_path):
     """The resume key has no MPPI settings: adding --brake-levels to a finished run's --out would skip
     its episodes as done and label the old ones with the new settings."""

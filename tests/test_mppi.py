@@ -9,7 +9,8 @@ from highway_env.road.road import RoadNetwork
 
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
 from agents.planning.mppi import MPPI, MPPIConfig, importance_weights, shift_plan
-from agents.planning.mppi_policy import MPPIPolicy, MPPIRefiner, held_prior, meta_action_prior
+from agents.planning.mppi_policy import MPPIPolicy, MPPIRefiner, held_prior, meta_action_plans, meta_action_prior
+from benchmarks.evaluate import parse_cost
 from holo_env.geometry import bicycle_step, rectangle_corners, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
 
@@ -139,6 +140,63 @@ def test_brake_samples_find_the_stop_the_noise_around_a_fast_prior_misses():
     torch.testing.assert_close(braking.samples[3:], paper.samples[3:])  # the other draws are the paper's
     with pytest.raises(ValueError, match="brake_levels"):
         MPPIConfig(brake_levels=(0.0,))
+
+
+def _intersection_episode(manoeuvre):
+    env = gym.make("holo/Intersection-v0")
+    for seed in range(300):
+        env.reset(seed=seed)
+        if env.unwrapped.manoeuvre == manoeuvre:
+            return env
+    raise AssertionError(f"no Intersection episode asks {manoeuvre} in 300 seeds")
+
+
+def test_a_meta_action_sample_takes_the_turn_the_draws_around_a_straight_prior_miss():
+    """3 m before the Intersection's node at 8 m/s, the goal a left turn, a prior that holds IDLE
+    (straight on, which leads elsewhere) and noise too small to bend it: every draw goes the wrong
+    way; the held LANE_LEFT plan, a noise-free sample, takes the turn and gets the weight."""
+    env = _intersection_episode("left")
+    state = env.unwrapped.planning_state()
+    graph = state.lane_graph
+    start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+    s = graph.lengths[start] - 3.0
+    ego = np.array([*graph.position(np.array([start]), np.array([s]))[0],
+                    float(graph.lane_heading(np.array([start]), np.array([s]))[0]), 8.0])
+    config = parse_cost("linear:1:goal_lane=1:distance=road")
+    cost = DrivingCost(graph, state.goal, state.neighbours[:0], state.sizes[:0], config, goal_lane=state.goal_lane)
+    prior = meta_action_prior(graph, ego, 1, 8, config.dt, state.meta_action)
+    step = lambda x, u: bicycle_step(x, u, config.dt)  # noqa: E731
+    small = dict(samples=100, noise_std=(0.05, 0.01))
+    straight = MPPI(step, cost, MPPIConfig(**small), seed=0).solve(ego, prior)
+    fixed = meta_action_plans(graph, ego, [0], 8, config.dt, state.meta_action)
+    turning = MPPI(step, cost, MPPIConfig(**small, meta_action_samples=(0,)), seed=0).solve(ego, prior, fixed=fixed)
+    ends = lambda result: graph.project(result.states[:, -1, :2].numpy(), result.states[:, -1, 2].numpy()).lane  # noqa: E731
+    assert float(straight.costs.min()) > 1000.0  # every draw is charged as leading nowhere
+    assert int(turning.costs.argmin()) == 1 and float(turning.costs[1]) < 100.0 and float(turning.weights[1]) > 0.99
+    assert int(ends(turning)[1]) != int(ends(straight)[0])  # it ends on another branch of the node
+    torch.testing.assert_close(turning.samples[1], torch.as_tensor(fixed[0], dtype=torch.float32))
+    torch.testing.assert_close(turning.samples[2:], straight.samples[2:])  # the other draws are unchanged
+    with pytest.raises(ValueError, match="meta_action_samples"):
+        MPPIConfig(meta_action_samples=(5,))
+    with pytest.raises(ValueError, match="fixed must have shape"):
+        MPPI(step, cost, MPPIConfig(samples=2, meta_action_samples=(0,))).solve(ego, prior, fixed=np.zeros((2, 8, 2)))
+    env.close()
+
+
+def test_the_planner_passes_the_held_plans_of_its_meta_action_samples():
+    env = _intersection_episode("left")
+    config = MPPIConfig(samples=50, brake_levels=(1.0,), meta_action_samples=(0, 2))
+    refiner = MPPIRefiner(env, "high", mppi_config=config)
+    refiner(1)
+    state = refiner.observe()
+    plans = meta_action_plans(state.lane_graph, state.ego, [0, 2], config.horizon, refiner.cost_config.dt,
+                              state.meta_action, compiled=True)
+    np.testing.assert_allclose(plans, meta_action_plans(state.lane_graph, state.ego, [0, 2], config.horizon,
+                                                        refiner.cost_config.dt, state.meta_action), atol=1e-9)
+    torch.testing.assert_close(refiner.last_result.samples[2:4],
+                               torch.clamp(torch.as_tensor(plans, dtype=torch.float32), refiner.solver.low,
+                                           refiner.solver.high))
+    env.close()
 
 
 @pytest.fixture
