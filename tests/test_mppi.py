@@ -8,7 +8,7 @@ from highway_env.road.lane import StraightLane
 from highway_env.road.road import RoadNetwork
 
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
-from agents.planning.mppi import MPPI, MPPIConfig, importance_weights, shift_plan
+from agents.planning.mppi import MPPI, MPPIConfig, control_rate_cost, importance_weights, shift_plan
 from agents.planning.mppi_policy import MPPIPolicy, MPPIRefiner, held_prior, meta_action_plans, meta_action_prior
 from benchmarks.evaluate import parse_cost
 from holo_env.geometry import bicycle_step, rectangle_corners, rectangles_overlap
@@ -140,6 +140,26 @@ def test_brake_samples_find_the_stop_the_noise_around_a_fast_prior_misses():
     torch.testing.assert_close(braking.samples[3:], paper.samples[3:])  # the other draws are the paper's
     with pytest.raises(ValueError, match="brake_levels"):
         MPPIConfig(brake_levels=(0.0,))
+
+
+def test_the_rate_weight_keeps_the_executed_control_when_the_prior_flips():
+    """The car accelerated at +2 m/s^2; now the prior says -2 and the cost mildly prefers it. Without
+    the rate weight MPPI follows the prior (a jump of 4); with it, the continuation drawn around the
+    previous plan wins (the comfort metric's squared change falls from ~16 to ~0)."""
+    cost = lambda x, u: 0.1 * ((u[..., 0] + 2.0) ** 2).sum(1)  # noqa: E731
+    prior, previous, state = torch.tensor([[-2.0, 0.0]] * 8), torch.tensor([[2.0, 0.0]] * 8), torch.tensor([0.0, 5.0])
+    executed = torch.tensor([2.0, 0.0])
+    config = dict(samples=200, previous_plan_share=0.5)
+    jumpy = MPPI(_point_mass_step, cost, MPPIConfig(**config), seed=0).solve(state, prior, previous=previous,
+                                                                             last_control=executed)
+    smooth = MPPI(_point_mass_step, cost, MPPIConfig(**config, rate_weight=1.0), seed=0).solve(
+        state, prior, previous=previous, last_control=executed)
+    assert float(jumpy.action[0]) < -1.0 and float(smooth.action[0]) > 1.0
+    samples = torch.tensor([[[1.0, 0.0], [3.0, 1.0]]])
+    torch.testing.assert_close(control_rate_cost(samples), torch.tensor([6.0]))  # u_{-1} = 0: 1 + (4 + 1)
+    torch.testing.assert_close(control_rate_cost(samples, executed), torch.tensor([6.0]))  # 1 + (4 + 1)
+    with pytest.raises(ValueError, match="rate_weight"):
+        MPPIConfig(rate_weight=-0.1)
 
 
 def _intersection_episode(manoeuvre):

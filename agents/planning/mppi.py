@@ -33,6 +33,20 @@ FASTER, so a sequence that brakes hard over the whole horizon is a 4-sigma draw,
 the prior's own plan is predicted to collide the cheapest sample is a swerve (measured in the
 Intersection and the Roundabout: ``docs/planning.md``, "The brake samples").
 
+Extension, off by default (``meta_action_samples = ()``, the paper): the next samples after the
+brake ones are given plans (``solve(..., fixed=)``), noise-free and weighted like draws from q; the
+driving planner passes the plans of these meta-actions, each held over the horizon
+(``agents.planning.mppi_policy.meta_action_plans``). Why: a prior that says IDLE at a fork where
+the goal needs the turn keeps its samples near the wrong branch; LANE_LEFT / LANE_RIGHT is the
+adjacent branch there, so the turn is one candidate away (``docs/planning.md``, "The meta-action
+samples").
+
+Extension, off by default (``rate_weight = 0``, the paper): ``J^k`` also charges
+``rate_weight * sum_t ||u_t - u_{t-1}||^2``, the first step against the control executed before
+(``control_rate_cost``). Why: the comfort metric is the mean of that squared change, and a prior
+that alternates FASTER and SLOWER (a = +-a_max) has every sample around it jump with it; with the
+previous plan's samples beside them the smooth continuation can win.
+
 Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
 drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
 its first one noise-free; all K are weighted together. A learned prior that changes its mind
@@ -105,6 +119,9 @@ class MPPIConfig:
     # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
     # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
     meta_action_samples: tuple[int, ...] = ()
+    # cost per squared change of the controls between steps, the first step against the control
+    # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
+    rate_weight: float = 0.0
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -129,6 +146,8 @@ class MPPIConfig:
             raise ValueError("MPPIConfig.meta_action_samples must be distinct meta-action indices in "
                              f"0..{len(MetaAction) - 1} ({', '.join(f'{a.value} {a.name}' for a in MetaAction)}), "
                              f"fewer than the samples with the brake levels, got {self.meta_action_samples}")
+        if not self.rate_weight >= 0.0:
+            raise ValueError(f"MPPIConfig.rate_weight must be >= 0, got {self.rate_weight}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
@@ -177,6 +196,15 @@ def control_cost(samples: torch.Tensor, nominals: torch.Tensor, shares: torch.Te
     log_mixture = (torch.log(shares) + torch.einsum("gha,kha->kg", weighted, samples)
                    - 0.5 * torch.einsum("gha,gha->g", weighted, nominals))  # log π_g N(V; U_g, Σ)/p(V)
     return temperature * (paper - torch.log_softmax(log_mixture, -1)[:, 0])
+
+
+def control_rate_cost(samples: torch.Tensor, last_control=None) -> torch.Tensor:
+    """``(K,)``: ``sum_t ||u_t - u_{t-1}||^2`` of ``samples`` ``(K, H, A)``, ``u_{-1}`` =
+    ``last_control`` ``(A,)`` (``None``: zeros)."""
+    before = torch.zeros_like(samples[0, :1]) if last_control is None else \
+        torch.as_tensor(last_control, device=samples.device, dtype=samples.dtype).reshape(1, -1)
+    changes = torch.diff(samples, dim=1, prepend=before[None].expand(samples.shape[0], -1, -1))
+    return (changes**2).sum(dim=(1, 2))
 
 
 def importance_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
@@ -262,13 +290,16 @@ class MPPI:
             states.append(x)
         return torch.stack(states, 1)
 
-    def solve(self, state, prior=None, cost: Cost | None = None, previous=None, fixed=None) -> MPPIResult:
+    def solve(self, state, prior=None, cost: Cost | None = None, previous=None, fixed=None,
+              last_control=None) -> MPPIResult:
         """One MPPI update around ``prior`` ``(H, A)`` (zeros if ``None``) from ``state`` ``(D,)``.
 
         ``cost`` replaces the solver's cost for this call (a planner builds one per time step).
         ``previous`` ``(H, A)``: the second nominal of ``previous_plan_share`` (ignored when it is 0).
         ``fixed`` ``(M, H, A)``: noise-free samples that replace M draws after the prior's and the
         brake samples (the planner's plans of ``meta_action_samples``), weighted like any draw.
+        ``last_control`` ``(A,)``: the control executed before this one, the first step's reference
+        of ``rate_weight`` (``None``: zeros, as the comfort metric's ``u_{-1}``).
         """
         cfg = self.config
         cost = cost or self.cost
@@ -299,6 +330,8 @@ class MPPI:
         else:
             states = self.rollout(state, samples)
             costs = cost(states, samples)
+        if cfg.rate_weight > 0:
+            costs = costs + cfg.rate_weight * control_rate_cost(samples, last_control)
         sizes = torch.diff(torch.tensor(firsts + [cfg.samples]))
         costs = costs + control_cost(samples, nominal[firsts], (sizes / cfg.samples).to(**kw),
                                                      self.inv_sigma, cfg.temperature)

@@ -184,7 +184,9 @@ class MPPIRefiner:
             fixed = meta_action_plans(state.lane_graph, state.ego, self.mppi_config.meta_action_samples,
                                       self.mppi_config.horizon, self.cost_config.dt, state.meta_action,
                                       compiled=self.compiled)
-        result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous, fixed=fixed)
+        last_control = self._plan[0] if self._plan is not None else None  # executed at the step before
+        result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous, fixed=fixed,
+                                   last_control=last_control)
         self.last_prior, self.last_result, self._plan = prior, result, result.plan
         return result.action.cpu().numpy().astype(np.float32)
 
