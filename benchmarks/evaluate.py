@@ -162,15 +162,17 @@ def model_paths(value) -> list[str]:
 
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
-PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples", "rate_weight")
+PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples", "meta_action_branches_only",
+                  "rate_weight")
 
 
 def planner_overrides(source) -> dict:
     """The ``PLANNER_FIELDS`` that ``source`` sets (the parsed args, or a session of ``sessions.jsonl``),
     as ``MPPIConfig`` keyword arguments; a field unset or empty keeps ``MPPIConfig``'s, the paper's."""
     values = source if isinstance(source, dict) else vars(source)
-    return {field: tuple(value) if isinstance(value, (list, tuple)) else float(value)
-            for field in PLANNER_FIELDS if (value := values.get(field))}
+    def typed(value):
+        return tuple(value) if isinstance(value, (list, tuple)) else value if isinstance(value, bool) else float(value)
+    return {field: typed(value) for field in PLANNER_FIELDS if (value := values.get(field))}
 
 
 def meta_action_index(text: str) -> int:
@@ -341,6 +343,8 @@ def report_header(out: Path) -> str:
             models += f"; MPPI brake samples at {', '.join(f'{v:g}' for v in s['brake_levels'])} of a_max"
         if s.get("meta_action_samples"):
             models += f"; MPPI samples of the held {', '.join(MetaAction(h).name for h in s['meta_action_samples'])}"
+        if s.get("meta_action_branches_only"):
+            models += " (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)"
         if s.get("rate_weight"):
             models += f"; MPPI control rate weight {s['rate_weight']:g}"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
@@ -409,6 +413,9 @@ def main(argv=None) -> None:
                         help="the MPPI methods: the plans of these meta-actions (names or indices, e.g. LANE_LEFT "
                              "LANE_RIGHT), each held over the horizon, as noise-free samples (an extension, "
                              "agents.planning.mppi_policy; the paper: none). Use its own --out")
+    parser.add_argument("--meta-action-branches-only", action="store_true",
+                        help="with --meta-action-samples: LANE_LEFT / LANE_RIGHT only where they choose another "
+                             "branch at a fork, not a lane change (MPPIConfig.meta_action_branches_only)")
     parser.add_argument("--rate-weight", type=float, default=0.0,
                         help="the MPPI methods: cost per squared change of the control between steps, the first "
                              "against the last executed (an extension, agents.planning.mppi; the paper: 0). "

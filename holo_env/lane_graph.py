@@ -65,6 +65,7 @@ class LaneGraph:
     - ``after_fork (L,)``: the lane starts where several roads branch (intersection, ring exits);
     - ``left_choice (L,)``, ``right_choice (L,)``: the lane LANE_LEFT / LANE_RIGHT target from
       each lane (itself when there is none; see ``_lane_choices`` for the rule);
+      ``branch_choice (L, 2)``: where that target is another branch at a fork, not a lane change;
     - ``seg_start (S, 2)``, ``seg_end (S, 2)``, ``seg_lane (S,)``, ``seg_s0 (S,)``, ``seg_is_arc (S,)``:
       the segments (lines and arcs) of all lanes, lane after lane;
     - ``outline``: per lane, ``(P, 2)`` centre-line samples (for drawing).
@@ -144,6 +145,12 @@ class LaneGraph:
         self._query_has_arcs = self.has_arcs
         self._build_grid()
         self.left_choice, self.right_choice = self._lane_choices()
+        # (L, 2) bool: LANE_LEFT / LANE_RIGHT from the lane picks another branch at a fork (rule 2
+        # of _lane_choices), not a lane change and not the lane itself
+        lanes = np.arange(len(lane_ids))
+        self.branch_choice = np.stack([(choice != lanes) & (choice != neighbour) for choice, neighbour in
+                                       ((self.left_choice, self.left_neighbour),
+                                        (self.right_choice, self.right_neighbour))], axis=1)
         for value in vars(self).values():  # shared between envs (cached_layout): keep it immutable
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)

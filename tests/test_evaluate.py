@@ -215,10 +215,13 @@ def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
 
 def test_meta_action_samples_and_the_rate_weight_reach_the_planner_and_are_recorded(tmp_path):
     main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--meta-action-samples", "lane_left", "4", "--rate-weight", "0.5", "--out", str(tmp_path)])
+          "--meta-action-samples", "lane_left", "4", "--meta-action-branches-only", "--rate-weight", "0.5",
+          "--out", str(tmp_path)])
     session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
     assert session["meta_action_samples"] == [0, 4] and session["rate_weight"] == 0.5
-    assert "samples of the held LANE_LEFT, SLOWER; MPPI control rate weight 0.5" in report_header(tmp_path)
+    assert session["meta_action_branches_only"] is True
+    assert ("samples of the held LANE_LEFT, SLOWER (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork); "
+            "MPPI control rate weight 0.5") in report_header(tmp_path)
     models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, meta_action_samples=[0, 2],
                                             rate_weight=0.1))
     assert models["mppi_config"].meta_action_samples == (0, 2) and models["mppi_config"].rate_weight == 0.1

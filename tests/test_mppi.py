@@ -190,7 +190,8 @@ def test_a_meta_action_sample_takes_the_turn_the_draws_around_a_straight_prior_m
     straight = MPPI(step, cost, MPPIConfig(**small), seed=0).solve(ego, prior)
     fixed = meta_action_plans(graph, ego, [0], 8, config.dt, state.meta_action)
     turning = MPPI(step, cost, MPPIConfig(**small, meta_action_samples=(0,)), seed=0).solve(ego, prior, fixed=fixed)
-    ends = lambda result: graph.project(result.states[:, -1, :2].numpy(), result.states[:, -1, 2].numpy()).lane  # noqa: E731
+    def ends(result):
+        return graph.project(result.states[:, -1, :2].numpy(), result.states[:, -1, 2].numpy()).lane
     assert float(straight.costs.min()) > 1000.0  # every draw is charged as leading nowhere
     assert int(turning.costs.argmin()) == 1 and float(turning.costs[1]) < 100.0 and float(turning.weights[1]) > 0.99
     assert int(ends(turning)[1]) != int(ends(straight)[0])  # it ends on another branch of the node
@@ -216,6 +217,27 @@ def test_the_planner_passes_the_held_plans_of_its_meta_action_samples():
     torch.testing.assert_close(refiner.last_result.samples[2:4],
                                torch.clamp(torch.as_tensor(plans, dtype=torch.float32), refiner.solver.low,
                                            refiner.solver.high))
+    env.close()
+
+
+def test_with_branches_only_the_lane_change_samples_are_kept_for_forks():
+    config = MPPIConfig(samples=50, meta_action_samples=(0, 1, 2), meta_action_branches_only=True)
+    straight = gym.make("holo/Straight-v0")
+    straight.reset(seed=0)
+    highway = MPPIRefiner(straight, "high", mppi_config=config)
+    assert not highway.observe().lane_graph.branch_choice.any()  # lane changes only: no branch
+    assert highway.meta_action_samples(highway.observe()) == [1]
+    env = _intersection_episode("left")
+    junction = MPPIRefiner(env, "high", mppi_config=config)
+    state = junction.observe()
+    graph = state.lane_graph
+    start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+    ahead = list(graph.successors[start])
+    assert len(ahead) == 3 and graph.branch_choice[ahead].any(axis=0).all()  # the arms of the node
+    assert junction.meta_action_samples(state) == [0, 1, 2]
+    assert MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=50, meta_action_samples=(0, 2))
+                       ).meta_action_samples(state) == [0, 2]
+    straight.close()
     env.close()
 
 

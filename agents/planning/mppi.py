@@ -119,6 +119,8 @@ class MPPIConfig:
     # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
     # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
     meta_action_samples: tuple[int, ...] = ()
+    # the LANE_LEFT / LANE_RIGHT ones only where they choose a branch at a fork (not a lane change)
+    meta_action_branches_only: bool = False
     # cost per squared change of the controls between steps, the first step against the control
     # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
     rate_weight: float = 0.0

@@ -30,7 +30,7 @@ from agents.planning.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from holo_env.geometry import bicycle_step
 from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph
-from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
+from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaAction, MetaActionConfig, meta_action_control
 from holo_env.planning_state import PlanningState
 
 PRIOR_TYPES = ("none", "high", "low")
@@ -171,19 +171,33 @@ class MPPIRefiner:
         state = state or self.observe()
         return self.plan(self.prior(agent_action, state), state)
 
+    def meta_action_samples(self, state: PlanningState) -> list[int]:
+        """The meta-actions whose held plans are this step's fixed samples: ``meta_action_samples``,
+        with ``meta_action_branches_only`` LANE_LEFT / LANE_RIGHT only where the ego's lane or one
+        of its successors offers another branch on that side (``LaneGraph.branch_choice``)."""
+        config = self.mppi_config
+        if not config.meta_action_branches_only or not config.meta_action_samples:
+            return list(config.meta_action_samples)
+        graph = state.lane_graph
+        lane = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+        branches = graph.branch_choice[[lane, *graph.successors[lane]]].any(axis=0)
+        side = {int(MetaAction.LANE_LEFT): branches[0], int(MetaAction.LANE_RIGHT): branches[1]}
+        return [h for h in config.meta_action_samples if side.get(h, True)]
+
     def plan(self, prior: np.ndarray, state: PlanningState | None = None) -> np.ndarray:
         """MPPI around ``prior`` ``(H, 2)`` from ``state`` (default: the env's now); the first
         refined control. The previous plan (kept between calls) is the second nominal of
         ``previous_plan_share`` and vanilla MPPI's next prior. With ``meta_action_samples`` the
-        held plans of those meta-actions (``meta_action_plans``) are noise-free samples, for any
-        prior type (vanilla MPPI too: they need only the lane graph)."""
+        held plans of those meta-actions (``meta_action_plans``; which ones: the method
+        ``meta_action_samples``) are noise-free samples, for any prior type (vanilla MPPI too:
+        they need only the lane graph)."""
         state = state or self.observe()
         previous = shift_plan(self._plan) if self._plan is not None and self.prior_type != "none" else None
         fixed = None
-        if self.mppi_config.meta_action_samples:
-            fixed = meta_action_plans(state.lane_graph, state.ego, self.mppi_config.meta_action_samples,
-                                      self.mppi_config.horizon, self.cost_config.dt, state.meta_action,
-                                      compiled=self.compiled)
+        actions = self.meta_action_samples(state)
+        if actions:
+            fixed = meta_action_plans(state.lane_graph, state.ego, actions, self.mppi_config.horizon,
+                                      self.cost_config.dt, state.meta_action, compiled=self.compiled)
         last_control = self._plan[0] if self._plan is not None else None  # executed at the step before
         result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous, fixed=fixed,
                                    last_control=last_control)
