@@ -61,7 +61,7 @@ import holo_env
 from agents.planning.driving_cost import (GOAL_DISTANCES, LANE_REFERENCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS,
                                           DrivingCostConfig)
 from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
-from agents.planning.mppi import MPPIConfig
+from agents.planning.mppi import META_ACTION_SITES, MPPIConfig
 from holo_env.meta_actions import MetaAction
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
 # module); its names stay importable from here, as tests and older scripts import them
@@ -162,16 +162,18 @@ def model_paths(value) -> list[str]:
 
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
-PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples", "meta_action_branches_only",
+PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples", "meta_action_sites",
                   "rate_weight")
 
 
 def planner_overrides(source) -> dict:
     """The ``PLANNER_FIELDS`` that ``source`` sets (the parsed args, or a session of ``sessions.jsonl``),
     as ``MPPIConfig`` keyword arguments; a field unset or empty keeps ``MPPIConfig``'s, the paper's."""
-    values = source if isinstance(source, dict) else vars(source)
+    values = dict(source if isinstance(source, dict) else vars(source))
+    if values.get("meta_action_branches_only"):  # sessions of 2026-12-18 logged the first form of the sites
+        values["meta_action_sites"] = "branches"
     def typed(value):
-        return tuple(value) if isinstance(value, (list, tuple)) else value if isinstance(value, bool) else float(value)
+        return tuple(value) if isinstance(value, (list, tuple)) else value if isinstance(value, str) else float(value)
     return {field: typed(value) for field in PLANNER_FIELDS if (value := values.get(field))}
 
 
@@ -343,8 +345,10 @@ def report_header(out: Path) -> str:
             models += f"; MPPI brake samples at {', '.join(f'{v:g}' for v in s['brake_levels'])} of a_max"
         if s.get("meta_action_samples"):
             models += f"; MPPI samples of the held {', '.join(MetaAction(h).name for h in s['meta_action_samples'])}"
-        if s.get("meta_action_branches_only"):
-            models += " (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)"
+        sites = planner_overrides(s).get("meta_action_sites", "anywhere")
+        if s.get("meta_action_samples") and sites != "anywhere":
+            models += (" (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)" if sites == "branches"
+                       else " (only near a fork)")
         if s.get("rate_weight"):
             models += f"; MPPI control rate weight {s['rate_weight']:g}"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
@@ -413,9 +417,12 @@ def main(argv=None) -> None:
                         help="the MPPI methods: the plans of these meta-actions (names or indices, e.g. LANE_LEFT "
                              "LANE_RIGHT), each held over the horizon, as noise-free samples (an extension, "
                              "agents.planning.mppi_policy; the paper: none). Use its own --out")
-    parser.add_argument("--meta-action-branches-only", action="store_true",
-                        help="with --meta-action-samples: LANE_LEFT / LANE_RIGHT only where they choose another "
-                             "branch at a fork, not a lane change (MPPIConfig.meta_action_branches_only)")
+    parser.add_argument("--meta-action-sites", choices=META_ACTION_SITES, default=None,
+                        help="with --meta-action-samples, where: anywhere (default); branches: LANE_LEFT / LANE_RIGHT "
+                             "only where they choose another branch at a fork, not a lane change; junctions: all only "
+                             "where the ego's lane or a successor starts at a fork (MPPIConfig.meta_action_sites)")
+    parser.add_argument("--meta-action-branches-only", dest="meta_action_sites", action="store_const",
+                        const="branches", help=argparse.SUPPRESS)  # the first form (runs of 2026-12-18)
     parser.add_argument("--rate-weight", type=float, default=0.0,
                         help="the MPPI methods: cost per squared change of the control between steps, the first "
                              "against the last executed (an extension, agents.planning.mppi; the paper: 0). "

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from benchmarks.evaluate import (Job, control_metrics, episode_seed, load_models, main, parse_cost, read_log,
-                                 report_header, run_job, settings_conflict)
+                                 planner_overrides, report_header, run_job, settings_conflict)
 from benchmarks.tables import collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table
 
 
@@ -215,11 +215,13 @@ def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
 
 def test_meta_action_samples_and_the_rate_weight_reach_the_planner_and_are_recorded(tmp_path):
     main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--meta-action-samples", "lane_left", "4", "--meta-action-branches-only", "--rate-weight", "0.5",
+          "--meta-action-samples", "lane_left", "4", "--meta-action-sites", "branches", "--rate-weight", "0.5",
           "--out", str(tmp_path)])
     session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
     assert session["meta_action_samples"] == [0, 4] and session["rate_weight"] == 0.5
-    assert session["meta_action_branches_only"] is True
+    assert session["meta_action_sites"] == "branches"
+    # the first form of the setting (sessions of 2026-12-18) reads as the same
+    assert planner_overrides({"meta_action_branches_only": True})["meta_action_sites"] == "branches"
     assert ("samples of the held LANE_LEFT, SLOWER (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork); "
             "MPPI control rate weight 0.5") in report_header(tmp_path)
     models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, meta_action_samples=[0, 2],

@@ -101,6 +101,7 @@ from holo_env.meta_actions import MetaAction
 
 Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 Cost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+META_ACTION_SITES = ("anywhere", "branches", "junctions")  # MPPIConfig.meta_action_sites
 
 
 @dataclass(frozen=True)
@@ -119,8 +120,9 @@ class MPPIConfig:
     # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
     # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
     meta_action_samples: tuple[int, ...] = ()
-    # the LANE_LEFT / LANE_RIGHT ones only where they choose a branch at a fork (not a lane change)
-    meta_action_branches_only: bool = False
+    # where they are used (MPPIRefiner.meta_action_samples): "anywhere"; "branches": LANE_LEFT /
+    # LANE_RIGHT only where they choose a branch at a fork; "junctions": all only near a fork
+    meta_action_sites: str = "anywhere"
     # cost per squared change of the controls between steps, the first step against the control
     # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
     rate_weight: float = 0.0
@@ -148,6 +150,9 @@ class MPPIConfig:
             raise ValueError("MPPIConfig.meta_action_samples must be distinct meta-action indices in "
                              f"0..{len(MetaAction) - 1} ({', '.join(f'{a.value} {a.name}' for a in MetaAction)}), "
                              f"fewer than the samples with the brake levels, got {self.meta_action_samples}")
+        if self.meta_action_sites not in META_ACTION_SITES:
+            raise ValueError(f"MPPIConfig.meta_action_sites must be one of {META_ACTION_SITES}, "
+                             f"got {self.meta_action_sites!r}")
         if not self.rate_weight >= 0.0:
             raise ValueError(f"MPPIConfig.rate_weight must be >= 0, got {self.rate_weight}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():

@@ -172,15 +172,21 @@ class MPPIRefiner:
         return self.plan(self.prior(agent_action, state), state)
 
     def meta_action_samples(self, state: PlanningState) -> list[int]:
-        """The meta-actions whose held plans are this step's fixed samples: ``meta_action_samples``,
-        with ``meta_action_branches_only`` LANE_LEFT / LANE_RIGHT only where the ego's lane or one
-        of its successors offers another branch on that side (``LaneGraph.branch_choice``)."""
+        """The meta-actions whose held plans are this step's fixed samples: ``meta_action_samples``
+        where ``meta_action_sites`` allows them. The ego's lane and its successors decide:
+        ``"branches"`` keeps LANE_LEFT / LANE_RIGHT only where one of them offers another branch
+        on that side (``LaneGraph.branch_choice``), ``"junctions"`` keeps all only where one of
+        them starts at a fork (``LaneGraph.after_fork``: the Roundabout's ring and the
+        Intersection's arms, no lane of Straight or Merge)."""
         config = self.mppi_config
-        if not config.meta_action_branches_only or not config.meta_action_samples:
+        if config.meta_action_sites == "anywhere" or not config.meta_action_samples:
             return list(config.meta_action_samples)
         graph = state.lane_graph
         lane = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
-        branches = graph.branch_choice[[lane, *graph.successors[lane]]].any(axis=0)
+        near = [lane, *graph.successors[lane]]
+        if config.meta_action_sites == "junctions":
+            return list(config.meta_action_samples) if graph.after_fork[near].any() else []
+        branches = graph.branch_choice[near].any(axis=0)
         side = {int(MetaAction.LANE_LEFT): branches[0], int(MetaAction.LANE_RIGHT): branches[1]}
         return [h for h in config.meta_action_samples if side.get(h, True)]
 
