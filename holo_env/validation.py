@@ -45,3 +45,9 @@ def check_int(owner: str, name: str, value, low: int, high: int, unit: str = "")
     if not (isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)) and low <= value <= high):
         raise ValueError(f"{owner}.{name} must be an int in [{low}, {high}]{' ' + unit if unit else ''}, "
                          f"got {value!r}")
+
+
+def check_choice(owner: str, name: str, value, choices) -> None:
+    """Raise ``ValueError`` naming ``owner.name``, the choices and the value unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{owner}.{name} must be one of {choices}, got {value!r}")

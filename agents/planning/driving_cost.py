@@ -54,6 +54,7 @@ from holo_env.geometry import (VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity,
                                rectangles_overlap)
 from holo_env.lane_graph import LaneGraph
 from holo_env.limits import LIMITS
+from holo_env.validation import check_choice
 
 TERMINAL_COSTS = ("linear", "saturated")
 NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
@@ -85,17 +86,9 @@ class DrivingCostConfig:
     goal_distance: str = "euclidean"  # the paper's ||g_H||; "road" (ours): along the road, >= the straight line
 
     def __post_init__(self):
-        if self.terminal not in TERMINAL_COSTS:
-            raise ValueError(f"DrivingCostConfig.terminal must be one of {TERMINAL_COSTS}, got {self.terminal!r}")
-        if self.neighbour_prediction not in NEIGHBOUR_PREDICTIONS:
-            raise ValueError(f"DrivingCostConfig.neighbour_prediction must be one of {NEIGHBOUR_PREDICTIONS}, "
-                             f"got {self.neighbour_prediction!r}")
-        if self.lane_reference not in LANE_REFERENCES:
-            raise ValueError(f"DrivingCostConfig.lane_reference must be one of {LANE_REFERENCES}, "
-                             f"got {self.lane_reference!r}")
-        if self.goal_distance not in GOAL_DISTANCES:
-            raise ValueError(f"DrivingCostConfig.goal_distance must be one of {GOAL_DISTANCES}, "
-                             f"got {self.goal_distance!r}")
+        for name, choices in (("terminal", TERMINAL_COSTS), ("neighbour_prediction", NEIGHBOUR_PREDICTIONS),
+                              ("lane_reference", LANE_REFERENCES), ("goal_distance", GOAL_DISTANCES)):
+            check_choice("DrivingCostConfig", name, getattr(self, name), choices)
         if not self.w_goal_lane >= 0:
             raise ValueError(f"DrivingCostConfig.w_goal_lane must be >= 0, got {self.w_goal_lane!r}")
         if not self.neighbour_braking >= 0:

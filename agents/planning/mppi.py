@@ -98,6 +98,7 @@ import torch
 
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import MetaAction
+from holo_env.validation import check_choice, check_real
 
 Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 Cost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -150,11 +151,8 @@ class MPPIConfig:
             raise ValueError("MPPIConfig.meta_action_samples must be distinct meta-action indices in "
                              f"0..{len(MetaAction) - 1} ({', '.join(f'{a.value} {a.name}' for a in MetaAction)}), "
                              f"fewer than the samples with the brake levels, got {self.meta_action_samples}")
-        if self.meta_action_sites not in META_ACTION_SITES:
-            raise ValueError(f"MPPIConfig.meta_action_sites must be one of {META_ACTION_SITES}, "
-                             f"got {self.meta_action_sites!r}")
-        if not self.rate_weight >= 0.0:
-            raise ValueError(f"MPPIConfig.rate_weight must be >= 0, got {self.rate_weight}")
+        check_choice("MPPIConfig", "meta_action_sites", self.meta_action_sites, META_ACTION_SITES)
+        check_real("MPPIConfig", "rate_weight", self.rate_weight, 0.0)
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
