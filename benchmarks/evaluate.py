@@ -7,7 +7,7 @@ per step of ``a^2 + delta^2``, physical units) and control comfort (mean per ste
 first difference of the control, the first step against zero). Each finished episode is appended
 to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption), and one
 whose settings outside that key (simulation rate, MPPI noise, previous-plan share, brake and
-meta-action samples, control rate weight) differ from an earlier invocation's there is refused
+meta-action samples, control rate and effort weights) differ from an earlier invocation's there is refused
 (``settings_conflict``). Episodes
 run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
 ``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
@@ -163,7 +163,7 @@ def model_paths(value) -> list[str]:
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
 PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples", "meta_action_sites",
-                  "rate_weight")
+                  "rate_weight", "effort_weight")
 
 
 def planner_overrides(source) -> dict:
@@ -351,6 +351,8 @@ def report_header(out: Path) -> str:
                        else " (only near a fork)")
         if s.get("rate_weight"):
             models += f"; MPPI control rate weight {s['rate_weight']:g}"
+        if s.get("effort_weight"):
+            models += f"; MPPI control effort weight {s['effort_weight']:g}"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
@@ -427,6 +429,9 @@ def main(argv=None) -> None:
                         help="the MPPI methods: cost per squared change of the control between steps, the first "
                              "against the last executed (an extension, agents.planning.mppi; the paper: 0). "
                              "Use its own --out")
+    parser.add_argument("--effort-weight", type=float, default=0.0,
+                        help="the MPPI methods: cost per squared control, sum_t ||u_t||^2 (an extension, "
+                             "agents.planning.mppi; the paper: 0). Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")

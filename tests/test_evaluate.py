@@ -213,20 +213,22 @@ def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
         main(["--methods", "MPPI", "--brake-levels", "1.5", "--out", str(tmp_path / "bad")])
 
 
-def test_meta_action_samples_and_the_rate_weight_reach_the_planner_and_are_recorded(tmp_path):
+def test_meta_action_samples_and_the_rate_and_effort_weights_reach_the_planner_and_are_recorded(tmp_path):
     main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
           "--meta-action-samples", "lane_left", "4", "--meta-action-sites", "branches", "--rate-weight", "0.5",
-          "--out", str(tmp_path)])
+          "--effort-weight", "0.2", "--out", str(tmp_path)])
     session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
     assert session["meta_action_samples"] == [0, 4] and session["rate_weight"] == 0.5
+    assert session["effort_weight"] == 0.2
     assert session["meta_action_sites"] == "branches"
     # the first form of the setting (sessions of 2026-12-18) reads as the same
     assert planner_overrides({"meta_action_branches_only": True})["meta_action_sites"] == "branches"
     assert ("samples of the held LANE_LEFT, SLOWER (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork); "
-            "MPPI control rate weight 0.5") in report_header(tmp_path)
+            "MPPI control rate weight 0.5; MPPI control effort weight 0.2") in report_header(tmp_path)
     models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, meta_action_samples=[0, 2],
-                                            rate_weight=0.1))
+                                            rate_weight=0.1, effort_weight=0.3))
     assert models["mppi_config"].meta_action_samples == (0, 2) and models["mppi_config"].rate_weight == 0.1
+    assert models["mppi_config"].effort_weight == 0.3
     for bad in ("LEFT", "5"):
         with pytest.raises(SystemExit):
             main(["--methods", "MPPI", "--meta-action-samples", bad, "--out", str(tmp_path / "bad")])

@@ -162,6 +162,20 @@ def test_the_rate_weight_keeps_the_executed_control_when_the_prior_flips():
         MPPIConfig(rate_weight=-0.1)
 
 
+def test_the_effort_weight_trades_the_cost_s_pull_for_smaller_controls():
+    """The cost mildly prefers a = 3 (0.1 per squared m/s^2 of miss), the prior says 1.5. Without the
+    effort weight MPPI moves towards 3; with weight 1 the optimum of 0.1 (a - 3)^2 + a^2 is a = 0.27,
+    and the plan's squared control falls to about a quarter (the effort metric)."""
+    cost = lambda x, u: 0.1 * ((u[..., 0] - 3.0) ** 2).sum(1)  # noqa: E731
+    prior, state = torch.tensor([[1.5, 0.0]] * 8), torch.tensor([0.0, 5.0])
+    plain = MPPI(_point_mass_step, cost, MPPIConfig(samples=200), seed=0).solve(state, prior)
+    frugal = MPPI(_point_mass_step, cost, MPPIConfig(samples=200, effort_weight=1.0), seed=0).solve(state, prior)
+    assert float(plain.action[0]) > 2.0 and float(frugal.action[0]) < 1.0
+    assert float((frugal.plan**2).sum(1).mean()) < 0.5 * float((plain.plan**2).sum(1).mean())
+    with pytest.raises(ValueError, match="effort_weight"):
+        MPPIConfig(effort_weight=float("nan"))
+
+
 def _intersection_episode(manoeuvre):
     env = gym.make("holo/Intersection-v0")
     for seed in range(300):

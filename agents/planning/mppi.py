@@ -47,6 +47,12 @@ Extension, off by default (``rate_weight = 0``, the paper): ``J^k`` also charges
 that alternates FASTER and SLOWER (a = +-a_max) has every sample around it jump with it; with the
 previous plan's samples beside them the smooth continuation can win.
 
+Extension, off by default (``effort_weight = 0``, the paper): ``J^k`` also charges
+``effort_weight * sum_t ||u_t||^2``. Why: the effort metric is its per-step mean, and the samples
+around a prior that says FASTER or SLOWER (a = +-a_max) spend it even where the task needs none;
+MPPI's own control term (below) pulls towards zero too, but scaled by the temperature (0.01) it is
+small beside the driving cost.
+
 Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
 drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
 its first one noise-free; all K are weighted together. A learned prior that changes its mind
@@ -127,6 +133,8 @@ class MPPIConfig:
     # cost per squared change of the controls between steps, the first step against the control
     # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
     rate_weight: float = 0.0
+    # cost per squared control, sum_t ||u_t||^2, physical units (extension; paper: 0)
+    effort_weight: float = 0.0
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -153,6 +161,7 @@ class MPPIConfig:
                              f"fewer than the samples with the brake levels, got {self.meta_action_samples}")
         check_choice("MPPIConfig", "meta_action_sites", self.meta_action_sites, META_ACTION_SITES)
         check_real("MPPIConfig", "rate_weight", self.rate_weight, 0.0)
+        check_real("MPPIConfig", "effort_weight", self.effort_weight, 0.0)
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
@@ -337,6 +346,8 @@ class MPPI:
             costs = cost(states, samples)
         if cfg.rate_weight > 0:
             costs = costs + cfg.rate_weight * control_rate_cost(samples, last_control)
+        if cfg.effort_weight > 0:
+            costs = costs + cfg.effort_weight * (samples**2).sum(dim=(1, 2))
         sizes = torch.diff(torch.tensor(firsts + [cfg.samples]))
         costs = costs + control_cost(samples, nominal[firsts], (sizes / cfg.samples).to(**kw),
                                                      self.inv_sigma, cfg.temperature)
