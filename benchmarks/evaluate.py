@@ -6,10 +6,9 @@ Per episode: success (goal reached without collision or leaving the road), contr
 per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
 first difference of the control, the first step against zero). Each finished episode is appended
 to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption), and one
-whose settings outside that key (simulation rate, MPPI noise, previous-plan share, brake and
-meta-action samples, control rate and effort weights) differ from an earlier invocation's there is refused
-(``settings_conflict``). Episodes
-run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
+whose settings outside that key (simulation rate, the speed gain of ``g``, MPPI noise, previous-plan
+share, brake and meta-action samples, control rate and effort weights) differ from an earlier
+invocation's there is refused (``settings_conflict``). Episodes run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
 ``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
 every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
 
@@ -62,7 +61,7 @@ from agents.planning.driving_cost import (GOAL_DISTANCES, LANE_REFERENCES, NEIGH
                                           DrivingCostConfig)
 from agents.model_files import ModelError, load_sb3_model, load_world_model, model_family  # noqa: F401 (former home)
 from agents.planning.mppi import META_ACTION_SITES, MPPIConfig
-from holo_env.meta_actions import MetaAction
+from holo_env.meta_actions import MetaAction, MetaActionConfig
 # the record schema lives in benchmarks.records (so that benchmarks.tables need not import this
 # module); its names stay importable from here, as tests and older scripts import them
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS,  # noqa: F401
@@ -195,6 +194,8 @@ def load_models(args) -> dict:
     """
     models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
                                                              holo_env.EnvConfig.simulation_frequency)}}
+    if getattr(args, "speed_gain", None):
+        models["env_kwargs"]["meta_action"] = {"speed_gain": args.speed_gain}
     device = getattr(args, "device", "cpu")
     overrides = planner_overrides(args)
     if overrides or device != "cpu":
@@ -266,10 +267,11 @@ def done_jobs(path: Path) -> set[tuple[str, str, int, str, str]]:
 
 
 def run_settings(record: dict, planning: bool = True) -> dict:
-    """The settings that change how episodes end, none of them in the resume key: the simulation rate
-    and, with ``planning``, the MPPI methods' (``record``: a session of ``sessions.jsonl`` or
+    """The settings that change how episodes end, none of them in the resume key: the simulation rate,
+    the speed gain of ``g`` and, with ``planning``, the MPPI methods' (``record``: a session of ``sessions.jsonl`` or
     ``vars(args)``; a field it lacks was the default then: 5 Hz before #12, the paper's MPPI)."""
-    settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0)}
+    settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0),
+                "speed gain": float(record.get("speed_gain") or MetaActionConfig.speed_gain)}
     if planning:
         config = MPPIConfig(**planner_overrides(record))
         settings.update({field.replace("_", " "): getattr(config, field) for field in PLANNER_FIELDS})
@@ -318,6 +320,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
+    if getattr(args, "speed_gain", None):
+        session["speed_gain"] = args.speed_gain
     if getattr(args, "device", "cpu") != "cpu":
         session["device"] = args.device
     with (args.out / "sessions.jsonl").open("a") as f:
@@ -354,6 +358,8 @@ def report_header(out: Path) -> str:
         if s.get("effort_weight"):
             models += f"; MPPI control effort weight {s['effort_weight']:g}"
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
+        if s.get("speed_gain"):
+            models += f"; the speed gain of g K_a {s['speed_gain']:g} 1/s"
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
@@ -432,6 +438,10 @@ def main(argv=None) -> None:
     parser.add_argument("--effort-weight", type=float, default=0.0,
                         help="the MPPI methods: cost per squared control, sum_t ||u_t||^2 (an extension, "
                              "agents.planning.mppi; the paper: 0). Use its own --out")
+    parser.add_argument("--speed-gain", type=float, default=None, metavar="K_A",
+                        help="[1/s] the speed gain of the meta-action model g, a = K_a (v* - v) "
+                             "(EnvConfig.meta_action.speed_gain; the paper's 1/0.6): the controls of Prior, "
+                             "Expert, HOLO-MPPI's nominal and the meta-action samples. Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")
@@ -469,6 +479,8 @@ def main(argv=None) -> None:
             parser.error(str(error))
     try:
         MPPIConfig(**planner_overrides(args))  # its own checks, before any worker starts
+        if args.speed_gain is not None:
+            MetaActionConfig(speed_gain=args.speed_gain)
     except ValueError as error:
         parser.error(str(error))
     if args.episodes > 1000 or args.validation_episodes > 1000:

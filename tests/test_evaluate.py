@@ -247,6 +247,25 @@ def test_a_run_with_other_settings_does_not_resume_into_the_same_out(tmp_path):
     assert settings_conflict(tmp_path, args, planning=False) is None  # a Prior run is not changed by them
     args.simulation_frequency = 5.0
     assert "simulation frequency" in settings_conflict(tmp_path, args, planning=False)
+    args.simulation_frequency, args.speed_gain = 15.0, 0.5  # g's gain changes the Prior's controls too
+    assert "speed gain 1.66" in settings_conflict(tmp_path, args, planning=False)
+
+
+def test_the_speed_gain_of_g_softens_the_prior_s_acceleration_and_is_recorded(tmp_path):
+    """The BC prior starts Straight episode 0 with FASTER (a = K_a (v* - v), clipped at a_max): at a
+    tenth of the paper's K_a its executed controls spend less effort."""
+    common = ["--methods", "Prior", "--prior", "models/prior_bc.zip", "--scenarios", "straight", "--episodes", "1",
+              "--workers", "1"]
+    main(common + ["--out", str(tmp_path / "paper")])
+    main(common + ["--speed-gain", "0.167", "--out", str(tmp_path / "soft")])
+    paper, soft = (read_log(tmp_path / name / "episodes.jsonl")[0] for name in ("paper", "soft"))
+    assert soft["effort"] < 0.5 * paper["effort"]
+    session = json.loads((tmp_path / "soft" / "sessions.jsonl").read_text())
+    assert session["speed_gain"] == 0.167 and "the speed gain of g K_a 0.167" in report_header(tmp_path / "soft")
+    assert load_models(argparse.Namespace(prior=[], sac=[], world_model=None, speed_gain=0.5))["env_kwargs"][
+        "meta_action"] == {"speed_gain": 0.5}
+    with pytest.raises(SystemExit):
+        main(common + ["--speed-gain", "0", "--out", str(tmp_path / "bad")])
 
 
 def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):
