@@ -6,9 +6,10 @@ Per episode: success (goal reached without collision or leaving the road), contr
 per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
 first difference of the control, the first step against zero). Each finished episode is appended
 to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption), and one
-whose settings outside that key (simulation rate, the speed gain of ``g``, MPPI noise, previous-plan
-share, brake and meta-action samples, control rate and effort weights) differ from an earlier
-invocation's there is refused (``settings_conflict``). Episodes run in ``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
+whose settings outside that key (simulation rate, the speed gain and acceleration bound of ``g``,
+MPPI noise, previous-plan share, brake and meta-action samples, control rate and effort weights)
+differ from an earlier invocation's there is refused (``settings_conflict``). Episodes run in
+``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
 ``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
 every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
 
@@ -176,6 +177,17 @@ def planner_overrides(source) -> dict:
     return {field: typed(value) for field in PLANNER_FIELDS if (value := values.get(field))}
 
 
+# the MetaActionConfig fields (g's, in the env) the command line sets; none of them is in the resume key
+META_ACTION_FIELDS = ("speed_gain", "max_speedup")
+
+
+def meta_action_overrides(source) -> dict:
+    """The ``META_ACTION_FIELDS`` that ``source`` (the parsed args, or a session) sets, as
+    ``MetaActionConfig`` keyword arguments (unset: the paper's)."""
+    values = dict(source if isinstance(source, dict) else vars(source))
+    return {field: float(value) for field in META_ACTION_FIELDS if (value := values.get(field)) is not None}
+
+
 def meta_action_index(text: str) -> int:
     """A meta-action named on the command line (``LANE_LEFT`` or ``0``) as its index."""
     try:
@@ -194,8 +206,8 @@ def load_models(args) -> dict:
     """
     models = {"env_kwargs": {"simulation_frequency": getattr(args, "simulation_frequency",
                                                              holo_env.EnvConfig.simulation_frequency)}}
-    if getattr(args, "speed_gain", None):
-        models["env_kwargs"]["meta_action"] = {"speed_gain": args.speed_gain}
+    if meta_action := meta_action_overrides(args):
+        models["env_kwargs"]["meta_action"] = meta_action
     device = getattr(args, "device", "cpu")
     overrides = planner_overrides(args)
     if overrides or device != "cpu":
@@ -270,8 +282,9 @@ def run_settings(record: dict, planning: bool = True) -> dict:
     """The settings that change how episodes end, none of them in the resume key: the simulation rate,
     the speed gain of ``g`` and, with ``planning``, the MPPI methods' (``record``: a session of ``sessions.jsonl`` or
     ``vars(args)``; a field it lacks was the default then: 5 Hz before #12, the paper's MPPI)."""
-    settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0),
-                "speed gain": float(record.get("speed_gain") or MetaActionConfig.speed_gain)}
+    settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0)}
+    meta_action = MetaActionConfig(**meta_action_overrides(record))
+    settings.update({field.replace("_", " "): getattr(meta_action, field) for field in META_ACTION_FIELDS})
     if planning:
         config = MPPIConfig(**planner_overrides(record))
         settings.update({field.replace("_", " "): getattr(config, field) for field in PLANNER_FIELDS})
@@ -320,8 +333,7 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
-    if getattr(args, "speed_gain", None):
-        session["speed_gain"] = args.speed_gain
+    session.update(meta_action_overrides(args))
     if getattr(args, "device", "cpu") != "cpu":
         session["device"] = args.device
     with (args.out / "sessions.jsonl").open("a") as f:
@@ -360,6 +372,8 @@ def report_header(out: Path) -> str:
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
         if s.get("speed_gain"):
             models += f"; the speed gain of g K_a {s['speed_gain']:g} 1/s"
+        if s.get("max_speedup"):
+            models += f"; g's acceleration at most {s['max_speedup']:g} m/s^2"
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
@@ -442,6 +456,9 @@ def main(argv=None) -> None:
                         help="[1/s] the speed gain of the meta-action model g, a = K_a (v* - v) "
                              "(EnvConfig.meta_action.speed_gain; the paper's 1/0.6): the controls of Prior, "
                              "Expert, HOLO-MPPI's nominal and the meta-action samples. Use its own --out")
+    parser.add_argument("--max-speedup", type=float, default=None, metavar="ACCEL",
+                        help="[m/s^2] g's bound on a > 0 (EnvConfig.meta_action.max_speedup; the paper: a_max, 5), "
+                             "braking still at a_max; the same methods as --speed-gain. Use its own --out")
     parser.add_argument("--simulation-frequency", type=float, default=holo_env.EnvConfig.simulation_frequency,
                         help="[Hz] the env's simulation rate (EnvConfig.simulation_frequency; 5: the planner's "
                              "own model is the simulator). Use its own --out")
@@ -479,8 +496,7 @@ def main(argv=None) -> None:
             parser.error(str(error))
     try:
         MPPIConfig(**planner_overrides(args))  # its own checks, before any worker starts
-        if args.speed_gain is not None:
-            MetaActionConfig(speed_gain=args.speed_gain)
+        MetaActionConfig(**meta_action_overrides(args))
     except ValueError as error:
         parser.error(str(error))
     if args.episodes > 1000 or args.validation_episodes > 1000:

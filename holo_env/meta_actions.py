@@ -61,6 +61,9 @@ class MetaActionConfig:
     speed_grid: tuple[float, ...] = (0.0, 4.5, 9.0)  # [m/s] target speeds V
     speed_gain: float = 1 / 0.6  # [1/s] K_a
     max_accel: float = LIMITS.max_accel  # [m/s^2] a_max
+    # [m/s^2] the bound of a > 0 (a departure, default the paper's a_max): the effort metric is
+    # the mean of a^2, and FASTER at a_max spends most of it in reaching the speed (benchmarks/results)
+    max_speedup: float = LIMITS.max_accel
     lookahead_time: float = 0.1  # [s] tau_p
     lateral_gain: float = 0.5  # [1/s] K_lat
     max_heading_correction: float = math.pi / 4  # [rad] psi_bar
@@ -84,6 +87,7 @@ class MetaActionConfig:
         for name, bounds in (
                 ("speed_gain", positive),
                 ("max_accel", positive),
+                ("max_speedup", positive),
                 ("lookahead_time", dict(low=0.0)),
                 ("lateral_gain", dict(low=0.0)),  # a negative gain steers away from the lane
                 ("max_heading_correction", dict(positive, high=math.pi / 2, high_label="pi/2")),  # bounds an asin
@@ -120,7 +124,7 @@ def target_acceleration(speed, actions, config: MetaActionConfig = DEFAULT_CONFI
     shift = (actions == MetaAction.FASTER).astype(int) - (actions == MetaAction.SLOWER).astype(int) \
         if xp is np else (actions == MetaAction.FASTER).long() - (actions == MetaAction.SLOWER).long()
     index = clamp(nearest + shift, 0, len(config.speed_grid) - 1)
-    return clamp(config.speed_gain * (grid[index] - speed), -config.max_accel, config.max_accel)
+    return clamp(config.speed_gain * (grid[index] - speed), -config.max_accel, config.max_speedup)
 
 
 def target_lane(graph: LaneGraph, states, actions):

@@ -21,7 +21,7 @@ from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
 from agents.planning.mppi import MPPI, MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, planning_reach
 from holo_env.geometry import bicycle_step
-from holo_env.meta_actions import meta_action_control
+from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
 
 
 def _near_lane_states(graph, rng, n):
@@ -78,9 +78,10 @@ def test_compiled_meta_action_model_equals_g(scenario):
     rng = np.random.default_rng(2)
     states = _near_lane_states(graph, rng, 300)
     actions = rng.integers(5, size=len(states))
-    expected = meta_action_control(graph, states, actions)
-    got = np.stack([meta_action_control_one(graph, x, a) for x, a in zip(states, actions)])
-    np.testing.assert_allclose(got, expected, atol=1e-9)
+    for config in (DEFAULT_META, MetaActionConfig(speed_gain=0.5, max_speedup=1.5)):
+        expected = meta_action_control(graph, states, actions, config)
+        got = np.stack([meta_action_control_one(graph, x, a, config) for x, a in zip(states, actions)])
+        np.testing.assert_allclose(got, expected, atol=1e-9)
     assert np.abs(expected[:, 1]).max() > 0.1  # the lateral controller is exercised, not just idle
     with pytest.raises(ValueError, match="must be in 0..4"):
         meta_action_control_one(graph, states[0], 5)

@@ -251,7 +251,7 @@ def test_a_run_with_other_settings_does_not_resume_into_the_same_out(tmp_path):
     assert "speed gain 1.66" in settings_conflict(tmp_path, args, planning=False)
 
 
-def test_the_speed_gain_of_g_softens_the_prior_s_acceleration_and_is_recorded(tmp_path):
+def test_the_speed_gain_and_acceleration_bound_of_g_soften_the_prior_and_are_recorded(tmp_path):
     """The BC prior starts Straight episode 0 with FASTER (a = K_a (v* - v), clipped at a_max): at a
     tenth of the paper's K_a its executed controls spend less effort."""
     common = ["--methods", "Prior", "--prior", "models/prior_bc.zip", "--scenarios", "straight", "--episodes", "1",
@@ -262,8 +262,11 @@ def test_the_speed_gain_of_g_softens_the_prior_s_acceleration_and_is_recorded(tm
     assert soft["effort"] < 0.5 * paper["effort"]
     session = json.loads((tmp_path / "soft" / "sessions.jsonl").read_text())
     assert session["speed_gain"] == 0.167 and "the speed gain of g K_a 0.167" in report_header(tmp_path / "soft")
-    assert load_models(argparse.Namespace(prior=[], sac=[], world_model=None, speed_gain=0.5))["env_kwargs"][
-        "meta_action"] == {"speed_gain": 0.5}
+    assert load_models(argparse.Namespace(prior=[], sac=[], world_model=None, speed_gain=0.5, max_speedup=1.5))[
+        "env_kwargs"]["meta_action"] == {"speed_gain": 0.5, "max_speedup": 1.5}
+    main(common + ["--max-speedup", "1.5", "--out", str(tmp_path / "bounded")])
+    bounded = read_log(tmp_path / "bounded" / "episodes.jsonl")[0]
+    assert bounded["effort"] < paper["effort"] and "acceleration at most 1.5" in report_header(tmp_path / "bounded")
     with pytest.raises(SystemExit):
         main(common + ["--speed-gain", "0", "--out", str(tmp_path / "bad")])
 

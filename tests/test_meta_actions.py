@@ -5,7 +5,7 @@ import torch
 
 from agents import GoalSearchPolicy
 from holo_env import MetaAction, meta_action_control
-from holo_env.meta_actions import target_acceleration
+from holo_env.meta_actions import MetaActionConfig, target_acceleration
 
 from conftest import SCENARIO_IDS, place_ego
 
@@ -35,6 +35,18 @@ def test_g_is_bounded_and_finite_on_random_states(make_env, name):
 def test_speed_targets_on_the_grid(speed, action, expected_target):
     a = target_acceleration(np.array([speed]), np.array([int(action)]))[0]
     assert a == pytest.approx(np.clip((expected_target - speed) / 0.6, -5, 5))
+
+
+def test_max_speedup_bounds_the_acceleration_and_leaves_the_braking():
+    """FASTER from 4.4 m/s asks (9 - 4.4) / 0.6 = 7.7, clipped at a_max = 5, or at max_speedup 1.5;
+    SLOWER from 6 m/s still brakes at -a_max."""
+    soft = MetaActionConfig(max_speedup=1.5)
+    speed, actions = np.array([4.4, 6.0, 8.5]), np.array([int(MetaAction.FASTER), int(MetaAction.SLOWER),
+                                                          int(MetaAction.IDLE)])
+    np.testing.assert_allclose(target_acceleration(speed, actions), [5.0, -5.0, 0.5 / 0.6])
+    np.testing.assert_allclose(target_acceleration(speed, actions, soft), [1.5, -5.0, 0.5 / 0.6])
+    with pytest.raises(ValueError, match="max_speedup"):
+        MetaActionConfig(max_speedup=0.0)
 
 
 def test_repeated_lane_left_reaches_the_adjacent_lane_and_stops_at_the_edge(make_env):

@@ -31,8 +31,8 @@ _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # LaneGraph ->
 @njit(cache=True)
 def _control(px, py, psi, v, action, query, segments, lane_first, lane_length, left, right, grid, gains):
     speed_gain, max_accel, lookahead, lateral_gain, max_correction, heading_gain, max_steer, tan_margin, \
-        min_speed, half_wheelbase = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6], \
-        gains[7], gains[8], gains[9]
+        min_speed, half_wheelbase, max_speedup = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], \
+        gains[6], gains[7], gains[8], gains[9], gains[10]
     # longitudinal: the next speed of the grid up or down from the nearest one
     nearest, gap = 0, math.inf
     for i in range(grid.shape[0]):
@@ -40,7 +40,7 @@ def _control(px, py, psi, v, action, query, segments, lane_first, lane_length, l
             nearest, gap = i, abs(grid[i] - v)
     index = nearest + (1 if action == 3 else -1 if action == 4 else 0)
     index = min(max(index, 0), grid.shape[0] - 1)
-    accel = min(max(speed_gain * (grid[index] - v), -max_accel), max_accel)
+    accel = min(max(speed_gain * (grid[index] - v), -max_accel), max_speedup)
     # lateral: the target lane, then the cascaded lane-tracking controller
     row = project_point(px, py, psi, query)[0]
     lane = int(query[row, LANE])
@@ -76,7 +76,7 @@ def _gains(c: MetaActionConfig) -> tuple[np.ndarray, np.ndarray]:
     """The speed grid and the gains of ``g`` as arrays (a config is frozen: built once)."""
     return np.asarray(c.speed_grid, dtype=np.float64), np.array(
         [c.speed_gain, c.max_accel, c.lookahead_time, c.lateral_gain, c.max_heading_correction, c.heading_gain,
-         c.max_steer, c.tan_margin, c.min_speed, c.half_wheelbase])
+         c.max_steer, c.tan_margin, c.min_speed, c.half_wheelbase, c.max_speedup])
 
 
 def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaActionConfig = DEFAULT_CONFIG) -> np.ndarray:
