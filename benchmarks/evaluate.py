@@ -340,6 +340,23 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
         f.write(json.dumps(session) + "\n")
 
 
+def _numbers(values) -> str:
+    return ", ".join(f"{v:g}" for v in values)
+
+
+# how a session's planner and g settings read in a report's header, in this order
+SETTING_LABELS = (
+    ("previous_plan_share", lambda v: f"previous_plan_share {v}"),
+    ("noise_std", lambda v: f"MPPI noise std {_numbers(v)}"),
+    ("brake_levels", lambda v: f"MPPI brake samples at {_numbers(v)} of a_max"),
+    ("meta_action_samples", lambda v: f"MPPI samples of the held {', '.join(MetaAction(h).name for h in v)}"),
+    ("rate_weight", lambda v: f"MPPI control rate weight {v:g}"),
+    ("effort_weight", lambda v: f"MPPI control effort weight {v:g}"),
+    ("speed_gain", lambda v: f"the speed gain of g K_a {v:g} 1/s"),
+    ("max_speedup", lambda v: f"g's acceleration at most {v:g} m/s^2"),
+)
+
+
 def report_header(out: Path) -> str:
     """Where the episodes of ``out`` came from: every invocation that added some, then the text of
     ``<out>/NOTES.md`` if there is one (what was done by hand, e.g. logs of other runs merged in)."""
@@ -353,27 +370,14 @@ def report_header(out: Path) -> str:
     for s in sessions:
         models = ", ".join(f"{k} " + ", ".join(f"`{path}`" for path in model_paths(v))
                            for k, v in s["models"].items()) or "none"
-        if s.get("previous_plan_share"):
-            models += f"; previous_plan_share {s['previous_plan_share']}"
-        if s.get("noise_std"):
-            models += f"; MPPI noise std {', '.join(f'{v:g}' for v in s['noise_std'])}"
-        if s.get("brake_levels"):
-            models += f"; MPPI brake samples at {', '.join(f'{v:g}' for v in s['brake_levels'])} of a_max"
-        if s.get("meta_action_samples"):
-            models += f"; MPPI samples of the held {', '.join(MetaAction(h).name for h in s['meta_action_samples'])}"
-        sites = planner_overrides(s).get("meta_action_sites", "anywhere")
-        if s.get("meta_action_samples") and sites != "anywhere":
-            models += (" (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)" if sites == "branches"
-                       else " (only near a fork)")
-        if s.get("rate_weight"):
-            models += f"; MPPI control rate weight {s['rate_weight']:g}"
-        if s.get("effort_weight"):
-            models += f"; MPPI control effort weight {s['effort_weight']:g}"
+        for field, label in SETTING_LABELS:
+            if s.get(field):
+                models += "; " + label(s[field])
+            if field == "meta_action_samples" and s.get(field):
+                sites = planner_overrides(s).get("meta_action_sites", "anywhere")
+                models += {"anywhere": "", "junctions": " (only near a fork)",
+                           "branches": " (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)"}[sites]
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
-        if s.get("speed_gain"):
-            models += f"; the speed gain of g K_a {s['speed_gain']:g} 1/s"
-        if s.get("max_speedup"):
-            models += f"; g's acceleration at most {s['max_speedup']:g} m/s^2"
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; models: {models}")
