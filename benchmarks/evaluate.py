@@ -280,8 +280,9 @@ def done_jobs(path: Path) -> set[tuple[str, str, int, str, str]]:
 
 def run_settings(record: dict, planning: bool = True) -> dict:
     """The settings that change how episodes end, none of them in the resume key: the simulation rate,
-    the speed gain of ``g`` and, with ``planning``, the MPPI methods' (``record``: a session of ``sessions.jsonl`` or
-    ``vars(args)``; a field it lacks was the default then: 5 Hz before #12, the paper's MPPI)."""
+    ``g``'s (``META_ACTION_FIELDS``) and, with ``planning``, the MPPI methods' (``record``: a session of
+    ``sessions.jsonl`` or ``vars(args)``; a field it lacks was the default then: 5 Hz before #12, the
+    paper's ``g`` and MPPI)."""
     settings = {"simulation frequency": float(record.get("simulation_frequency") or 5.0)}
     meta_action = MetaActionConfig(**meta_action_overrides(record))
     settings.update({field.replace("_", " "): getattr(meta_action, field) for field in META_ACTION_FIELDS})
@@ -344,16 +345,24 @@ def _numbers(values) -> str:
     return ", ".join(f"{v:g}" for v in values)
 
 
-# how a session's planner and g settings read in a report's header, in this order
+def _meta_action_samples_label(held, session: dict) -> str:
+    sites = planner_overrides(session).get("meta_action_sites", "anywhere")
+    return (f"MPPI samples of the held {', '.join(MetaAction(h).name for h in held)}" +
+            {"anywhere": "", "junctions": " (only near a fork)",
+             "branches": " (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)"}[sites])
+
+
+# how a session's planner and g settings read in a report's header, in this order: (field, label of
+# its value and the session), for the fields a session sets
 SETTING_LABELS = (
-    ("previous_plan_share", lambda v: f"previous_plan_share {v}"),
-    ("noise_std", lambda v: f"MPPI noise std {_numbers(v)}"),
-    ("brake_levels", lambda v: f"MPPI brake samples at {_numbers(v)} of a_max"),
-    ("meta_action_samples", lambda v: f"MPPI samples of the held {', '.join(MetaAction(h).name for h in v)}"),
-    ("rate_weight", lambda v: f"MPPI control rate weight {v:g}"),
-    ("effort_weight", lambda v: f"MPPI control effort weight {v:g}"),
-    ("speed_gain", lambda v: f"the speed gain of g K_a {v:g} 1/s"),
-    ("max_speedup", lambda v: f"g's acceleration at most {v:g} m/s^2"),
+    ("previous_plan_share", lambda v, s: f"previous_plan_share {v}"),
+    ("noise_std", lambda v, s: f"MPPI noise std {_numbers(v)}"),
+    ("brake_levels", lambda v, s: f"MPPI brake samples at {_numbers(v)} of a_max"),
+    ("meta_action_samples", _meta_action_samples_label),
+    ("rate_weight", lambda v, s: f"MPPI control rate weight {v:g}"),
+    ("effort_weight", lambda v, s: f"MPPI control effort weight {v:g}"),
+    ("speed_gain", lambda v, s: f"the speed gain of g K_a {v:g} 1/s"),
+    ("max_speedup", lambda v, s: f"g's acceleration at most {v:g} m/s^2"),
 )
 
 
@@ -370,13 +379,7 @@ def report_header(out: Path) -> str:
     for s in sessions:
         models = ", ".join(f"{k} " + ", ".join(f"`{path}`" for path in model_paths(v))
                            for k, v in s["models"].items()) or "none"
-        for field, label in SETTING_LABELS:
-            if s.get(field):
-                models += "; " + label(s[field])
-            if field == "meta_action_samples" and s.get(field):
-                sites = planner_overrides(s).get("meta_action_sites", "anywhere")
-                models += {"anywhere": "", "junctions": " (only near a fork)",
-                           "branches": " (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork)"}[sites]
+        models += "".join(f"; {label(s[field], s)}" for field, label in SETTING_LABELS if s.get(field))
         # sessions logged before the 15 Hz simulation (#12) ran at 5 Hz
         models += f"; simulation at {s.get('simulation_frequency', 5.0):g} Hz"
         lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
