@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.records import DEFAULT_COST, at_cost, read_log
+from benchmarks.records import DEFAULT_COST, at_cost, read_log, run_id
 
 SCENARIO_ORDER = ("straight", "merge", "roundabout", "intersection")
 
@@ -36,12 +36,12 @@ def mcnemar_p(won: int, lost: int) -> float:
 
 
 def paired(records_a: list[dict], records_b: list[dict], cost: str = DEFAULT_COST) -> dict[tuple[str, str], tuple[dict, dict]]:
-    """``{(method, model): ({episode: record_a}, {episode: record_b})}`` over the episodes both runs have,
+    """``{(method, run_id): ({episode: record_a}, {episode: record_b})}`` over the episodes both runs have,
     an episode keyed by ``(scenario, episode, seed)``."""
     def index(records):
         out: dict[tuple[str, str], dict] = {}
         for r in at_cost(records, cost):
-            out.setdefault((r["method"], r.get("model", "")), {})[(r["scenario"], r["episode"], r["seed"])] = r
+            out.setdefault((r["method"], run_id(r)), {})[(r["scenario"], r["episode"], r["seed"])] = r
         return out
 
     a, b = index(records_a), index(records_b)

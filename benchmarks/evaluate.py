@@ -33,6 +33,12 @@ of their own (``--validation-seed``, disjoint from the benchmark's), logged to
 ``<out>/validation.jsonl``; a prior whose validation success is below ``--collapse-ratio`` (0.5)
 times the best prior's is collapsed.
 
+Several sampler seeds (``--sampler-seeds 0 1 2 3``; extension): the MPPI methods drive every
+episode once per offset, the sampler of an episode of seed ``s`` seeded with ``s + offset``, and
+each offset counts as a model in the success ± (``benchmarks.records.run_id``). Vanilla MPPI has
+no model, so its row is otherwise one draw of the sampling noise beside rows averaged over four
+priors; this gives it a spread of its own (``0`` alone is the paper's single run).
+
 Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
 or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
 uses the first setting; Table II gives, per method, the overall success of every setting, their
@@ -122,10 +128,12 @@ class Job:
     seed: int
     cost: str = NO_COST  # the terminal-cost setting of a method with MPPI
     model: str = ""  # the path of the learned model that drives it ("" for MPPI)
+    sampler_seed: int = 0  # added to the episode's seed to seed the MPPI sampler (--sampler-seeds)
 
 
-def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = DrivingCostConfig()):
-    """``policy(obs) -> physical [a, delta]`` for one method on one env (``cost`` for the MPPI ones)."""
+def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = DrivingCostConfig(), sampler_seed: int = 0):
+    """``policy(obs) -> physical [a, delta]`` for one method on one env (``cost`` for the MPPI ones,
+    whose sampler an episode of seed ``s`` seeds with ``s + sampler_seed``)."""
     import torch
 
     torch.set_num_threads(1)
@@ -133,7 +141,7 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     if method == "MPPI":
         from agents.planning.mppi_policy import MPPIPolicy
 
-        planner = MPPIPolicy(None, env, cost_config=cost,
+        planner = MPPIPolicy(None, env, cost_config=cost, seed=sampler_seed,
                              mppi_config=replace(models.get("mppi_config", MPPIConfig()), previous_plan_share=0.0))
         return lambda obs: planner.predict(obs)[0]
     if method == "Prior":
@@ -151,7 +159,7 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig = Drivin
     from agents.holo_mppi import HoloMPPI
 
     policy = models["prior"] if method == "HOLO-MPPI" else models["sac"]
-    planner = HoloMPPI(policy, env, world_model=models.get("world_model"), cost_config=cost,
+    planner = HoloMPPI(policy, env, world_model=models.get("world_model"), cost_config=cost, seed=sampler_seed,
                        mppi_config=models.get("mppi_config", MPPIConfig()))
     return lambda obs: planner.predict(obs)[0]
 
@@ -162,8 +170,8 @@ def model_paths(value) -> list[str]:
 
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
-PLANNER_FIELDS = ("previous_plan_share", "noise_std", "brake_levels", "meta_action_samples", "meta_action_sites",
-                  "rate_weight", "effort_weight")
+PLANNER_FIELDS = ("horizon", "previous_plan_share", "noise_std", "brake_levels", "meta_action_samples",
+                  "meta_action_sites", "rate_weight", "effort_weight")
 
 
 def planner_overrides(source) -> dict:
@@ -172,9 +180,11 @@ def planner_overrides(source) -> dict:
     values = dict(source if isinstance(source, dict) else vars(source))
     if values.get("meta_action_branches_only"):  # sessions of 2026-12-18 logged the first form of the sites
         values["meta_action_sites"] = "branches"
-    def typed(value):
+    def typed(field, value):
+        if field == "horizon":
+            return int(value)
         return tuple(value) if isinstance(value, (list, tuple)) else value if isinstance(value, str) else float(value)
-    return {field: typed(value) for field in PLANNER_FIELDS if (value := values.get(field))}
+    return {field: typed(field, value) for field in PLANNER_FIELDS if (value := values.get(field))}
 
 
 # the MetaActionConfig fields (g's, in the env) the command line sets; none of them is in the resume key
@@ -251,7 +261,7 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     env = gym.make(f"holo/{job.scenario.capitalize()}-v0", **models.get("env_kwargs", {}))
     obs, info = env.reset(seed=job.seed)
     cost = parse_cost(job.cost) if job.cost != NO_COST else DrivingCostConfig()
-    policy = make_policy(job.method, env, models, cost)
+    policy = make_policy(job.method, env, models, cost, job.sampler_seed)
     controls, path, step_ms, total, done = [], [], [], 0.0, False
     initial = env.unwrapped.ego_state().tolist()
     while not done:
@@ -267,14 +277,15 @@ def run_job(job: Job, models: dict | None = None) -> dict:
     env.close()
     effort, comfort = control_metrics(np.asarray(controls))
     return {"method": job.method, "scenario": job.scenario, "episode": job.episode, "seed": job.seed,
-            "cost": job.cost, "model": job.model, "family": models.get("family", {}).get(job.model, ""),
+            "cost": job.cost, "model": job.model, "sampler_seed": job.sampler_seed,
+            "family": models.get("family", {}).get(job.model, ""),
             "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
             "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,
             "comfort": comfort, "manoeuvre": info["manoeuvre"], "initial_ego_state": initial, "path": path,
             "step_ms": step_ms}
 
 
-def done_jobs(path: Path) -> set[tuple[str, str, int, str, str]]:
+def done_jobs(path: Path) -> set[tuple[str, str, int, str, str, int]]:
     return {job_key(r) for r in read_log(path)}
 
 
@@ -331,6 +342,8 @@ def record_session(args, jobs: int, wall_time_s: float, argv=None, validation_jo
         session["collapse_ratio"] = args.collapse_ratio
     session.update({field: list(value) if isinstance(value, tuple) else value
                     for field, value in planner_overrides(args).items()})
+    if list(getattr(args, "sampler_seeds", [0])) != [0]:
+        session["sampler_seeds"] = list(args.sampler_seeds)
     if getattr(args, "backend", "local") != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     session["simulation_frequency"] = args.simulation_frequency
@@ -355,6 +368,7 @@ def _meta_action_samples_label(held, session: dict) -> str:
 # how a session's planner and g settings read in a report's header, in this order: (field, label of
 # its value and the session), for the fields a session sets
 SETTING_LABELS = (
+    ("horizon", lambda v, s: f"MPPI horizon {v} steps"),
     ("previous_plan_share", lambda v, s: f"previous_plan_share {v}"),
     ("noise_std", lambda v, s: f"MPPI noise std {_numbers(v)}"),
     ("brake_levels", lambda v, s: f"MPPI brake samples at {_numbers(v)} of a_max"),
@@ -363,6 +377,7 @@ SETTING_LABELS = (
     ("effort_weight", lambda v, s: f"MPPI control effort weight {v:g}"),
     ("speed_gain", lambda v, s: f"the speed gain of g K_a {v:g} 1/s"),
     ("max_speedup", lambda v, s: f"g's acceleration at most {v:g} m/s^2"),
+    ("sampler_seeds", lambda v, s: f"MPPI sampler seeds the episode's + {_numbers(v)}"),
 )
 
 
@@ -424,6 +439,10 @@ def main(argv=None) -> None:
     parser.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
     parser.add_argument("--episodes", type=int, default=100, help="per scenario")
     parser.add_argument("--seed", type=int, default=200_000)
+    parser.add_argument("--sampler-seeds", type=int, nargs="+", default=[0], metavar="OFFSET",
+                        help="the MPPI methods drive every episode once per offset, their sampler seeded with the "
+                             "episode's seed plus it: repeated runs of the same episodes with other sampling noise, "
+                             "counted as models in the success ± (vanilla MPPI has no model to vary)")
     parser.add_argument("--prior", nargs="+", default=[],
                         help="SB3 DQN model(s) of the high-level prior; several: mean ± std and the FHP rows")
     parser.add_argument("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
@@ -432,6 +451,9 @@ def main(argv=None) -> None:
                         help="cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward][:distance=road] "
                              "for the MPPI methods; Table I uses the first")
     parser.add_argument("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
+    parser.add_argument("--horizon", type=int, default=None, metavar="H",
+                        help="the MPPI methods' horizon in control steps (the paper's H = 8, 1.6 s), also the prior's "
+                             "roll-out through the world model. Use its own --out")
     parser.add_argument("--previous-plan-share", type=float, default=0.0,
                         help="SAC+MPPI and HOLO-MPPI: share of samples around the shifted previous plan "
                              "(an extension, agents.planning.mppi; the paper: 0). Use its own --out")
@@ -512,6 +534,10 @@ def main(argv=None) -> None:
     for kind, paths in models.items():
         if len({str(Path(p).resolve()) for p in paths}) < len(paths):
             parser.error(f"--{kind} names a model twice")
+    if args.horizon is not None and args.horizon < 1:
+        parser.error(f"--horizon must be >= 1 control step, got {args.horizon}")
+    if len(set(args.sampler_seeds)) < len(args.sampler_seeds):
+        parser.error(f"--sampler-seeds names an offset twice: {args.sampler_seeds}")
     methods = [m for m in args.methods if m not in MODEL_KIND or models[MODEL_KIND[m]]]
     for skipped in sorted(set(args.methods) - set(methods)):
         print(f"skipping {skipped}: no --{MODEL_KIND[skipped]} model given", file=sys.stderr)
@@ -525,11 +551,12 @@ def main(argv=None) -> None:
     finished = done_jobs(validation_log)
     validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p)
                   for s in args.scenarios for i in range(args.validation_episodes) for p in models["prior"]
-                  if ("Prior", s, i, NO_COST, p) not in finished] if validate else []
+                  if ("Prior", s, i, NO_COST, p, 0) not in finished] if validate else []
     finished = done_jobs(log)
-    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p) for s in args.scenarios for i in range(args.episodes)
+    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p, k) for s in args.scenarios for i in range(args.episodes)
             for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST])
-            for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""]) if (m, s, i, c, p) not in finished]
+            for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""])
+            for k in (args.sampler_seeds if m in PLANNING_METHODS else [0]) if (m, s, i, c, p, k) not in finished]
     conflict = settings_conflict(args.out, args, any(job.method in PLANNING_METHODS for job in jobs)) \
         if jobs or validation else None
     if conflict:

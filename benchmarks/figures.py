@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
-from benchmarks.records import DEFAULT_COST, at_cost, read_log
+from benchmarks.records import DEFAULT_COST, at_cost, read_log, run_id
 from benchmarks.tables import collapsed_priors, labelled, over_models, present_rows, row_base, row_order
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "FHP": "tab:pink",
@@ -73,13 +73,13 @@ def plot_success(records: list[dict], path: Path, cost: str) -> None:
             mean, std, _ = over_models(rows, lambda r: 100 * r["success"]) if rows else (np.nan, 0.0, 0)
             rates.append(mean)
             errors.append(std)
-        models = len({r.get("model", "") for r in records if r["method"] == method})
+        models = len({run_id(r) for r in records if r["method"] == method})
         episodes = sum(r["method"] == method for r in records)
         label = f"{method} ({episodes} ep." + (f", {models} models)" if models > 1 else ")")
         ax.bar(np.arange(len(groups)) + (k - (len(methods) - 1) / 2) * width, rates, width, label=label,
                color=colours[method], yerr=errors if models > 1 else None, capsize=2)
     ax.set_xticks(np.arange(len(groups)), [g.capitalize() for g in groups])
-    several = any(len({r.get("model", "") for r in records if r["method"] == m}) > 1 for m in methods)
+    several = any(len({run_id(r) for r in records if r["method"] == m}) > 1 for m in methods)
     ax.set_ylabel("success (%)" + ("\nbars: ± std over models" if several else ""))
     ax.set_ylim(0, 100)
     # rows named by their prior's family get long: two columns, and the saved area grows to hold them
@@ -109,11 +109,11 @@ def road_image(graph, center: np.ndarray, size_m: float, scale: float = 0.25) ->
 
 
 def first_model_each(records: list[dict]) -> list[dict]:
-    """The records of each method's first model (by path): one path per method for the figure."""
+    """The records of each method's first run (``run_id``: model path and sampler seed): one per method for the figure."""
     first: dict[str, str] = {}
     for r in records:
-        first[r["method"]] = min(first.get(r["method"], r.get("model", "")), r.get("model", ""))
-    return [r for r in records if r.get("model", "") == first[r["method"]]]
+        first[r["method"]] = min(first.get(r["method"], run_id(r)), run_id(r))
+    return [r for r in records if run_id(r) == first[r["method"]]]
 
 
 def telling_episode(records: list[dict], scenario: str = "intersection") -> int:

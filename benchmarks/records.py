@@ -8,7 +8,9 @@ A record (one line of ``episodes.jsonl`` / ``validation.jsonl``) has at least ``
 ``METHODS``, or a row name of ``benchmarks.tables.labelled``), ``scenario``, ``episode`` (index
 within the scenario), ``seed``, ``cost`` (``form:w_term`` for a method with MPPI, ``NO_COST``
 otherwise; absent in records older than the sweep), ``model`` (the path of the learned model,
-``""`` for MPPI; absent in records older than several models), ``success``, ``effort``,
+``""`` for MPPI; absent in records older than several models), ``sampler_seed`` (what the MPPI
+sampler's seed adds to the episode's, ``benchmarks.evaluate --sampler-seeds``; absent before it
+existed: 0), ``success``, ``effort``,
 ``comfort``, ``step_ms`` (time of every control step) and ``path``.
 """
 
@@ -50,9 +52,18 @@ def record_family(record: dict) -> str:
     return FAMILY_NAMES[match.group(1)] if match else ""
 
 
-def job_key(record: dict) -> tuple[str, str, int, str, str]:
-    """``(method, scenario, episode, cost, model)``: what identifies one job of a log."""
-    return record["method"], record["scenario"], record["episode"], cost_setting(record), record.get("model", "")
+def run_id(record: dict) -> str:
+    """Which run of its method a record belongs to, the unit a row's success ± is over: the learned
+    model's path, with ``@sampler-seed N`` after it when the MPPI sampler's seed was moved by N
+    (``""`` for vanilla MPPI at the episode's own seed)."""
+    offset = record.get("sampler_seed", 0)
+    return record.get("model", "") + (f"@sampler-seed {offset}" if offset else "")
+
+
+def job_key(record: dict) -> tuple[str, str, int, str, str, int]:
+    """``(method, scenario, episode, cost, model, sampler seed)``: what identifies one job of a log."""
+    return (record["method"], record["scenario"], record["episode"], cost_setting(record), record.get("model", ""),
+            record.get("sampler_seed", 0))
 
 
 def read_log(path: Path) -> list[dict]:

@@ -14,7 +14,7 @@ import numpy as np
 
 import holo_env
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLANNING_METHODS, SWEEP, at_cost,
-                                cost_setting, record_family)
+                                cost_setting, record_family, run_id)
 
 COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
 ROWS = ("Expert", "MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
@@ -37,10 +37,11 @@ def row_order(row: str) -> tuple:
 
 def over_models(rows: list[dict], value) -> tuple[float, float, int]:
     """``(mean, std, models)`` of ``value(record)``: the mean per model, then the mean and the
-    sample std (0 for one model) of those over the models."""
+    sample std (0 for one model) of those over the models. A model is a run (``run_id``): the same
+    model, or vanilla MPPI, with another sampler seed counts as one more."""
     by_model: dict[str, list[float]] = {}
     for r in rows:
-        by_model.setdefault(r.get("model", ""), []).append(float(value(r)))
+        by_model.setdefault(run_id(r), []).append(float(value(r)))
     return spread([np.mean(v) for v in by_model.values()])
 
 
@@ -110,7 +111,7 @@ def present_rows(records: list[dict]) -> list[str]:
 
 
 TABLE_I_NOTE = ("Success: the mean over a row's models of each model's success rate, ± the sample std over "
-                "the models (none with one model). Effort and comfort: the mean ± the sample std over the "
+                "the models (none with one model; a run with another MPPI sampler seed counts as a model). Effort and comfort: the mean ± the sample std over the "
                 "row's episodes, pooled over all its models (each episode weighs the same, so a model weighs by "
                 "its episodes: equally in a paired run, where every model ran the same ones). As the paper's "
                 "Table I: its MPPI row, with no learned model, has an effort and comfort ± and no success ±.")
@@ -211,7 +212,7 @@ def sweep_table(records: list[dict]) -> str:
         return ""
     lines = ["| method | models | episodes | " + " | ".join(costs) + " | mean | best | best's bias |",
              "|---|---:|---:|" + "---:|" * (len(costs) + 3)]
-    ran = {(r["method"], r.get("model", ""), r["scenario"], r["episode"], cost_setting(r)) for r in records}
+    ran = {(r["method"], run_id(r), r["scenario"], r["episode"], cost_setting(r)) for r in records}
     swept = {(s, e) for m, k, s, e, c in ran
              if c != NO_COST and all((m, k, s, e, other) in ran for other in costs)}
     for method in present_rows(records):
@@ -219,19 +220,19 @@ def sweep_table(records: list[dict]) -> str:
         if row_base(method) not in PLANNING_ROWS:
             rows = [r for r in rows if (r["scenario"], r["episode"]) in swept] or rows
             success = mean_std(*over_models(rows, lambda r: 100 * r["success"]), 1)
-            models = len({r.get("model", "") for r in rows})
+            models = len({run_id(r) for r in rows})
             lines.append(f"| {method} | {models} | {len(rows)} | " + " | ".join("" for _ in costs) +
                          f" | {success} | {success} |  |")
             continue
         # the models that ran the widest set of settings (a model run at one setting only is no sweep)
         settings = {}
         for r in rows:
-            settings.setdefault(r.get("model", ""), set()).add(cost_setting(r))
+            settings.setdefault(run_id(r), set()).add(cost_setting(r))
         widest = max(settings.values(), key=len)
         swept_models = [model for model, ran in settings.items() if ran == widest]
         per_model, biases, episodes = [], [], 0
         for model in swept_models:
-            mine = [r for r in rows if r.get("model", "") == model]
+            mine = [r for r in rows if run_id(r) == model]
             # paired: only the episodes that every setting of this method ran with this model
             keys = {c: {(r["scenario"], r["episode"]) for r in mine if cost_setting(r) == c} for c in costs}
             common = sorted(set.intersection(*[k for k in keys.values() if k]))

@@ -275,3 +275,58 @@ def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys
     (tmp_path / "episodes.jsonl").write_text(json.dumps(record("Prior", "", True)).replace('"model": "", ', "") + "\n")
     main(["--methods", "MPPI", "--episodes", "0", "--out", str(tmp_path)])
     assert "Prior episodes that name no model" in capsys.readouterr().err
+
+
+def test_sampler_seeds_repeat_an_episode_with_other_noise_and_count_as_models(tmp_path):
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--sampler-seeds", "0", "3", "--out", str(tmp_path)])
+    records = read_log(tmp_path / "episodes.jsonl")
+    assert sorted(r["sampler_seed"] for r in records) == [0, 3]
+    first, moved = sorted(records, key=lambda r: r["sampler_seed"])
+    assert first["initial_ego_state"] == moved["initial_ego_state"]  # the same episode ...
+    assert first["effort"] != moved["effort"]  # ... driven with other sampling noise
+    # offset 0 is the run without the option: the same episode, control for control
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--out", str(tmp_path / "plain")])
+    plain = read_log(tmp_path / "plain" / "episodes.jsonl")[0]
+    assert (plain["effort"], plain["steps"], plain["path"]) == (first["effort"], first["steps"], first["path"])
+    assert json.loads((tmp_path / "sessions.jsonl").read_text())["sampler_seeds"] == [0, 3]
+    assert "sampler seeds the episode's + 0, 3" in report_header(tmp_path)
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--sampler-seeds", "0", "3", "--out", str(tmp_path)])  # resumes: nothing left to run
+    assert len((tmp_path / "sessions.jsonl").read_text().splitlines()) == 1
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--sampler-seeds", "1", "1", "--out", str(tmp_path / "bad")])
+    # in the table each offset is a model of vanilla MPPI: success ± over the runs
+    table = summarise([record("MPPI", "", True, 0, "linear:1"), record("MPPI", "", True, 1, "linear:1"),
+                       record("MPPI", "", False, 0, "linear:1", sampler_seed=1),
+                       record("MPPI", "", False, 1, "linear:1", sampler_seed=1)])
+    assert "| overall | MPPI | 2 | 4 | 50.0 ± 70.7 |" in table
+
+
+def test_the_horizon_reaches_the_planner_and_the_prior_s_roll_out_and_is_recorded(tmp_path):
+    import gymnasium as gym
+
+    from agents.holo_mppi import HoloMPPI
+
+    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, horizon=12))
+    assert models["mppi_config"].horizon == 12
+
+    class Idle:
+        action_space = gym.spaces.Discrete(5)
+
+        def predict(self, obs, deterministic=True):
+            return np.array(1), None
+
+    env = gym.make("holo/Straight-v0")
+    obs, _ = env.reset(seed=0)
+    planner = HoloMPPI(Idle(), env, mppi_config=models["mppi_config"])
+    planner.predict(obs)  # the prior rolled out through the world model over 12 steps, then refined
+    assert planner.refiner.last_prior.shape == (12, 2) and planner.refiner.last_result.plan.shape == (12, 2)
+    env.close()
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--horizon", "12", "--out", str(tmp_path)])
+    assert json.loads((tmp_path / "sessions.jsonl").read_text())["horizon"] == 12
+    assert "MPPI horizon 12 steps" in report_header(tmp_path)
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--horizon", "0", "--out", str(tmp_path / "bad")])

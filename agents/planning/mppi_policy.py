@@ -82,7 +82,8 @@ class MPPIRefiner:
     :param prior_type: ``"none"`` (vanilla MPPI), ``"high"`` (meta-action priors) or ``"low"``
         (low-level priors in physical units).
     :param seed: seed of the MPPI sampler; an episode started by ``env.reset(seed=s)`` reseeds it
-        with ``s`` (Gymnasium's reproducibility contract: same seed, same episode).
+        with ``s + seed`` (Gymnasium's reproducibility contract: same seed, same episode; another
+        ``seed`` drives the same episodes with other sampling noise, ``None`` counts as 0 there).
     :param num_threads: torch threads for planning (process-wide; one is fastest on a busy
         2-core machine); ``None`` leaves torch's setting alone.
     :param compiled: roll out and cost the samples with ``agents.planning.compiled_cost`` (numba,
@@ -107,6 +108,7 @@ class MPPIRefiner:
         self.compiled = compiled and mppi_config.device == "cpu"
         dt = cost_config.dt
         self.solver = MPPI(lambda x, u: bicycle_step(x, u, dt), None, mppi_config, seed=seed)
+        self.seed = seed or 0
         self.last_result: MPPIResult | None = None
         self.last_prior: np.ndarray | None = None
         self._plan: torch.Tensor | None = None
@@ -128,7 +130,7 @@ class MPPIRefiner:
             if u.reset_seed is not None:
                 # same seed, same episode: the sampler follows the env's reset(seed=...), so an
                 # MPPI-driven episode does not depend on the episodes planned before it
-                self.solver.generator.manual_seed(int(u.reset_seed))
+                self.solver.generator.manual_seed(int(u.reset_seed) + self.seed)
         self._episode = u.episode
 
     def observe(self) -> PlanningState:
