@@ -170,8 +170,8 @@ def model_paths(value) -> list[str]:
 
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
-PLANNER_FIELDS = ("horizon", "previous_plan_share", "noise_std", "brake_levels", "meta_action_samples",
-                  "meta_action_sites", "rate_weight", "effort_weight")
+PLANNER_FIELDS = ("horizon", "previous_plan_share", "noise_std", "brake_levels", "brake_share", "brake_share_level",
+                  "meta_action_samples", "meta_action_sites", "rate_weight", "effort_weight")
 
 
 def planner_overrides(source) -> dict:
@@ -372,6 +372,7 @@ SETTING_LABELS = (
     ("previous_plan_share", lambda v, s: f"previous_plan_share {v}"),
     ("noise_std", lambda v, s: f"MPPI noise std {_numbers(v)}"),
     ("brake_levels", lambda v, s: f"MPPI brake samples at {_numbers(v)} of a_max"),
+    ("brake_share", lambda v, s: f"MPPI samples around braking at {s.get('brake_share_level') or 0.5:g} of a_max: {v:g}"),
     ("meta_action_samples", _meta_action_samples_label),
     ("rate_weight", lambda v, s: f"MPPI control rate weight {v:g}"),
     ("effort_weight", lambda v, s: f"MPPI control effort weight {v:g}"),
@@ -464,6 +465,12 @@ def main(argv=None) -> None:
                         help="the MPPI methods: noise-free samples braking at these shares of a_max over the horizon, "
                              "steering as the prior (an extension, agents.planning.mppi; the paper: none). "
                              "Use its own --out")
+    parser.add_argument("--brake-share", type=float, default=0.0,
+                        help="the MPPI methods: share of the samples drawn around a braking nominal, "
+                             "--brake-share-level of a_max with the prior's steering (an extension, "
+                             "agents.planning.mppi; the paper: 0). Use its own --out")
+    parser.add_argument("--brake-share-level", type=float, default=None, metavar="SHARE",
+                        help="with --brake-share: the nominal's deceleration as a share of a_max (default 0.5)")
     parser.add_argument("--meta-action-samples", type=meta_action_index, nargs="+", metavar="META_ACTION", default=None,
                         help="the MPPI methods: the plans of these meta-actions (names or indices, e.g. LANE_LEFT "
                              "LANE_RIGHT), each held over the horizon, as noise-free samples (an extension, "

@@ -169,6 +169,11 @@ class LaneGraph:
         for i, candidates in enumerate(self.local_candidates):
             self.candidate_matrix[i, list(candidates)] = True
         self.candidate_matrix.setflags(write=False)
+        # (L, L) bool: [i, j] when j is another branch of the fork lane i leaves (the same start node,
+        # another end), e.g. the left and straight turns from one Intersection arm
+        self.fork_siblings = np.array([[other[0] == index[0] and other[1] != index[1] for other in lane_ids]
+                                       for index in lane_ids], dtype=bool).reshape(len(lane_ids), len(lane_ids))
+        self.fork_siblings.setflags(write=False)
 
     def _lane_choices(self) -> tuple[np.ndarray, np.ndarray]:
         """The lane a LANE_LEFT / LANE_RIGHT command targets from each lane (the branch rule).

@@ -172,3 +172,47 @@ def test_bad_settings_fail_with_a_message():
     with pytest.raises(ValueError, match="distance=D"):
         parse_cost("linear:1:distance")
     env.close()
+
+
+def test_a_stop_at_the_entry_of_a_junction_keeps_the_way_of_the_turn_it_can_still_take():
+    """A left turn at the Intersection: the ego brakes from 9 m/s at the end of its arm and stops
+    a few metres into the junction, pointing straight on. The stop projects to the straight-on
+    branch, which leads elsewhere: with ``distance=road`` it is charged ``UNREACHABLE_DISTANCE``;
+    it is still on the surface of the left turn, so with ``road_forks`` it has the turn's way (as
+    the plan that drives on into the turn has), the same in the compiled cost; a stop well inside
+    the straight branch, off the turn's surface, is still unreachable."""
+    env, state = _episode("Intersection", "left")
+    graph, goal_lane = state.lane_graph, state.goal_lane
+    start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+    goal_s = graph.arc_length_on(goal_lane, state.goal)
+    table = graph.road_distance_table(goal_lane, goal_s)
+    leads = lambda j: np.isfinite(_way(table, goal_lane, goal_s, j, 0.0))  # noqa: E731
+    turn = next(j for j in graph.successors[start] if leads(j))
+    ahead = max((j for j in graph.successors[start] if not leads(j)), key=lambda j: graph.lengths[j])
+    assert graph.fork_siblings[ahead, turn]
+    ego = torch.tensor(_on_lane(graph, start, graph.lengths[start] - 3.0, speed=9.0), dtype=torch.float64)
+    brake = torch.tensor([[[-5.0, 0.0]] * 8], dtype=torch.float64)  # stops ~5 m into the junction
+    costs = {}
+    for distance in ("road", "road_forks"):
+        config = parse_cost(f"linear:1:distance={distance}")
+        args = (graph, state.goal, state.neighbours[:0], state.sizes[:0], config)
+        reference = DrivingCost(*args, goal_lane=goal_lane, dtype=torch.float64)
+        states, compiled = CompiledDrivingCost(*args, goal_lane=goal_lane).rollout_cost(ego, brake)
+        costs[distance] = float(reference(states, brake)[0])
+        assert float(compiled[0]) == pytest.approx(costs[distance], rel=1e-6)
+    stop = states[0, -1]
+    assert int(graph.project(stop[None, :2].numpy(), stop[2:3].numpy()).lane[0]) == ahead
+    assert costs["road"] > UNREACHABLE_DISTANCE > costs["road_forks"]
+    on_turn = graph.project(stop[None, :2].numpy(), lanes=[turn])
+    expected = max(float(np.linalg.norm(stop[:2].numpy() - state.goal)),
+                   _way(table, goal_lane, goal_s, turn, float(on_turn.s[0])))
+    assert costs["road"] - costs["road_forks"] == pytest.approx(
+        UNREACHABLE_DISTANCE + float(np.linalg.norm(stop[:2].numpy() - state.goal)) - expected, rel=1e-6)
+    # deep in the straight-on branch, off the turn's surface: no credit
+    far = torch.tensor([_on_lane(graph, ahead, 0.8 * graph.lengths[ahead], speed=0.0)], dtype=torch.float64)
+    config = parse_cost("linear:1:distance=road_forks")
+    reference = DrivingCost(graph, state.goal, state.neighbours[:0], state.sizes[:0], config, goal_lane=goal_lane,
+                            dtype=torch.float64)
+    idle = torch.zeros(1, 1, 2, dtype=torch.float64)
+    assert float(reference(torch.stack([ego, far[0]])[None], idle)[0]) > UNREACHABLE_DISTANCE
+    env.close()

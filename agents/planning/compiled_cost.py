@@ -27,7 +27,7 @@ import torch
 from numba import njit
 
 from agents.planning.compiled_dynamics import bicycle_step_one
-from agents.planning.compiled_lanes import LANE, S0, project_point, segment_table
+from agents.planning.compiled_lanes import LANE, S0, WIDTH, project_point, segment_coordinates, segment_table
 from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCostConfig, checked_goal_lane, checked_paths,
                                           goal_lane_tables, oncoming_score, uses_goal_lane)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
@@ -66,8 +66,28 @@ def _road_distance(road_table, lane, s, goal_lane, goal_s):
 
 
 @njit(cache=True)
+def _fork_branch_way(seg, fork_siblings, lane, px, py, road_table, goal_lane, goal_s):
+    """``driving_cost.fork_branch_way`` of one point whose own lane ``lane`` does not lead to the
+    goal: the least way over the other branches of its fork whose surface holds the point (their
+    segments among ``seg``'s rows), ``inf`` if none."""
+    way = math.inf
+    for other in range(fork_siblings.shape[1]):
+        if not fork_siblings[lane, other]:
+            continue
+        best_distance, best_s, half_width = math.inf, 0.0, 0.0
+        for j in range(seg.shape[0]):
+            if int(seg[j, LANE]) == other:
+                t, _, distance = segment_coordinates(px, py, seg, j)
+                if distance < best_distance:
+                    best_distance, best_s, half_width = distance, seg[j, S0] + t, 0.5 * seg[j, WIDTH]
+        if best_distance <= half_width:
+            way = min(way, _road_distance(road_table, other, best_s, goal_lane, goal_s))
+    return way
+
+
+@njit(cache=True)
 def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase, goal_lane,
-                  candidates, oncoming, road_table):
+                  candidates, oncoming, road_table, fork_siblings):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
@@ -81,7 +101,8 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
     :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` (``(3, 0)`` when ``w_goal_lane``
         is 0) and ``candidates`` ``(L, L)`` ``LaneGraph.candidate_matrix``.
     :param oncoming: [m] the lane projections' ``oncoming`` (``driving_cost.oncoming_score``).
-    :param road_table: ``(L, 3, 2)`` ``LaneGraph.road_distance_table`` (``(0, 3, 2)`` for the straight line).
+    :param road_table: ``(L, 3, 2)`` ``LaneGraph.road_distance_table`` (``(0, 3, 2)`` for the straight line)
+        and ``fork_siblings`` ``(L, L)`` ``LaneGraph.fork_siblings`` (``(0, 0)`` then).
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
     """
     k_count, horizon = controls.shape[0], controls.shape[1]
@@ -154,6 +175,9 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         if along_road:  # driving_cost.goal_distance_along_road; a lane not reached from the start: >= the way
             lane = int(seg[final_row, LANE])  # from the last state on one that could be (the start at worst)
             way = _road_distance(road_table, lane, seg[final_row, S0] + final_t, road_goal_lane, road_goal_s)
+            if way == math.inf:
+                way = _fork_branch_way(seg, fork_siblings, lane, final_x, final_y, road_table, road_goal_lane,
+                                       road_goal_s)
             if not candidates[start_lane, lane]:
                 reached_way = start_way if reached_row < 0 else _road_distance(
                     road_table, int(seg[reached_row, LANE]), seg[reached_row, S0] + reached_t, road_goal_lane,
@@ -198,15 +222,17 @@ class CompiledDrivingCost:
                                  c.w_collision, c.w_terminal, c.arrival_radius, float(c.terminal == "saturated"),
                                  c.w_goal_lane, 0.0, -1.0, 0.0, UNREACHABLE_DISTANCE])
         self.goal_lane, self.candidates = np.zeros((3, 0)), np.zeros((0, 0), dtype=bool)
-        self.road_table = np.zeros((0, 3, 2))
+        self.road_table, self.fork_siblings = np.zeros((0, 3, 2)), np.zeros((0, 0), dtype=bool)
         if uses_goal_lane(c):
             goal_lane = checked_goal_lane(goal_lane)
             self.candidates = np.ascontiguousarray(lane_graph.candidate_matrix)
         if c.w_goal_lane > 0:
             self.goal_lane = goal_lane_tables(lane_graph, goal_lane)
-        if c.goal_distance == "road":
+        if c.goal_distance != "euclidean":
             goal_s = lane_graph.arc_length_on(goal_lane, goal)
             self.road_table = np.ascontiguousarray(lane_graph.road_distance_table(goal_lane, goal_s))
+            if c.goal_distance == "road_forks":
+                self.fork_siblings = np.ascontiguousarray(lane_graph.fork_siblings)
             self.weights[11:14] = 1.0, goal_lane, goal_s
 
     def neighbour_poses(self, horizon: int) -> np.ndarray:
@@ -225,5 +251,5 @@ class CompiledDrivingCost:
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
             self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights,
             float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates, oncoming_score(self.config),
-            self.road_table)
+            self.road_table, self.fork_siblings)
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

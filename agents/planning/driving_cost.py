@@ -38,7 +38,13 @@ distance in ``Phi`` is the way along the road (``road_distance``, from
 ``UNREACHABLE_DISTANCE`` on a lane that does not lead to the goal (``goal_distance_along_road``).
 Why: in the roundabout the straight line points across the island, so it draws the plans the
 wrong way round onto the exit lane beside the entry, and a wrong exit at a fork costs no more than
-the right one.
+the right one. With ``"road_forks"``, where the branches of a fork still overlap (the first
+metres of the Intersection's turns, a roundabout exit leaving the ring), a point on the surface of
+a branch that leads to the goal has that branch's way, whichever branch it projects to
+(``fork_branch_way``). Why: a plan that brakes to a stop at the entry of a junction, pointing
+straight on, projects to the straight branch, and was charged ``UNREACHABLE_DISTANCE`` for a left
+turn it can still take, while the plans that drove on into the turn were not (a replay:
+``docs/planning.md``, "The overlapping branches of a fork").
 
 Letters: K samples, H horizon, N neighbours.
 """
@@ -60,7 +66,7 @@ TERMINAL_COSTS = ("linear", "saturated")
 NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
 LANE_REFERENCES = ("closest", "forward")  # which lanes d_lat may be measured to (DrivingCostConfig.lane_reference)
 ONCOMING_SCORE = 100.0  # [m] "forward": an oncoming lane is the reference only with no other lane this near
-GOAL_DISTANCES = ("euclidean", "road")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
+GOAL_DISTANCES = ("euclidean", "road", "road_forks")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
 UNREACHABLE_DISTANCE = 1000.0  # [m] "road": added to the straight line on a lane that does not lead to the goal
 
 
@@ -83,7 +89,8 @@ class DrivingCostConfig:
     neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
     w_goal_lane: float = 0.0  # [1/m] terminal: the lateral way left to the goal's lane (ours; paper: 0)
     lane_reference: str = "closest"  # the paper's closest valid lane; "forward" (ours): not an oncoming one
-    goal_distance: str = "euclidean"  # the paper's ||g_H||; "road" (ours): along the road, >= the straight line
+    goal_distance: str = "euclidean"  # the paper's ||g_H||; "road" (ours): along the road, >= the straight line;
+    # "road_forks" (ours): "road", and a point on another branch of its fork that leads to the goal has its way
 
     def __post_init__(self):
         for name, choices in (("terminal", TERMINAL_COSTS), ("neighbour_prediction", NEIGHBOUR_PREDICTIONS),
@@ -136,6 +143,26 @@ def road_distance(lanes, s, table, goal_lane: int, goal_s: float):
     return xp.where(lanes == goal_lane, xp.abs(goal_s - s), along)
 
 
+def fork_branch_way(graph: LaneGraph, points, lanes, way, table, goal_lane: int, goal_s: float):
+    """``(N,)`` ``way`` where it is finite; elsewhere the least ``road_distance`` over the other
+    branches of the fork of ``lanes`` (``LaneGraph.fork_siblings``) whose surface holds the point
+    (centre-line within half the lane's width), ``inf`` if none. Torch in, torch out.
+
+    :param points: ``(N, 2)`` world [m]; ``lanes``: ``(N,)`` their lanes; ``way``: ``(N,)`` the way
+        on those lanes; ``table``: ``LaneGraph.road_distance_table``.
+    """
+    lost = ~torch.isfinite(way)
+    if not bool(lost.any()):
+        return way
+    siblings = torch.from_numpy(np.array(graph.fork_siblings)).to(points.device)[lanes]  # (N, L)
+    for lane in torch.nonzero((siblings & lost[:, None]).any(0)).flatten().tolist():
+        on_lane = graph.project_on_lane(points, lane)
+        on = siblings[:, lane] & lost & (on_lane.distance <= 0.5 * float(graph.widths[lane]))
+        branch = road_distance(torch.full_like(lanes, lane), on_lane.s, table, goal_lane, goal_s)
+        way = torch.where(on, torch.minimum(way, branch), way)
+    return way
+
+
 def goal_distance_along_road(straight, way):
     """The terminal cost's distance [m] (``goal_distance="road"``) from the straight-line distance
     and ``road_distance`` (``inf`` on a lane that does not reach the goal lane), any shape: the way
@@ -148,7 +175,7 @@ def goal_distance_along_road(straight, way):
 
 def uses_goal_lane(config: DrivingCostConfig) -> bool:
     """A cost of ``config`` needs the goal's lane (``PlanningState.goal_lane``)."""
-    return config.w_goal_lane > 0 or config.goal_distance == "road"
+    return config.w_goal_lane > 0 or config.goal_distance != "euclidean"
 
 
 def oncoming_score(config: DrivingCostConfig) -> float:
@@ -231,8 +258,9 @@ class DrivingCost:
         self.goal_lane_tables = None  # goal_lane_offset's when w_goal_lane > 0
         if config.w_goal_lane > 0:
             self.goal_lane_tables = torch.as_tensor(goal_lane_tables(lane_graph, self.goal_lane), **kw)
-        self.road_table = None  # road_distance's when goal_distance == "road"
-        if config.goal_distance == "road":
+        self.road_table = None  # road_distance's when goal_distance is "road" or "road_forks"
+        self.fork_branches = config.goal_distance == "road_forks"
+        if config.goal_distance != "euclidean":
             self.goal_s = lane_graph.arc_length_on(self.goal_lane, goal)
             table = np.array(lane_graph.road_distance_table(self.goal_lane, self.goal_s))  # writable: torch shares it
             self.road_table = torch.as_tensor(table, **kw)
@@ -340,6 +368,9 @@ class DrivingCost:
             # that leads to the goal, seen from a swerve onto a turn that does not; an oncoming lane
             # beside the ego's, which does not reach the goal lane at all, keeps its larger way)
             along = road_distance(projection.lane, projection.s, self.road_table, self.goal_lane, self.goal_s)
+            if self.fork_branches:
+                along = fork_branch_way(self.graph, final[:, :2], projection.lane, along, self.road_table,
+                                        self.goal_lane, self.goal_s)
             from_start = road_distance(start.lane, start.s, self.road_table, self.goal_lane, self.goal_s)
             k, horizon = t["lane"].shape
             ways = road_distance(t["lane"].reshape(-1), t["s"].reshape(-1), self.road_table, self.goal_lane,

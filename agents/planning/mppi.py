@@ -53,6 +53,14 @@ around a prior that says FASTER or SLOWER (a = +-a_max) spend it even where the 
 MPPI's own control term (below) pulls towards zero too, but scaled by the temperature (0.01) it is
 small beside the driving cost.
 
+Extension, off by default (``brake_share = 0``, the paper): a share of the K samples, the last, is
+drawn around a braking nominal, ``a = -brake_share_level * a_max`` over the horizon with the prior's
+steering, with the same noise, and weighted by the mixture rule below. Why: the brake samples
+above are a handful of sequences with one steering profile, the prior's, and in the Intersection
+every one of them can be predicted to collide where a brake a few tenths of a metre to the side
+is not (a replay: ``docs/planning.md``, "The braking group"); the draws around a prior that says
+FASTER never brake enough, so nothing in between is sampled.
+
 Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
 drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
 its first one noise-free; all K are weighted together. A learned prior that changes its mind
@@ -124,6 +132,8 @@ class MPPIConfig:
     include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
     previous_plan_share: float = 0.0  # samples around the shifted previous plan (extension; paper: 0)
     brake_levels: tuple[float, ...] = ()  # noise-free braking samples, shares of a_max (extension; paper: none)
+    brake_share: float = 0.0  # samples drawn around a braking nominal (extension; paper: 0) ...
+    brake_share_level: float = 0.5  # ... braking at this share of a_max, steering as the prior
     # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
     # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
     meta_action_samples: tuple[int, ...] = ()
@@ -150,6 +160,11 @@ class MPPIConfig:
             raise ValueError("MPPIConfig: noise_std must be >= 0 and control_low <= control_high")
         if not 0.0 <= self.previous_plan_share < 1.0:
             raise ValueError(f"MPPIConfig.previous_plan_share must be in [0, 1), got {self.previous_plan_share}")
+        if not (0.0 <= self.brake_share < 1.0 and self.previous_plan_share + self.brake_share < 1.0
+                and 0.0 < self.brake_share_level <= 1.0):
+            raise ValueError("MPPIConfig: brake_share must be in [0, 1), with previous_plan_share below 1, and "
+                             f"brake_share_level in (0, 1], got {self.brake_share}, {self.previous_plan_share}, "
+                             f"{self.brake_share_level}")
         if any(not 0.0 < level <= 1.0 for level in self.brake_levels) or len(self.brake_levels) >= self.samples:
             raise ValueError(f"MPPIConfig.brake_levels must be in (0, 1] and fewer than the samples, got "
                              f"{self.brake_levels}")
@@ -261,17 +276,25 @@ class MPPI:
             self.generator.manual_seed(seed)
 
     def nominals(self, prior: torch.Tensor, previous: torch.Tensor | None = None) -> tuple[torch.Tensor, list[int]]:
-        """Each sample's nominal ``(K, H, A)``: ``prior`` ``(H, A)`` or, for the last
-        ``previous_plan_share`` of the samples, ``previous`` ``(H, A)`` when given; and the index
-        of the first sample of each group (a group that rounds to no sample is dropped: it would
-        have no first sample and a zero share)."""
+        """Each sample's nominal ``(K, H, A)``: ``prior`` ``(H, A)``; for the last ``brake_share``
+        of the samples the braking nominal (``brake_share_level`` of the full deceleration, the
+        prior's steering), and for the ``previous_plan_share`` before them ``previous`` ``(H, A)``
+        when given; and the index of the first sample of each group, the prior's first (a group
+        that rounds to no sample is dropped: it would have no first sample and a zero share)."""
         cfg = self.config
         nominal = prior[None].expand(cfg.samples, -1, -1).clone()
-        if previous is None or cfg.previous_plan_share == 0:
-            return nominal, [0]
-        split = cfg.samples - int(round(cfg.previous_plan_share * cfg.samples))
-        nominal[split:] = previous
-        return nominal, [0] if split in (0, cfg.samples) else [0, split]
+        braking = prior.clone()
+        braking[:, 0] = cfg.brake_share_level * self.low[0]
+        groups = [(previous, cfg.previous_plan_share if previous is not None else 0.0), (braking, cfg.brake_share)]
+        sizes = [int(round(share * cfg.samples)) for _, share in groups]
+        start, firsts = cfg.samples - sum(sizes), [0]
+        for (plan, _), size in zip(groups, sizes):
+            if size:
+                nominal[start:start + size] = plan
+                if start > 0:  # a group that takes every sample is the only one: its first is 0
+                    firsts.append(start)
+            start += size
+        return nominal, firsts
 
     def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,), fixed: torch.Tensor | None = None) -> torch.Tensor:
         """``(K, H, A)`` clipped samples around ``nominal`` (``(H, A)`` or per sample ``(K, H, A)``);
