@@ -330,3 +330,14 @@ def test_the_horizon_reaches_the_planner_and_the_prior_s_roll_out_and_is_recorde
     assert "MPPI horizon 12 steps" in report_header(tmp_path)
     with pytest.raises(SystemExit):
         main(["--methods", "MPPI", "--horizon", "0", "--out", str(tmp_path / "bad")])
+
+
+def test_the_braking_group_reaches_the_planner_and_is_recorded(tmp_path):
+    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, brake_share=0.2, brake_share_level=1.0))
+    assert (models["mppi_config"].brake_share, models["mppi_config"].brake_share_level) == (0.2, 1.0)
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
+          "--brake-share", "0.1", "--out", str(tmp_path)])
+    assert json.loads((tmp_path / "sessions.jsonl").read_text())["brake_share"] == 0.1
+    assert "MPPI samples around braking at 0.5 of a_max: 0.1" in report_header(tmp_path)
+    with pytest.raises(SystemExit):
+        main(["--methods", "MPPI", "--brake-share", "1.2", "--out", str(tmp_path / "bad")])

@@ -142,6 +142,32 @@ def test_brake_samples_find_the_stop_the_noise_around_a_fast_prior_misses():
         MPPIConfig(brake_levels=(0.0,))
 
 
+def test_a_share_of_samples_around_a_braking_nominal_stops_before_the_wall():
+    """The wall of the test above, no brake samples: with a fifth of the draws around braking at
+    half of a_max (the prior's steering, the same noise) the plan stops short of it; the group's
+    first sample is its nominal, the rest spread around it, and the previous plan's group sits
+    before it when both are asked for."""
+    wall = 14.0
+    cost = lambda x, u: torch.where((x[:, :, 0] > wall).any(1), 1e6, 0.0) - x[:, -1, 0]  # noqa: E731
+    prior, state = torch.tensor([[0.0, 0.03]] * 8), torch.tensor([0.0, 10.0])
+    config = MPPIConfig(samples=200, brake_share=0.2)
+    solver = MPPI(_point_mass_step, cost, config, seed=0)
+    nominal, firsts = solver.nominals(prior)
+    assert firsts == [0, 160]
+    torch.testing.assert_close(nominal[160], torch.tensor([[-2.5, 0.03]] * 8))
+    result = solver.solve(state, prior)
+    assert float(result.costs.min()) < 1e5 and float(result.action[0]) < -1.0
+    torch.testing.assert_close(result.samples[160], torch.tensor([[-2.5, 0.03]] * 8))
+    spread = result.samples[161:, :, 0].std()
+    assert 0.5 < float(spread) < 1.0  # the paper's 0.8 around the nominal (clipped at -5)
+    assert float(result.weights.sum()) == pytest.approx(1.0)
+    both = MPPI(_point_mass_step, cost, MPPIConfig(samples=200, brake_share=0.2, previous_plan_share=0.3), seed=0)
+    assert both.nominals(prior, torch.ones(8, 2))[1] == [0, 100, 160]
+    for bad in (dict(brake_share=0.6, previous_plan_share=0.5), dict(brake_share=0.1, brake_share_level=0.0)):
+        with pytest.raises(ValueError, match="brake_share"):
+            MPPIConfig(**bad)
+
+
 def test_the_rate_weight_keeps_the_executed_control_when_the_prior_flips():
     """The car accelerated at +2 m/s^2; now the prior says -2 and the cost mildly prefers it. Without
     the rate weight MPPI follows the prior (a jump of 4); with it, the continuation drawn around the
