@@ -33,11 +33,12 @@ of their own (``--validation-seed``, disjoint from the benchmark's), logged to
 ``<out>/validation.jsonl``; a prior whose validation success is below ``--collapse-ratio`` (0.5)
 times the best prior's is collapsed.
 
-Several sampler seeds (``--sampler-seeds 0 1 2 3``; extension): the MPPI methods drive every
+Several sampler seeds (``--sampler-seeds 0 1 2 3``; extension): vanilla MPPI drives every
 episode once per offset, the sampler of an episode of seed ``s`` seeded with ``s + offset``, and
-each offset counts as a model in the success ± (``benchmarks.records.run_id``). Vanilla MPPI has
-no model, so its row is otherwise one draw of the sampling noise beside rows averaged over four
-priors; this gives it a spread of its own (``0`` alone is the paper's single run).
+each offset counts as a model in the success ± (``benchmarks.records.run_id``). It has no learned
+model, so its row is otherwise one draw of the sampling noise beside rows averaged over four
+priors; this gives it a spread of its own (``0`` alone is the paper's single run). The methods
+with a learned model keep one run per model.
 
 Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
 or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
@@ -441,9 +442,10 @@ def main(argv=None) -> None:
     parser.add_argument("--episodes", type=int, default=100, help="per scenario")
     parser.add_argument("--seed", type=int, default=200_000)
     parser.add_argument("--sampler-seeds", type=int, nargs="+", default=[0], metavar="OFFSET",
-                        help="the MPPI methods drive every episode once per offset, their sampler seeded with the "
+                        help="vanilla MPPI drives every episode once per offset, its sampler seeded with the "
                              "episode's seed plus it: repeated runs of the same episodes with other sampling noise, "
-                             "counted as models in the success ± (vanilla MPPI has no model to vary)")
+                             "counted as models in the success ± (it has no learned model to vary; the methods with "
+                             "one vary their models)")
     parser.add_argument("--prior", nargs="+", default=[],
                         help="SB3 DQN model(s) of the high-level prior; several: mean ± std and the FHP rows")
     parser.add_argument("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
@@ -563,7 +565,7 @@ def main(argv=None) -> None:
     jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p, k) for s in args.scenarios for i in range(args.episodes)
             for m in methods for c in (costs if m in PLANNING_METHODS else [NO_COST])
             for p in (models[MODEL_KIND[m]] if m in MODEL_KIND else [""])
-            for k in (args.sampler_seeds if m in PLANNING_METHODS else [0]) if (m, s, i, c, p, k) not in finished]
+            for k in (args.sampler_seeds if m == "MPPI" else [0]) if (m, s, i, c, p, k) not in finished]
     conflict = settings_conflict(args.out, args, any(job.method in PLANNING_METHODS for job in jobs)) \
         if jobs or validation else None
     if conflict:

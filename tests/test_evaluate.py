@@ -341,3 +341,14 @@ def test_the_braking_group_reaches_the_planner_and_is_recorded(tmp_path):
     assert "MPPI samples around braking at 0.5 of a_max: 0.1" in report_header(tmp_path)
     with pytest.raises(SystemExit):
         main(["--methods", "MPPI", "--brake-share", "1.2", "--out", str(tmp_path / "bad")])
+
+
+def test_sampler_seeds_repeat_vanilla_mppi_only(tmp_path, monkeypatch):
+    """The methods with a learned model vary their models; only vanilla MPPI runs once per offset."""
+    ran = []
+    monkeypatch.setattr("benchmarks.evaluate.run_jobs", lambda jobs, *a, **k: ran.extend(jobs))
+    monkeypatch.setattr("benchmarks.evaluate.load_models", lambda args: {})
+    main(["--methods", "MPPI", "Prior", "--prior", "models/prior_bc.zip", "--scenarios", "straight", "--episodes", "2",
+          "--sampler-seeds", "0", "1", "2", "--out", str(tmp_path)])
+    assert sorted((j.method, j.sampler_seed) for j in ran if j.episode == 0) == [
+        ("MPPI", 0), ("MPPI", 1), ("MPPI", 2), ("Prior", 0)]
