@@ -324,23 +324,25 @@ def test_the_horizon_reaches_the_planner_and_the_prior_s_roll_out_and_is_recorde
     planner.predict(obs)  # the prior rolled out through the world model over 12 steps, then refined
     assert planner.refiner.last_prior.shape == (12, 2) and planner.refiner.last_result.plan.shape == (12, 2)
     env.close()
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--horizon", "12", "--out", str(tmp_path)])
-    assert json.loads((tmp_path / "sessions.jsonl").read_text())["horizon"] == 12
-    assert "MPPI horizon 12 steps" in report_header(tmp_path)
+    _recorded_and_checked(tmp_path, ["--horizon", "12"], "horizon", 12, "MPPI horizon 12 steps", ["--horizon", "0"])
+
+
+def _recorded_and_checked(tmp_path, flags, field, value, label, bad_flags):
+    """One MPPI episode with ``flags``: the session records ``field`` as ``value``, the report's
+    header reads ``label``, and ``bad_flags`` are refused before anything runs."""
+    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1", *flags,
+          "--out", str(tmp_path)])
+    assert json.loads((tmp_path / "sessions.jsonl").read_text())[field] == value
+    assert label in report_header(tmp_path)
     with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", "--horizon", "0", "--out", str(tmp_path / "bad")])
+        main(["--methods", "MPPI", *bad_flags, "--out", str(tmp_path / "bad")])
 
 
 def test_the_braking_group_reaches_the_planner_and_is_recorded(tmp_path):
     models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, brake_share=0.2, brake_share_level=1.0))
     assert (models["mppi_config"].brake_share, models["mppi_config"].brake_share_level) == (0.2, 1.0)
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--brake-share", "0.1", "--out", str(tmp_path)])
-    assert json.loads((tmp_path / "sessions.jsonl").read_text())["brake_share"] == 0.1
-    assert "MPPI samples around braking at 0.5 of a_max: 0.1" in report_header(tmp_path)
-    with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", "--brake-share", "1.2", "--out", str(tmp_path / "bad")])
+    _recorded_and_checked(tmp_path, ["--brake-share", "0.1"], "brake_share", 0.1,
+                          "MPPI samples around braking at 0.5 of a_max: 0.1", ["--brake-share", "1.2"])
 
 
 def test_sampler_seeds_repeat_vanilla_mppi_only(tmp_path, monkeypatch):
