@@ -64,16 +64,18 @@ class HoloMPPI(MPPIPolicy):
         self.world.reset(obs, state.ego, state.neighbours, state.goal)
         controls = []
         horizon = self.refiner.mppi_config.horizon
+        goal_branch = self.refiner.goal_branch(state)
         low, high = self.refiner.solver.low.cpu().numpy(), self.refiner.solver.high.cpu().numpy()
         for t in range(horizon):
             action = self._prior_action(deterministic)
             if self.refiner.prior_type == "high":
                 h = int(np.asarray(action).reshape(()))
                 if self.refiner.compiled:
-                    control = meta_action_control_one(state.lane_graph, self.world.ego, h, state.meta_action)
+                    control = meta_action_control_one(state.lane_graph, self.world.ego, h, state.meta_action,
+                                                      goal_branch)
                 else:
                     control = meta_action_control(state.lane_graph, self.world.ego[None], np.array([h]),
-                                                  state.meta_action)[0]
+                                                  state.meta_action, goal_branch)[0]
             else:
                 control = np.clip(np.asarray(action, dtype=float).reshape(2), low, high)
             controls.append(control)

@@ -9,6 +9,13 @@ twice. Effort and comfort are mean ± std over episodes, as in Table I.
 
 Typical use: one setting changed between two ``benchmarks.evaluate`` runs (``--simulation-frequency``,
 a new world model), everything else equal.
+
+With ``--methods A B`` it compares two methods instead, on the episodes every run of both drove (the
+records of all the folders given pooled): HOLO-MPPI over four priors against vanilla MPPI over four
+sampler seeds, say. Each method's success on an episode is the share of its runs (``records.run_id``)
+that solved it; the difference of the means comes with two 95% bootstrap intervals: resampling the
+episodes alone (how much the scene draw moves it, the runs fixed) and resampling the episodes and
+each method's runs together (what a new set of priors or sampler seeds could give as well).
 """
 
 from __future__ import annotations
@@ -80,25 +87,118 @@ def comparison_table(records_a: list[dict], records_b: list[dict], labels: tuple
     return "\n".join(lines) + "\n"
 
 
+def success_matrix(records: list[dict], method: str, keys: list[tuple]) -> np.ndarray:
+    """``(runs, episodes)`` bool: whether each run (``run_id``) of ``method`` solved each episode of ``keys``."""
+    by_run: dict[str, dict[tuple, bool]] = {}
+    for r in records:
+        if r["method"] == method:
+            by_run.setdefault(run_id(r), {})[(r["scenario"], r["episode"], r["seed"])] = bool(r["success"])
+    return np.array([[by_run[run][k] for k in keys] for run in sorted(by_run)], dtype=bool)
+
+
+def method_difference(records: list[dict], method_a: str, method_b: str, cost: str = DEFAULT_COST,
+                      draws: int = 10_000, seed: int = 0) -> dict[str, dict]:
+    """Per scenario (and ``"overall"``): ``method_b``'s success minus ``method_a``'s on the episodes every
+    run of both drove, with 95% bootstrap intervals (percentile, ``draws`` resamples, numpy seed ``seed``).
+
+    Returns ``{scenario: {"episodes", "runs_a", "runs_b", "success_a", "success_b", "difference",
+    "ci_episodes", "ci_episodes_and_runs", "higher", "lower"}}`` in percent, where ``higher`` / ``lower``
+    count the episodes on which B's share of solving runs is above / below A's.
+    """
+    records = at_cost(records, cost)
+    episodes_of = {}
+    for r in records:
+        if r["method"] in (method_a, method_b):
+            episodes_of.setdefault((r["method"], run_id(r)), set()).add((r["scenario"], r["episode"], r["seed"]))
+    runs = {m: [k for k in episodes_of if k[0] == m] for m in (method_a, method_b)}
+    for m, found in runs.items():
+        if not found:
+            raise ValueError(f"no {m} records at cost {cost}")
+    common = sorted(set.intersection(*episodes_of.values()))
+    rng = np.random.default_rng(seed)
+    result = {}
+    scenarios = [s for s in SCENARIO_ORDER if any(k[0] == s for k in common)]
+    for scenario in scenarios + (["overall"] if len(scenarios) > 1 else []):
+        keys = [k for k in common if scenario in ("overall", k[0])]
+        if not keys:
+            continue
+        a, b = success_matrix(records, method_a, keys), success_matrix(records, method_b, keys)
+        share_a, share_b = a.mean(axis=0), b.mean(axis=0)
+        n = len(keys)
+        episodes = rng.integers(0, n, size=(draws, n))
+        by_episodes = share_b[episodes].mean(axis=1) - share_a[episodes].mean(axis=1)
+        runs_a = rng.integers(0, len(a), size=(draws, len(a)))
+        runs_b = rng.integers(0, len(b), size=(draws, len(b)))
+        # draw d: the mean over the resampled runs (rows) and resampled episodes (columns)
+        by_both = np.array([b[runs_b[d]][:, episodes[d]].mean() - a[runs_a[d]][:, episodes[d]].mean()
+                            for d in range(draws)])
+        result[scenario] = {
+            "episodes": n, "runs_a": len(a), "runs_b": len(b),
+            "success_a": 100 * share_a.mean(), "success_b": 100 * share_b.mean(),
+            "difference": 100 * (share_b.mean() - share_a.mean()),
+            "ci_episodes": tuple(100 * np.percentile(by_episodes, [2.5, 97.5])),
+            "ci_episodes_and_runs": tuple(100 * np.percentile(by_both, [2.5, 97.5])),
+            "higher": int((share_b > share_a).sum()), "lower": int((share_b < share_a).sum())}
+    return result
+
+
+def method_table(records: list[dict], method_a: str, method_b: str, cost: str = DEFAULT_COST) -> str:
+    """The markdown table of ``method_difference``, one row per scenario."""
+    lines = [f"| scenario | episodes | runs {method_a} / {method_b} | success {method_a} (%) | success {method_b} (%) | "
+             f"{method_b} - {method_a} | 95% CI, episodes | 95% CI, episodes and runs | episodes higher / lower |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for scenario, d in method_difference(records, method_a, method_b, cost).items():
+        name = f"**{scenario}**" if scenario == "overall" else scenario
+        lines.append(f"| {name} | {d['episodes']} | {d['runs_a']} / {d['runs_b']} | {d['success_a']:.1f} | "
+                     f"{d['success_b']:.1f} | {d['difference']:+.1f} | "
+                     f"[{d['ci_episodes'][0]:+.1f}, {d['ci_episodes'][1]:+.1f}] | "
+                     f"[{d['ci_episodes_and_runs'][0]:+.1f}, {d['ci_episodes_and_runs'][1]:+.1f}] | "
+                     f"{d['higher']} / {d['lower']} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> None:
     from benchmarks.evaluate import report_header
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_a", type=Path, help="--out folder of the first benchmarks.evaluate run")
-    parser.add_argument("run_b", type=Path, help="--out folder of the second run")
+    parser.add_argument("runs", type=Path, nargs="+", metavar="RUN",
+                        help="--out folders of benchmarks.evaluate runs: two (run A, run B), or with --methods any number")
+    parser.add_argument("--methods", nargs=2, default=None, metavar=("A", "B"),
+                        help="compare method B with method A over the pooled records of the runs")
     parser.add_argument("--labels", nargs=2, default=None, help="column labels of the two runs (default: folder names)")
     parser.add_argument("--cost", default=DEFAULT_COST, help="terminal-cost setting of the MPPI methods")
-    parser.add_argument("--title", default="Two runs on paired episodes", help="heading of the report")
+    parser.add_argument("--title", default=None, help="heading of the report")
     parser.add_argument("--report", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
-    logs = [args.run_a / "episodes.jsonl", args.run_b / "episodes.jsonl"]
+    logs = [run / "episodes.jsonl" for run in args.runs]
     for log in logs:
         if not log.exists():
             parser.error(f"{log} does not exist: pass the --out folder of a benchmarks.evaluate run")
+    command = shlex.join(sys.argv[1:] if argv is None else argv)
+    if args.methods:
+        records = [r for log in logs for r in read_log(log)]
+        try:
+            table = method_table(records, *args.methods, args.cost)
+        except ValueError as error:
+            parser.error(str(error))
+        report = [f"# {args.title or ' against '.join(reversed(args.methods)) + ' on paired episodes'}", "",
+                  f"- Command: `python -m benchmarks.compare {command}`"]
+        for run in args.runs:
+            header = report_header(run).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
+            report += ["", f"## Run `{run}`", "", header]
+        report += ["", "## Comparison", "", table,
+                   "*Success: the mean over episodes of the share of a method's runs (priors, sampler seeds) that "
+                   "solved the episode. 95% CI: percentile bootstrap of the difference, 10,000 resamples, of the "
+                   "episodes alone and of the episodes and each method's runs. Episodes higher / lower: where B's "
+                   "share is above / below A's.*", ""]
+        _write(args.report, "\n".join(report))
+        return
+    if len(args.runs) != 2:
+        parser.error("pass two runs (A and B), or --methods A B to compare two methods")
+    args.run_a, args.run_b = args.runs
     labels = tuple(args.labels or (args.run_a.name, args.run_b.name))
     table = comparison_table(read_log(logs[0]), read_log(logs[1]), labels, args.cost)
-    command = shlex.join(sys.argv[1:] if argv is None else argv)
-    report = [f"# {args.title}", "", f"- Command: `python -m benchmarks.compare {command}`"]
+    report = [f"# {args.title or 'Two runs on paired episodes'}", "", f"- Command: `python -m benchmarks.compare {command}`"]
     for label, run in zip(labels, (args.run_a, args.run_b)):
         header = report_header(run).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
         report += ["", f"## Run {label} (`{run}`)", "", header]
@@ -107,10 +207,13 @@ def main(argv=None) -> None:
                "(same seeds, so the same initial scenes). won / lost: episodes only the second / only the first "
                "run solved; McNemar p: exact two-sided test of won against lost. Effort, comfort: mean ± std "
                "over episodes.*", ""]
-    text = "\n".join(report)
-    if args.report:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(text)
+    _write(args.report, "\n".join(report))
+
+
+def _write(path: Path | None, text: str) -> None:
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
     print(text)
 
 

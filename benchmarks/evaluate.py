@@ -172,7 +172,7 @@ def model_paths(value) -> list[str]:
 
 # the MPPIConfig fields the command line sets for the MPPI methods; none of them is in the resume key
 PLANNER_FIELDS = ("horizon", "previous_plan_share", "noise_std", "brake_levels", "brake_share", "brake_share_level",
-                  "meta_action_samples", "meta_action_sites", "rate_weight", "effort_weight")
+                  "meta_action_samples", "meta_action_sites", "goal_branch_at_forks", "rate_weight", "effort_weight")
 
 
 def planner_overrides(source) -> dict:
@@ -184,6 +184,8 @@ def planner_overrides(source) -> dict:
     def typed(field, value):
         if field == "horizon":
             return int(value)
+        if field == "goal_branch_at_forks":
+            return bool(value)
         return tuple(value) if isinstance(value, (list, tuple)) else value if isinstance(value, str) else float(value)
     return {field: typed(field, value) for field in PLANNER_FIELDS if (value := values.get(field))}
 
@@ -375,6 +377,7 @@ SETTING_LABELS = (
     ("brake_levels", lambda v, s: f"MPPI brake samples at {_numbers(v)} of a_max"),
     ("brake_share", lambda v, s: f"MPPI samples around braking at {s.get('brake_share_level') or 0.5:g} of a_max: {v:g}"),
     ("meta_action_samples", _meta_action_samples_label),
+    ("goal_branch_at_forks", lambda v, s: "the planner's g on a fork's branch to the goal follows it"),
     ("rate_weight", lambda v, s: f"MPPI control rate weight {v:g}"),
     ("effort_weight", lambda v, s: f"MPPI control effort weight {v:g}"),
     ("speed_gain", lambda v, s: f"the speed gain of g K_a {v:g} 1/s"),
@@ -483,6 +486,11 @@ def main(argv=None) -> None:
                              "where the ego's lane or a successor starts at a fork (MPPIConfig.meta_action_sites)")
     parser.add_argument("--meta-action-branches-only", dest="meta_action_sites", action="store_const",
                         const="branches", help=argparse.SUPPRESS)  # the first form (runs of 2026-12-18)
+    parser.add_argument("--goal-branch-at-forks", action="store_true",
+                        help="the MPPI methods: the planner's meta-action model (the prior's roll-out, the held "
+                             "meta-action samples) follows the branch of a fork that leads to the goal while the ego "
+                             "is on its surface, not the closest lane (an extension, MPPIConfig.goal_branch_at_forks; "
+                             "the paper: the closest lane). Use its own --out")
     parser.add_argument("--rate-weight", type=float, default=0.0,
                         help="the MPPI methods: cost per squared change of the control between steps, the first "
                              "against the last executed (an extension, agents.planning.mppi; the paper: 0). "

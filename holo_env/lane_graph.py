@@ -244,6 +244,25 @@ class LaneGraph:
             self._goal_lane_cache[goal_lane] = changes
         return self._goal_lane_cache[goal_lane]
 
+    def goal_branches(self, goal_lane: int) -> np.ndarray:
+        """``(L,)`` int: for a lane that cannot reach ``goal_lane`` (``lane_changes_to``) and leaves a
+        fork another branch of which can (``fork_siblings``), that branch (the fewest lane changes
+        to the goal first, then the lowest number); ``-1`` elsewhere. The branches of a fork
+        overlap where they start, and there the closest lane may be one that leads elsewhere: the
+        planner's ``g`` follows this branch instead while the ego is on its surface
+        (``MPPIConfig.goal_branch_at_forks``). Cached per goal lane."""
+        key = ("goal branches", int(goal_lane))
+        if key not in self._goal_lane_cache:
+            changes = self.lane_changes_to(goal_lane)
+            branches = np.full(self.num_lanes, -1, dtype=np.int64)
+            for lane in np.flatnonzero(~np.isfinite(changes)):
+                options = [j for j in np.flatnonzero(self.fork_siblings[lane]) if np.isfinite(changes[j])]
+                if options:
+                    branches[lane] = min(options, key=lambda j: (changes[j], j))
+            branches.setflags(write=False)
+            self._goal_lane_cache[key] = branches
+        return self._goal_lane_cache[key]
+
     def arc_length_on(self, lane: int, point) -> float:
         """The arc length [m] of ``point`` ``(2,)`` projected on ``lane`` (``project_on_lane``),
         cached per lane and point: the planner asks it for the goal at every step."""

@@ -127,10 +127,34 @@ def target_acceleration(speed, actions, config: MetaActionConfig = DEFAULT_CONFI
     return clamp(config.speed_gain * (grid[index] - speed), -config.max_accel, config.max_speedup)
 
 
-def target_lane(graph: LaneGraph, states, actions):
-    """Lane numbers ``(B,)`` targeted by ``actions`` ``(B,)`` from ``states`` ``(B, 4)``."""
+def on_goal_branch(graph: LaneGraph, points, lanes, goal_branch):
+    """``(B,)`` ``lanes`` with each replaced by ``goal_branch[lane]`` (``LaneGraph.goal_branches``)
+    where that is a lane whose surface holds the point (centre-line within half its width).
+
+    :param points: ``(B, 2)`` world [m]; ``lanes``: ``(B,)`` lane numbers; ``goal_branch``: ``(L,)`` int.
+    """
+    xp = array_module(points)
+    current = lanes if xp is np else lanes.cpu().numpy()
+    branch = np.asarray(goal_branch)[current]
+    has = branch >= 0
+    if not has.any():
+        return lanes
+    candidate = np.where(has, branch, current)
+    half_width = 0.5 * np.asarray(graph.widths)[candidate]
+    if xp is not np:
+        candidate, has = xp.as_tensor(candidate, device=points.device), xp.as_tensor(has, device=points.device)
+        half_width = xp.as_tensor(half_width, dtype=points.dtype, device=points.device)
+    on = graph.project(points, lanes=candidate).distance <= half_width
+    return xp.where(has & on, candidate, lanes)
+
+
+def target_lane(graph: LaneGraph, states, actions, goal_branch=None):
+    """Lane numbers ``(B,)`` targeted by ``actions`` ``(B,)`` from ``states`` ``(B, 4)``;
+    with ``goal_branch`` (``LaneGraph.goal_branches``) the current lane is ``on_goal_branch``'s."""
     xp = array_module(states)
     current = graph.project(states[:, :2], states[:, 2]).lane
+    if goal_branch is not None:
+        current = on_goal_branch(graph, states[:, :2], current, goal_branch)
     left, right = graph.left_choice, graph.right_choice
     if xp is not np:
         left = xp.as_tensor(left, device=states.device)
@@ -159,12 +183,16 @@ def steering_to_lane(graph: LaneGraph, states, lanes, config: MetaActionConfig =
     return clamp(xp.arctan(2 * xp.tan(slip)), -config.max_steer, config.max_steer)
 
 
-def meta_action_control(graph: LaneGraph, states, actions, config: MetaActionConfig = DEFAULT_CONFIG):
+def meta_action_control(graph: LaneGraph, states, actions, config: MetaActionConfig = DEFAULT_CONFIG,
+                        goal_branch=None):
     """``g``, batched: low-level controls for meta-actions in arbitrary states (numpy or torch).
 
     :param graph: the lane graph of the episode.
     :param states: ``(B, 4)`` ego states ``[px, py, psi, v]`` [m, m, rad, m/s].
     :param actions: ``(B,)`` meta-action indices in ``0..4`` (``MetaAction``).
+    :param goal_branch: ``None`` (the paper's closest lane), or ``LaneGraph.goal_branches`` of the
+        goal's lane: on the surface of a fork's branch that leads to the goal, that branch is the
+        current lane (a departure of the planner's, ``MPPIConfig.goal_branch_at_forks``).
     :return: ``(B, 2)`` ``[a, delta]`` within ``[-a_max, a_max] x [-delta_max, delta_max]``.
     """
     xp = array_module(states)
@@ -180,7 +208,7 @@ def meta_action_control(graph: LaneGraph, states, actions, config: MetaActionCon
     if not bool(xp.isfinite(states).all()):
         raise ValueError("meta_action_control: states must be finite")
     accel = target_acceleration(states[:, 3], actions, config)
-    steer = steering_to_lane(graph, states, target_lane(graph, states, actions), config)
+    steer = steering_to_lane(graph, states, target_lane(graph, states, actions, goal_branch), config)
     return xp.stack([accel, steer], -1)
 
 

@@ -133,6 +133,16 @@ def project_on_lane(px, py, segments, first, last):
 
 
 @njit(cache=True)
+def distance_to_lane(px, py, segments, first, last):
+    """The euclidean distance of a point to one lane's centre-line, rows ``first:last`` of a
+    graph-order table (``LaneGraph.project(points, lanes=...).distance``)."""
+    best = math.inf
+    for j in range(first, last):
+        best = min(best, segment_coordinates(px, py, segments, j)[2])
+    return best
+
+
+@njit(cache=True)
 def lane_heading(segments, first, last, lane_length, s):
     """Heading of a lane (rows ``first:last``) at arc length ``s``, clamped to the lane
     (``LaneGraph.lane_heading``)."""

@@ -20,8 +20,8 @@ import weakref
 import numpy as np
 from numba import njit
 
-from agents.planning.compiled_lanes import (LANE, lane_heading, project_on_lane, project_point, segment_table,
-                                            wrap_to_pi)
+from agents.planning.compiled_lanes import (LANE, distance_to_lane, lane_heading, project_on_lane, project_point,
+                                            segment_table, wrap_to_pi)
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import DEFAULT_CONFIG, MetaAction, MetaActionConfig
 
@@ -29,7 +29,8 @@ _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # LaneGraph ->
 
 
 @njit(cache=True)
-def _control(px, py, psi, v, action, query, segments, lane_first, lane_length, left, right, grid, gains):
+def _control(px, py, psi, v, action, goal_branch, query, segments, lane_first, lane_length, widths, left, right,
+             grid, gains):
     speed_gain, max_accel, lookahead, lateral_gain, max_correction, heading_gain, max_steer, tan_margin, \
         min_speed, half_wheelbase, max_speedup = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], \
         gains[6], gains[7], gains[8], gains[9], gains[10]
@@ -44,6 +45,10 @@ def _control(px, py, psi, v, action, query, segments, lane_first, lane_length, l
     # lateral: the target lane, then the cascaded lane-tracking controller
     row = project_point(px, py, psi, query)[0]
     lane = int(query[row, LANE])
+    if goal_branch.shape[0] > 0 and goal_branch[lane] >= 0:  # meta_actions.on_goal_branch
+        other = goal_branch[lane]
+        if distance_to_lane(px, py, segments, lane_first[other], lane_first[other + 1]) <= 0.5 * widths[other]:
+            lane = other
     if action == 0:
         lane = left[lane]
     elif action == 2:
@@ -66,7 +71,7 @@ def _tables(graph: LaneGraph) -> tuple:
     if tables is None:
         tables = (segment_table(graph), segment_table(graph, query_order=False),
                   np.asarray(graph.lane_first_segment, dtype=np.int64), np.asarray(graph.lengths, dtype=np.float64),
-                  np.asarray(graph.left_choice, dtype=np.int64), np.asarray(graph.right_choice, dtype=np.int64))
+                  np.asarray(graph.widths, dtype=np.float64), np.asarray(graph.left_choice, dtype=np.int64), np.asarray(graph.right_choice, dtype=np.int64))
         _TABLES[graph] = tables
     return tables
 
@@ -79,11 +84,15 @@ def _gains(c: MetaActionConfig) -> tuple[np.ndarray, np.ndarray]:
          c.max_steer, c.tan_margin, c.min_speed, c.half_wheelbase, c.max_speedup])
 
 
-def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaActionConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """``g`` of one state: ``meta_action_control(graph, state[None], [action])[0]``, compiled.
+_NO_GOAL_BRANCH = np.zeros(0, dtype=np.int64)
+
+
+def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaActionConfig = DEFAULT_CONFIG,
+                            goal_branch=None) -> np.ndarray:
+    """``g`` of one state: ``meta_action_control(graph, state[None], [action], config, goal_branch)[0]``, compiled.
 
     :param graph: the episode's (full) lane graph; ``state``: ``(4,)`` ``[px, py, psi, v]``.
-    :param action: a meta-action index in ``0..4``.
+    :param action: a meta-action index in ``0..4``; ``goal_branch``: ``None`` or ``LaneGraph.goal_branches``.
     :return: ``(2,)`` ``[a, delta]``.
     """
     action = int(action)
@@ -91,4 +100,5 @@ def meta_action_control_one(graph: LaneGraph, state, action: int, config: MetaAc
         raise ValueError(f"meta_action_control_one: the meta-action must be in 0..4 ({', '.join(a.name for a in MetaAction)}), "
                          f"got {action}")
     px, py, psi, v = (float(x) for x in np.asarray(state, dtype=np.float64).reshape(4))
-    return np.array(_control(px, py, psi, v, action, *_tables(graph), *_gains(config)))
+    branches = _NO_GOAL_BRANCH if goal_branch is None else np.asarray(goal_branch, dtype=np.int64)
+    return np.array(_control(px, py, psi, v, action, branches, *_tables(graph), *_gains(config)))

@@ -140,6 +140,10 @@ class MPPIConfig:
     # where they are used (MPPIRefiner.meta_action_samples): "anywhere"; "branches": LANE_LEFT /
     # LANE_RIGHT only where they choose a branch at a fork; "junctions": all only near a fork
     meta_action_sites: str = "anywhere"
+    # the planner's g (the prior's roll-out, the held meta-action plans) on the surface of a fork's
+    # branch that leads to the goal follows that branch, not the closest lane (LaneGraph.goal_branches;
+    # extension, paper: the closest lane): at the start of a fork the closest may lead elsewhere
+    goal_branch_at_forks: bool = False
     # cost per squared change of the controls between steps, the first step against the control
     # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
     rate_weight: float = 0.0

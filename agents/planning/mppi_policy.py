@@ -37,24 +37,25 @@ PRIOR_TYPES = ("none", "high", "low")
 
 
 def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon: int, dt: float = LIMITS.control_period,
-                      config: MetaActionConfig = DEFAULT_META) -> np.ndarray:
+                      config: MetaActionConfig = DEFAULT_META, goal_branch=None) -> np.ndarray:
     """``(H, 2)`` controls of meta-action ``action`` held for H steps from ``state`` ``(4,)``."""
-    return meta_action_plans(graph, state, [action], horizon, dt, config)[0]
+    return meta_action_plans(graph, state, [action], horizon, dt, config, goal_branch=goal_branch)[0]
 
 
 def meta_action_plans(graph: LaneGraph, state: np.ndarray, actions, horizon: int, dt: float = LIMITS.control_period,
-                      config: MetaActionConfig = DEFAULT_META, compiled: bool = False) -> np.ndarray:
+                      config: MetaActionConfig = DEFAULT_META, compiled: bool = False, goal_branch=None) -> np.ndarray:
     """``(M, H, 2)``: for each of the M meta-actions ``actions``, its controls held for H steps
     from ``state`` ``(4,)`` along the analytic model (traffic ignored). ``compiled``: ``g`` by
-    ``meta_action_control_one`` (~20x faster for a few states than the batched numpy call)."""
+    ``meta_action_control_one`` (~20x faster for a few states than the batched numpy call);
+    ``goal_branch``: ``g``'s lane at forks (``meta_action_control``)."""
     h = np.asarray(actions, dtype=int).reshape(-1)
     x = np.repeat(np.asarray(state, dtype=float).reshape(1, 4), len(h), axis=0)
     controls = []
     for _ in range(horizon):
         if compiled:
-            u = np.stack([meta_action_control_one(graph, x_m, h_m, config) for x_m, h_m in zip(x, h)])
+            u = np.stack([meta_action_control_one(graph, x_m, h_m, config, goal_branch) for x_m, h_m in zip(x, h)])
         else:
-            u = meta_action_control(graph, x, h, config)
+            u = meta_action_control(graph, x, h, config, goal_branch)
         controls.append(u)
         x = bicycle_step(x, u, dt)
     return np.stack(controls, axis=1)
@@ -148,7 +149,7 @@ class MPPIRefiner:
         if self.prior_type == "high":
             state = state or self.observe()
             return meta_action_prior(state.lane_graph, state.ego, int(np.asarray(agent_action).reshape(())),
-                                     horizon, self.cost_config.dt, state.meta_action)
+                                     horizon, self.cost_config.dt, state.meta_action, self.goal_branch(state))
         if self.prior_type == "low":
             return held_prior(agent_action, horizon)
         if self._plan is None:
@@ -192,6 +193,13 @@ class MPPIRefiner:
         side = {int(MetaAction.LANE_LEFT): branches[0], int(MetaAction.LANE_RIGHT): branches[1]}
         return [h for h in config.meta_action_samples if side.get(h, True)]
 
+    def goal_branch(self, state: PlanningState):
+        """The ``goal_branch`` argument of the planner's ``g`` (``MPPIConfig.goal_branch_at_forks``):
+        ``LaneGraph.goal_branches`` of the goal's lane, or ``None`` (the paper's closest lane)."""
+        if not self.mppi_config.goal_branch_at_forks:
+            return None
+        return state.lane_graph.goal_branches(state.goal_lane)
+
     def plan(self, prior: np.ndarray, state: PlanningState | None = None) -> np.ndarray:
         """MPPI around ``prior`` ``(H, 2)`` from ``state`` (default: the env's now); the first
         refined control. The previous plan (kept between calls) is the second nominal of
@@ -205,7 +213,8 @@ class MPPIRefiner:
         actions = self.meta_action_samples(state)
         if actions:
             fixed = meta_action_plans(state.lane_graph, state.ego, actions, self.mppi_config.horizon,
-                                      self.cost_config.dt, state.meta_action, compiled=self.compiled)
+                                      self.cost_config.dt, state.meta_action, compiled=self.compiled,
+                                      goal_branch=self.goal_branch(state))
         last_control = self._plan[0] if self._plan is not None else None  # executed at the step before
         result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous, fixed=fixed,
                                    last_control=last_control)
