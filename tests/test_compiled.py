@@ -78,9 +78,11 @@ def test_compiled_meta_action_model_equals_g(scenario):
     rng = np.random.default_rng(2)
     states = _near_lane_states(graph, rng, 300)
     actions = rng.integers(5, size=len(states))
-    for config in (DEFAULT_META, MetaActionConfig(speed_gain=0.5, max_speedup=1.5)):
-        expected = meta_action_control(graph, states, actions, config)
-        got = np.stack([meta_action_control_one(graph, x, a, config) for x, a in zip(states, actions)])
+    goal_lane = int(graph.closest_lane(env.unwrapped.planning_state().goal[None])[0])
+    for config, branch in ((DEFAULT_META, None), (MetaActionConfig(speed_gain=0.5, max_speedup=1.5), None),
+                           (DEFAULT_META, graph.goal_branches(goal_lane))):
+        expected = meta_action_control(graph, states, actions, config, branch)
+        got = np.stack([meta_action_control_one(graph, x, a, config, branch) for x, a in zip(states, actions)])
         np.testing.assert_allclose(got, expected, atol=1e-9)
     assert np.abs(expected[:, 1]).max() > 0.1  # the lateral controller is exercised, not just idle
     with pytest.raises(ValueError, match="must be in 0..4"):

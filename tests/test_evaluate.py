@@ -345,6 +345,17 @@ def test_the_braking_group_reaches_the_planner_and_is_recorded(tmp_path):
                           "MPPI samples around braking at 0.5 of a_max: 0.1", ["--brake-share", "1.2"])
 
 
+def test_the_goal_branch_rule_reaches_the_planner_and_is_recorded(tmp_path):
+    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, goal_branch_at_forks=True))
+    assert models["mppi_config"].goal_branch_at_forks
+    assert "mppi_config" not in load_models(argparse.Namespace(prior=[], sac=[], world_model=None,
+                                                                goal_branch_at_forks=False))
+    main(["--methods", "MPPI", "--scenarios", "intersection", "--episodes", "1", "--workers", "1",
+          "--goal-branch-at-forks", "--out", str(tmp_path)])
+    assert json.loads((tmp_path / "sessions.jsonl").read_text())["goal_branch_at_forks"] is True
+    assert "the planner's g on a fork's branch to the goal follows it" in report_header(tmp_path)
+
+
 def test_sampler_seeds_repeat_vanilla_mppi_only(tmp_path, monkeypatch):
     """The methods with a learned model vary their models; only vanilla MPPI runs once per offset."""
     ran = []

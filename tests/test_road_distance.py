@@ -216,3 +216,51 @@ def test_a_stop_at_the_entry_of_a_junction_keeps_the_way_of_the_turn_it_can_stil
     idle = torch.zeros(1, 1, 2, dtype=torch.float64)
     assert float(reference(torch.stack([ego, far[0]])[None], idle)[0]) > UNREACHABLE_DISTANCE
     env.close()
+
+
+def test_at_the_start_of_a_fork_the_planner_s_g_follows_the_branch_to_the_goal():
+    """Straight on at the Intersection: a few metres into the junction, the ego turned 0.25 rad
+    towards a turn (as a plan that followed it for a moment leaves it). The closest lane is the
+    turn, which leads elsewhere, and the paper's ``g`` follows it: FASTER held from there ends on
+    the turn, off the goal's road. With ``LaneGraph.goal_branches`` the straight-on branch, on
+    whose surface the ego still is, is the current lane: the same plan comes back to it; deep in
+    the turn, off the straight branch's surface, ``g`` is the paper's."""
+    from agents.planning.mppi_policy import meta_action_prior
+    from holo_env.meta_actions import MetaAction, target_lane
+
+    env, state = _episode("Intersection", "straight")
+    graph, goal_lane = state.lane_graph, state.goal_lane
+    goal_s = graph.arc_length_on(goal_lane, state.goal)
+    table = graph.road_distance_table(goal_lane, goal_s)
+    leads = lambda j: np.isfinite(_way(table, goal_lane, goal_s, j, 0.0))  # noqa: E731
+    start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
+    straight = next(j for j in graph.successors[start] if leads(j))
+    branches = graph.goal_branches(goal_lane)
+    assert branches[straight] == -1 and branches[start] == -1
+    assert all(branches[j] == -1 or (graph.fork_siblings[j, branches[j]] and leads(branches[j]))
+               for j in range(graph.num_lanes))
+    # a few metres into the straight branch, turned towards a turn and still on the straight's
+    # surface, where the turn is the closest lane (the first such state of a small grid)
+    def state_at(along, offset, turn):
+        at = graph.position(np.array([straight]), np.array([along]), np.array([offset]))[0]
+        return np.array([at[0], at[1], float(graph.lane_heading(np.array([straight]), np.array([along]))[0]) + turn, 2.0])
+    ego = next(x for along in (2.0, 3.0, 4.0, 5.0) for offset in (-1.0, -0.5, 0.5, 1.0) for turn in (-0.25, 0.25)
+               if graph.project((x := state_at(along, offset, turn))[None, :2], x[None, 2]).lane[0] != straight)
+    assert graph.project(ego[None, :2], lanes=[straight]).distance[0] <= 0.5 * graph.widths[straight]
+    left = int(graph.project(ego[None, :2], ego[None, 2]).lane[0])
+    assert graph.fork_siblings[straight, left] and not leads(left) and branches[left] == straight
+    faster = np.array([int(MetaAction.FASTER)])
+    assert int(target_lane(graph, ego[None], faster)[0]) == left
+    assert int(target_lane(graph, ego[None], faster, branches)[0]) == straight
+    ends = {}
+    for rule in (None, branches):
+        x = ego.copy()
+        for u in meta_action_prior(graph, ego, int(MetaAction.FASTER), 12, goal_branch=rule):
+            x = bicycle_step(x[None], u[None], DrivingCostConfig().dt)[0]
+        ends[rule is not None] = int(graph.project(x[None, :2], x[None, 2]).lane[0])
+    assert not leads(ends[False]) and leads(ends[True])
+    deep = graph.position(np.array([left]), np.array([0.8 * graph.lengths[left]]))[0]
+    deep_heading = float(graph.lane_heading(np.array([left]), np.array([0.8 * graph.lengths[left]]))[0])
+    inside = np.array([[deep[0], deep[1], deep_heading, 5.0]])
+    assert int(target_lane(graph, inside, faster, branches)[0]) == left
+    env.close()
