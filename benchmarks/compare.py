@@ -174,46 +174,38 @@ def main(argv=None) -> None:
     for log in logs:
         if not log.exists():
             parser.error(f"{log} does not exist: pass the --out folder of a benchmarks.evaluate run")
-    command = shlex.join(sys.argv[1:] if argv is None else argv)
     if args.methods:
         records = [r for log in logs for r in read_log(log)]
         try:
             table = method_table(records, *args.methods, args.cost)
         except ValueError as error:
             parser.error(str(error))
-        report = [f"# {args.title or ' against '.join(reversed(args.methods)) + ' on paired episodes'}", "",
-                  f"- Command: `python -m benchmarks.compare {command}`"]
-        for run in args.runs:
-            header = report_header(run).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
-            report += ["", f"## Run `{run}`", "", header]
-        report += ["", "## Comparison", "", table,
-                   "*Success: the mean over episodes of the share of a method's runs (priors, sampler seeds) that "
-                   "solved the episode. 95% CI: percentile bootstrap of the difference, 10,000 resamples, of the "
-                   "episodes alone and of the episodes and each method's runs. Episodes higher / lower: where B's "
-                   "share is above / below A's.*", ""]
-        _write(args.report, "\n".join(report))
-        return
-    if len(args.runs) != 2:
-        parser.error("pass two runs (A and B), or --methods A B to compare two methods")
-    args.run_a, args.run_b = args.runs
-    labels = tuple(args.labels or (args.run_a.name, args.run_b.name))
-    table = comparison_table(read_log(logs[0]), read_log(logs[1]), labels, args.cost)
-    report = [f"# {args.title or 'Two runs on paired episodes'}", "", f"- Command: `python -m benchmarks.compare {command}`"]
-    for label, run in zip(labels, (args.run_a, args.run_b)):
+        title = args.title or " against ".join(reversed(args.methods)) + " on paired episodes"
+        runs = [(f"`{run}`", run) for run in args.runs]
+        footnote = ("*Success: the mean over episodes of the share of a method's runs (priors, sampler seeds) that "
+                    "solved the episode. 95% CI: percentile bootstrap of the difference, 10,000 resamples, of the "
+                    "episodes alone and of the episodes and each method's runs. Episodes higher / lower: where B's "
+                    "share is above / below A's.*")
+    else:
+        if len(args.runs) != 2:
+            parser.error("pass two runs (A and B), or --methods A B to compare two methods")
+        labels = tuple(args.labels or (args.runs[0].name, args.runs[1].name))
+        table = comparison_table(read_log(logs[0]), read_log(logs[1]), labels, args.cost)
+        title = args.title or "Two runs on paired episodes"
+        runs = [(f"{label} (`{run}`)", run) for label, run in zip(labels, args.runs)]
+        footnote = ("*Success: goal reached without collision or leaving the road, on the episodes both runs drove "
+                    "(same seeds, so the same initial scenes). won / lost: episodes only the second / only the first "
+                    "run solved; McNemar p: exact two-sided test of won against lost. Effort, comfort: mean ± std "
+                    "over episodes.*")
+    command = shlex.join(sys.argv[1:] if argv is None else argv)
+    report = [f"# {title}", "", f"- Command: `python -m benchmarks.compare {command}`"]
+    for name, run in runs:
         header = report_header(run).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
-        report += ["", f"## Run {label} (`{run}`)", "", header]
-    report += ["", "## Comparison", "", table,
-               "*Success: goal reached without collision or leaving the road, on the episodes both runs drove "
-               "(same seeds, so the same initial scenes). won / lost: episodes only the second / only the first "
-               "run solved; McNemar p: exact two-sided test of won against lost. Effort, comfort: mean ± std "
-               "over episodes.*", ""]
-    _write(args.report, "\n".join(report))
-
-
-def _write(path: Path | None, text: str) -> None:
-    if path:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        report += ["", f"## Run {name}", "", header]
+    text = "\n".join(report + ["", "## Comparison", "", table, footnote, ""])
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(text)
     print(text)
 
 
