@@ -86,7 +86,7 @@ def test_the_planner_plans_on_a_logged_state_as_on_the_live_env(make_env):
     for _ in range(4):
         env.step(action)
     replay = MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=200), seed=3)
-    replay.solver.generator.manual_seed(5)  # the live planner was reseeded by the env's reset seed
+    replay.solver.generator.manual_seed(5 + 3)  # the live planner was reseeded by the env's reset seed + its own
     np.testing.assert_array_equal(replay.plan(replay.prior(1, logged), logged), action)
 
 
