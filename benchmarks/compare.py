@@ -42,16 +42,23 @@ def mcnemar_p(won: int, lost: int) -> float:
     return min(1.0, 2 * tail)
 
 
+def episode_key(record: dict) -> tuple[str, int, int]:
+    """``(scenario, episode, seed)``: what makes two runs' records the same episode."""
+    return record["scenario"], record["episode"], record["seed"]
+
+
+def by_run(records: list[dict]) -> dict[tuple[str, str], dict[tuple, dict]]:
+    """``{(method, run_id): {episode_key: record}}``."""
+    out: dict[tuple[str, str], dict] = {}
+    for r in records:
+        out.setdefault((r["method"], run_id(r)), {})[episode_key(r)] = r
+    return out
+
+
 def paired(records_a: list[dict], records_b: list[dict], cost: str = DEFAULT_COST) -> dict[tuple[str, str], tuple[dict, dict]]:
     """``{(method, run_id): ({episode: record_a}, {episode: record_b})}`` over the episodes both runs have,
     an episode keyed by ``(scenario, episode, seed)``."""
-    def index(records):
-        out: dict[tuple[str, str], dict] = {}
-        for r in at_cost(records, cost):
-            out.setdefault((r["method"], run_id(r)), {})[(r["scenario"], r["episode"], r["seed"])] = r
-        return out
-
-    a, b = index(records_a), index(records_b)
+    a, b = by_run(at_cost(records_a, cost)), by_run(at_cost(records_b, cost))
     result = {}
     for key in a.keys() & b.keys():
         common = a[key].keys() & b[key].keys()
@@ -87,15 +94,6 @@ def comparison_table(records_a: list[dict], records_b: list[dict], labels: tuple
     return "\n".join(lines) + "\n"
 
 
-def success_matrix(records: list[dict], method: str, keys: list[tuple]) -> np.ndarray:
-    """``(runs, episodes)`` bool: whether each run (``run_id``) of ``method`` solved each episode of ``keys``."""
-    by_run: dict[str, dict[tuple, bool]] = {}
-    for r in records:
-        if r["method"] == method:
-            by_run.setdefault(run_id(r), {})[(r["scenario"], r["episode"], r["seed"])] = bool(r["success"])
-    return np.array([[by_run[run][k] for k in keys] for run in sorted(by_run)], dtype=bool)
-
-
 def method_difference(records: list[dict], method_a: str, method_b: str, cost: str = DEFAULT_COST,
                       draws: int = 10_000, seed: int = 0) -> dict[str, dict]:
     """Per scenario (and ``"overall"``): ``method_b``'s success minus ``method_a``'s on the episodes every
@@ -105,16 +103,11 @@ def method_difference(records: list[dict], method_a: str, method_b: str, cost: s
     "ci_episodes", "ci_episodes_and_runs", "higher", "lower"}}`` in percent, where ``higher`` / ``lower``
     count the episodes on which B's share of solving runs is above / below A's.
     """
-    records = at_cost(records, cost)
-    episodes_of = {}
-    for r in records:
-        if r["method"] in (method_a, method_b):
-            episodes_of.setdefault((r["method"], run_id(r)), set()).add((r["scenario"], r["episode"], r["seed"]))
-    runs = {m: [k for k in episodes_of if k[0] == m] for m in (method_a, method_b)}
-    for m, found in runs.items():
-        if not found:
-            raise ValueError(f"no {m} records at cost {cost}")
-    common = sorted(set.intersection(*episodes_of.values()))
+    runs = {key: episodes for key, episodes in by_run(at_cost(records, cost)).items() if key[0] in (method_a, method_b)}
+    for method in (method_a, method_b):
+        if not any(key[0] == method for key in runs):
+            raise ValueError(f"no {method} records at cost {cost}")
+    common = sorted(set.intersection(*(set(episodes) for episodes in runs.values())))
     rng = np.random.default_rng(seed)
     result = {}
     scenarios = [s for s in SCENARIO_ORDER if any(k[0] == s for k in common)]
@@ -122,16 +115,18 @@ def method_difference(records: list[dict], method_a: str, method_b: str, cost: s
         keys = [k for k in common if scenario in ("overall", k[0])]
         if not keys:
             continue
-        a, b = success_matrix(records, method_a, keys), success_matrix(records, method_b, keys)
+        # (runs, episodes) bool: whether each run of the method solved each episode
+        a, b = (np.array([[bool(runs[key][k]["success"]) for k in keys] for key in sorted(runs) if key[0] == method])
+                for method in (method_a, method_b))
         share_a, share_b = a.mean(axis=0), b.mean(axis=0)
         n = len(keys)
         episodes = rng.integers(0, n, size=(draws, n))
         by_episodes = share_b[episodes].mean(axis=1) - share_a[episodes].mean(axis=1)
         runs_a = rng.integers(0, len(a), size=(draws, len(a)))
         runs_b = rng.integers(0, len(b), size=(draws, len(b)))
-        # draw d: the mean over the resampled runs (rows) and resampled episodes (columns)
-        by_both = np.array([b[runs_b[d]][:, episodes[d]].mean() - a[runs_a[d]][:, episodes[d]].mean()
-                            for d in range(draws)])
+        # draw d: the mean over its resampled runs (rows) and resampled episodes (columns)
+        by_both = (b[runs_b[:, :, None], episodes[:, None, :]].mean(axis=(1, 2))
+                   - a[runs_a[:, :, None], episodes[:, None, :]].mean(axis=(1, 2)))
         result[scenario] = {
             "episodes": n, "runs_a": len(a), "runs_b": len(b),
             "success_a": 100 * share_a.mean(), "success_b": 100 * share_b.mean(),

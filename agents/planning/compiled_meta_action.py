@@ -20,8 +20,8 @@ import weakref
 import numpy as np
 from numba import njit
 
-from agents.planning.compiled_lanes import (LANE, distance_to_lane, lane_heading, project_on_lane, project_point,
-                                            segment_table, wrap_to_pi)
+from agents.planning.compiled_lanes import (LANE, WIDTH, distance_to_lane, lane_heading, project_on_lane,
+                                            project_point, segment_table, wrap_to_pi)
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import DEFAULT_CONFIG, MetaAction, MetaActionConfig
 
@@ -29,8 +29,7 @@ _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # LaneGraph ->
 
 
 @njit(cache=True)
-def _control(px, py, psi, v, action, goal_branch, query, segments, lane_first, lane_length, widths, left, right,
-             grid, gains):
+def _control(px, py, psi, v, action, goal_branch, query, segments, lane_first, lane_length, left, right, grid, gains):
     speed_gain, max_accel, lookahead, lateral_gain, max_correction, heading_gain, max_steer, tan_margin, \
         min_speed, half_wheelbase, max_speedup = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], \
         gains[6], gains[7], gains[8], gains[9], gains[10]
@@ -47,7 +46,8 @@ def _control(px, py, psi, v, action, goal_branch, query, segments, lane_first, l
     lane = int(query[row, LANE])
     if goal_branch.shape[0] > 0 and goal_branch[lane] >= 0:  # meta_actions.on_goal_branch
         other = goal_branch[lane]
-        if distance_to_lane(px, py, segments, lane_first[other], lane_first[other + 1]) <= 0.5 * widths[other]:
+        first, last = lane_first[other], lane_first[other + 1]
+        if distance_to_lane(px, py, segments, first, last) <= 0.5 * segments[first, WIDTH]:
             lane = other
     if action == 0:
         lane = left[lane]
@@ -71,7 +71,7 @@ def _tables(graph: LaneGraph) -> tuple:
     if tables is None:
         tables = (segment_table(graph), segment_table(graph, query_order=False),
                   np.asarray(graph.lane_first_segment, dtype=np.int64), np.asarray(graph.lengths, dtype=np.float64),
-                  np.asarray(graph.widths, dtype=np.float64), np.asarray(graph.left_choice, dtype=np.int64), np.asarray(graph.right_choice, dtype=np.int64))
+                  np.asarray(graph.left_choice, dtype=np.int64), np.asarray(graph.right_choice, dtype=np.int64))
         _TABLES[graph] = tables
     return tables
 
