@@ -8,7 +8,7 @@ Configurations:
 
 - ``sb3-default``: SB3's ``MultiInputPolicy`` defaults for the Dict observation (``CombinedExtractor``:
   NatureCNN 32/64/64 on the image), batch 256, 1 env, ``train_freq`` 4 (SB3's default; replay
-  ratio 64), torch's default threads: the starting point DESIGN.md measured (~30 steps/s);
+  ratio 64), torch's default threads: the baseline;
 - ``ours``: ``agents.training.common.TrainConfig`` defaults (the paper's network with a lean CNN,
   8 envs, batch 1024, the paper's replay ratio 6.4, one torch thread), DQN and SAC.
 """
@@ -19,6 +19,7 @@ import argparse
 import datetime
 import platform
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -63,17 +64,26 @@ def main(argv=None) -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks/results/training_speed.md")
     args = parser.parse_args(argv)
-    tmp = "/tmp/holo_train_speed"
+    with tempfile.TemporaryDirectory(prefix="holo_train_speed_") as tmp:  # the runs' folders, not kept
+        results = _measure_all(args.steps, tmp)
+    _report(results, args.out, argv)
+
+
+def _measure_all(steps_arg: int, tmp: str) -> list[tuple[str, int, float]]:
     rows = [
-        ("sb3-default DQN (NatureCNN, batch 256, 1 env, train_freq 4)", lambda: sb3_default_dqn(tmp), min(args.steps, 1000), 400),
-        ("ours DQN (paper network, lean CNN, 8 envs, batch 1024, replay ratio 6.4)", lambda: ours("dqn", tmp), args.steps, 1200),
-        ("ours SAC (same network and schedule)", lambda: ours("sac", tmp), args.steps // 3, 1200),
+        ("sb3-default DQN (NatureCNN, batch 256, 1 env, train_freq 4)", lambda: sb3_default_dqn(tmp), min(steps_arg, 1000), 400),
+        ("ours DQN (paper network, lean CNN, 8 envs, batch 1024, replay ratio 6.4)", lambda: ours("dqn", tmp), steps_arg, 1200),
+        ("ours SAC (same network and schedule)", lambda: ours("sac", tmp), steps_arg // 3, 1200),
     ]
     results = []
     for name, make, steps, warm in rows:
         rate = measure(make, steps, warm)
         print(f"{name}: {rate:.0f} env steps/s", file=sys.stderr)
         results.append((name, steps, rate))
+    return results
+
+
+def _report(results: list[tuple[str, int, float]], out: Path, argv) -> None:
     dqn = results[1][2]
     lines = ["# Training throughput", "",
              f"- Command: `python -m benchmarks.train_speed{' ' + ' '.join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else ''}`",
@@ -89,8 +99,8 @@ def main(argv=None) -> None:
               f"- Speed-up of our DQN setup over SB3's defaults: {dqn / results[0][2]:.1f}x."]
     report = "\n".join(lines) + "\n"
     print(report)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(report)
 
 
 if __name__ == "__main__":

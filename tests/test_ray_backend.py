@@ -72,7 +72,7 @@ def test_an_episode_whose_worker_dies_is_retried_once(local_ray, tmp_path):
     assert sorted(r["episode"] for r in out) == list(range(6))  # none lost, none twice
 
 
-def test_address_needs_the_ray_backend(capsys):
+def test_address_needs_the_ray_backend(capsys, tmp_path):
     with pytest.raises(SystemExit):
-        evaluate.main(["--address", "auto", "--out", "/tmp/unused"])
+        evaluate.main(["--address", "auto", "--out", str(tmp_path / "unused")])
     assert "--address is for --backend ray" in capsys.readouterr().err

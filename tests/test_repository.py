@@ -1,0 +1,63 @@
+"""The repository as a product: no machine paths in tracked files, and the README's examples run."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TMP = "/" + "tmp/"  # spelt in two parts so that this file does not match itself
+
+
+def _tracked_text_files() -> list[Path]:
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    listing = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True)
+    if listing.returncode != 0:
+        pytest.skip("not a git checkout")
+    files = []
+    for name in listing.stdout.decode().split("\0"):
+        path = ROOT / name
+        if not name or not path.is_file():
+            continue
+        data = path.read_bytes()
+        if b"\0" in data[:8192]:  # binary (weights, images)
+            continue
+        files.append(path)
+    return files
+
+
+def test_no_tracked_file_names_this_machine_or_a_temporary_folder():
+    needles = [str(ROOT) + "/", TMP]
+    hits = []
+    for path in _tracked_text_files():
+        text = path.read_text(errors="replace")
+        for number, line in enumerate(text.splitlines(), 1):
+            if any(needle in line for needle in needles):
+                hits.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()[:120]}")
+    assert not hits, "machine paths in tracked files:\n" + "\n".join(hits)
+
+
+def readme_python_blocks() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    return re.findall(r"^```python\n(.*?)^```", text, flags=re.S | re.M)
+
+
+def test_the_readme_has_python_examples():
+    assert readme_python_blocks()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", range(len(readme_python_blocks())))
+def test_a_readme_python_block_runs(index, tmp_path):
+    """Each block runs as its own script from the repository root, as a newcomer would paste it."""
+    code = readme_python_blocks()[index]
+    script = tmp_path / f"readme_block_{index}.py"
+    script.write_text(code)
+    done = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, f"README block {index} failed:\n{code}\n--- stderr ---\n{done.stderr[-4000:]}"
