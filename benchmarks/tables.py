@@ -111,7 +111,8 @@ def present_rows(records: list[dict]) -> list[str]:
 
 
 TABLE_I_NOTE = ("Success: the mean over a row's models of each model's success rate, ± the sample std over "
-                "the models (none with one model; a run with another MPPI sampler seed counts as a model). Effort and comfort: the mean ± the sample std over the "
+                "the models (none with one model; a run with another MPPI sampler seed counts as a model). "
+                "Effort and comfort: the mean ± the sample std over the "
                 "row's episodes, pooled over all its models (each episode weighs the same, so a model weighs by "
                 "its episodes: equally in a paired run, where every model ran the same ones). As the paper's "
                 "Table I: its MPPI row, with no learned model, has an effort and comfort ± and no success ±.")

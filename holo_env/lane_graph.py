@@ -10,8 +10,9 @@ metres (the merge ramp's sine curves at a >100 m radius: chord error ~1 cm). All
 reduce to point-to-segment projections, vectorised over N points x C
 candidate segments with no Python loop. Small maps (the four scenarios have 2-32 segments) score
 every segment by broadcasting; larger ones look up a spatial grid that lists, per 5 m cell, the
-segments near it (on CPU the gathers cost more than scoring a few dozen segments). ``s`` is the arc length along the polyline, ``d`` the signed lateral
-offset (highway-env's sign: positive to the right of the direction of travel).
+segments near it (on CPU the gathers cost more than scoring a few dozen segments). ``s`` is the
+arc length along the polyline, ``d`` the signed lateral offset (highway-env's sign: positive to the
+right of the direction of travel).
 
 Letters in shapes: N query points, L lanes, S segments, C candidate segments per point.
 """

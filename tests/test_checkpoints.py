@@ -1,6 +1,5 @@
 """Checkpoints survive a kill and a resume keeps the training history (issue 16)."""
 
-import io
 import json
 import pickle
 import shutil

@@ -27,7 +27,6 @@ loses at most the iteration it interrupted (its data is kept when its collection
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import shlex
