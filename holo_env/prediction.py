@@ -12,14 +12,11 @@ Two models (``agents.planning.driving_cost.NEIGHBOUR_PREDICTIONS``):
   hypothesis, braking along its route to a stop, and a plan must avoid both.
 
 Why a second model: on curved lanes a straight-line prediction leaves the lane within the
-horizon. Measured 1.6 s ahead (H = 8 steps of 0.2 s) on vanilla-MPPI episodes, the error of the
-predicted position against the simulated one (``benchmarks/neighbour_prediction.py``): in the
-Roundabout median 2.33 m with constant velocity against 0.33 m along the route, in the
-Intersection a 99th percentile of 9.9 m against 3.4 m. The speed stays constant in both, so IDM's
-braking and yielding remain unpredicted: HOLO-MPPI's Roundabout crashes were mostly into a leader
-~5 m ahead that had slowed to 0-2 m/s, the planner's cost jumping to a collision 2-3 steps
-before, which the braking hypothesis makes it keep the gap for. The paper names learned neighbour behaviour "a natural
-extension"; this one needs no learning because the simulator's vehicles follow their lanes.
+horizon (``benchmarks/neighbour_prediction.py`` measures both against the simulator:
+``benchmarks/results/neighbour_prediction.md``). The speed stays constant in both, so IDM's
+braking and yielding remain unpredicted; the braking hypothesis makes the planner keep a gap to a
+leader that may slow down. The paper names learned neighbour behaviour "a natural extension";
+this one needs no learning because the simulator's vehicles follow their lanes.
 
 Privileged, like the rest of ``PlanningState``: the routes come from the simulator.
 """

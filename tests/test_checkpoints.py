@@ -1,4 +1,4 @@
-"""Checkpoints survive a kill and a resume keeps the training history (issue 16)."""
+"""Checkpoints survive a kill and a resume keeps the training history."""
 
 import json
 import pickle
@@ -96,7 +96,7 @@ def test_a_kill_during_a_checkpoint_resumes_from_the_last_whole_one(run, tmp_pat
     assert checkpoint.name == "checkpoint_300_steps.zip" and buffer.name == "replay_buffer_300.pkl"
     # SB3 calls the callback before it stores the vec step's transitions: the checkpoint lacks the last two
     assert model.num_timesteps == 300 and model.replay_buffer.size() * 2 == 298
-    model.save_replay_buffer(tmp_path / "sb3.pkl")  # as runs from before issue 16 saved it: all 2000 rows
+    model.save_replay_buffer(tmp_path / "sb3.pkl")  # as runs from before one buffer per checkpoint saved it: all 2000 rows
     # a buffer truncated by a kill (as the one rewritten in place could be): skipped, named
     data = (checkpoints / "replay_buffer_300.pkl").read_bytes()
     (checkpoints / "replay_buffer_300.pkl").write_bytes(data[:len(data) // 2])

@@ -1,5 +1,5 @@
 """``benchmarks.evaluate`` checks every model in the parent: a bad one fails in seconds, not in a
-pool that restarts its workers for ever (issue 16)."""
+pool that restarts its workers for ever."""
 
 import time
 from pathlib import Path

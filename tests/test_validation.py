@@ -1,4 +1,4 @@
-"""Config values and actions that used to pass and then fail deep inside, hang or be coerced (issue 16)."""
+"""Config values and actions that used to pass and then fail deep inside, hang or be coerced."""
 
 import math
 

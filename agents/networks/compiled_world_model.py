@@ -2,8 +2,8 @@
 
 ``HybridWorldModel.advance`` moves the states (``predicted_step``), shifts the image and adds the
 learned residual (``next_image``) and recomputes the kinematics and goal observations
-(``holo_env.observation``): a dozen small numpy and torch calls per predicted step, ~0.1-0.3 ms
-of dispatch, H - 1 times per control step. ``world_step`` does the same arithmetic in one
+(``holo_env.observation``): a dozen small numpy and torch calls per predicted step, H - 1 times
+per control step, whose dispatch costs more than their arithmetic. ``world_step`` does the same arithmetic in one
 compiled call; ``tests/test_compiled.py`` compares it with the reference functions along
 roll-outs in every scenario.
 """

@@ -5,8 +5,8 @@ a time. At batch 1 these small networks cost PyTorch's per-operator dispatch, no
 (the residual net is ~0.4 MFLOP). Two backends remove it:
 
 - ``"onnx"`` (default): the module exported to ONNX (torch's TorchScript-based exporter) and run
-  by ONNX Runtime on one thread: 5-6x faster than TorchScript per call on this machine (residual
-  net 0.18 vs 1.12 ms, prior 0.06 vs 0.35 ms; ``benchmarks/plan_time.py`` times the whole step);
+  by ONNX Runtime on one thread, several times faster than TorchScript per call
+  (``benchmarks/plan_time.py`` times both; ``benchmarks/results/table3.md``);
 - ``"torchscript"``: ``torch.jit.trace`` then ``torch.jit.freeze``, about half the time of the
   eager module; the reference, and the backend of a CUDA planner.
 

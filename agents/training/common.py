@@ -38,7 +38,7 @@ from agents.networks.policy import NetworkConfig, policy_kwargs
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
 SESSION_PATTERN = re.compile(r"session_(\d+)$")
-LEGACY_BUFFER = "replay_buffer.pkl"  # the one buffer of runs from before issue 16, rewritten in place
+LEGACY_BUFFER = "replay_buffer.pkl"  # the single buffer of runs from before one buffer per checkpoint, rewritten in place
 EVAL_COLUMNS = ["timesteps", "scenario", "success_rate", "mean_return", "episodes", "wall_time_s"]
 # the arrays of an SB3 ReplayBuffer / DictReplayBuffer (the two observation ones are dicts in the latter)
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
@@ -289,7 +289,7 @@ def resume_checkpoint(config: TrainConfig, env):
     directory = Path(config.out_dir) / "checkpoints"
     whole = list(whole_checkpoints(Path(config.out_dir)))
     for i, (path, steps) in enumerate(whole):
-        # a run from before issue 16 has one buffer, written after its newest checkpoint
+        # a run from before one buffer per checkpoint has one, written after its newest checkpoint
         for buffer in [buffer_path(directory, steps)] + ([directory / LEGACY_BUFFER] if i == 0 else []):
             if not buffer.exists():
                 continue
@@ -457,18 +457,12 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, 
     return model
 
 
-# SAC's own defaults (issue 14; the runs behind them: docs/training.md#the-sac-baseline). With DQN's
-# schedule (4.3k updates in 700k steps) SAC never left its high-entropy phase (alpha 0.28 at the
-# end, against a per-step reward <= 0.02). With SB3's one gradient step per env step but its entropy
-# start (alpha 1, 5k random steps first) it learned to stand still on Straight (time-outs), with
-# or without the goal scaled and a lower target entropy. It learned with: one gradient step per
-# env step at batch 64 (a fourth of SB3's 256: a gradient step ~2.4x cheaper), alpha starting at
-# 0.05 after 1k random steps, target entropy -6 (SB3's -2 is a steering noise of ~5 degrees, one
-# std; -6 is ~0.7), the network without the image (2.8x cheaper per update at batch 64) and the goal scaled
-# by 20 (a lane is 0.04 of the raw goal observation). Then the replay ratio: on this machine's
-# wall clock a quarter of a gradient step per env step (ratio 16) beats one (ratio 64): 23.8%
-# against 2.5% held-out success after 20 min (Straight 95% against 10%; 140k against 40k env steps:
-# benchmarks/results/training_efficiency.md).
+# SAC's own defaults, each chosen by runs on this machine (docs/training.md#the-sac-baseline says
+# what DQN's schedule and SB3's entropy start did instead): batch 64, the entropy coefficient from
+# 0.05 after 1k random steps, target entropy -6 (SB3's -2 is a steering noise of ~5 degrees), no
+# image (each update several times cheaper), the goal scaled by 20 (a lane is 0.04 of the raw goal
+# observation), and a quarter of a gradient step per env step, which beats one on a small machine's
+# wall clock (benchmarks/results/training_efficiency.md).
 SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 16.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
                 "target_entropy": "-6", "network": NetworkConfig(image_features=0, goal_input_scale=20.0)}
 

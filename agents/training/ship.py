@@ -33,7 +33,7 @@ def training_sessions(run_dir: Path) -> list[dict]:
     """Each session of a run (the first and every ``--resume``) with its command, oldest first:
     ``{"start_timesteps", "command"}`` for a DQN / SAC run (``monitor/session_<n>/session.json``),
     ``{"iterations", "command"}`` for a DAgger run (``status.json``'s history). A session recorded
-    before commands were (session 8) has ``command`` None."""
+    before commands were logged has ``command`` None."""
     sessions = []
     folders = sorted((run_dir / "monitor").glob("session_*"), key=lambda p: int(p.name.rpartition("_")[2]))
     for folder in folders:

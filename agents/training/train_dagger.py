@@ -9,8 +9,8 @@ choice (``agents.training.expert.TrafficAwareExpert``, canonical labels) and add
 aggregated data set; the learner (the paper's network, ``agents.networks.policy``, as an SB3 DQN
 ``q_net``) then takes about ``--updates`` gradient steps of cross-entropy (whole passes over all of
 it), from its previous weights: a fixed number of steps per iteration, so that the first small data
-sets are fitted as well as the last large one (four passes over 3k states left the network
-predicting IDLE, the label of 83% of the expert's states).
+sets are fitted as well as the last large one (a few passes over a small first data set leave the
+network predicting its majority label, IDLE).
 
 After each iteration the learner drives ``--eval-episodes`` held-out episodes per scenario (seeds
 ``10_000`` onwards, as the DQN and SAC runs' ``eval.csv``): ``eval.csv`` (one row per iteration and
