@@ -39,7 +39,9 @@ class HoloMPPI(MPPIPolicy):
     :param world_model: the learned image residual ``F_img``; ``None`` uses ``T`` alone.
     :param inference_backend: how the prior and ``F_img`` run at batch 1
         (``agents.networks.inference.BACKENDS``: ``"onnx"``, ``"torchscript"``).
-    :param refiner_kwargs: ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``, ``compiled``.
+    :param refiner_kwargs: ``setup`` (``"ours"``, the default, or ``"paper"``: ``agents.planning.setup``),
+        ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``, ``compiled``
+        (``agents.planning.mppi_policy.MPPIRefiner``).
     """
 
     def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None,
@@ -64,18 +66,17 @@ class HoloMPPI(MPPIPolicy):
         self.world.reset(obs, state.ego, state.neighbours, state.goal)
         controls = []
         horizon = self.refiner.mppi_config.horizon
-        goal_branch = self.refiner.goal_branch(state)
+        goal_branch, meta_action = self.refiner.goal_branch(state), self.refiner.meta_action(state)
         low, high = self.refiner.solver.low.cpu().numpy(), self.refiner.solver.high.cpu().numpy()
         for t in range(horizon):
             action = self._prior_action(deterministic)
             if self.refiner.prior_type == "high":
                 h = int(np.asarray(action).reshape(()))
                 if self.refiner.compiled:
-                    control = meta_action_control_one(state.lane_graph, self.world.ego, h, state.meta_action,
-                                                      goal_branch)
+                    control = meta_action_control_one(state.lane_graph, self.world.ego, h, meta_action, goal_branch)
                 else:
                     control = meta_action_control(state.lane_graph, self.world.ego[None], np.array([h]),
-                                                  state.meta_action, goal_branch)[0]
+                                                  meta_action, goal_branch)[0]
             else:
                 control = np.clip(np.asarray(action, dtype=float).reshape(2), low, high)
             controls.append(control)

@@ -102,22 +102,6 @@ def test_mppi_keeps_bounds_and_is_reproducible():
     assert not torch.equal(*unseeded)
 
 
-def test_previous_plan_share_samples_around_both_nominals():
-    config = MPPIConfig(samples=10, previous_plan_share=0.3)
-    solver = MPPI(lambda x, u: bicycle_step(x, u), lambda x, u: (x[:, -1, 3] - 2.0) ** 2, config, seed=0)
-    prior, previous = torch.full((8, 2), 0.0), torch.tensor([[1.0, 0.0]] * 8)
-    nominal, firsts = solver.nominals(prior, previous)
-    assert firsts == [0, 7] and torch.equal(nominal[6], prior) and torch.equal(nominal[7], previous)
-    result = solver.solve(torch.tensor([0.0, 0.0, 0.0, 1.0]), prior, previous=previous)
-    torch.testing.assert_close(result.samples[0], prior)
-    torch.testing.assert_close(result.samples[7], previous)  # the previous plan itself is a candidate
-    # without a share, or without a previous plan, every sample is around the prior (the paper)
-    assert solver.nominals(prior)[1] == [0]
-    assert MPPI(lambda x, u: x, None, MPPIConfig(samples=10)).nominals(prior, previous)[1] == [0]
-    with pytest.raises(ValueError, match="previous_plan_share"):
-        MPPIConfig(previous_plan_share=1.0)
-
-
 def _point_mass_step(x, u):
     """``x = [position, speed]``, ``u = [a, delta]`` (delta unused), 5 Hz, no reversing."""
     speed = torch.clamp(x[:, 1] + 0.2 * u[:, 0], min=0.0)
@@ -142,64 +126,22 @@ def test_brake_samples_find_the_stop_the_noise_around_a_fast_prior_misses():
         MPPIConfig(brake_levels=(0.0,))
 
 
-def test_a_share_of_samples_around_a_braking_nominal_stops_before_the_wall():
-    """The wall of the test above, no brake samples: with a fifth of the draws around braking at
-    half of a_max (the prior's steering, the same noise) the plan stops short of it; the group's
-    first sample is its nominal, the rest spread around it, and the previous plan's group sits
-    before it when both are asked for."""
-    wall = 14.0
-    cost = lambda x, u: torch.where((x[:, :, 0] > wall).any(1), 1e6, 0.0) - x[:, -1, 0]  # noqa: E731
-    prior, state = torch.tensor([[0.0, 0.03]] * 8), torch.tensor([0.0, 10.0])
-    config = MPPIConfig(samples=200, brake_share=0.2)
-    solver = MPPI(_point_mass_step, cost, config, seed=0)
-    nominal, firsts = solver.nominals(prior)
-    assert firsts == [0, 160]
-    torch.testing.assert_close(nominal[160], torch.tensor([[-2.5, 0.03]] * 8))
-    result = solver.solve(state, prior)
-    assert float(result.costs.min()) < 1e5 and float(result.action[0]) < -1.0
-    torch.testing.assert_close(result.samples[160], torch.tensor([[-2.5, 0.03]] * 8))
-    spread = result.samples[161:, :, 0].std()
-    assert 0.5 < float(spread) < 1.0  # the paper's 0.8 around the nominal (clipped at -5)
-    assert float(result.weights.sum()) == pytest.approx(1.0)
-    both = MPPI(_point_mass_step, cost, MPPIConfig(samples=200, brake_share=0.2, previous_plan_share=0.3), seed=0)
-    assert both.nominals(prior, torch.ones(8, 2))[1] == [0, 100, 160]
-    for bad in (dict(brake_share=0.6, previous_plan_share=0.5), dict(brake_share=0.1, brake_share_level=0.0)):
-        with pytest.raises(ValueError, match="brake_share"):
-            MPPIConfig(**bad)
-
-
 def test_the_rate_weight_keeps_the_executed_control_when_the_prior_flips():
     """The car accelerated at +2 m/s^2; now the prior says -2 and the cost mildly prefers it. Without
-    the rate weight MPPI follows the prior (a jump of 4); with it, the continuation drawn around the
-    previous plan wins (the comfort metric's squared change falls from ~16 to ~0)."""
+    the rate weight MPPI follows the prior; with it, the samples that change the control least win
+    and the first control stays well above the prior's."""
     cost = lambda x, u: 0.1 * ((u[..., 0] + 2.0) ** 2).sum(1)  # noqa: E731
-    prior, previous, state = torch.tensor([[-2.0, 0.0]] * 8), torch.tensor([[2.0, 0.0]] * 8), torch.tensor([0.0, 5.0])
+    prior, state = torch.tensor([[-2.0, 0.0]] * 8), torch.tensor([0.0, 5.0])
     executed = torch.tensor([2.0, 0.0])
-    config = dict(samples=200, previous_plan_share=0.5)
-    jumpy = MPPI(_point_mass_step, cost, MPPIConfig(**config), seed=0).solve(state, prior, previous=previous,
-                                                                             last_control=executed)
-    smooth = MPPI(_point_mass_step, cost, MPPIConfig(**config, rate_weight=1.0), seed=0).solve(
-        state, prior, previous=previous, last_control=executed)
-    assert float(jumpy.action[0]) < -1.0 and float(smooth.action[0]) > 1.0
+    jumpy = MPPI(_point_mass_step, cost, MPPIConfig(samples=200), seed=0).solve(state, prior, last_control=executed)
+    smooth = MPPI(_point_mass_step, cost, MPPIConfig(samples=200, rate_weight=1.0), seed=0).solve(
+        state, prior, last_control=executed)
+    assert float(jumpy.action[0]) < -1.5 and float(smooth.action[0]) > float(jumpy.action[0]) + 1.0
     samples = torch.tensor([[[1.0, 0.0], [3.0, 1.0]]])
     torch.testing.assert_close(control_rate_cost(samples), torch.tensor([6.0]))  # u_{-1} = 0: 1 + (4 + 1)
     torch.testing.assert_close(control_rate_cost(samples, executed), torch.tensor([6.0]))  # 1 + (4 + 1)
     with pytest.raises(ValueError, match="rate_weight"):
         MPPIConfig(rate_weight=-0.1)
-
-
-def test_the_effort_weight_trades_the_cost_s_pull_for_smaller_controls():
-    """The cost mildly prefers a = 3 (0.1 per squared m/s^2 of miss), the prior says 1.5. Without the
-    effort weight MPPI moves towards 3; with weight 1 the optimum of 0.1 (a - 3)^2 + a^2 is a = 0.27,
-    and the plan's squared control falls to about a quarter (the effort metric)."""
-    cost = lambda x, u: 0.1 * ((u[..., 0] - 3.0) ** 2).sum(1)  # noqa: E731
-    prior, state = torch.tensor([[1.5, 0.0]] * 8), torch.tensor([0.0, 5.0])
-    plain = MPPI(_point_mass_step, cost, MPPIConfig(samples=200), seed=0).solve(state, prior)
-    frugal = MPPI(_point_mass_step, cost, MPPIConfig(samples=200, effort_weight=1.0), seed=0).solve(state, prior)
-    assert float(plain.action[0]) > 2.0 and float(frugal.action[0]) < 1.0
-    assert float((frugal.plan**2).sum(1).mean()) < 0.5 * float((plain.plan**2).sum(1).mean())
-    with pytest.raises(ValueError, match="effort_weight"):
-        MPPIConfig(effort_weight=float("nan"))
 
 
 def _intersection_episode(manoeuvre):

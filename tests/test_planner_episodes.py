@@ -11,13 +11,13 @@ from agents.planning.mppi import MPPIConfig
 
 
 def _record_previous(planner):
-    """Wrap the solver so that each call's ``previous`` nominal is recorded."""
+    """Wrap the solver so that each call's ``last_control`` (the previous plan's first) is recorded."""
     seen = []
     solve = planner.refiner.solver.solve
 
-    def spy(*args, previous=None, **kwargs):
-        seen.append(previous)
-        return solve(*args, previous=previous, **kwargs)
+    def spy(*args, last_control=None, **kwargs):
+        seen.append(last_control)
+        return solve(*args, last_control=last_control, **kwargs)
 
     planner.refiner.solver.solve = spy
     return seen
@@ -27,7 +27,7 @@ def _record_previous(planner):
 def test_holo_mppi_forgets_the_previous_plan_at_an_episode_start(make_env, how):
     env = make_env("holo/Straight-v0")
     planner = HoloMPPI(lambda obs: 1, env, prior_type="high",
-                       mppi_config=MPPIConfig(samples=64, previous_plan_share=0.5))
+                       mppi_config=MPPIConfig(samples=64))
     seen = _record_previous(planner)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -79,8 +79,8 @@ def test_the_planner_plans_on_a_logged_state_as_on_the_live_env(make_env):
 
     env = make_env("holo/Intersection-v0")
     env.reset(seed=5)
-    logged = copy.deepcopy(env.unwrapped.planning_state())
     live = MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=200), seed=3)
+    logged = copy.deepcopy(live.observe())  # with the neighbours' paths that the setup's cost reads
     live.start_step()
     action = live(1)
     for _ in range(4):

@@ -5,101 +5,37 @@ Generic over the dynamics and the cost: ``dynamics(state (K, D), control (K, A))
 can vectorise over the horizon too). A cost may integrate the dynamics itself, for speed:
 ``cost.rollout_cost(state (D,), controls (K, H, A)) -> (states (K, H + 1, D), costs (K,))`` is then
 called instead of both (``agents.planning.compiled_cost``: it must integrate the solver's
-dynamics). Names follow the paper: K samples, H horizon, ``Sigma`` the
-per-step sampling covariance (diagonal), ``lambda`` the temperature, ``U_prior`` the nominal
-sequence around which ``U^k ~ N(U_prior, I_H (x) Sigma)`` is sampled.
+dynamics). Names follow the paper: K samples, H horizon, ``Sigma`` the per-step sampling
+covariance (diagonal), ``lambda`` the temperature, ``U_prior`` the nominal sequence around which
+``U^k ~ N(U_prior, I_H (x) Sigma)`` is sampled.
 
 Each call:
 
-1. ``U^k = clip(U_g + eps^k, u_min, u_max)``, ``eps^k ~ N(0, Sigma)`` per step, ``U_g`` the
-   sample's nominal (``U_prior`` for all K in the paper; see the extension below);
+1. ``U^k = clip(U_prior + eps^k, u_min, u_max)``, ``eps^k ~ N(0, Sigma)`` per step;
 2. roll out ``x_{t+1} = f(x_t, u^k_t)`` for all K at once (a loop over H only);
-3. ``J^k = cost(x^k, U^k) + C(U^k)``, ``C`` the control term (``control_cost``); with one nominal
-   it is the paper's ``C(V) = lambda * sum_t U_prior_t^T Sigma^-1 v_t``;
+3. ``J^k = cost(x^k, U^k) + lambda * sum_t U_prior_t^T Sigma^-1 u^k_t`` (the paper's control term
+   ``C``, the log-ratio of the proposal to the passive distribution up to a constant);
 4. ``w_k = exp(-(J^k - min J) / lambda) / eta`` (infinite or NaN costs get weight 0; if every
    cost is infinite the weights are uniform), ``U* = sum_k w_k U^k``, which stays inside the box
    because it is a convex combination of samples inside it.
 
-Departure from the paper: the first sample is the prior itself (``include_prior``), so the
-update is never worse than the prior under the model's cost; with ``lambda = 0.01`` the
-effective sample size is a handful and MPPI is close to "keep the best sample".
+Departures from the paper: the first sample is the prior itself (``include_prior``), so the
+update is never worse than the prior under the model's cost; samples are clipped to the box and
+weighted as if they were not (as in the paper); an input with zero variance is not sampled and
+is left out of the control term.
 
-Extension, off by default (``brake_levels = ()``, the paper): noise-free samples that brake at
-these fractions of the full deceleration ``u_min[0]`` over the whole horizon, with the prior's
-steering (input 0 is the acceleration, as in the driving instantiation's ``[a, delta]``). They take
-the places of samples 1, 2, ... (the solver's K stays) and are weighted like draws from q, as the
-prior's own sample is. Why: the noise is N(0, 0.8^2) per step around a prior that says IDLE or
-FASTER, so a sequence that brakes hard over the whole horizon is a 4-sigma draw, and when
-the prior's own plan is predicted to collide the cheapest sample is a swerve (measured in the
-Intersection and the Roundabout: ``docs/planning.md``, "The brake samples").
+Extensions, each off by default (the paper) and on in the ``"ours"`` planner setup
+(``agents.planning.setup``); ``docs/planning.md`` says why each exists and what it measured:
 
-Extension, off by default (``meta_action_samples = ()``, the paper): the next samples after the
-brake ones are given plans (``solve(..., fixed=)``), noise-free and weighted like draws from q; the
-driving planner passes the plans of these meta-actions, each held over the horizon
-(``agents.planning.mppi_policy.meta_action_plans``). Why: a prior that says IDLE at a fork where
-the goal needs the turn keeps its samples near the wrong branch; LANE_LEFT / LANE_RIGHT is the
-adjacent branch there, so the turn is one candidate away (``docs/planning.md``, "The meta-action
-samples").
+- ``brake_levels``: noise-free samples braking at these shares of ``u_min[0]`` over the whole
+  horizon with the prior's steering (input 0 is the acceleration, as in ``[a, delta]``): around a
+  prior that says IDLE or FASTER a sequence that brakes over the horizon is a 4-sigma draw.
+- ``meta_action_samples``: the held plans of these meta-actions, given by the planner
+  (``solve(fixed=)``), as noise-free samples: the turn a prior did not choose is one candidate away.
+- ``rate_weight``: ``J^k`` also charges ``rate_weight * sum_t ||u_t - u_{t-1}||^2``, the first
+  step against the control executed before (``control_rate_cost``): the comfort metric.
 
-Extension, off by default (``rate_weight = 0``, the paper): ``J^k`` also charges
-``rate_weight * sum_t ||u_t - u_{t-1}||^2``, the first step against the control executed before
-(``control_rate_cost``). Why: the comfort metric is the mean of that squared change, and a prior
-that alternates FASTER and SLOWER (a = +-a_max) has every sample around it jump with it; with the
-previous plan's samples beside them the smooth continuation can win.
-
-Extension, off by default (``effort_weight = 0``, the paper): ``J^k`` also charges
-``effort_weight * sum_t ||u_t||^2``. Why: the effort metric is its per-step mean, and the samples
-around a prior that says FASTER or SLOWER (a = +-a_max) spend it even where the task needs none;
-MPPI's own control term (below) pulls towards zero too, but scaled by the temperature (0.01) it is
-small beside the driving cost.
-
-Extension, off by default (``brake_share = 0``, the paper): a share of the K samples, the last, is
-drawn around a braking nominal, ``a = -brake_share_level * a_max`` over the horizon with the prior's
-steering, with the same noise, and weighted by the mixture rule below. Why: the brake samples
-above are a handful of sequences with one steering profile, the prior's, and in the Intersection
-every one of them can be predicted to collide where a brake a few tenths of a metre to the side
-is not (a replay: ``docs/planning.md``, "The braking group"); the draws around a prior that says
-FASTER never brake enough, so nothing in between is sampled.
-
-Extension, off by default (``previous_plan_share = 0``, the paper): a share of the K samples is
-drawn around a second nominal, the previous plan shifted by one step (``solve(..., previous=)``),
-its first one noise-free; all K are weighted together. A learned prior that changes its mind
-between steps can then be overruled by the plan the controller is already executing when that
-plan is cheaper (temporal consistency). Its control term follows from the importance weights:
-
-Importance weights (Williams et al. 2017), λ = lambda, Σ = Sigma, ``U^T Σ^-1 V`` short for
-``sum_t u_t^T Σ^-1 v_t``. With p = N(0, Σ) per step the base (passive) distribution and q the
-proposal the samples V are drawn from, MPPI estimates the mean of the optimal distribution
-q*(V) ∝ exp(-S(V)/λ) p(V), S the trajectory cost, by self-normalised importance sampling:
-
-    w(V) ∝ exp(-S(V)/λ) p(V)/q(V) = exp(-(S(V) + C(V))/λ),   C(V) = λ log(q(V)/p(V)) + const.
-
-One nominal, q = N(U, Σ):  λ log(q/p)(V) = λ U^T Σ^-1 V - ½ λ U^T Σ^-1 U; the second term is the
-same for every sample and drops out, leaving the paper's C(V) = λ U^T Σ^-1 V.
-
-G nominals, q = sum_g π_g N(U_g, Σ), π_g the share of the K samples drawn around U_g:
-
-    λ log(q/p)(V) = λ logsumexp_g( log π_g + U_g^T Σ^-1 V - ½ U_g^T Σ^-1 U_g )
-                  = λ U_1^T Σ^-1 V - λ log r_1(V) + const,
-    r_1(V) = π_1 N(V; U_1, Σ) / q(V), the probability that V was drawn by group 1 (the prior's).
-
-``control_cost`` returns the second form, so with one group (r_1 = 1) it is the paper's term
-exactly. With several, ``½ λ U_g^T Σ^-1 U_g`` differs between groups and does not drop out:
-charging each sample ``λ U_g^T Σ^-1 V`` against its own nominal (this module's first version)
-over-charged group g by ``½ λ U_g^T Σ^-1 U_g``, 0.56 for a = 3 m/s^2 held over 8 steps at
-λ = 0.01, i.e. a factor e^-56 on that group's weights.
-
-Why the mixture density q (the "balance heuristic" of multiple importance sampling, Veach and
-Guibas 1995) and not per-group weights p/q_g (each sample against its own component, ½ term
-included)? Both are consistent, but the balance heuristic's variance is provably close to the
-least of any way of combining the groups: p/q <= min_g p/(π_g q_g), so a sample in the tail of its
-own group, where another group is dense, does not get the outsized weight p/q_g would give it;
-and a sample's weight depends on the sequence alone, not on which group drew it.
-
-Departures that remain: samples are clipped to the control box after sampling and weighted as
-if they were not (as in the paper); the noise-free first sample of each group (``include_prior``)
-is weighted like a draw from q; an input with zero variance is not sampled and is left out of p
-and q (``inv_sigma`` 0), so it does not tell the groups apart.
+The noise-free samples take the places of samples 1, 2, ... (K stays) and are weighted like draws.
 """
 
 from __future__ import annotations
@@ -130,10 +66,7 @@ class MPPIConfig:
     control_low: tuple[float, ...] = LIMITS.control_low  # u_min = (-a_max, -delta_max)
     control_high: tuple[float, ...] = LIMITS.control_high  # u_max
     include_prior: bool = True  # sample 0 is U_prior itself (departure, see module docstring)
-    previous_plan_share: float = 0.0  # samples around the shifted previous plan (extension; paper: 0)
     brake_levels: tuple[float, ...] = ()  # noise-free braking samples, shares of a_max (extension; paper: none)
-    brake_share: float = 0.0  # samples drawn around a braking nominal (extension; paper: 0) ...
-    brake_share_level: float = 0.5  # ... braking at this share of a_max, steering as the prior
     # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
     # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
     meta_action_samples: tuple[int, ...] = ()
@@ -147,8 +80,6 @@ class MPPIConfig:
     # cost per squared change of the controls between steps, the first step against the control
     # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
     rate_weight: float = 0.0
-    # cost per squared control, sum_t ||u_t||^2, physical units (extension; paper: 0)
-    effort_weight: float = 0.0
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -162,13 +93,6 @@ class MPPIConfig:
                              f"control dimension, got {self.noise_std}, {self.control_low}, {self.control_high}")
         if any(s < 0 for s in self.noise_std) or any(lo > hi for lo, hi in zip(self.control_low, self.control_high)):
             raise ValueError("MPPIConfig: noise_std must be >= 0 and control_low <= control_high")
-        if not 0.0 <= self.previous_plan_share < 1.0:
-            raise ValueError(f"MPPIConfig.previous_plan_share must be in [0, 1), got {self.previous_plan_share}")
-        if not (0.0 <= self.brake_share < 1.0 and self.previous_plan_share + self.brake_share < 1.0
-                and 0.0 < self.brake_share_level <= 1.0):
-            raise ValueError("MPPIConfig: brake_share must be in [0, 1), with previous_plan_share below 1, and "
-                             f"brake_share_level in (0, 1], got {self.brake_share}, {self.previous_plan_share}, "
-                             f"{self.brake_share_level}")
         if any(not 0.0 < level <= 1.0 for level in self.brake_levels) or len(self.brake_levels) >= self.samples:
             raise ValueError(f"MPPIConfig.brake_levels must be in (0, 1] and fewer than the samples, got "
                              f"{self.brake_levels}")
@@ -180,7 +104,6 @@ class MPPIConfig:
                              f"fewer than the samples with the brake levels, got {self.meta_action_samples}")
         check_choice("MPPIConfig", "meta_action_sites", self.meta_action_sites, META_ACTION_SITES)
         check_real("MPPIConfig", "rate_weight", self.rate_weight, 0.0)
-        check_real("MPPIConfig", "effort_weight", self.effort_weight, 0.0)
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"MPPIConfig.device={self.device!r} but CUDA is not available; use 'cpu'")
 
@@ -209,26 +132,12 @@ class MPPIResult:
     effective_sample_size: float
 
 
-def control_cost(samples: torch.Tensor, nominals: torch.Tensor, shares: torch.Tensor, inv_sigma: torch.Tensor,
+def control_cost(samples: torch.Tensor, prior: torch.Tensor, inv_sigma: torch.Tensor,
                  temperature: float) -> torch.Tensor:
-    """The control term ``C(V) = λ U_1^T Σ^-1 V - λ log r_1(V)`` of the mixture proposal
-    ``q = sum_g π_g N(U_g, Σ)``, ``λ log(q/p)`` up to a constant (see the module docstring).
-
-    :param samples: ``(K, H, A)`` the sequences ``V``.
-    :param nominals: ``(G, H, A)`` ``U_g``, the prior's first.
-    :param shares: ``(G,)`` ``π_g``, positive, summing to 1.
-    :param inv_sigma: ``(A,)`` ``diag(Σ^-1)``, 0 for an input with no noise.
-    :param temperature: ``λ``.
-    :return: ``(K,)``; with ``G = 1`` exactly the paper's ``λ U_1^T Σ^-1 V``.
-    """
-    weighted = nominals * inv_sigma  # Σ^-1 U_g
-    # the paper's term in the form the solver always computed it, so one group stays bit-identical
-    paper = torch.einsum("kha,kha->k", weighted[0].expand_as(samples), samples)
-    if nominals.shape[0] == 1:
-        return temperature * paper
-    log_mixture = (torch.log(shares) + torch.einsum("gha,kha->kg", weighted, samples)
-                   - 0.5 * torch.einsum("gha,gha->g", weighted, nominals))  # log π_g N(V; U_g, Σ)/p(V)
-    return temperature * (paper - torch.log_softmax(log_mixture, -1)[:, 0])
+    """``(K,)`` the paper's control term ``C(V) = λ sum_t U_prior_t^T Σ^-1 v_t`` of ``samples`` ``(K, H, A)``
+    around ``prior`` ``(H, A)``; ``inv_sigma`` ``(A,)`` is ``diag(Σ^-1)``, 0 for an input with no noise."""
+    weighted = prior * inv_sigma
+    return temperature * torch.einsum("kha,kha->k", weighted.expand_as(samples), samples)
 
 
 def control_rate_cost(samples: torch.Tensor, last_control=None) -> torch.Tensor:
@@ -279,44 +188,22 @@ class MPPI:
         else:
             self.generator.manual_seed(seed)
 
-    def nominals(self, prior: torch.Tensor, previous: torch.Tensor | None = None) -> tuple[torch.Tensor, list[int]]:
-        """Each sample's nominal ``(K, H, A)``: ``prior`` ``(H, A)``; for the last ``brake_share``
-        of the samples the braking nominal (``brake_share_level`` of the full deceleration, the
-        prior's steering), and for the ``previous_plan_share`` before them ``previous`` ``(H, A)``
-        when given; and the index of the first sample of each group, the prior's first (a group
-        that rounds to no sample is dropped: it would have no first sample and a zero share)."""
+    def sample(self, prior: torch.Tensor, fixed: torch.Tensor | None = None) -> torch.Tensor:
+        """``(K, H, A)`` clipped samples around ``prior`` ``(H, A)``; with ``include_prior`` sample 0 is
+        the prior itself; with ``brake_levels`` samples 1, 2, ... brake at those levels over the
+        horizon, steering as the prior; ``fixed`` ``(M, H, A)`` (the plans of ``meta_action_samples``)
+        take the next M places."""
         cfg = self.config
-        nominal = prior[None].expand(cfg.samples, -1, -1).clone()
-        braking = prior.clone()
-        braking[:, 0] = cfg.brake_share_level * self.low[0]
-        groups = [(previous, cfg.previous_plan_share if previous is not None else 0.0), (braking, cfg.brake_share)]
-        sizes = [int(round(share * cfg.samples)) for _, share in groups]
-        start, firsts = cfg.samples - sum(sizes), [0]
-        for (plan, _), size in zip(groups, sizes):
-            if size:
-                nominal[start:start + size] = plan
-                if start > 0:  # a group that takes every sample is the only one: its first is 0
-                    firsts.append(start)
-            start += size
-        return nominal, firsts
-
-    def sample(self, nominal: torch.Tensor, firsts: list[int] = (0,), fixed: torch.Tensor | None = None) -> torch.Tensor:
-        """``(K, H, A)`` clipped samples around ``nominal`` (``(H, A)`` or per sample ``(K, H, A)``);
-        with ``include_prior`` the samples ``firsts`` are their nominal itself; with ``brake_levels``
-        samples 1, 2, ... brake at those levels over the horizon, steering as sample 0's nominal;
-        ``fixed`` ``(M, H, A)`` (the plans of ``meta_action_samples``) take the next M places."""
-        cfg = self.config
-        nominal = nominal[None].expand(cfg.samples, -1, -1) if nominal.dim() == 2 else nominal
         noise = torch.randn((cfg.samples, cfg.horizon, cfg.control_dim), generator=self.generator,
-                            device=nominal.device, dtype=nominal.dtype) * self.noise_std
+                            device=prior.device, dtype=prior.dtype) * self.noise_std
         if cfg.include_prior:
-            noise[list(firsts)] = 0.0
-        samples = torch.clamp(nominal + noise, self.low, self.high)
+            noise[0] = 0.0
+        samples = torch.clamp(prior + noise, self.low, self.high)
         if cfg.brake_levels:
             rows = slice(1, 1 + len(cfg.brake_levels))
-            levels = torch.tensor(cfg.brake_levels, device=nominal.device, dtype=nominal.dtype)
+            levels = torch.tensor(cfg.brake_levels, device=prior.device, dtype=prior.dtype)
             samples[rows, :, 0] = levels[:, None] * self.low[0]
-            samples[rows, :, 1:] = nominal[0, :, 1:]
+            samples[rows, :, 1:] = prior[:, 1:]
         if fixed is not None and len(fixed):
             start = 1 + len(cfg.brake_levels)
             samples[start:start + len(fixed)] = torch.clamp(fixed, self.low, self.high)
@@ -331,12 +218,10 @@ class MPPI:
             states.append(x)
         return torch.stack(states, 1)
 
-    def solve(self, state, prior=None, cost: Cost | None = None, previous=None, fixed=None,
-              last_control=None) -> MPPIResult:
+    def solve(self, state, prior=None, cost: Cost | None = None, fixed=None, last_control=None) -> MPPIResult:
         """One MPPI update around ``prior`` ``(H, A)`` (zeros if ``None``) from ``state`` ``(D,)``.
 
         ``cost`` replaces the solver's cost for this call (a planner builds one per time step).
-        ``previous`` ``(H, A)``: the second nominal of ``previous_plan_share`` (ignored when it is 0).
         ``fixed`` ``(M, H, A)``: noise-free samples that replace M draws after the prior's and the
         brake samples (the planner's plans of ``meta_action_samples``), weighted like any draw.
         ``last_control`` ``(A,)``: the control executed before this one, the first step's reference
@@ -355,8 +240,6 @@ class MPPI:
             raise ValueError(f"MPPI.solve: prior must have shape ({cfg.horizon}, {cfg.control_dim}), "
                              f"got {tuple(prior.shape)}")
         prior = torch.clamp(prior, self.low, self.high)
-        if previous is not None:
-            previous = torch.clamp(torch.as_tensor(previous, **kw), self.low, self.high)
         if fixed is not None:
             fixed = torch.as_tensor(fixed, **kw)
             if fixed.dim() != 3 or tuple(fixed.shape[1:]) != (cfg.horizon, cfg.control_dim) or \
@@ -364,8 +247,7 @@ class MPPI:
                 raise ValueError(f"MPPI.solve: fixed must have shape (M, {cfg.horizon}, {cfg.control_dim}) with "
                                  f"1 + {len(cfg.brake_levels)} brake samples + M <= {cfg.samples}, "
                                  f"got {tuple(fixed.shape)}")
-        nominal, firsts = self.nominals(prior, previous)
-        samples = self.sample(nominal, firsts, fixed)
+        samples = self.sample(prior, fixed)
         if hasattr(cost, "rollout_cost"):  # a cost that integrates the solver's dynamics itself
             states, costs = cost.rollout_cost(state, samples)
         else:
@@ -373,11 +255,7 @@ class MPPI:
             costs = cost(states, samples)
         if cfg.rate_weight > 0:
             costs = costs + cfg.rate_weight * control_rate_cost(samples, last_control)
-        if cfg.effort_weight > 0:
-            costs = costs + cfg.effort_weight * (samples**2).sum(dim=(1, 2))
-        sizes = torch.diff(torch.tensor(firsts + [cfg.samples]))
-        costs = costs + control_cost(samples, nominal[firsts], (sizes / cfg.samples).to(**kw),
-                                                     self.inv_sigma, cfg.temperature)
+        costs = costs + control_cost(samples, prior, self.inv_sigma, cfg.temperature)
         weights = importance_weights(costs, cfg.temperature)
         plan = torch.einsum("k,kha->ha", weights, samples)
         ess = float(1.0 / (weights**2).sum())

@@ -27,6 +27,7 @@ from agents.planning.compiled_cost import CompiledDrivingCost
 from agents.planning.compiled_meta_action import meta_action_control_one
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
 from agents.planning.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
+from agents.planning.setup import DEFAULT_SETUP, PlannerSetup, resolve_setup
 from holo_env.geometry import bicycle_step
 from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph
@@ -87,19 +88,26 @@ class MPPIRefiner:
         ``seed`` drives the same episodes with other sampling noise, ``None`` counts as 0 there).
     :param num_threads: torch threads for planning (process-wide; one is fastest on a busy
         2-core machine); ``None`` leaves torch's setting alone.
+    :param setup: what it plans with (``agents.planning.setup``): a preset name, ``"ours"`` (our
+        measured best, the default) or ``"paper"`` (the paper's algorithm and cost), or a ``PlannerSetup``.
+    :param mppi_config, cost_config: replace the setup's solver or cost settings when given.
     :param compiled: roll out and cost the samples with ``agents.planning.compiled_cost`` (numba,
         CPU, ~5-10x faster than torch at K = 1000); ``False`` uses the torch reference
         ``DrivingCost``, which is also what a CUDA device gets.
     """
 
-    def __init__(self, env: gym.Env, prior_type: str = "none", mppi_config: MPPIConfig = MPPIConfig(),
-                 cost_config: DrivingCostConfig = DrivingCostConfig(), seed: int | None = 0,
-                 num_threads: int | None = 1, compiled: bool = True):
+    def __init__(self, env: gym.Env, prior_type: str = "none", setup: str | PlannerSetup = DEFAULT_SETUP,
+                 mppi_config: MPPIConfig | None = None, cost_config: DrivingCostConfig | None = None,
+                 seed: int | None = 0, num_threads: int | None = 1, compiled: bool = True):
         if prior_type not in PRIOR_TYPES:
             raise ValueError(f"prior_type must be one of {PRIOR_TYPES}, got {prior_type!r}")
         if num_threads is not None:
             torch.set_num_threads(num_threads)
-        self.env, self.prior_type = env, prior_type
+        setup = resolve_setup(setup)
+        if mppi_config is not None or cost_config is not None:
+            setup = replace(setup, mppi=mppi_config or setup.mppi, cost=cost_config or setup.cost)
+        self.env, self.prior_type, self.setup = env, prior_type, setup
+        mppi_config, cost_config = setup.mppi, setup.cost
         # The defaults agree with the env's (holo_env.limits); an env configured otherwise is followed.
         u = env.unwrapped
         cost_config = replace(cost_config, dt=u.config.dt, arrival_radius=u.config.arrival_radius)
@@ -149,7 +157,7 @@ class MPPIRefiner:
         if self.prior_type == "high":
             state = state or self.observe()
             return meta_action_prior(state.lane_graph, state.ego, int(np.asarray(agent_action).reshape(())),
-                                     horizon, self.cost_config.dt, state.meta_action, self.goal_branch(state))
+                                     horizon, self.cost_config.dt, self.meta_action(state), self.goal_branch(state))
         if self.prior_type == "low":
             return held_prior(agent_action, horizon)
         if self._plan is None:
@@ -193,6 +201,10 @@ class MPPIRefiner:
         side = {int(MetaAction.LANE_LEFT): branches[0], int(MetaAction.LANE_RIGHT): branches[1]}
         return [h for h in config.meta_action_samples if side.get(h, True)]
 
+    def meta_action(self, state: PlanningState) -> MetaActionConfig:
+        """The planner's ``g``: the env's (``state.meta_action``) with the setup's planner-side settings."""
+        return self.setup.meta_action(state.meta_action)
+
     def goal_branch(self, state: PlanningState):
         """The ``goal_branch`` argument of the planner's ``g`` (``MPPIConfig.goal_branch_at_forks``):
         ``LaneGraph.goal_branches`` of the goal's lane, or ``None`` (the paper's closest lane)."""
@@ -202,22 +214,20 @@ class MPPIRefiner:
 
     def plan(self, prior: np.ndarray, state: PlanningState | None = None) -> np.ndarray:
         """MPPI around ``prior`` ``(H, 2)`` from ``state`` (default: the env's now); the first
-        refined control. The previous plan (kept between calls) is the second nominal of
-        ``previous_plan_share`` and vanilla MPPI's next prior. With ``meta_action_samples`` the
+        refined control. The previous plan (kept between calls) is vanilla MPPI's next prior and its
+        first control the reference of the rate weight. With ``meta_action_samples`` the
         held plans of those meta-actions (``meta_action_plans``; which ones: the method
         ``meta_action_samples``) are noise-free samples, for any prior type (vanilla MPPI too:
         they need only the lane graph)."""
         state = state or self.observe()
-        previous = shift_plan(self._plan) if self._plan is not None and self.prior_type != "none" else None
         fixed = None
         actions = self.meta_action_samples(state)
         if actions:
             fixed = meta_action_plans(state.lane_graph, state.ego, actions, self.mppi_config.horizon,
-                                      self.cost_config.dt, state.meta_action, compiled=self.compiled,
+                                      self.cost_config.dt, self.meta_action(state), compiled=self.compiled,
                                       goal_branch=self.goal_branch(state))
         last_control = self._plan[0] if self._plan is not None else None  # executed at the step before
-        result = self.solver.solve(state.ego, prior, self.cost(state), previous=previous, fixed=fixed,
-                                   last_control=last_control)
+        result = self.solver.solve(state.ego, prior, self.cost(state), fixed=fixed, last_control=last_control)
         self.last_prior, self.last_result, self._plan = prior, result, result.plan
         return result.action.cpu().numpy().astype(np.float32)
 
@@ -229,7 +239,8 @@ class MPPIPolicy:
     ``[a, delta]`` for an env with the default ``action_type="physical"``. The prior type is
     read from the policy's action space (``Discrete(5)``: meta-actions; ``Box``: low-level,
     rescaled to physical units if the box is ``[-1, 1]``); ``policy=None`` is vanilla MPPI. A
-    plain callable ``obs -> action`` needs ``prior_type``.
+    plain callable ``obs -> action`` needs ``prior_type``. ``refiner_kwargs`` go to ``MPPIRefiner``:
+    ``setup="ours"`` (the default) or ``"paper"``, ``seed``...
     """
 
     def __init__(self, policy: Any, env: gym.Env, prior_type: str | None = None, **refiner_kwargs: Any):

@@ -1,0 +1,189 @@
+"""Named planner setups: everything the MPPI planners plan with, in one frozen value.
+
+A ``PlannerSetup`` holds the solver's settings (``MPPIConfig``), the driving cost
+(``DrivingCostConfig``) and the planner-side settings of the meta-action model ``g`` (what
+HOLO-MPPI's prior roll-out and the held meta-action samples use; the env's own ``g``, which other
+agents act through, is never changed by a planner setup). Two presets are defined once, here:
+
+- ``"paper"``: the paper's algorithm and cost, exactly (every field at its default);
+- ``"ours"``: our measured best, the paper plus the extensions that earned their place in the
+  ablation (``benchmarks/results/ablation.md``; ``docs/planning.md`` says what each does and why).
+
+Any field can be overridden by its dotted name, ``"mppi.rate_weight=0.3"``
+(``PlannerSetup.with_overrides``, ``resolve_setup``, ``benchmarks.evaluate --set``). A setup's
+``digest`` names its resolved settings: two setups with the same settings have the same digest
+whatever they are called, and a field added later at the paper's value leaves every digest as it was.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import typing
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+
+from agents.planning.driving_cost import DrivingCostConfig
+from agents.planning.mppi import MPPIConfig
+from holo_env.meta_actions import MetaAction, MetaActionConfig
+from holo_env.validation import check_real
+
+
+@dataclass(frozen=True)
+class PlannerSetup:
+    """The settings of the MPPI planners (``MPPIRefiner``, ``MPPIPolicy``, ``HoloMPPI``, ``MPPIAction``);
+    the defaults are the paper's. ``name`` labels it in reports and is not a setting."""
+
+    mppi: MPPIConfig = MPPIConfig()
+    cost: DrivingCostConfig = DrivingCostConfig()
+    # [m/s^2] the planner's g bounds a > 0 by this (None: the env's g, the paper's a_max), braking still
+    # at a_max: FASTER at a_max makes samples around it jerky; the env's g is left as the paper's
+    g_max_speedup: float | None = None
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self):
+        if self.g_max_speedup is not None:
+            check_real("PlannerSetup", "g_max_speedup", self.g_max_speedup, 0.0, low_open=True)
+
+    def meta_action(self, env_config: MetaActionConfig) -> MetaActionConfig:
+        """The planner's ``g``: the env's ``env_config`` with this setup's planner-side settings."""
+        if self.g_max_speedup is None:
+            return env_config
+        return replace(env_config, max_speedup=float(self.g_max_speedup))
+
+    def differences(self) -> dict[str, object]:
+        """``{dotted field: value}`` of every setting that differs from the paper's, in field order."""
+        return dict(_differences(self, PlannerSetup(), ""))
+
+    @property
+    def digest(self) -> str:
+        """12 hex digits naming the resolved settings (``differences``); the paper's is that of ``{}``."""
+        text = ";".join(f"{key}={_canonical(value)}" for key, value in sorted(self.differences().items()))
+        return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+    def with_overrides(self, overrides: typing.Iterable[str] = (), name: str | None = None) -> PlannerSetup:
+        """This setup with ``"section.field=value"`` overrides (``"mppi.rate_weight=0.3"``,
+        ``"mppi.meta_action_samples=LANE_LEFT,LANE_RIGHT"``, ``"g_max_speedup=none"``), named ``name``
+        (default: this name followed by the overrides). A bad key or value raises ``ValueError``
+        naming the valid choices."""
+        overrides = list(overrides)
+        setup = self
+        for text in overrides:
+            key, sep, value = text.partition("=")
+            if not sep:
+                raise ValueError(f"a setup override is 'field=value' (e.g. mppi.rate_weight=0.3), got {text!r}")
+            setup = _set(setup, key.strip().split("."), value.strip(), key.strip())
+        label = name if name is not None else ", ".join([self.name, *overrides]) if overrides else self.name
+        return replace(setup, name=label)
+
+
+def _differences(value, default, prefix: str):
+    for f in fields(value):
+        if not f.compare:
+            continue
+        mine, theirs = getattr(value, f.name), getattr(default, f.name)
+        if is_dataclass(mine):
+            yield from _differences(mine, theirs, f"{prefix}{f.name}.")
+        elif mine != theirs:
+            yield prefix + f.name, mine
+
+
+def _canonical(value) -> str:
+    """A value as an override writes it (tuples comma-separated, floats as repr)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (tuple, list)):
+        return ",".join(_canonical(v) for v in value)
+    return "none" if value is None else str(value)
+
+
+def _get(config, path: list[str]):
+    for name in path:
+        config = getattr(config, name)
+    return config
+
+
+def _set(config, path: list[str], text: str, key: str):
+    """``config`` with the field at ``path`` parsed from ``text``."""
+    names = [f.name for f in fields(config) if f.init and f.compare and f.name not in ("device", "dtype")]
+    if path[0] not in names:
+        raise ValueError(f"unknown setup field {key!r}: {type(config).__name__} has {', '.join(names)}")
+    current = getattr(config, path[0])
+    if is_dataclass(current):
+        if len(path) == 1:
+            raise ValueError(f"setup field {key!r} is a section: name one of its fields, e.g. {key}.<field>")
+        return replace(config, **{path[0]: _set(current, path[1:], text, key)})
+    if len(path) > 1:
+        raise ValueError(f"setup field {'.'.join(path[:1])!r} of {key!r} has no fields")
+    hint = typing.get_type_hints(type(config))[path[0]]
+    try:
+        value = _parse(hint, text, path[0])
+        return replace(config, **{path[0]: value})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"setup override {key}={text}: {error}") from None
+
+
+def _parse(hint, text: str, name: str):
+    """``text`` as a value of type ``hint`` (a scalar, ``X | None`` or ``tuple[X, ...]``)."""
+    args = typing.get_args(hint)
+    if type(None) in args:
+        if text.lower() == "none":
+            return None
+        hint = next(a for a in args if a is not type(None))
+        args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple:
+        element = next(a for a in args if a is not Ellipsis)
+        words = [w for w in text.replace(" ", ",").split(",") if w]
+        return tuple(_parse(element, w, name) for w in words)
+    if name == "meta_action_samples":  # a meta-action by name or index
+        try:
+            return int(MetaAction[text.upper()]) if not text.isdigit() else int(MetaAction(int(text)))
+        except (KeyError, ValueError):
+            raise ValueError(f"not a meta-action: {text!r} (one of {', '.join(a.name for a in MetaAction)})") from None
+    if hint is bool:
+        if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+            raise ValueError(f"expected true or false, got {text!r}")
+        return text.lower() in ("true", "1", "yes")
+    if hint in (int, float, str):
+        return hint(text)
+    raise TypeError(f"{name} has type {hint}, which no override sets")
+
+
+# The extensions of "ours", each a field of the paper's setup set to our value: the ablation
+# (benchmarks.ablation) removes each alone from "ours" and adds each alone to "paper".
+OUR_EXTENSIONS: dict[str, tuple[str, ...]] = {
+    "route prediction": ("cost.neighbour_prediction=route",),
+    "goal-lane term": ("cost.w_goal_lane=1.0",),
+    "road distance": ("cost.goal_distance=road_forks",),
+    "brake samples": ("mppi.brake_levels=1.0,0.5,0.25",),
+    "meta-action samples": ("mppi.meta_action_samples=LANE_LEFT,LANE_RIGHT,SLOWER", "mppi.meta_action_sites=junctions"),
+    "goal branch at forks": ("mppi.goal_branch_at_forks=true",),
+    "control rate weight": ("mppi.rate_weight=0.5",),
+    "bounded g": ("g_max_speedup=2.0",),
+}
+
+PAPER = PlannerSetup(name="paper")
+OURS = PAPER.with_overrides([o for extension in OUR_EXTENSIONS.values() for o in extension], name="ours")
+SETUPS: dict[str, PlannerSetup] = {"paper": PAPER, "ours": OURS}
+DEFAULT_SETUP = "ours"
+
+
+def resolve_setup(setup: str | PlannerSetup = DEFAULT_SETUP, overrides: typing.Iterable[str] = ()) -> PlannerSetup:
+    """A preset by name (``SETUPS``) or a ``PlannerSetup`` as given, with ``overrides`` applied."""
+    if isinstance(setup, str):
+        if setup not in SETUPS:
+            raise ValueError(f"unknown planner setup {setup!r}; the presets are {', '.join(SETUPS)}")
+        setup = SETUPS[setup]
+    elif not isinstance(setup, PlannerSetup):
+        raise TypeError(f"setup must be a preset name ({', '.join(SETUPS)}) or a PlannerSetup, got {setup!r}")
+    return setup.with_overrides(overrides)
+
+
+def without(extension: str, setup: PlannerSetup = OURS) -> PlannerSetup:
+    """``setup`` with one of ``OUR_EXTENSIONS`` set back to the paper's values."""
+    paper_values = [f"{o.partition('=')[0]}={_canonical(_get(PAPER, o.partition('=')[0].split('.')))}"
+                    for o in OUR_EXTENSIONS[extension]]
+    return setup.with_overrides(paper_values, name=f"{setup.name} without {extension}")
+
+
+def with_extension(extension: str, setup: PlannerSetup = PAPER) -> PlannerSetup:
+    """``setup`` with one of ``OUR_EXTENSIONS`` added."""
+    return setup.with_overrides(OUR_EXTENSIONS[extension], name=f"{setup.name} + {extension}")
