@@ -92,6 +92,7 @@ def test_gradient_schedule_keeps_the_replay_ratio():
         TrainConfig(algorithm="ppo")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", ["prior", "sac"])
 def test_cli_trains_checkpoints_and_resumes(tmp_path, module):
     algorithm = "dqn" if module == "prior" else "sac"

@@ -124,6 +124,7 @@ def resume(out):
         env.close()
 
 
+@pytest.mark.slow
 def test_a_resume_continues_the_run_and_its_curves(run, tmp_path):
     out = tmp_path / "prior"
     shutil.copytree(run, out)

@@ -19,6 +19,7 @@ def eval_rows(out):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_dagger_runs_end_to_end_and_saves_a_prior(tmp_path):
     from stable_baselines3 import DQN
 
@@ -43,6 +44,7 @@ def test_dagger_runs_end_to_end_and_saves_a_prior(tmp_path):
     assert env.action_space.contains(int(model.predict(obs, deterministic=True)[0]))
 
 
+@pytest.mark.slow
 def test_dagger_resumes_after_an_interruption(tmp_path, monkeypatch):
     out = tmp_path / "run"
     train_dagger.main(["--out-dir", str(out), "--iterations", "1", *TINY])
@@ -80,6 +82,7 @@ def test_dagger_resumes_after_an_interruption(tmp_path, monkeypatch):
     assert (out / "data" / "iteration_2.npz").stat().st_mtime_ns == iteration_2_data
 
 
+@pytest.mark.slow
 def test_dagger_fits_other_runs_labelled_states_too(tmp_path):
     """``--extra-data``: another run's states join the aggregated data set; a directory without
     data, or the run's own, fails at once naming it."""
@@ -101,6 +104,7 @@ def test_dagger_fits_other_runs_labelled_states_too(tmp_path):
         train_dagger.main(["--out-dir", str(out), "--resume", "--iterations", "2", "--extra-data", str(out), *TINY])
 
 
+@pytest.mark.slow
 def test_dagger_starts_from_an_init_prior_in_the_scenarios_named(tmp_path, monkeypatch):
     """``--init`` with ``--beta-start 0``: the given prior drives iteration 0 (no expert action
     executed) with its own weights; ``--scenarios`` names the roll-outs' scenarios, repeats weigh."""
@@ -160,6 +164,7 @@ def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
     assert not (tmp_path / "dqn").exists()  # failed before building anything
 
 
+@pytest.mark.slow
 def test_label_accuracy_scores_a_fit_on_held_out_iterations(tmp_path):
     from benchmarks import label_accuracy
 

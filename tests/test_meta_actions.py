@@ -124,6 +124,7 @@ def test_g_rejects_bad_input(make_env):
         env.unwrapped.meta_action_control(5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(SCENARIO_IDS))
 def test_meta_actions_can_reach_every_goal(name):
     """The scripted goal search (meta-actions only, empty roads) succeeds in >= 95% of episodes."""

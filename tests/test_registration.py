@@ -55,6 +55,7 @@ def test_gym_make_vec():
     envs.close()
 
 
+@pytest.mark.slow
 def test_sb3_subproc_vec_env():
     venv = make_vec_env("holo/MultiScenario-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
     obs = venv.reset()

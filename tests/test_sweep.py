@@ -14,6 +14,7 @@ def sessions(run_dir):
     return (run_dir / "sessions.csv").read_text().splitlines()
 
 
+@pytest.mark.slow
 def test_local_sweep_trains_each_seed_and_resumes_when_resubmitted(tmp_path):
     out = tmp_path / "sweep"
     sweep.main(["--algorithm", "dqn", "--seeds", "3", "4", "--out-dir", str(out), "--", *TINY_DQN])
@@ -31,6 +32,7 @@ def test_local_sweep_trains_each_seed_and_resumes_when_resubmitted(tmp_path):
         assert int(sessions(out / f"dqn_s{seed}")[-1].split(",")[1]) >= 300
 
 
+@pytest.mark.slow
 def test_failed_runs_are_reported_with_their_exit_status(tmp_path):
     with pytest.raises(SystemExit, match="2 run\\(s\\) failed"):
         sweep.main(["--algorithm", "dqn", "--seeds", "0", "1", "--out-dir", str(tmp_path), "--", *TINY_DQN,

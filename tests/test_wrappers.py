@@ -63,6 +63,7 @@ def _small_policy():
                 net_arch=[64, 64])
 
 
+@pytest.mark.slow
 def test_dqn_on_high_level_and_sac_on_low_level_train_and_reload(tmp_path):
     import torch
 
