@@ -140,5 +140,5 @@ def test_the_refiner_observes_paths_over_its_horizon():
     np.testing.assert_allclose(moved, state.neighbours[:, 3] * DT, atol=0.3)
     action = refiner()
     assert np.all(np.isfinite(action))
-    assert MPPIRefiner(env, "none").observe().neighbour_paths is None  # the paper's cost asks for none
+    assert MPPIRefiner(env, "none", setup="paper").observe().neighbour_paths is None  # the paper's cost asks for none
     env.close()

@@ -108,7 +108,8 @@ def test_holo_prior_is_the_policy_rollout_and_zero_noise_keeps_it(make_env):
     env = make_env("holo/Straight-v0", traffic_density=0.0)
     obs, _ = env.reset(seed=2)
     u = env.unwrapped
-    planner = HoloMPPI(lambda o: 3, env, prior_type="high", mppi_config=MPPIConfig(samples=16, noise_std=(0.0, 0.0)))
+    planner = HoloMPPI(lambda o: 3, env, prior_type="high", setup="paper",  # the paper's g, as meta_action_prior
+                       mppi_config=MPPIConfig(samples=16, noise_std=(0.0, 0.0)))
     prior = planner.rollout_prior(obs)
     # a constant meta-action through the world model is g rolled along the bicycle model
     np.testing.assert_allclose(prior, meta_action_prior(u.lane_graph, u.ego_state(), 3, 8), atol=1e-6)
