@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.records import DEFAULT_COST, at_cost, read_log, run_id
+from benchmarks.records import DEFAULT_COST, at_cost, read_log, report_header, run_id
 
 SCENARIO_ORDER = ("straight", "merge", "roundabout", "intersection")
 
@@ -153,8 +153,6 @@ def method_table(records: list[dict], method_a: str, method_b: str, cost: str = 
 
 
 def main(argv=None) -> None:
-    from benchmarks.evaluate import report_header
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+", metavar="RUN",
                         help="--out folders of benchmarks.evaluate runs: two (run A, run B), or with --methods any number")

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
+from benchmarks.episodes import load_models
 from benchmarks.records import DEFAULT_COST, at_cost, read_log, run_id
 from benchmarks.tables import collapsed_priors, labelled, over_models, present_rows, row_base, row_order
 
@@ -262,8 +263,6 @@ def main(argv=None) -> None:
         from types import SimpleNamespace
 
         import torch
-
-        from benchmarks.evaluate import load_models
 
         torch.set_num_threads(1)
         models = load_models(SimpleNamespace(prior=args.prior, sac="", world_model=args.world_model))

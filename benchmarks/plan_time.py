@@ -49,6 +49,7 @@ import holo_env
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
 from agents.planning.mppi import MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, planning_reach
+from benchmarks.episodes import load_models, make_policy
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
 
@@ -95,15 +96,14 @@ class Problem:
         self.state = u.ego_state()
         self.config = MPPIConfig(device=device)
         self.cost_config = DrivingCostConfig()
-        self.refiner = MPPIRefiner(self.env, "none", self.config, self.cost_config, seed=seed, num_threads=None)
-        self.torch_refiner = MPPIRefiner(self.env, "none", self.config, self.cost_config, seed=seed,
-                                         num_threads=None, compiled=False)
+        self.refiner = MPPIRefiner(self.env, "none", mppi_config=self.config, cost_config=self.cost_config, seed=seed,
+                                   num_threads=None)
+        self.torch_refiner = MPPIRefiner(self.env, "none", mppi_config=self.config, cost_config=self.cost_config,
+                                         seed=seed, num_threads=None, compiled=False)
         self.reference = self._pytorch_mppi()
 
     def step_functions(self, models: dict) -> dict[str, Callable[[], None]]:
-        """One control step of every method whose models are given (``benchmarks.evaluate.make_policy``)."""
-        from benchmarks.evaluate import make_policy
-
+        """One control step of every method whose models are given (``benchmarks.episodes.make_policy``)."""
         from agents.holo_mppi import HoloMPPI
         from agents.planning.mppi_policy import MPPIPolicy
 
@@ -296,8 +296,6 @@ def render_steps(times: dict[str, dict[str, list[float]]], model_paths: dict[str
 def load_step_models(args) -> tuple[dict, dict[str, str]]:
     """The models of the step table that exist on disk, and their paths."""
     from types import SimpleNamespace
-
-    from benchmarks.evaluate import load_models
 
     paths = {"prior": args.prior, "sac": args.sac, "world_model": args.world_model}
     found = {k: v for k, v in paths.items() if v and Path(v).exists()}

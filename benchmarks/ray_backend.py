@@ -1,6 +1,6 @@
 """The episodes of ``benchmarks.evaluate`` as Ray tasks: ``--backend ray [--address ADDR]``.
 
-One task per episode (``benchmarks.evaluate.run_job``), so a cluster of any size stays busy and
+One task per episode (``benchmarks.episodes.run_job``), so a cluster of any size stays busy and
 a lost worker costs one episode. The model files (every ``--prior``, ``--sac`` and
 ``--world-model``, with the records ``agents.model_files.model_family`` reads beside them) are
 read once by the driver and put in Ray's object store once: a worker on another machine needs
@@ -23,6 +23,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from agents.ray_cluster import MAX_RETRIES, connect
+from benchmarks.episodes import load_models, model_paths, run_job
 
 MODEL_OPTIONS = ("prior", "sac", "world_model")
 _LOADED: dict[str, dict] = {}  # per worker process: payload digest -> models keyed as the driver names them
@@ -31,8 +32,6 @@ _LOADED: dict[str, dict] = {}  # per worker process: payload digest -> models ke
 def model_payload(args: argparse.Namespace) -> dict[str, dict[str, bytes]]:
     """``{path as given: {file name: bytes}}``: each model file of ``args`` with the records next to
     it (``<stem>.json``, the run's ``config.json``) that name its training family."""
-    from benchmarks.evaluate import model_paths
-
     payload = {}
     for option in MODEL_OPTIONS:
         for path in model_paths(getattr(args, option, "")):
@@ -55,11 +54,9 @@ def payload_digest(payload: dict[str, dict[str, bytes]]) -> str:
 
 
 def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]], key: str | None = None) -> dict:
-    """``benchmarks.evaluate.load_models(args)`` from the shipped files, keyed by the paths as the
+    """``benchmarks.episodes.load_models(args)`` from the shipped files, keyed by the paths as the
     driver gave them (the records name those); loaded once per worker process, cached under ``key``
     (the payload's digest, computed here when not given)."""
-    from benchmarks.evaluate import load_models, model_paths
-
     key = key or payload_digest(payload)
     if key not in _LOADED:
         root = Path(tempfile.mkdtemp(prefix="holo_models_"))
@@ -87,9 +84,7 @@ def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]]
 
 def _episode(job, args: argparse.Namespace, payload: dict[str, dict[str, bytes]], key: str,
              runner: Callable | None) -> dict:
-    """The body of one task: ``runner(job, models)`` (default ``benchmarks.evaluate.run_job``)."""
-    from benchmarks.evaluate import run_job
-
+    """The body of one task: ``runner(job, models)`` (default ``benchmarks.episodes.run_job``)."""
     return (runner or run_job)(job, worker_models(args, payload, key))
 
 

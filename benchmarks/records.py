@@ -10,7 +10,8 @@ within the scenario), ``seed``, ``cost`` (``form:w_term`` for a method with MPPI
 otherwise; absent in records older than the sweep), ``model`` (the path of the learned model,
 ``""`` for MPPI; absent in records older than several models), ``sampler_seed`` (what the MPPI
 sampler's seed adds to the episode's, ``benchmarks.evaluate --sampler-seeds``; absent before it
-existed: 0), ``success``, ``effort``,
+existed: 0), ``settings`` (the digest of the run's settings) and, for the MPPI methods, ``setup``
+(the planner setup's name, e.g. ``"ours"``; both absent before named setups), ``success``, ``effort``,
 ``comfort``, ``step_ms`` (time of every control step) and ``path``.
 """
 
@@ -60,10 +61,13 @@ def run_id(record: dict) -> str:
     return record.get("model", "") + (f"@sampler-seed {offset}" if offset else "")
 
 
-def job_key(record: dict) -> tuple[str, str, int, str, str, int]:
-    """``(method, scenario, episode, cost, model, sampler seed)``: what identifies one job of a log."""
+def job_key(record: dict) -> tuple[str, str, int, str, str, int, str]:
+    """``(method, scenario, episode, cost, model, sampler seed, settings)``: what identifies one job of a
+    log; ``settings`` is the digest of the run's settings (``benchmarks.episodes.settings_digest``),
+    ``""`` in records from before the named planner setups (their settings are in the command line
+    that ``sessions.jsonl`` keeps)."""
     return (record["method"], record["scenario"], record["episode"], cost_setting(record), record.get("model", ""),
-            record.get("sampler_seed", 0))
+            record.get("sampler_seed", 0), record.get("settings", ""))
 
 
 def read_log(path: Path) -> list[dict]:
@@ -79,3 +83,44 @@ def read_log(path: Path) -> list[dict]:
                 seen.add(job_key(record))
                 records.append(record)
     return records
+
+
+def done_jobs(path: Path) -> set[tuple]:
+    return {job_key(r) for r in read_log(path)}
+
+
+def record_session(out: Path, session: dict) -> None:
+    """Append one invocation's account (command, commit, machine, setup, models, wall time) to
+    ``<out>/sessions.jsonl``."""
+    with (out / "sessions.jsonl").open("a") as f:
+        f.write(json.dumps(session) + "\n")
+
+
+def read_sessions(out: Path) -> list[dict]:
+    path = out / "sessions.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def report_header(out: Path) -> str:
+    """Where the episodes of ``out`` came from: every invocation that added some (its command, setup,
+    models, commit and machine), then the text of ``<out>/NOTES.md`` if there is one (what was done by
+    hand, e.g. logs of other runs merged in). Sessions from before the named setups name their
+    settings in their command line."""
+    sessions = read_sessions(out)
+    if not sessions:
+        return ""
+    lines = ["# Paired evaluation (the paper's Table I layout)", "",
+             f"Episodes from {len(sessions)} invocation(s), {sum(s['wall_time_s'] for s in sessions) / 60:.1f} min "
+             "of wall time in all:", ""]
+    for s in sessions:
+        models = ", ".join(f"{k} " + ", ".join(f"`{path}`" for path in ([v] if isinstance(v, str) else v))
+                           for k, v in s["models"].items()) or "none"
+        setup = f"planner setup {s['setup']} (`{s['setup_digest']}`); " if s.get("setup") else ""
+        env = "".join(f"; {k.removeprefix('env.').replace('_', ' ')} {v}" for k, v in s.get("env", {}).items())
+        lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
+                     f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; {setup}"
+                     f"models: {models}{env}")
+    if (out / "NOTES.md").exists():
+        lines += ["", (out / "NOTES.md").read_text().strip()]
+    return "\n".join(lines) + "\n\n"
+

@@ -19,20 +19,30 @@ from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PLAN
 COLLAPSED_LABEL = {"Prior": "FHP", "HOLO-MPPI": "FHP+MPPI"}  # the rows of the methods driven by a collapsed prior
 ROWS = ("Expert", "MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-MPPI")  # the tables' row order
 PLANNING_ROWS = (*PLANNING_METHODS, "FHP+MPPI")  # the rows with a terminal-cost setting
-# rows of one method: by how its prior was trained (agents.model_files.model_family)
+SETUP_ORDER = ("", "paper", "ours")  # rows of one method: by planner setup (agents.planning.setup) ...
+# ... then by how its prior was trained (agents.model_files.model_family)
 FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger pooled+DAgger", "DAgger pooled+DAgger+DAgger",
                 "DAgger+DQN")
 
 
 def row_base(row: str) -> str:
-    """The method of a table row: ``"HOLO-MPPI (DAgger prior)"`` -> ``"HOLO-MPPI"``."""
-    return row.split(" (")[0]
+    """The method of a table row: ``"HOLO-MPPI (DAgger prior), ours"`` -> ``"HOLO-MPPI"``."""
+    return row.split(", ")[0].split(" (")[0]
+
+
+def row_setup(row: str) -> str:
+    """The planner setup of a table row: ``"MPPI, paper"`` -> ``"paper"`` (``""``: none named)."""
+    return row.partition(", ")[2]
 
 
 def row_order(row: str) -> tuple:
-    """Sort key of table rows: ``ROWS``, then the prior's family (``FAMILY_ORDER``, unknown ones last)."""
-    family = row[len(row_base(row)):].strip(" ()").removesuffix(" prior")
-    return ROWS.index(row_base(row)), FAMILY_ORDER.index(family) if family in FAMILY_ORDER else len(FAMILY_ORDER), family
+    """Sort key of table rows: ``ROWS``, then the planner setup (``paper``, ``ours``, then others by
+    name), then the prior's family (``FAMILY_ORDER``, unknown ones last)."""
+    method = row.partition(", ")[0]
+    family = method[len(row_base(row)):].strip(" ()").removesuffix(" prior")
+    setup = row_setup(row)
+    return (ROWS.index(row_base(row)), SETUP_ORDER.index(setup) if setup in SETUP_ORDER else len(SETUP_ORDER), setup,
+            FAMILY_ORDER.index(family) if family in FAMILY_ORDER else len(FAMILY_ORDER), family)
 
 
 def over_models(rows: list[dict], value) -> tuple[float, float, int]:
@@ -90,20 +100,22 @@ def row_name(record: dict, collapsed: set[str] = frozenset()) -> str:
     episodes of a collapsed prior, and for those two the family of the prior that drove it, e.g.
     ``"Prior (DAgger)"``, ``"HOLO-MPPI (BC prior)"`` (none when the family is unknown)."""
     method = record["method"]
+    setup = f", {record['setup']}" if record.get("setup") else ""
     if method not in COLLAPSED_LABEL:
-        return method
+        return method + setup
     base = COLLAPSED_LABEL[method] if record.get("model", "") in collapsed else method
     family = record_family(record)
     if not family:
-        return base
-    return f"{base} ({family})" if method == "Prior" else f"{base} ({family} prior)"
+        return base + setup
+    return (f"{base} ({family})" if method == "Prior" else f"{base} ({family} prior)") + setup
 
 
 def labelled(records: list[dict], collapsed: set[str] = frozenset()) -> list[dict]:
-    """The records with ``method`` set to their table row (``row_name``). A relabelled record keeps
-    its cost setting explicitly (``cost_setting`` infers it from the method for old records)."""
+    """The records with ``method`` set to their table row (``row_name``: the method, the family of its
+    prior, the planner setup). A relabelled record keeps its cost setting explicitly (``cost_setting``
+    infers it from the method for old records)."""
     return [{**r, "method": row_name(r, collapsed), "cost": cost_setting(r)}
-            if r["method"] in COLLAPSED_LABEL else r for r in records]
+            if r["method"] in COLLAPSED_LABEL or r.get("setup") else r for r in records]
 
 
 def present_rows(records: list[dict]) -> list[str]:

@@ -4,8 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import (Job, control_metrics, episode_seed, load_models, main, parse_cost, read_log,
-                                 planner_overrides, report_header, run_job, settings_conflict)
+from agents.planning.setup import OURS, PAPER
+from benchmarks.episodes import Job, control_metrics, episode_seed, load_models, parse_cost, run_job
+from benchmarks.evaluate import main
+from benchmarks.records import read_log, report_header
 from benchmarks.tables import collapsed_priors, labelled, model_table, summarise, sweep_table, timing_table
 
 
@@ -189,86 +191,81 @@ def test_bad_model_and_seed_options_are_refused(tmp_path):
         main(["--methods", "MPPI", "--episodes", "1001", "--out", str(tmp_path)])
 
 
-def test_the_sampling_std_reaches_the_planner_and_is_recorded(tmp_path):
+def _mppi(tmp_path, *flags, scenario="straight", episodes="1"):
+    main(["--methods", "MPPI", "--scenarios", scenario, "--episodes", episodes, "--workers", "1", *flags,
+          "--out", str(tmp_path)])
+    return read_log(tmp_path / "episodes.jsonl")
+
+
+def test_the_setup_and_its_overrides_reach_the_planner_and_are_recorded(tmp_path):
     # without noise every sample is vanilla MPPI's nominal, the shifted previous plan from zero: it never moves
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--noise-std", "0", "0", "--out", str(tmp_path)])
-    record = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[0])
-    assert record["effort"] == 0.0
+    record = _mppi(tmp_path, "--setup", "paper", "--set", "mppi.noise_std=0,0")[0]
+    assert record["effort"] == 0.0 and record["setup"] == "paper, mppi.noise_std=0,0"
     session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
-    assert session["noise_std"] == [0.0, 0.0]
-    with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", "--noise-std", "-0.5", "0.1", "--out", str(tmp_path / "bad")])
-
-
-def test_brake_levels_reach_the_planner_and_are_recorded(tmp_path):
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--brake-levels", "1", "--out", str(tmp_path)])
-    session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
-    assert session["brake_levels"] == [1.0]
-    assert "brake samples at 1 of a_max" in report_header(tmp_path)
-    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, brake_levels=[1.0, 0.5]))
-    assert models["mppi_config"].brake_levels == (1.0, 0.5)
-    with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", "--brake-levels", "1.5", "--out", str(tmp_path / "bad")])
-
-
-def test_meta_action_samples_and_the_rate_and_effort_weights_reach_the_planner_and_are_recorded(tmp_path):
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
-          "--meta-action-samples", "lane_left", "4", "--meta-action-sites", "branches", "--rate-weight", "0.5",
-          "--effort-weight", "0.2", "--out", str(tmp_path)])
-    session = json.loads((tmp_path / "sessions.jsonl").read_text().splitlines()[0])
-    assert session["meta_action_samples"] == [0, 4] and session["rate_weight"] == 0.5
-    assert session["effort_weight"] == 0.2
-    assert session["meta_action_sites"] == "branches"
-    # the first form of the setting (sessions of 2026-12-18) reads as the same
-    assert planner_overrides({"meta_action_branches_only": True})["meta_action_sites"] == "branches"
-    assert ("samples of the held LANE_LEFT, SLOWER (LANE_LEFT / LANE_RIGHT only where they choose a branch at a fork); "
-            "MPPI control rate weight 0.5; MPPI control effort weight 0.2") in report_header(tmp_path)
-    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, meta_action_samples=[0, 2],
-                                            rate_weight=0.1, effort_weight=0.3))
-    assert models["mppi_config"].meta_action_samples == (0, 2) and models["mppi_config"].rate_weight == 0.1
-    assert models["mppi_config"].effort_weight == 0.3
-    for bad in ("LEFT", "5"):
+    assert session["setup_settings"] == {"mppi.noise_std": [0.0, 0.0]}
+    assert session["setup_digest"] == PAPER.with_overrides(["mppi.noise_std=0,0"]).digest == record["settings"]
+    assert "planner setup paper, mppi.noise_std=0,0" in report_header(tmp_path)
+    assert "| straight | MPPI, paper, mppi.noise_std=0,0 |" in (tmp_path / "table.md").read_text()
+    models = load_models(argparse.Namespace(setup="paper", set=["mppi.brake_levels=1,0.5"]))
+    assert models["setup"].mppi.brake_levels == (1.0, 0.5)
+    assert load_models(argparse.Namespace())["setup"] == OURS  # the default
+    for bad in (["--set", "mppi.nope=1"], ["--set", "mppi.noise_std=-0.5,0.1"], ["--set", "rate_weight"],
+                ["--set", "mppi.meta_action_samples=LEFT"], ["--setup", "mine"], ["--traffic-profile", "rush"]):
         with pytest.raises(SystemExit):
-            main(["--methods", "MPPI", "--meta-action-samples", bad, "--out", str(tmp_path / "bad")])
+            main(["--methods", "MPPI", *bad, "--out", str(tmp_path / "bad")])
 
 
-def test_a_run_with_other_settings_does_not_resume_into_the_same_out(tmp_path):
-    """The resume key has no MPPI settings: adding --brake-levels to a finished run's --out would skip
-    its episodes as done and label the old ones with the new settings."""
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "2", "--workers", "1",
-              "--brake-levels", "1", "--out", str(tmp_path)])
-    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
-    args = argparse.Namespace(simulation_frequency=15.0, previous_plan_share=0.0, noise_std=None, brake_levels=[1.0])
-    assert "brake levels () there, (1.0,) now" in settings_conflict(tmp_path, args, planning=True)
-    assert settings_conflict(tmp_path, args, planning=False) is None  # a Prior run is not changed by them
-    args.simulation_frequency = 5.0
-    assert "simulation frequency" in settings_conflict(tmp_path, args, planning=False)
-    args.simulation_frequency, args.speed_gain = 15.0, 0.5  # g's gain changes the Prior's controls too
-    assert "speed gain 1.66" in settings_conflict(tmp_path, args, planning=False)
+def test_runs_with_other_settings_into_one_out_are_kept_apart_never_mixed(tmp_path):
+    """The settings digest is in the resume key: a run with other settings into a finished run's --out
+    runs its own episodes (not skipped as done), and the table gives each its own row."""
+    first = _mppi(tmp_path, "--setup", "paper")
+    both = _mppi(tmp_path, "--setup", "paper", "--set", "mppi.brake_levels=1.0")
+    assert len(first) == 1 and len(both) == 2 and len({r["settings"] for r in both}) == 2
+    _mppi(tmp_path, "--setup", "paper")  # resumes: nothing left to run
+    assert len((tmp_path / "sessions.jsonl").read_text().splitlines()) == 2
+    table = (tmp_path / "table.md").read_text()
+    assert "| straight | MPPI, paper |" in table and "| straight | MPPI, paper, mppi.brake_levels=1.0 |" in table
+    other_env = _mppi(tmp_path, "--setup", "paper", "--simulation-frequency", "5")  # an env option too
+    assert len(other_env) == 3 and len({r["settings"] for r in other_env}) == 3
 
 
-def test_the_speed_gain_and_acceleration_bound_of_g_soften_the_prior_and_are_recorded(tmp_path):
-    """The BC prior starts Straight episode 0 with FASTER (a = K_a (v* - v), clipped at a_max): at a
-    tenth of the paper's K_a its executed controls spend less effort."""
-    common = ["--methods", "Prior", "--prior", "models/prior_bc.zip", "--scenarios", "straight", "--episodes", "1",
-              "--workers", "1"]
-    main(common + ["--out", str(tmp_path / "paper")])
-    main(common + ["--speed-gain", "0.167", "--out", str(tmp_path / "soft")])
-    paper, soft = (read_log(tmp_path / name / "episodes.jsonl")[0] for name in ("paper", "soft"))
-    assert soft["effort"] < 0.5 * paper["effort"]
-    session = json.loads((tmp_path / "soft" / "sessions.jsonl").read_text())
-    assert session["speed_gain"] == 0.167 and "the speed gain of g K_a 0.167" in report_header(tmp_path / "soft")
-    assert load_models(argparse.Namespace(prior=[], sac=[], world_model=None, speed_gain=0.5, max_speedup=1.5))[
-        "env_kwargs"]["meta_action"] == {"speed_gain": 0.5, "max_speedup": 1.5}
-    main(common + ["--max-speedup", "1.5", "--out", str(tmp_path / "bounded")])
-    bounded = read_log(tmp_path / "bounded" / "episodes.jsonl")[0]
-    assert bounded["effort"] < paper["effort"] and "acceleration at most 1.5" in report_header(tmp_path / "bounded")
-    with pytest.raises(SystemExit):
-        main(common + ["--speed-gain", "0", "--out", str(tmp_path / "bad")])
+def test_a_preset_and_the_same_settings_as_overrides_give_identical_records(tmp_path):
+    """"ours" by name and the paper's setup with every extension of ours set by hand drive the same
+    episode control for control, under the same digest."""
+    overrides = [f"{k}={','.join(str(x) for x in v) if isinstance(v, tuple) else str(v).lower()}"
+                 for k, v in OURS.differences().items()]
+    named = _mppi(tmp_path / "named", "--setup", "ours", scenario="intersection")[0]
+    by_hand = _mppi(tmp_path / "by_hand", "--setup", "paper", "--set", *overrides, scenario="intersection")[0]
+    assert named["settings"] == by_hand["settings"] == OURS.digest
+    for key in ("path", "effort", "comfort", "steps", "success"):
+        assert named[key] == by_hand[key]
+    assert named["setup"] == "ours" and by_hand["setup"].startswith("paper, ")
+
+
+def test_records_and_reports_write_paths_inside_the_working_directory_relative(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _mppi(tmp_path / "runs" / "x", "--setup", "paper", "--report", str(tmp_path / "report.md"))
+    session = json.loads((tmp_path / "runs" / "x" / "sessions.jsonl").read_text())
+    assert "--out runs/x" in session["command"] and str(tmp_path) not in session["command"]
+    assert str(tmp_path) not in (tmp_path / "report.md").read_text()
+
+
+def test_the_env_s_g_is_the_paper_s_whatever_the_planner_setup():
+    import gymnasium as gym
+
+    from holo_env.meta_actions import MetaActionConfig
+
+    env = gym.make("holo/Straight-v0", action_type="mppi-high", setup="ours")
+    env.reset(seed=0)
+    state = env.unwrapped.planning_state()
+    assert env.unwrapped.config.meta_action == MetaActionConfig() == state.meta_action
+    assert env.get_wrapper_attr("refiner").meta_action(state).max_speedup == OURS.g_max_speedup == 2.0
+    high = gym.make("holo/Straight-v0", action_type="high")
+    assert high.unwrapped.config.meta_action == MetaActionConfig()
+    with pytest.raises(ValueError, match="setup"):
+        gym.make("holo/Straight-v0", action_type="high", setup="ours")
+    env.close()
+    high.close()
 
 
 def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):
@@ -291,7 +288,6 @@ def test_sampler_seeds_repeat_an_episode_with_other_noise_and_count_as_models(tm
     plain = read_log(tmp_path / "plain" / "episodes.jsonl")[0]
     assert (plain["effort"], plain["steps"], plain["path"]) == (first["effort"], first["steps"], first["path"])
     assert json.loads((tmp_path / "sessions.jsonl").read_text())["sampler_seeds"] == [0, 3]
-    assert "sampler seeds the episode's + 0, 3" in report_header(tmp_path)
     main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1",
           "--sampler-seeds", "0", "3", "--out", str(tmp_path)])  # resumes: nothing left to run
     assert len((tmp_path / "sessions.jsonl").read_text().splitlines()) == 1
@@ -304,13 +300,13 @@ def test_sampler_seeds_repeat_an_episode_with_other_noise_and_count_as_models(tm
     assert "| overall | MPPI | 2 | 4 | 50.0 ± 70.7 |" in table
 
 
-def test_the_horizon_reaches_the_planner_and_the_prior_s_roll_out_and_is_recorded(tmp_path):
+def test_the_horizon_reaches_the_planner_and_the_prior_s_roll_out():
     import gymnasium as gym
 
     from agents.holo_mppi import HoloMPPI
 
-    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, horizon=12))
-    assert models["mppi_config"].horizon == 12
+    setup = load_models(argparse.Namespace(set=["mppi.horizon=12"]))["setup"]
+    assert setup.mppi.horizon == 12
 
     class Idle:
         action_space = gym.spaces.Discrete(5)
@@ -320,40 +316,10 @@ def test_the_horizon_reaches_the_planner_and_the_prior_s_roll_out_and_is_recorde
 
     env = gym.make("holo/Straight-v0")
     obs, _ = env.reset(seed=0)
-    planner = HoloMPPI(Idle(), env, mppi_config=models["mppi_config"])
+    planner = HoloMPPI(Idle(), env, setup=setup)
     planner.predict(obs)  # the prior rolled out through the world model over 12 steps, then refined
     assert planner.refiner.last_prior.shape == (12, 2) and planner.refiner.last_result.plan.shape == (12, 2)
     env.close()
-    _recorded_and_checked(tmp_path, ["--horizon", "12"], "horizon", 12, "MPPI horizon 12 steps", ["--horizon", "0"])
-
-
-def _recorded_and_checked(tmp_path, flags, field, value, label, bad_flags):
-    """One MPPI episode with ``flags``: the session records ``field`` as ``value``, the report's
-    header reads ``label``, and ``bad_flags`` are refused before anything runs."""
-    main(["--methods", "MPPI", "--scenarios", "straight", "--episodes", "1", "--workers", "1", *flags,
-          "--out", str(tmp_path)])
-    assert json.loads((tmp_path / "sessions.jsonl").read_text())[field] == value
-    assert label in report_header(tmp_path)
-    with pytest.raises(SystemExit):
-        main(["--methods", "MPPI", *bad_flags, "--out", str(tmp_path / "bad")])
-
-
-def test_the_braking_group_reaches_the_planner_and_is_recorded(tmp_path):
-    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, brake_share=0.2, brake_share_level=1.0))
-    assert (models["mppi_config"].brake_share, models["mppi_config"].brake_share_level) == (0.2, 1.0)
-    _recorded_and_checked(tmp_path, ["--brake-share", "0.1"], "brake_share", 0.1,
-                          "MPPI samples around braking at 0.5 of a_max: 0.1", ["--brake-share", "1.2"])
-
-
-def test_the_goal_branch_rule_reaches_the_planner_and_is_recorded(tmp_path):
-    models = load_models(argparse.Namespace(prior=[], sac=[], world_model=None, goal_branch_at_forks=True))
-    assert models["mppi_config"].goal_branch_at_forks
-    assert "mppi_config" not in load_models(argparse.Namespace(prior=[], sac=[], world_model=None,
-                                                                goal_branch_at_forks=False))
-    main(["--methods", "MPPI", "--scenarios", "intersection", "--episodes", "1", "--workers", "1",
-          "--goal-branch-at-forks", "--out", str(tmp_path)])
-    assert json.loads((tmp_path / "sessions.jsonl").read_text())["goal_branch_at_forks"] is True
-    assert "the planner's g on a fork's branch to the goal follows it" in report_header(tmp_path)
 
 
 def test_sampler_seeds_repeat_vanilla_mppi_only(tmp_path, monkeypatch):

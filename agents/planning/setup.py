@@ -55,9 +55,8 @@ class PlannerSetup:
 
     @property
     def digest(self) -> str:
-        """12 hex digits naming the resolved settings (``differences``); the paper's is that of ``{}``."""
-        text = ";".join(f"{key}={_canonical(value)}" for key, value in sorted(self.differences().items()))
-        return hashlib.sha1(text.encode()).hexdigest()[:12]
+        """12 hex digits naming the resolved settings (``settings_digest`` of ``differences``)."""
+        return settings_digest(self.differences())
 
     def with_overrides(self, overrides: typing.Iterable[str] = (), name: str | None = None) -> PlannerSetup:
         """This setup with ``"section.field=value"`` overrides (``"mppi.rate_weight=0.3"``,
@@ -164,6 +163,12 @@ PAPER = PlannerSetup(name="paper")
 OURS = PAPER.with_overrides([o for extension in OUR_EXTENSIONS.values() for o in extension], name="ours")
 SETUPS: dict[str, PlannerSetup] = {"paper": PAPER, "ours": OURS}
 DEFAULT_SETUP = "ours"
+
+
+def settings_digest(settings: dict[str, object]) -> str:
+    """12 hex digits naming ``{dotted name: value}`` settings, in any order; ``{}`` (the paper's) included."""
+    text = ";".join(f"{key}={_canonical(value)}" for key, value in sorted(settings.items()))
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
 def resolve_setup(setup: str | PlannerSetup = DEFAULT_SETUP, overrides: typing.Iterable[str] = ()) -> PlannerSetup:
