@@ -5,11 +5,13 @@
 >>> env = gym.make("holo/Intersection-v0")               # a single scenario
 >>> env = gym.make("holo/MultiScenario-v0", scenarios={"merge": 2, "roundabout": 1})
 >>> env = gym.make("holo/Merge-v0", action_type="high")   # Discrete(5) meta-actions
+>>> env = gym.make("holo/Intersection-PaperTraffic-v0")   # the "paper" traffic profile (issue 36)
+>>> env = gym.make("holo/Intersection-v0", traffic_profile="paper")  # the same
 """
 
 from gymnasium.envs.registration import register, registry
 
-from holo_env.config import SCENARIOS, EnvConfig, RewardConfig
+from holo_env.config import SCENARIOS, TRAFFIC_PROFILES, EnvConfig, RewardConfig
 from holo_env.env import HoloDrivingEnv
 from holo_env.lane_graph import LaneGraph, LaneProjection
 from holo_env.meta_actions import MetaAction, MetaActionConfig, meta_action_control
@@ -24,13 +26,23 @@ ENV_IDS = {
     "holo/Roundabout-v0": "roundabout",
     "holo/Intersection-v0": "intersection",
 }
+# The same envs on the "paper" traffic profile (``EnvConfig.traffic_profile``, ``holo_env.traffic.PaperTraffic``)
+PAPER_TRAFFIC_IDS = {
+    "holo/MultiScenario-PaperTraffic-v0": None,
+    "holo/Straight-PaperTraffic-v0": "straight",
+    "holo/Merge-PaperTraffic-v0": "merge",
+    "holo/Roundabout-PaperTraffic-v0": "roundabout",
+    "holo/Intersection-PaperTraffic-v0": "intersection",
+}
 
 
 def _register() -> None:
-    for env_id, scenario in ENV_IDS.items():
+    for env_id, scenario in {**ENV_IDS, **PAPER_TRAFFIC_IDS}.items():
         if env_id in registry:
             continue
         kwargs = {} if scenario is None else {"scenarios": (scenario,)}
+        if env_id in PAPER_TRAFFIC_IDS:
+            kwargs["traffic_profile"] = "paper"
         # The per-scenario time limit is enforced inside the env (it depends on the scenario drawn).
         # The entry point lives in the layer that has every action interface; named, not imported.
         register(id=env_id, entry_point="wrappers.registration:make_env", kwargs=kwargs)
@@ -55,5 +67,5 @@ def _preload_in_forkserver() -> None:
 _register()
 _preload_in_forkserver()
 
-__all__ = ["ENV_IDS", "SCENARIOS", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
+__all__ = ["ENV_IDS", "PAPER_TRAFFIC_IDS", "SCENARIOS", "TRAFFIC_PROFILES", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
            "LaneProjection", "MetaAction", "MetaActionConfig", "PlanningState", "meta_action_control"]

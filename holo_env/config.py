@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import MetaActionConfig
-from holo_env.traffic import BehaviourRanges
+from holo_env.traffic import BehaviourRanges, PaperTraffic
 from holo_env.validation import check_int, check_real, is_real
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 MAX_TRAFFIC_DENSITY = 10.0  # see EnvConfig.__post_init__
+TRAFFIC_PROFILES = ("default", "paper")  # see EnvConfig.traffic_profile
+# [s] the default profile's time limits (not given in the paper; ~30% spare at 9 m/s was the
+# intent, but the Intersection's 25 s is ~130% spare over its farthest goal, ~97 m: issue 36)
+DEFAULT_TIME_LIMITS = {"straight": 20.0, "merge": 30.0, "roundabout": 35.0, "intersection": 25.0}
 
 
 @dataclass(frozen=True)
@@ -60,16 +64,24 @@ class EnvConfig:
     collisions, leaving the road and arrival are checked at every substep. The planner keeps the
     paper's ``f`` with dt = 0.2 s, which is then a model of the simulator, not the simulator
     itself; ``simulation_frequency=5`` makes them one (the setting before 2026-12). In [5, 200]."""
-    time_limit: Mapping[str, float] = field(default_factory=lambda: {
-        "straight": 20.0, "merge": 30.0, "roundabout": 35.0, "intersection": 25.0})
-    """[s] episode truncation per scenario (not given in the paper; set so that a 9 m/s drive
-    reaches the farthest goal with ~30% spare). At least one control step; a partial mapping
-    overrides only the scenarios it names."""
+    traffic_profile: str = "default"
+    """Which traffic the scenarios build (``holo_env.traffic``): ``"default"``, this project's
+    since its start (every result before issue 36 is on it), or ``"paper"``, highway-env's envs
+    at the paper's speeds: continuous inflow, an Intersection challenger, priority-only yielding,
+    highway-env's IDM / MOBIL, its section lengths and time limits (``paper_traffic``)."""
+    time_limit: Mapping[str, float] | None = None
+    """[s] episode truncation per scenario; ``None`` (resolved at construction) is the profile's:
+    ``DEFAULT_TIME_LIMITS`` (20 / 30 / 35 / 25 s) or ``PaperTraffic.time_limits``. At least one
+    control step; a partial mapping overrides only the scenarios it names."""
     traffic_density: float = 1.0
     """Multiplies every scenario's random traffic count, in [0, 10]; 0 gives empty roads (the roads
-    are full at about 3-10, above which reset only spends longer failing to place vehicles)."""
+    are full at about 3-10, above which reset only spends longer failing to place vehicles). On the
+    paper profile it scales the initial count and the inflow rate."""
     behaviour: BehaviourRanges = BehaviourRanges()
-    """Per-vehicle IDM / MOBIL parameter ranges."""
+    """Per-vehicle IDM / MOBIL parameter ranges of the default profile (the paper profile's are in
+    ``paper_traffic``)."""
+    paper_traffic: PaperTraffic = PaperTraffic()
+    """The paper profile's values (used only with ``traffic_profile="paper"``)."""
     arrival_radius: float = LIMITS.arrival_radius  # [m] paper
     max_vehicles: int = 10
     """Rows of the kinematics observation, ego included (paper: 10)."""
@@ -87,6 +99,13 @@ class EnvConfig:
     def __post_init__(self):
         # Every field is checked here, so a bad value fails at ``gym.make`` naming itself instead of
         # deep in a reset or a step (NaN counts, hanging spawn loops, truncation at step 1).
+        if self.traffic_profile not in TRAFFIC_PROFILES:
+            raise ValueError(f"EnvConfig.traffic_profile: unknown profile {self.traffic_profile!r}; "
+                             f"valid names are {list(TRAFFIC_PROFILES)}")
+        if not isinstance(self.paper_traffic, PaperTraffic):
+            raise ValueError(f"EnvConfig.paper_traffic must be a PaperTraffic, got {self.paper_traffic!r}")
+        if self.time_limit is None:  # the profile's limits (frozen: set once, here)
+            object.__setattr__(self, "time_limit", self.profile_time_limits())
         unknown = [s for s in self.scenarios if s not in SCENARIOS]
         if unknown or not self.scenarios:
             raise ValueError(f"EnvConfig.scenarios: unknown or empty {list(self.scenarios)}; "
@@ -152,6 +171,12 @@ class EnvConfig:
             check_real("EnvConfig", f"time_limit[{name!r}]", seconds, 1.0 / self.policy_frequency, math.inf,
                        unit="s", low_label=f"1 / policy_frequency = {1.0 / self.policy_frequency:g}")
 
+    def profile_time_limits(self) -> dict[str, float]:
+        """[s] the time limits of this config's traffic profile (what ``time_limit=None`` gives)."""
+        if self.traffic_profile == "paper":
+            return self.paper_traffic.time_limits
+        return dict(DEFAULT_TIME_LIMITS)
+
     @property
     def dt(self) -> float:
         """[s] control period (the planner's model step)."""
@@ -198,6 +223,39 @@ class EnvConfig:
                 if bad:
                     raise ValueError(f"Unknown {key} key(s) {bad}; valid keys are {sorted(sub_valid)}")
                 kwargs[key] = sub(**kwargs[key])
-        if isinstance(kwargs.get("time_limit"), Mapping):
-            kwargs["time_limit"] = {**(base or cls()).time_limit, **kwargs["time_limit"]}
-        return replace(base or cls(), **kwargs)
+        if isinstance(kwargs.get("paper_traffic"), Mapping):
+            kwargs["paper_traffic"] = _paper_traffic_from_mapping(kwargs["paper_traffic"])
+        base = base or cls()
+        if "time_limit" not in kwargs or isinstance(kwargs["time_limit"], Mapping):
+            # A base that kept its profile's limits takes the new profile's (a partial mapping
+            # then overrides the scenarios it names); limits the user set are kept.
+            profile_limits = base.time_limit == base.profile_time_limits()
+            limits = dict(base.time_limit)
+            if profile_limits and ("traffic_profile" in kwargs or "paper_traffic" in kwargs):
+                limits = replace(base, time_limit=None, **{k: kwargs[k] for k in ("traffic_profile", "paper_traffic")
+                                                           if k in kwargs}).time_limit
+            kwargs["time_limit"] = {**limits, **(kwargs.get("time_limit") or {})}
+        return replace(base, **kwargs)
+
+
+def _paper_traffic_from_mapping(values: Mapping) -> PaperTraffic:
+    """``PaperTraffic`` from a dict (``gym.make(..., paper_traffic={...})``); scenario entries may be dicts."""
+    from holo_env.traffic import ScenarioTraffic
+
+    valid = {f.name for f in fields(PaperTraffic)}
+    bad = sorted(set(values) - valid)
+    if bad:
+        raise ValueError(f"Unknown paper_traffic key(s) {bad}; valid keys are {sorted(valid)}")
+    values = dict(values)
+    default = PaperTraffic()
+    for name in ("straight", "merge", "roundabout", "intersection"):
+        if isinstance(values.get(name), Mapping):
+            sub_valid = {f.name for f in fields(ScenarioTraffic)}
+            sub_bad = sorted(set(values[name]) - sub_valid)
+            if sub_bad:
+                raise ValueError(f"Unknown paper_traffic.{name} key(s) {sub_bad}; valid keys are {sorted(sub_valid)}")
+            sub = dict(values[name])
+            if isinstance(sub.get("behaviour"), Mapping):
+                sub["behaviour"] = replace(getattr(default, name).behaviour, **sub["behaviour"])
+            values[name] = replace(getattr(default, name), **sub)
+    return replace(default, **values)

@@ -11,12 +11,18 @@ highway-env is the base here, overridden only where it is slow or leaks state:
   predicts all vehicles at constant velocity at once and lets the lower-priority one yield.
 - ``IntersectionEnv`` sets IDM parameters on the *class*, for the whole process. Here every
   behaviour parameter is an instance attribute drawn per vehicle (``BehaviourRanges``).
+
+Two traffic profiles (``EnvConfig.traffic_profile``): ``"default"``, this project's traffic since
+its start (placed once, gentle, with a "committed" right of way), and ``"paper"``
+(``PaperTraffic``): highway-env's own envs as the paper used them, continuous inflow
+(``Inflow``), priority-only yielding and highway-env's IDM / MOBIL parameters, calibrated with
+vanilla MPPI against the paper's Table I (``benchmarks/results/paper_traffic.md``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from highway_env.road.road import Road
@@ -33,7 +39,10 @@ from holo_env.validation import is_finite_real
 class BehaviourRanges:
     """Uniform ranges of per-vehicle IDM / MOBIL parameters (highway-env's names, set per instance).
 
-    Centred on highway-env's defaults, scaled to the 0-10 m/s speeds of these urban scenarios.
+    The defaults are the "default" traffic profile's: gentler than highway-env's (its IDMVehicle has
+    comfort acceleration 3 / -5 m/s^2, jam distance 10 m, time headway 1.5 s, politeness 0, MOBIL
+    gain 0.2 m/s^2; ``IntersectionEnv`` sets 6 / -3 m/s^2 and 7 m), with target speeds for the
+    0-10 m/s of these urban scenarios. ``HIGHWAY_ENV_BEHAVIOUR`` is highway-env's own.
     """
 
     target_speed: tuple[float, float] = (4.0, 9.0)  # [m/s]
@@ -70,6 +79,219 @@ _BEHAVIOUR_BOUNDS = {
     "politeness": (lambda v: 0 <= v <= 1, "[0, 1]", "MOBIL's politeness factor"),
     "lane_change_min_acc_gain": (lambda v: v >= 0, "[0, inf)", "m/s^2, MOBIL's threshold"),
 }
+
+
+# highway-env 1.12.1 ``vehicle/behavior.py`` ``IDMVehicle`` class defaults (DELTA is drawn in
+# DELTA_RANGE by ``randomize_behavior``); target speeds are the scenario's, set by ``ScenarioTraffic``.
+HIGHWAY_ENV_BEHAVIOUR = BehaviourRanges(
+    target_speed=(7.0, 9.0),  # highway-env's intersection-v0 spawns at 8 +- 1 m/s; see ScenarioTraffic
+    time_wanted=(1.5, 1.5),  # TIME_WANTED = 1.5 s
+    distance_wanted=(10.0, 10.0),  # DISTANCE_WANTED = 5 + LENGTH = 10 m
+    comfort_acc_max=(3.0, 3.0),  # COMFORT_ACC_MAX = 3 m/s^2
+    comfort_acc_min=(-5.0, -5.0),  # COMFORT_ACC_MIN = -5 m/s^2
+    delta=(3.5, 4.5),  # DELTA_RANGE = [3.5, 4.5]
+    politeness=(0.0, 0.0),  # POLITENESS = 0
+    lane_change_min_acc_gain=(0.2, 0.2),  # LANE_CHANGE_MIN_ACC_GAIN = 0.2 m/s^2
+)
+
+
+@dataclass(frozen=True)
+class ScenarioTraffic:
+    """One scenario's traffic on the "paper" profile (``PaperTraffic``).
+
+    Inflow is a Poisson process per source (an approach, a ring entry, a highway lane or the ramp):
+    each simulation step a source spawns with probability ``inflow_rate * dt`` a vehicle at
+    ``inflow_s`` of its lane, dropped when it would come closer than ``inflow_gap`` to any vehicle
+    (highway-env's ``IntersectionEnv._spawn_vehicle``: p = 0.6 per 1 Hz step, dropped within 15 m).
+    Vehicles leave the map at the end of a dead-end lane (``FastRoad.remove_finished_vehicles``).
+    """
+
+    behaviour: BehaviourRanges = HIGHWAY_ENV_BEHAVIOUR
+    """IDM / MOBIL ranges of this scenario's traffic (highway-env's, see each scenario's profile)."""
+    initial_count: tuple[int, int] = (0, 0)
+    """Vehicles placed at reset, drawn uniformly in the range (before ``warmup``); per lane in
+    Straight and Merge (on the highway; the ramp has 0-2), in all in the Roundabout and the Intersection."""
+    inflow_rate: float = 0.0
+    """[1/s] spawn rate per source."""
+    inflow_gap: float = 15.0
+    """[m] a spawn closer than this to any vehicle (the ego included) is dropped (highway-env: 15 m)."""
+    inflow_s: float = 5.0
+    """[m] where on its source lane a vehicle enters (highway-env: 5 m into the approach)."""
+    entry_speed: tuple[float, float] = (0.8, 1.0)
+    """Speed of a new vehicle as a share of its target speed, drawn uniformly."""
+    warmup: float = 0.0
+    """[s] traffic simulated before the ego appears (highway-env's intersection: 3 s)."""
+    time_limit: float = 20.0
+    """[s] episode truncation on this profile."""
+
+    def __post_init__(self):
+        low, high = self.initial_count
+        if not (isinstance(low, int) and isinstance(high, int) and 0 <= low <= high <= 40):
+            raise ValueError(f"ScenarioTraffic.initial_count must be (low, high) integers with "
+                             f"0 <= low <= high <= 40, got {self.initial_count!r}")
+        for name, low_bound in (("inflow_rate", 0.0), ("inflow_s", 0.0), ("warmup", 0.0)):
+            value = getattr(self, name)
+            if not (is_finite_real(value) and low_bound <= value <= 100.0):
+                raise ValueError(f"ScenarioTraffic.{name} must be in [{low_bound:g}, 100], got {value!r}")
+        if not (is_finite_real(self.inflow_gap) and VEHICLE_LENGTH <= self.inflow_gap <= 100.0):
+            raise ValueError(f"ScenarioTraffic.inflow_gap must be in [{VEHICLE_LENGTH:g}, 100] m (at least "
+                             f"a vehicle length, so no spawn overlaps), got {self.inflow_gap!r}")
+        lo, hi = self.entry_speed
+        if not (is_finite_real(lo) and is_finite_real(hi) and 0.0 <= lo <= hi <= 1.0):
+            raise ValueError(f"ScenarioTraffic.entry_speed must be (low, high) in [0, 1], got {self.entry_speed!r}")
+        if not (is_finite_real(self.time_limit) and self.time_limit > 0):
+            raise ValueError(f"ScenarioTraffic.time_limit must be > 0 s, got {self.time_limit!r}")
+
+
+def _behaviour(**changes) -> BehaviourRanges:
+    return replace(HIGHWAY_ENV_BEHAVIOUR, **changes)
+
+
+@dataclass(frozen=True)
+class PaperTraffic:
+    """The "paper" traffic profile: highway-env 1.12.1's envs at the paper's ego speeds.
+
+    Each value says where it comes from: a highway-env file and default, or "calibrated" with the
+    step of ``benchmarks/results/paper_traffic.md`` that set it (vanilla MPPI with the paper's
+    setup against the paper's Table I: Straight 85, Merge 59, Roundabout 56, Intersection 31).
+    Stock highway and merge traffic drives at 20-31 m/s, which the paper's ego (v* = 9 m/s) could
+    never keep up with: there the target speeds stay under the 10 m/s limit of these roads.
+    """
+
+    straight: ScenarioTraffic = ScenarioTraffic(
+        behaviour=_behaviour(target_speed=(4.0, 9.0)),  # the default profile's speeds (issue 36: "as today")
+        initial_count=(1, 3),  # per lane: the default profile's n_lanes..3*n_lanes
+        inflow_rate=0.05,  # calibrated (step 0): a slow trickle from the road's start per lane
+        inflow_s=0.0,
+        time_limit=20.0)  # farthest goal ~120 m: 13 s at 9 m/s (highway-v0: 40 s at 20-30 m/s)
+    merge: ScenarioTraffic = ScenarioTraffic(
+        behaviour=_behaviour(target_speed=(6.0, 9.0)),  # under the 10 m/s limit (merge-v0: 29-31.5 m/s)
+        initial_count=(1, 3),  # per lane: the default profile's n_lanes..3*n_lanes (merge-v0: 3 on 2 lanes)
+        inflow_rate=0.1,  # calibrated (step 0), per highway lane and ramp
+        inflow_s=0.0,
+        time_limit=36.0)  # farthest goal ~270 m at 9 m/s: 30 s (merge-v0: 40 s)
+    roundabout: ScenarioTraffic = ScenarioTraffic(
+        behaviour=_behaviour(target_speed=(7.0, 9.0)),  # under the limit (roundabout-v0: 16 +- 2 m/s)
+        initial_count=(2, 8),  # the default profile's (roundabout-v0: 4-5)
+        inflow_rate=0.1,  # calibrated (step 0), per approach
+        inflow_s=0.0,
+        time_limit=25.0)  # farthest goal (exit 3) ~180 m: 20 s at 9 m/s (roundabout-v0: 11-17 s)
+    intersection: ScenarioTraffic = ScenarioTraffic(
+        # intersection_env.py _make_vehicles: DISTANCE_WANTED 7, COMFORT_ACC_MAX 6, COMFORT_ACC_MIN -3
+        behaviour=_behaviour(distance_wanted=(7.0, 7.0), comfort_acc_max=(6.0, 6.0), comfort_acc_min=(-3.0, -3.0)),
+        initial_count=(6, 10),  # intersection-v0: 9 draws with p = 0.6 (mean 5.4) + the challenger
+        inflow_rate=0.3,  # intersection-v0: p = 0.6 per 1 Hz step over 4 approaches (0.15); calibrated (step 1)
+        inflow_gap=15.0,  # intersection_env.py _spawn_vehicle: dropped within 15 m
+        inflow_s=5.0,  # intersection_env.py _spawn_vehicle: longitudinal 5 + N(0, 1) m
+        warmup=3.0,  # intersection_env.py _make_vehicles: simulation_steps = 3 [s]
+        time_limit=14.0)  # intersection-v0 "duration": 13 s; farthest goal ~97 m: 10.8 s at 9 m/s
+    intersection_challenger: bool = True
+    """intersection_env.py ``_make_vehicles``: a "challenger" on a crossing approach, going straight,
+    timed to meet the ego at the conflict point (here: from the approach whose straight path crosses
+    every turn of the ego, as far from the junction as the ego at v*)."""
+    intersection_ego_distance: tuple[float, float] = (30.0, 40.0)
+    """[m] ego before the stop line (intersection-v0: 60 + 5 N(1, 1) m into a 100 m approach, ~35 m)."""
+    ego_speed: tuple[float, float] = (3.0, 9.0)
+    """[m/s] the ego's initial speed, drawn uniformly (the default profile's)."""
+    merge_sections: tuple[float, float, float, float] = (150.0, 80.0, 80.0, 150.0)
+    """[m] ramp, converge, merge, after (merge_env.py ``_make_road``: ends = [150, 80, 80, 150])."""
+    priority_only: bool = True
+    """Yield by lane priority, then the one behind (highway-env's ``RegulatedRoad.respect_priorities``):
+    no "committed" right of way for a vehicle (the ego) that entered against priority."""
+
+    def __post_init__(self):
+        for name in ("straight", "merge", "roundabout", "intersection"):
+            if not isinstance(getattr(self, name), ScenarioTraffic):
+                raise ValueError(f"PaperTraffic.{name} must be a ScenarioTraffic, got {getattr(self, name)!r}")
+        lo, hi = self.intersection_ego_distance
+        if not (is_finite_real(lo) and is_finite_real(hi) and 5.0 <= lo <= hi <= 60.0):
+            raise ValueError(f"PaperTraffic.intersection_ego_distance must be (low, high) in [5, 60] m, "
+                             f"got {self.intersection_ego_distance!r}")
+        lo, hi = self.ego_speed
+        if not (is_finite_real(lo) and is_finite_real(hi) and 0.0 <= lo <= hi <= 10.0):
+            raise ValueError(f"PaperTraffic.ego_speed must be (low, high) in [0, 10] m/s, got {self.ego_speed!r}")
+        sections = tuple(self.merge_sections)
+        if not (len(sections) == 4 and all(is_finite_real(x) and 20.0 <= x <= 500.0 for x in sections)):
+            raise ValueError(f"PaperTraffic.merge_sections must be 4 lengths in [20, 500] m (ramp, converge, "
+                             f"merge, after), got {self.merge_sections!r}")
+
+    def scenario(self, name: str) -> ScenarioTraffic:
+        return getattr(self, name)
+
+    @property
+    def time_limits(self) -> dict[str, float]:
+        """[s] the profile's time limit per scenario (``EnvConfig.time_limit`` when not given)."""
+        return {name: self.scenario(name).time_limit for name in ("straight", "merge", "roundabout", "intersection")}
+
+
+class Inflow:
+    """Continuous inflow: vehicles entering at ``ScenarioTraffic.inflow_s`` of each source lane.
+
+    :param sources: ``(lane_index, destinations)`` per source; ``destinations`` the nodes a new
+        vehicle plans a route to (one drawn), ``()`` for none (it follows the road).
+    :param rng: the inflow's own generator (drawn from the episode's at reset).
+    ``attempts`` / ``spawned`` count the Poisson arrivals and the vehicles that entered (in all,
+    and per source in ``attempts_by_source`` / ``spawned_by_source``).
+    """
+
+    def __init__(self, road: "FastRoad", sources, traffic: ScenarioTraffic, rng: np.random.Generator):
+        self.sources = [(lane_index, tuple(destinations)) for lane_index, destinations in sources]
+        self.traffic = traffic
+        self.rng = rng
+        self.attempts_by_source = [0] * len(self.sources)
+        self.spawned_by_source = [0] * len(self.sources)
+
+    @property
+    def attempts(self) -> int:
+        return sum(self.attempts_by_source)
+
+    @property
+    def spawned(self) -> int:
+        return sum(self.spawned_by_source)
+
+    def step(self, road: "FastRoad", dt: float) -> None:
+        p = self.traffic.inflow_rate * dt
+        if p <= 0:
+            return
+        for i, (lane_index, destinations) in enumerate(self.sources):
+            if self.rng.uniform() < p:
+                self.attempts_by_source[i] += 1
+                if spawn_vehicle(road, self.rng, self.traffic, lane_index, self.traffic.inflow_s,
+                                 destinations, self.traffic.inflow_gap) is not None:
+                    self.spawned_by_source[i] += 1
+
+
+def spawn_vehicle(road: "FastRoad", rng: np.random.Generator, traffic: ScenarioTraffic, lane_index,
+                  s: float, destinations=(), gap: float = 15.0, speed_share=None):
+    """One IDM vehicle at ``s`` on a lane, unless a vehicle (the ego included) is in the way (then ``None``).
+
+    In the way: within ``gap`` and in this lane or overlapping it (highway-env drops a spawn within
+    15 m of any vehicle; its approaches are far apart, here the neighbour lanes of a multi-lane road
+    are 4 m away), or, anywhere else, overlapping the new vehicle's box grown by 1 m on each side.
+    """
+    lane = road.network.get_lane(lane_index)
+    position = lane.position(s, 0.0)
+    heading = lane.heading_at(s)
+    band = 0.5 * lane.width_at(s) + 0.5 * VEHICLE_WIDTH  # a vehicle centred closer overlaps the lane
+    for v in road.vehicles:
+        distance = float(np.hypot(*(v.position - position)))
+        if distance >= gap:
+            continue
+        if abs(lane.local_coordinates(v.position)[1]) < band or rectangles_overlap(
+                position[None], np.array([heading]), np.array([[VEHICLE_LENGTH + 2.0, VEHICLE_WIDTH + 2.0]]),
+                v.position[None], np.array([v.heading]), np.array([[v.LENGTH, v.WIDTH]]))[0]:
+            return None
+    vehicle = TrafficVehicle(road, position, heading, 0.0)
+    vehicle.set_behaviour(rng, traffic.behaviour)
+    share = rng.uniform(*traffic.entry_speed) if speed_share is None else speed_share
+    vehicle.speed = share * vehicle.target_speed
+    vehicle.lane_index = lane_index
+    vehicle.lane = lane
+    vehicle.target_lane_index = lane_index
+    if destinations:
+        vehicle.plan_route_to(destinations[rng.integers(len(destinations))])
+    road.vehicles.append(vehicle)
+    return vehicle
 
 
 LOCAL_SEARCH_LIMIT = 4.0  # [m] beyond this lane distance a vehicle's lane is searched map-wide
@@ -281,16 +503,23 @@ class FastRoad(Road):
     :param lane_graph: the scenario's lane graph (vehicles use it for their lane search).
     :param regulate: resolve predicted conflicts by making the lower-priority vehicle yield
         (intersection, roundabout), as highway-env's ``RegulatedRoad`` but vectorised.
+    :param priority_only: a conflict with the ego is resolved by lane priority, then the one behind
+        (highway-env's ``RegulatedRoad.respect_priorities``); else (the default profile) a vehicle
+        past a fork, the ego included, is committed and the other yields.
+    ``inflow``: an ``Inflow`` the road steps after its vehicles (``None``: no inflow).
     """
 
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
     REGULATION_INTERVAL = 0.4  # [s] between conflict checks (highway-env's 2 Hz gives 0.4 s at 5 Hz)
 
-    def __init__(self, network, lane_graph: LaneGraph, np_random, regulate: bool = False):
+    def __init__(self, network, lane_graph: LaneGraph, np_random, regulate: bool = False,
+                 priority_only: bool = False):
         super().__init__(network=network, np_random=np_random)
         self.lane_graph = lane_graph
         self.regulate = regulate
+        self.priority_only = priority_only
+        self.inflow: Inflow | None = None
         self.steps = 0
 
     def step(self, dt: float) -> None:
@@ -303,6 +532,8 @@ class FastRoad(Road):
             vehicle.step(dt)
         self.check_collisions()
         self.remove_finished_vehicles()
+        if self.inflow is not None:
+            self.inflow.step(self, dt)
 
     def _poses(self, objects):
         position = np.array([o.position for o in objects]).reshape(-1, 2)
@@ -393,15 +624,36 @@ class FastRoad(Road):
             xy[follows], heading[follows] = predict_along_route(graph, [vehicles[i] for i in follows], times)
         return xy, heading
 
-    def _yielding_vehicle(self, v1: Vehicle, v2: Vehicle) -> Vehicle:
-        """A vehicle past a fork (inside the intersection, on the ring past an exit) is committed:
-        the other yields. Otherwise lane priority decides, then the one behind yields."""
+    def _yielding_vehicle(self, v1: Vehicle, v2: Vehicle) -> Vehicle | None:
+        """Which of a conflicting pair yields (``None``: neither).
+
+        Default profile: a vehicle past a fork (inside the intersection, on the ring past an exit),
+        the ego included, is committed and the other yields; otherwise lane priority decides, then
+        the one behind yields.
+
+        ``priority_only`` (paper profile): only *traffic* past a fork is committed (of two such, the
+        one behind waits); the ego is never committed, so traffic gives way to it by lane priority
+        only, then the one behind yields, as highway-env's ``RegulatedRoad.respect_priorities``.
+        Measured on 60 Intersection episodes of traffic alone (seeds 500000 on): with priority
+        deciding inside the junction too, vehicles yielded across others' paths (crashes between
+        traffic in 2 of 3 runs of 100 s); with neither of two inside vehicles yielding, 20 of 60
+        episodes had a crash between traffic; with the one behind waiting, 5 of 60 (and 4 of 60 a
+        standstill inside the junction); also treating traffic too close to stop before its stop
+        line as committed gave 7 and 9.
+        """
         graph = self.lane_graph
-        c1 = graph.after_fork[graph.lane_number[v1.lane_index]]
-        c2 = graph.after_fork[graph.lane_number[v2.lane_index]]
+        if self.priority_only:
+            c1, c2 = (isinstance(v, TrafficVehicle) and graph.after_fork[graph.lane_number[v.lane_index]]
+                      for v in (v1, v2))
+            if c1 and c2:  # both inside: the one behind waits
+                return v1 if v1.front_distance_to(v2) > v2.front_distance_to(v1) else v2
+        else:
+            c1 = graph.after_fork[graph.lane_number[v1.lane_index]]
+            c2 = graph.after_fork[graph.lane_number[v2.lane_index]]
         if c1 != c2:
             return v2 if c1 else v1
         p1, p2 = v1.lane.priority, v2.lane.priority
         if p1 != p2:
             return v2 if p1 > p2 else v1
         return v1 if v1.front_distance_to(v2) > v2.front_distance_to(v1) else v2
+

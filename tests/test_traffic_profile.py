@@ -68,6 +68,161 @@ def test_default_profile_is_bit_identical_to_the_recorded_episodes():
         assert got == want, f"{want['env_id']} seed {want['seed']}: the default profile changed"
 
 
+# ------------------------------------------------------------------ the paper profile
+from conftest import clear_traffic, place_ego  # noqa: E402
+
+from holo_env.config import EnvConfig  # noqa: E402
+from holo_env.geometry import rectangles_overlap  # noqa: E402
+from holo_env.traffic import PaperTraffic, TrafficVehicle, spawn_vehicle  # noqa: E402
+
+
+def stop(u) -> np.ndarray:
+    """Brake to a stop and hold it (never reversing)."""
+    return np.array([-min(5.0, max(u.ego.speed, 0.0) / 0.2), 0.0])
+
+
+def test_profile_names_and_ids():
+    with pytest.raises(ValueError, match=r"traffic_profile: unknown profile 'hard'; valid names are \['default', 'paper'\]"):
+        EnvConfig.from_kwargs(traffic_profile="hard")
+    paper = gym.make("holo/Intersection-v0", traffic_profile="paper").unwrapped
+    assert paper.config.traffic_profile == "paper"
+    assert paper.config.time_limit == PaperTraffic().time_limits
+    for env_id, scenario in holo_env.PAPER_TRAFFIC_IDS.items():
+        env = gym.make(env_id).unwrapped
+        assert env.config.traffic_profile == "paper"
+        assert env.config.scenarios == ((scenario,) if scenario else holo_env.SCENARIOS)
+    # the time limits follow the profile unless given
+    assert EnvConfig.from_kwargs(traffic_profile="paper", time_limit={"merge": 5.0}).time_limit["intersection"] == 14.0
+    assert EnvConfig.from_kwargs(traffic_profile="paper", time_limit={"merge": 5.0}).time_limit["merge"] == 5.0
+    assert EnvConfig.from_kwargs(EnvConfig(traffic_profile="paper"), traffic_profile="default").time_limit == \
+        EnvConfig().time_limit
+    with pytest.raises(ValueError, match="Unknown paper_traffic key"):
+        EnvConfig.from_kwargs(traffic_profile="paper", paper_traffic={"inflow": 1.0})
+
+
+def test_merge_paper_profile_has_highway_env_sections():
+    env = gym.make("holo/Merge-v0", traffic_profile="paper").unwrapped
+    env.reset(seed=0)
+    network = env.road.network
+    lengths = [network.get_lane(i).length for i in (("j", "k", 0), ("a", "b", 0), ("b", "c", 0), ("c", "d", 0))]
+    assert lengths == pytest.approx([150.0, 230.0, 80.0, 150.0])
+
+
+def test_inflow_enters_at_the_configured_rate_without_overlap():
+    rate, seconds = 0.1, 120.0
+    env = gym.make("holo/Straight-v0", traffic_profile="paper", time_limit={"straight": seconds},
+                   paper_traffic={"straight": {"inflow_rate": rate, "behaviour": {"target_speed": (8.0, 9.0)}}})
+    u = env.unwrapped
+    env.reset(seed=3)
+    u.road.vehicles.remove(u.ego)  # the traffic alone: a stopped ego would queue a lane back to its start
+    lanes = len(u.road.inflow.sources)
+    seen = {id(v) for v in u.road.vehicles}
+    entered_late = 0
+    for step in range(u.max_steps):
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        assert not any(v.crashed for v in u.road.vehicles)
+        for v in u.road.vehicles:
+            if id(v) not in seen:  # entered during this step: clear of every other vehicle's box
+                seen.add(id(v))
+                entered_late += step > u.max_steps * 2 // 3
+                others = [o for o in u.road.vehicles if o is not v]
+                assert not rectangles_overlap(
+                    v.position[None], np.array([v.heading]), np.array([[v.LENGTH, v.WIDTH]]),
+                    np.array([o.position for o in others]), np.array([o.heading for o in others]),
+                    np.array([[o.LENGTH, o.WIDTH] for o in others])).any()
+                assert min(np.hypot(*(o.position - v.position)) for o in others
+                           if abs(o.position[1] - v.position[1]) < 1.0) >= 15.0 - 9.0 * 0.2  # the gap, less a step
+        if terminated or truncated:
+            break
+    inflow = u.road.inflow
+    # a Bernoulli draw per source and simulation step: Binomial(n, rate * dt), mean rate * seconds * lanes
+    n, p = lanes * seconds / u.config.simulation_dt, rate * u.config.simulation_dt
+    assert abs(inflow.attempts - n * p) < 4 * np.sqrt(n * p * (1 - p)), (inflow.attempts, n * p)
+    assert inflow.spawned >= 0.7 * inflow.attempts  # dropped only within the gap of another vehicle
+    assert entered_late > 0  # the inflow keeps going
+
+
+def test_spawn_is_dropped_near_any_vehicle():
+    env = gym.make("holo/Straight-v0", traffic_profile="paper").unwrapped
+    env.reset(seed=0)
+    clear_traffic(env)
+    traffic = env.config.paper_traffic.straight
+    lane = env.ego.lane_index
+    s = env.ego.lane.local_coordinates(env.ego.position)[0]
+    rng = np.random.default_rng(0)
+    assert spawn_vehicle(env.road, rng, traffic, lane, s + 10.0, gap=15.0) is None  # near the ego
+    assert spawn_vehicle(env.road, rng, traffic, lane, s + 20.0, gap=15.0) is not None
+    assert spawn_vehicle(env.road, rng, traffic, lane, s + 30.0, gap=15.0) is None  # near that one
+
+
+def test_inflow_vehicles_leave_the_map_and_the_list_does_not_grow():
+    # its own rate, so that the calibration of the profile does not move this test
+    env = gym.make("holo/Intersection-v0", traffic_profile="paper", time_limit={"intersection": 100.0},
+                   paper_traffic={"intersection": {"inflow_rate": 0.15}})
+    u = env.unwrapped
+    env.reset(seed=2)  # traffic that flows for 100 s (in 4 of seeds 0-7 a crash or a standstill
+    # between traffic vehicles blocks the junction within 100 s: docs/environment.md)
+    u.road.vehicles.remove(u.ego)  # the traffic alone (a stopped ego would queue its approach full)
+    counts = []
+    for _ in range(u.max_steps):
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        counts.append(len(u.road.vehicles))
+        graph = u.lane_graph
+        for v in u.road.vehicles:  # no vehicle lingers past the end of a map exit
+            if isinstance(v, TrafficVehicle) and not graph.successors[graph.lane_number[v.lane_index]]:
+                assert not v.lane.after_end(v.position)
+        if terminated or truncated:
+            break
+    assert truncated
+    entered, now = counts[0] + u.road.inflow.spawned, counts[-1]
+    assert entered - now >= 20  # many left the map ...
+    half = len(counts) // 2
+    assert max(counts[half:]) <= max(counts[:half]) + 4, counts  # ... and the list stays bounded
+
+
+def _crossing(env, minor, major):
+    """The point where lane ``minor`` crosses lane ``major``, and its coordinate along ``minor``."""
+    a, b = env.road.network.get_lane(minor), env.road.network.get_lane(major)
+    s = np.linspace(0.0, a.length, 400)
+    points = np.array([a.position(x, 0.0) for x in s])
+    lateral = np.array([abs(b.local_coordinates(p)[1]) for p in points])
+    k = int(np.argmin(lateral))
+    return points[k], s[k]
+
+
+@pytest.mark.parametrize("profile", ["paper", "default"])
+def test_main_road_traffic_gives_way_to_an_ego_against_priority_only_on_the_default_profile(profile):
+    """The ego enters from the minor road (priority 1 < 3) at 2 m/s, 6 m before the main road's path,
+    as a main-road car comes at 8 m/s, 25 m before its stop line: both would be there in ~3 s."""
+    env = gym.make("holo/Intersection-v0", traffic_profile=profile, traffic_density=0.0)
+    u = env.unwrapped
+    env.reset(seed=0)
+    clear_traffic(u)
+    minor, major = ("ir0", "il2", 0), ("ir1", "il3", 0)
+    _, s = _crossing(u, minor, major)
+    lane = u.road.network.get_lane(minor)
+    place_ego(env, lane.position(s - 6.0, 0.0), lane.heading_at(s - 6.0), 2.0)
+    assert u.ego.lane_index == minor and u.ego.lane.priority < u.road.network.get_lane(major).priority
+    approach = u.road.network.get_lane(("o1", "ir1", 0))
+    car = TrafficVehicle(u.road, approach.position(approach.length - 25.0, 0.0), approach.heading_at(0.0), 8.0)
+    car.set_behaviour(np.random.default_rng(0), u.config.paper_traffic.intersection.behaviour)
+    car.target_speed = car.cruise_speed = car.speed = 8.0
+    car.lane_index = car.target_lane_index = ("o1", "ir1", 0)
+    car.lane = approach
+    car.plan_route_to("o3")
+    u.road.vehicles.append(car)
+    yielded, lowest_on_approach = False, car.speed
+    # until 5 m before its stop line (closer, its IDM sees the ego in the lane it enters)
+    while car.lane_index[0] == "o1" and approach.local_coordinates(car.position)[0] < approach.length - 5.0:
+        env.step(np.zeros(2))  # the ego drives on at 2 m/s
+        yielded |= bool(getattr(car, "is_yielding", False))
+        lowest_on_approach = min(lowest_on_approach, car.speed)
+    if profile == "default":  # the ego past the fork is "committed": the main road gives way
+        assert yielded and lowest_on_approach < 6.0
+    else:  # priority only, as highway-env: the car keeps its speed (its IDM brakes only for a vehicle in its lane)
+        assert not yielded and lowest_on_approach > 7.5
+
+
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
     FIXTURE.write_text(json.dumps({
         "about": "Episodes of the default traffic profile, recorded by `python tests/test_traffic_profile.py "

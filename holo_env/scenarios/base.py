@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Callable
 
@@ -12,7 +12,7 @@ from highway_env.road.road import RoadNetwork
 from holo_env.config import EnvConfig
 from holo_env.geometry import VEHICLE_LENGTH
 from holo_env.lane_graph import LaneGraph, LaneIndex
-from holo_env.traffic import EgoVehicle, FastRoad, TrafficVehicle
+from holo_env.traffic import BehaviourRanges, EgoVehicle, FastRoad, Inflow, ScenarioTraffic, TrafficVehicle
 
 SPEED_LIMIT = 10.0  # [m/s] urban roads: the paper's speed grid tops at 9 m/s
 LANE_WIDTH = 4.0  # [m] highway-env's default
@@ -51,10 +51,10 @@ def cached_layout(build_network: Callable[..., RoadNetwork], *args) -> tuple[Roa
 
 
 def make_road(layout: tuple[RoadNetwork, LaneGraph], rng: np.random.Generator,
-              regulate: bool = False) -> FastRoad:
+              regulate: bool = False, priority_only: bool = False) -> FastRoad:
     """A fresh road (no vehicles) on a layout from ``cached_layout``."""
     network, graph = layout
-    return FastRoad(network, graph, rng, regulate=regulate)
+    return FastRoad(network, graph, rng, regulate=regulate, priority_only=priority_only)
 
 
 def place_ego(road: FastRoad, lane_index: LaneIndex, s: float, speed: float) -> EgoVehicle:
@@ -83,11 +83,13 @@ def traffic_count(rng: np.random.Generator, low: int, high: int, config: EnvConf
 def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
                   slots: list[tuple[LaneIndex, float, float]], count: int,
                   destinations: list[str] | None = None, min_gap: float = 12.0,
-                  keep_clear: np.ndarray | None = None, clear_radius: float = 15.0) -> None:
+                  keep_clear: np.ndarray | None = None, clear_radius: float = 15.0,
+                  behaviour: BehaviourRanges | None = None) -> None:
     """Spawn ``count`` IDM vehicles, each on a random slot ``(lane, s_min, s_max)``.
 
     Vehicles keep ``min_gap`` [m] from each other and ``clear_radius`` from ``keep_clear`` (the
     ego) so that no episode starts in a collision; a draw that cannot satisfy it is skipped.
+    ``behaviour``: their IDM / MOBIL ranges (``None``: ``config.behaviour``, the default profile's).
     """
     for _ in range(count):
         for _attempt in range(10):
@@ -101,7 +103,7 @@ def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
             if keep_clear is not None and np.linalg.norm(position - keep_clear) < clear_radius:
                 continue
             vehicle = TrafficVehicle(road, position, lane.heading_at(s), 0.0)
-            vehicle.set_behaviour(rng, config.behaviour)
+            vehicle.set_behaviour(rng, config.behaviour if behaviour is None else behaviour)
             vehicle.speed = rng.uniform(0.6, 1.0) * vehicle.target_speed
             vehicle.lane_index = lane_index
             vehicle.lane = lane
@@ -112,5 +114,36 @@ def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
             break
 
 
+# ---------------------------------------------------------------- the "paper" traffic profile
+def paper_traffic(config: EnvConfig, name: str) -> ScenarioTraffic:
+    """The scenario's ``PaperTraffic`` entry with its inflow rate scaled by ``traffic_density``."""
+    traffic = config.paper_traffic.scenario(name)
+    return replace(traffic, inflow_rate=traffic.inflow_rate * config.traffic_density)
+
+
+def paper_count(rng: np.random.Generator, traffic: ScenarioTraffic, config: EnvConfig) -> int:
+    """Initial vehicle count: uniform in ``traffic.initial_count``, scaled by ``traffic_density``."""
+    return traffic_count(rng, *traffic.initial_count, config)
+
+
+def start_inflow(road: FastRoad, rng: np.random.Generator, traffic: ScenarioTraffic, sources) -> None:
+    """Attach an ``Inflow`` with its own generator, drawn from the episode's (one draw)."""
+    road.inflow = Inflow(road, sources, traffic, np.random.default_rng(int(rng.integers(2**62))))
+
+
+def warm_up(road: FastRoad, seconds: float, config: EnvConfig) -> None:
+    """Simulate the traffic alone for ``seconds`` (before the ego is placed), as highway-env's intersection."""
+    for _ in range(int(round(seconds / config.simulation_dt))):
+        road.act()
+        road.step(config.simulation_dt)
+
+
+def clear_around(road: FastRoad, position: np.ndarray, radius: float, keep=()) -> None:
+    """Remove the traffic within ``radius`` of ``position`` (highway-env: "Prevent early collisions")."""
+    road.vehicles = [v for v in road.vehicles if any(v is k for k in keep)
+                     or np.linalg.norm(v.position - position) >= radius]
+
+
 __all__ = ["Scenario", "cached_layout", "make_road", "place_ego", "draw_goal", "spawn_traffic", "traffic_count",
-           "SPEED_LIMIT", "LANE_WIDTH", "VEHICLE_LENGTH"]
+           "SPEED_LIMIT", "LANE_WIDTH", "VEHICLE_LENGTH", "paper_traffic", "paper_count", "start_inflow", "warm_up",
+           "clear_around"]

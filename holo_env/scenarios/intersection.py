@@ -8,13 +8,17 @@ from highway_env.road.road import RoadNetwork
 
 from holo_env.config import EnvConfig
 from holo_env.lanes import FastCircularLane, FastStraightLane
-from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
-                                     place_ego, spawn_traffic, traffic_count)
+from holo_env.geometry import VEHICLE_LENGTH
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, clear_around, draw_goal,
+                                     make_road, paper_count, paper_traffic, place_ego, spawn_traffic, start_inflow,
+                                     traffic_count, warm_up)
+from holo_env.traffic import spawn_vehicle
 
 RIGHT_TURN_RADIUS = LANE_WIDTH + 5.0  # [m]
 LEFT_TURN_RADIUS = RIGHT_TURN_RADIUS + LANE_WIDTH  # [m]
 OUTER_DISTANCE = RIGHT_TURN_RADIUS + LANE_WIDTH / 2  # [m] from the centre to the stop line
 ACCESS_LENGTHS = (70.0, 80.0, 90.0, 100.0)  # [m] approach lengths drawn per episode
+EGO_REFERENCE_SPEED = 9.0  # [m/s] v*, the paper's top target speed (speed grid 0 / 4.5 / 9): the challenger's timing
 TURNS = {"right": -1, "left": 1, "straight": 2}  # exit corner = (entry corner + shift) % 4
 
 
@@ -52,6 +56,8 @@ def _network(access_length: float) -> RoadNetwork:
 
 def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     """Ego 10-40 m before the stop line of a random corner; goal 10-35 m down the chosen exit."""
+    if config.traffic_profile == "paper":
+        return _build_paper(rng, config)
     access_length = float(rng.choice(ACCESS_LENGTHS))
     road = make_road(cached_layout(_network, access_length), rng, regulate=True)
     corner = int(rng.integers(4))
@@ -71,5 +77,46 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
             spawn_traffic(road, rng, config, [((f"o{k}", f"ir{k}", 0), 0.0, access_length - 2.0)],
                           share, destinations=[f"o{j}" for j in range(4) if j != k],
                           keep_clear=ego.position, clear_radius=20.0)
+    return Scenario("intersection", road, road.lane_graph, ego, goal, region, turn,
+                    {"access_length": access_length, "corner": corner})
+
+
+def _build_paper(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """highway-env's ``IntersectionEnv._make_vehicles`` on this layout: traffic on the approaches only
+    (none on exits), a warm-up without the ego, the traffic within 20 m of the ego removed, a
+    challenger timed to meet the ego, then inflow on every approach; ego 30-40 m before the stop line."""
+    traffic = paper_traffic(config, "intersection")
+    profile = config.paper_traffic
+    access_length = float(rng.choice(ACCESS_LENGTHS))
+    road = make_road(cached_layout(_network, access_length), rng, regulate=True, priority_only=profile.priority_only)
+    corner = int(rng.integers(4))
+    turn = str(rng.choice(list(TURNS)))
+    exit_corner = (corner + TURNS[turn]) % 4
+    count = paper_count(rng, traffic, config)
+    for k, share in enumerate(rng.multinomial(count, [0.25] * 4)):
+        spawn_traffic(road, rng, config, [((f"o{k}", f"ir{k}", 0), 0.0, access_length - 2.0)], share,
+                      destinations=[f"o{j}" for j in range(4) if j != k], min_gap=traffic.inflow_gap,
+                      behaviour=traffic.behaviour)
+    warm_up(road, traffic.warmup, config)
+    ego_distance = rng.uniform(*profile.intersection_ego_distance)
+    ego = place_ego(road, (f"o{corner}", f"ir{corner}", 0), access_length - ego_distance,
+                    rng.uniform(*profile.ego_speed))
+    clear_around(road, ego.position, 20.0, keep=(ego,))  # intersection_env.py: "Prevent early collisions"
+    if profile.intersection_challenger:
+        # From the next corner, straight on: its path crosses the ego's straight and left turns and
+        # joins the ego's right-turn exit. As far from its stop line as it drives in the time the
+        # ego needs at v* (intersection_env.py: both ~35 m out, at 8 and ~9 m/s).
+        source = (corner + 1) % 4
+        target_speed = rng.uniform(*traffic.behaviour.target_speed)
+        distance = ego_distance * target_speed / EGO_REFERENCE_SPEED + rng.normal(0.0, 1.0)
+        s = float(np.clip(access_length - distance, 0.0, access_length - VEHICLE_LENGTH))
+        challenger = spawn_vehicle(road, rng, traffic, (f"o{source}", f"ir{source}", 0), s,
+                                   (f"o{(source + 2) % 4}",), gap=traffic.inflow_gap, speed_share=1.0)
+        if challenger is not None:
+            challenger.target_speed = challenger.cruise_speed = target_speed
+            challenger.speed = target_speed
+    goal, region = draw_goal(road, rng, (f"il{exit_corner}", f"o{exit_corner}", 0), 10.0, 35.0)
+    start_inflow(road, rng, traffic, [((f"o{k}", f"ir{k}", 0), [f"o{j}" for j in range(4) if j != k])
+                                      for k in range(4)])
     return Scenario("intersection", road, road.lane_graph, ego, goal, region, turn,
                     {"access_length": access_length, "corner": corner})

@@ -9,7 +9,8 @@ from highway_env.road.road import RoadNetwork
 from holo_env.config import EnvConfig
 from holo_env.lanes import FastCircularLane, FastStraightLane
 from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
-                                     place_ego, spawn_traffic, traffic_count)
+                                     paper_count, paper_traffic, place_ego, spawn_traffic, start_inflow,
+                                     traffic_count)
 
 RADIUS = 20.0  # [m] inner ring lane
 ALPHA = 24.0  # [deg] half-angle of an entry / exit on the ring
@@ -69,6 +70,8 @@ def _network(n_ring: int) -> RoadNetwork:
 
 def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     """Ego on a random approach 15-45 m before the entry arc; goal 5-30 m down exit 1, 2 or 3."""
+    if config.traffic_profile == "paper":
+        return _build_paper(rng, config)
     n_ring = int(rng.integers(1, 3))
     road = make_road(cached_layout(_network, n_ring), rng, regulate=True)
     entry = int(rng.integers(4))
@@ -85,5 +88,30 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     exits = [f"{d}xr" for d in DIRECTIONS]
     spawn_traffic(road, rng, config, ring + approaches, traffic_count(rng, 2, 8, config),
                   destinations=exits, keep_clear=ego.position, clear_radius=20.0)
+    return Scenario("roundabout", road, road.lane_graph, ego, goal, region, f"exit_{exit_number}",
+                    {"ring_lanes": n_ring, "entry": d_in, "exit": d_out})
+
+
+def _build_paper(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """The default layout, ego and goal; highway-env's IDM / MOBIL, priority-only yielding, and
+    inflow at the start of every approach (roundabout-v0 places 4-5 vehicles once)."""
+    traffic = paper_traffic(config, "roundabout")
+    n_ring = int(rng.integers(1, 3))
+    road = make_road(cached_layout(_network, n_ring), rng, regulate=True,
+                     priority_only=config.paper_traffic.priority_only)
+    entry = int(rng.integers(4))
+    exit_number = int(rng.integers(1, 4))
+    d_in, d_out = DIRECTIONS[entry], DIRECTIONS[(entry + exit_number) % 4]
+    entry_length = road.network.get_lane((f"{d_in}er", f"{d_in}es", 0)).length
+    ego = place_ego(road, (f"{d_in}er", f"{d_in}es", 0), entry_length - rng.uniform(15.0, 45.0),
+                    rng.uniform(*config.paper_traffic.ego_speed))
+    goal, region = draw_goal(road, rng, (f"{d_out}xs", f"{d_out}xr", 0), 5.0, 30.0)
+    ring = [((RING_NODES[k], RING_NODES[(k + 1) % 8], lane), 0.0, 10.0)
+            for k in range(8) for lane in range(n_ring)]
+    approaches = [((f"{d}er", f"{d}es", 0), 0.0, entry_length - 5.0) for d in DIRECTIONS if d != d_in]
+    exits = [f"{d}xr" for d in DIRECTIONS]
+    spawn_traffic(road, rng, config, ring + approaches, paper_count(rng, traffic, config), destinations=exits,
+                  keep_clear=ego.position, clear_radius=20.0, behaviour=traffic.behaviour)
+    start_inflow(road, rng, traffic, [((f"{d}er", f"{d}es", 0), exits) for d in DIRECTIONS])
     return Scenario("roundabout", road, road.lane_graph, ego, goal, region, f"exit_{exit_number}",
                     {"ring_lanes": n_ring, "entry": d_in, "exit": d_out})
