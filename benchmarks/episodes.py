@@ -117,6 +117,8 @@ def load_models(args) -> dict:
     Every model is checked as it loads: ``agents.model_files.ModelError`` names the path and the problem.
     """
     setup = resolve_setup(getattr(args, "setup", DEFAULT_SETUP), getattr(args, "set", None) or ())
+    if getattr(args, "name", None):
+        setup = replace(setup, name=args.name)
     device = getattr(args, "device", "cpu") or "cpu"
     if device != "cpu":
         setup = replace(setup, mppi=replace(setup.mppi, device=device))

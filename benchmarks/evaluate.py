@@ -63,6 +63,7 @@ import multiprocessing as mp
 import shlex
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -141,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--set", nargs="+", default=[], metavar="FIELD=VALUE",
         help="override fields of the setup, e.g. mppi.rate_weight=0.3 mppi.horizon=12 g_max_speedup=none; the fields: "
              + ", ".join(setup_fields()))
+    add("--name", default=None, help="the setup's name in records and reports (default: the preset and its overrides)")
     add("--sampler-seeds", type=int, nargs="+", default=[0], metavar="OFFSET",
         help="vanilla MPPI drives every episode once per offset, its sampler seeded with the episode's seed plus it "
              "(runs counted as models in the success ±; the methods with a learned model vary their models)")
@@ -292,6 +294,8 @@ def main(argv=None) -> None:
     except ModelError as error:
         parser.error(str(error))
     models.setdefault("setup", resolve_setup(args.setup, args.set))
+    if args.name:
+        models["setup"] = replace(models["setup"], name=args.name)
     models.setdefault("env_kwargs", {})
     validation, jobs = planned_jobs(args, models)
     started, commit = time.time(), git_commit()

@@ -1,0 +1,235 @@
+"""The ablation of the "ours" planner setup: ``python -m benchmarks.ablation --help``.
+
+From ``"ours"``, each extension removed alone (``agents.planning.setup.without``), and from
+``"paper"``, each added alone (``with_extension``), for vanilla MPPI and HOLO-MPPI on the benchmark's
+paired episodes. Each row is one ``benchmarks.evaluate`` run into ``<out>/<method>_<row>`` (resumed
+like any run); the report gives each row's success and its paired difference from its reference
+("ours" or "paper") with the 95% bootstrap interval over episodes (``benchmarks.compare``), and a
+figure of those differences.
+
+The rule, decided before the rows ran: an extension whose removal from "ours" costs nothing
+measurable leaves "ours": for both methods the success interval holds zero with a mean loss under
+``--negligible`` (0.5) points, and the mean control effort and comfort rise by less than ``--worse``
+(10%): two extensions exist for those metrics, not for success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from agents.planning.setup import OUR_EXTENSIONS, OURS, PAPER, with_extension, without
+from benchmarks.compare import method_difference
+from benchmarks.records import read_log, report_header
+
+# the row folder of each extension (short, stable: folders of earlier runs keep their names)
+SLUGS = {"route prediction": "route", "goal-lane term": "goal_lane", "road distance": "road_distance",
+         "brake samples": "brake", "meta-action samples": "meta_samples", "goal branch at forks": "goal_branch",
+         "control rate weight": "rate", "bounded g": "max_speedup"}
+METHOD_SLUGS = {"MPPI": "mppi", "HOLO-MPPI": "holo"}
+
+
+def rows() -> dict[str, tuple[str, object]]:
+    """``{row folder suffix: (label, PlannerSetup)}`` of the whole ablation, references first."""
+    table = {"ours": ("ours", OURS), "paper": ("paper", PAPER)}
+    table.update({f"no_{SLUGS[e]}": (f"ours without {e}", without(e)) for e in OUR_EXTENSIONS})
+    table.update({f"paper_{SLUGS[e]}": (f"paper + {e}", with_extension(e)) for e in OUR_EXTENSIONS})
+    return table
+
+
+def overrides_of(setup) -> list[str]:
+    """``--set`` words that give ``setup`` from the paper's."""
+    words = []
+    for key, value in setup.differences().items():
+        text = ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value).lower() \
+            if isinstance(value, bool) else str(value)
+        words.append(f"{key}={text}")
+    return words
+
+
+def run_row(method: str, suffix: str, args) -> None:
+    """One row: ``benchmarks.evaluate`` with the row's setup as the paper's plus overrides."""
+    from benchmarks import evaluate
+
+    label, setup = rows()[suffix]
+    models = ["--prior", *args.prior, "--world-model", args.world_model] if method == "HOLO-MPPI" else []
+    overrides = overrides_of(setup)
+    argv = ["--methods", method, *models, "--setup", "paper", *(["--set", *overrides] if overrides else []),
+            "--name", label,
+            "--episodes", str(args.episodes), "--seed", str(args.seed), "--workers", str(args.workers),
+            "--out", str(args.out / f"{METHOD_SLUGS[method]}_{suffix}")]
+    print(f"== {method}, {label}: python -m benchmarks.evaluate {shlex.join(argv)}", file=sys.stderr)
+    evaluate.main(argv)
+
+
+def row_records(out: Path, method: str, suffix: str) -> list[dict]:
+    """The row's records, each labelled by the row (its ``method`` the row's suffix)."""
+    return [{**r, "method": suffix, "setup": ""} for r in read_log(out / f"{METHOD_SLUGS[method]}_{suffix}" /
+                                                                     "episodes.jsonl") if r["method"] == method]
+
+
+def differences(out: Path, method: str) -> dict[str, dict]:
+    """``{row suffix: method_difference of the row against its reference}`` for the rows present."""
+    result = {}
+    references = {reference: row_records(out, method, reference) for reference in ("ours", "paper")}
+    for suffix in rows():
+        if suffix in ("ours", "paper"):
+            continue
+        reference = "ours" if suffix.startswith("no_") else "paper"
+        mine = row_records(out, method, suffix)
+        if not mine or not references[reference]:
+            continue
+        try:
+            result[suffix] = method_difference(references[reference] + mine, reference, suffix)
+        except ValueError:
+            continue
+    return result
+
+
+def control_change(out: Path, method: str, suffix: str, reference: str) -> dict[str, float]:
+    """``{"effort", "comfort"}``: the row's mean over the episodes both drove relative to the reference's, minus 1."""
+    ours = {(r["scenario"], r["episode"]): r for r in row_records(out, method, reference)}
+    mine = {(r["scenario"], r["episode"]): r for r in row_records(out, method, suffix)}
+    common = sorted(set(ours) & set(mine))
+    if not common:
+        return {}
+    return {k: sum(mine[e][k] for e in common) / max(1e-9, sum(ours[e][k] for e in common)) - 1
+            for k in ("effort", "comfort")}
+
+
+def verdicts(out: Path, found: dict[str, dict[str, dict]], negligible: float, worse: float) -> dict[str, str]:
+    """``{extension: "kept (...)" | "leaves ours" | "not measured for every method"}`` by the module's rule."""
+    verdict = {}
+    for extension in OUR_EXTENSIONS:
+        suffix = f"no_{SLUGS[extension]}"
+        measured = {m: found[m][suffix]["overall"] for m in found if "overall" in found[m].get(suffix, {})}
+        if len(measured) < len(found) or not measured:
+            verdict[extension] = "not measured for every method"
+            continue
+        reasons = []
+        for method, d in measured.items():
+            if not (d["ci_episodes"][0] <= 0 <= d["ci_episodes"][1] and -d["difference"] < negligible):
+                reasons.append(f"{method} success")
+            reasons += [f"{method} {k} +{100 * v:.0f}%" for k, v in control_change(out, method, suffix, "ours").items()
+                        if v >= worse]
+        verdict[extension] = f"kept ({', '.join(reasons)})" if reasons else "leaves ours"
+    return verdict
+
+
+def render(out: Path, methods: list[str], negligible: float, worse: float, command: str) -> str:
+    found = {m: differences(out, m) for m in methods}
+    labels = rows()
+    lines = ["# Ablation of the planner setups", "", f"- Command: `{command}`",
+             "- Each row: one `benchmarks.evaluate` run of the benchmark's paired episodes (seeds from 200000, 100 per "
+             "scenario), HOLO-MPPI with one prior (`--prior`) and vanilla MPPI with sampler seed 0; the difference is "
+             "the row's success minus its reference's (\"ours\" for the rows without an extension, \"paper\" for the "
+             "rows with one added), on the episodes both drove, with the 95% percentile-bootstrap interval over "
+             "episodes (`benchmarks.compare.method_difference`, 10,000 resamples).",
+             f"- Rule (decided before the rows ran): an extension whose removal costs nothing measurable leaves \"ours\": "
+             f"for both methods the success interval holds zero with a mean loss under {negligible:g} points, and the "
+             f"mean control effort and comfort (the paper's other two metrics) rise by less than {100 * worse:.0f}%.",
+             ""]
+    for method in methods:
+        lines += [f"## {method}", "", "| row | episodes | success (%) | S | M | R | I | effort | comfort | "
+                  "difference | 95% CI |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for suffix, (label, _) in labels.items():
+            records = row_records(out, method, suffix)
+            if not records:
+                continue
+            per = {s: 100 * sum(r["success"] for r in records if r["scenario"] == s) /
+                   max(1, sum(r["scenario"] == s for r in records)) for s in ("straight", "merge", "roundabout",
+                                                                           "intersection")}
+            overall = 100 * sum(r["success"] for r in records) / len(records)
+            d = found[method].get(suffix, {}).get("overall")
+            diff = f"{d['difference']:+.1f} | [{d['ci_episodes'][0]:+.1f}, {d['ci_episodes'][1]:+.1f}]" if d \
+                else " | "
+            effort, comfort = (sum(r[k] for r in records) / len(records) for k in ("effort", "comfort"))
+            lines.append(f"| {label} | {len(records)} | {overall:.1f} | " + " | ".join(f"{v:.0f}" for v in per.values())
+                         + f" | {effort:.2f} | {comfort:.2f} | {diff} |")
+        lines.append("")
+    lines += ["## Verdicts", "", "| extension | removed from ours | added to paper | verdict |", "|---|---|---|---|"]
+    for extension, verdict in verdicts(out, found, negligible, worse).items():
+        cells = []
+        for prefix in ("no_", "paper_"):
+            texts = [f"{m} {d['difference']:+.1f} [{d['ci_episodes'][0]:+.1f}, {d['ci_episodes'][1]:+.1f}]"
+                     for m in methods if (d := found[m].get(prefix + SLUGS[extension], {}).get("overall"))]
+            cells.append("; ".join(texts) or "not run")
+        lines.append(f"| {extension} | {cells[0]} | {cells[1]} | {verdict} |")
+    lines += ["", "## The runs", ""]
+    for method in methods:
+        for suffix in labels:
+            folder = out / f"{METHOD_SLUGS[method]}_{suffix}"
+            header = report_header(folder).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
+            if header:
+                lines += [f"### {method}, {labels[suffix][0]} (`{folder}`)", "", header, ""]
+    return "\n".join(lines) + "\n"
+
+
+def plot(out: Path, methods: list[str], path: Path) -> None:
+    """Horizontal bars of every row's difference from its reference, with its 95% interval."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    found = {m: differences(out, m) for m in methods}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    for ax, prefix, title in zip(axes, ("no_", "paper_"), ("removed from ours", "added to paper")):
+        names = list(OUR_EXTENSIONS)
+        for offset, (method, colour) in zip((-0.18, 0.18), zip(methods, ("tab:gray", "tab:blue"))):
+            for i, extension in enumerate(names):
+                d = found[method].get(prefix + SLUGS[extension], {}).get("overall")
+                if d is None:
+                    continue
+                low, high = d["ci_episodes"]
+                ax.barh(i + offset, d["difference"], height=0.34, color=colour,
+                        xerr=[[d["difference"] - low], [high - d["difference"]]], capsize=2,
+                        label=method if i == 0 or not ax.get_legend_handles_labels()[1].count(method) else None)
+        ax.axvline(0, color="black", linewidth=0.8)
+        ax.set_yticks(range(len(names)), names)
+        ax.set_title(f"one extension {title}")
+        ax.set_xlabel("success difference (points), 95% CI")
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles))
+        ax.legend(unique.values(), unique.keys(), fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--methods", nargs="+", default=["MPPI", "HOLO-MPPI"], choices=list(METHOD_SLUGS))
+    parser.add_argument("--rows", nargs="+", default=None, choices=list(rows()),
+                        help="the rows to run (default: all); the report renders every row present")
+    parser.add_argument("--prior", nargs="+", default=["models/prior_dagger.zip"])
+    parser.add_argument("--world-model", default="models/world_model.pt")
+    parser.add_argument("--episodes", type=int, default=100, help="per scenario")
+    parser.add_argument("--seed", type=int, default=200_000)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--negligible", type=float, default=0.5, help="[points] the rule's mean loss of success")
+    parser.add_argument("--worse", type=float, default=0.1, help="the rule's relative rise of effort or comfort")
+    parser.add_argument("--report-only", action="store_true", help="render the rows present, run nothing")
+    parser.add_argument("--out", type=Path, default=Path("runs/ablation"))
+    parser.add_argument("--report", type=Path, default=Path("benchmarks/results/ablation.md"))
+    parser.add_argument("--figure", type=Path, default=Path("docs/images/ablation.png"))
+    args = parser.parse_args(argv)
+    if not args.report_only:
+        for suffix in args.rows or list(rows()):
+            for method in args.methods:
+                if len(row_records(args.out, method, suffix)) >= 4 * args.episodes:
+                    continue  # done (perhaps by an earlier form of the command line: its folder keeps its name)
+                run_row(method, suffix, args)
+    command = "python -m benchmarks.ablation " + shlex.join(sys.argv[1:] if argv is None else argv)
+    text = render(args.out, args.methods, args.negligible, args.worse, command)
+    args.report.parent.mkdir(parents=True, exist_ok=True)
+    args.report.write_text(text)
+    plot(args.out, args.methods, args.figure)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
