@@ -160,6 +160,9 @@ def main(argv=None) -> None:
                         help="compare method B with method A over the pooled records of the runs")
     parser.add_argument("--labels", nargs=2, default=None, help="column labels of the two runs (default: folder names)")
     parser.add_argument("--cost", default=DEFAULT_COST, help="terminal-cost setting of the MPPI methods")
+    parser.add_argument("--setup", default=None,
+                        help="only the MPPI methods' records of this planner setup (e.g. ours, paper); records "
+                             "from before the named setups have none and are kept")
     parser.add_argument("--title", default=None, help="heading of the report")
     parser.add_argument("--report", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
@@ -167,8 +170,11 @@ def main(argv=None) -> None:
     for log in logs:
         if not log.exists():
             parser.error(f"{log} does not exist: pass the --out folder of a benchmarks.evaluate run")
+    def of_setup(records):
+        return [r for r in records if args.setup is None or r.get("setup", args.setup) == args.setup]
+
     if args.methods:
-        records = [r for log in logs for r in read_log(log)]
+        records = of_setup([r for log in logs for r in read_log(log)])
         try:
             table = method_table(records, *args.methods, args.cost)
         except ValueError as error:
@@ -183,7 +189,7 @@ def main(argv=None) -> None:
         if len(args.runs) != 2:
             parser.error("pass two runs (A and B), or --methods A B to compare two methods")
         labels = tuple(args.labels or (args.runs[0].name, args.runs[1].name))
-        table = comparison_table(read_log(logs[0]), read_log(logs[1]), labels, args.cost)
+        table = comparison_table(of_setup(read_log(logs[0])), of_setup(read_log(logs[1])), labels, args.cost)
         title = args.title or "Two runs on paired episodes"
         runs = [(f"{label} (`{run}`)", run) for label, run in zip(labels, args.runs)]
         footnote = ("*Success: goal reached without collision or leaving the road, on the episodes both runs drove "

@@ -1,6 +1,7 @@
 """``benchmarks.evaluate`` checks every model in the parent: a bad one fails in seconds, not in a
 pool that restarts its workers for ever."""
 
+import os
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -8,9 +9,15 @@ from types import SimpleNamespace
 import pytest
 
 from benchmarks import evaluate
-from benchmarks.evaluate import Job, main, run_job
+from benchmarks.episodes import Job, load_models
+from benchmarks.evaluate import main
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def given(path) -> str:
+    """A path as the error names it: relative when inside the working directory (records carry no machine paths)."""
+    return os.path.relpath(path) if Path(path).resolve().is_relative_to(Path.cwd().resolve()) else str(path)
 
 
 def refused(capsys, tmp_path, *options) -> str:
@@ -32,7 +39,7 @@ def test_a_missing_model_fails_fast_naming_the_path_as_given(tmp_path, capsys):
     assert "models/ folder" in error and "pip install -e ." in error  # where the shipped ones are
     # SB3 would load "prior_dqn" as "prior_dqn.zip" behind one's back: said, not done
     error = refused(capsys, tmp_path, "--prior", str(MODELS / "prior_dqn"))
-    assert f"there is {MODELS / 'prior_dqn'}.zip" in error
+    assert f"there is {given(MODELS / 'prior_dqn')}.zip" in error
 
 
 def test_a_corrupt_model_fails_fast(tmp_path, capsys):
@@ -46,9 +53,9 @@ def test_a_corrupt_model_fails_fast(tmp_path, capsys):
 
 def test_a_model_of_the_wrong_kind_fails_fast(tmp_path, capsys):
     error = refused(capsys, tmp_path, "--prior", str(MODELS / "sac.zip"))
-    assert f"--prior {MODELS / 'sac.zip'}: an SB3 SAC model; --prior takes a DQN" in error
+    assert f"--prior {given(MODELS / 'sac.zip')}: an SB3 SAC model; --prior takes a DQN" in error
     error = refused(capsys, tmp_path, "--sac", str(MODELS / "prior_bc.zip"))
-    assert f"--sac {MODELS / 'prior_bc.zip'}: an SB3 DQN model; --sac takes a SAC" in error
+    assert f"--sac {given(MODELS / 'prior_bc.zip')}: an SB3 DQN model; --sac takes a SAC" in error
     error = refused(capsys, tmp_path, "--prior", str(MODELS / "prior_bc.zip"), "--world-model",
                     str(MODELS / "prior_dqn.zip"))
     assert "an SB3 model zip (for --prior or --sac)" in error
@@ -57,7 +64,7 @@ def test_a_model_of_the_wrong_kind_fails_fast(tmp_path, capsys):
 def test_the_shipped_models_pass_the_check():
     args = SimpleNamespace(prior=[str(MODELS / "prior_bc.zip")], sac=[str(MODELS / "sac.zip")],
                            world_model=str(MODELS / "world_model.pt"))
-    models = evaluate.load_models(args)
+    models = load_models(args)
     assert {"prior", "sac", "world_model"} <= set(models) and len(models["by_path"]) == 2
 
 
@@ -67,4 +74,4 @@ def test_a_worker_that_cannot_load_fails_its_jobs_instead_of_restarting(tmp_path
     monkeypatch.setattr(evaluate, "_INIT_ERROR", "")
     evaluate._init_worker(SimpleNamespace(prior=[str(tmp_path / "missing.zip")], sac=[], world_model=""))
     with pytest.raises(RuntimeError, match="could not load the models: ModelError: --prior .*missing.zip: no such"):
-        run_job(Job("Prior", "straight", 0, 0, "-", str(tmp_path / "missing.zip")))
+        evaluate._worker_job(Job("Prior", "straight", 0, 0, "-", str(tmp_path / "missing.zip")))
