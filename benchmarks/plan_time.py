@@ -21,8 +21,10 @@ warm-up.
 Second table, the paper's Table III: one whole control step (observation in, control out) of
 every method on the same problems, interleaved: SAC and Prior (the network, plus ``g`` for the
 prior), MPPI, SAC + MPPI and HOLO-MPPI (``agents.holo_mppi.HoloMPPI``: the prior rolled out H
-steps through the world model, then MPPI), each planner also on its reference path (torch cost,
-TorchScript networks, batched ``g``: "(reference)"). Median +- std over all scenarios' calls, and
+steps through the world model, then MPPI) with the default planner setup, ``"ours"`` (its extra
+samples and route predictions included), again with the paper's setup (", paper setup"), and each
+on its reference path (torch cost, TorchScript networks, batched ``g``, "ours": "(reference)").
+The first table's MPPI call stays the paper's. Median +- std over all scenarios' calls, and
 the median per scenario. A method whose model file is missing is left out.
 
 Third table, the tools: each fast path against the path it replaces, one call at a time, pooled
@@ -49,27 +51,31 @@ import holo_env
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
 from agents.planning.mppi import MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, planning_reach
+from agents.planning.setup import PAPER
 from benchmarks.episodes import load_models, make_policy
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
+from holo_env.prediction import predict_paths
 
 NEIGHBOURS = 10
 REQUIRED_MS, GOAL_MS, GOAL_RATIO = 20.0, 3.0, 3.0
-HOLO_GOAL_MS = 10.0  # a whole HOLO-MPPI step (issue 6); the paper: 169 ms
-STEP_METHODS = ("SAC", "Prior", "MPPI", "SAC+MPPI", "HOLO-MPPI", "MPPI (reference)", "SAC+MPPI (reference)",
-                "HOLO-MPPI (reference)")
+HOLO_GOAL_MS = 10.0  # a whole HOLO-MPPI step with the default setup, "ours"; the paper: 169 ms
+PAPER_SETUP = ", paper setup"  # the planner methods again with the paper's setup (the others plan with "ours")
+STEP_METHODS = ("SAC", "Prior", "MPPI", "SAC+MPPI", "HOLO-MPPI", "MPPI" + PAPER_SETUP, "SAC+MPPI" + PAPER_SETUP,
+                "HOLO-MPPI" + PAPER_SETUP, "MPPI (reference)", "SAC+MPPI (reference)", "HOLO-MPPI (reference)")
 PAPER_STEP_MS = {"SAC": "1.96 ± 0.29", "Prior": "1.64 ± 0.18", "MPPI": "130 ± 16", "SAC+MPPI": "157 ± 16",
                  "HOLO-MPPI": "169 ± 28"}
 REFERENCE = " (reference)"
 
 
-def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The episode's 10 nearest neighbours, topped up with cars parked on lanes within 40 m."""
+def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """The episode's 10 nearest neighbours, topped up with cars parked on lanes within 40 m; and the
+    indices (in ``neighbour_states()``) of the episode's vehicles among them, first."""
     u = env.unwrapped
     states, sizes = u.neighbour_states()
     ego = u.ego_state()
-    order = np.argsort(np.linalg.norm(states[:, :2] - ego[:2], axis=1)) if len(states) else []
-    states, sizes = states[order][:NEIGHBOURS], sizes[order][:NEIGHBOURS]
+    order = list(np.argsort(np.linalg.norm(states[:, :2] - ego[:2], axis=1))[:NEIGHBOURS]) if len(states) else []
+    states, sizes = states[order], sizes[order]
     graph = u.lane_graph
     while len(states) < NEIGHBOURS:
         lane = int(rng.integers(graph.num_lanes))
@@ -80,7 +86,7 @@ def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, 
         heading = graph.lane_heading(np.array([lane]), np.array([s]))[0]
         states = np.vstack([states, [xy[0], xy[1], heading, 0.0]])
         sizes = np.vstack([sizes, [5.0, 2.0]])
-    return states, sizes
+    return states, sizes, [int(i) for i in order]
 
 
 class Problem:
@@ -90,9 +96,19 @@ class Problem:
         self.name = name
         self.env = gym.make(f"holo/{name.capitalize()}-v0")
         self.obs, _ = self.env.reset(seed=seed)
-        self.neighbours, self.sizes = ten_neighbours(self.env, np.random.default_rng(seed))
+        self.neighbours, self.sizes, picked = ten_neighbours(self.env, np.random.default_rng(seed))
         u = self.env.unwrapped
+        others = [u._others()[i] for i in picked]
+
+        def neighbour_paths(times, braking: float = 0.0) -> np.ndarray:
+            """The route predictions of these 10 (``holo_env.prediction``), the parked ones standing."""
+            real = predict_paths(others, times, braking=braking)
+            parked = np.broadcast_to(self.neighbours[len(others):, :3][None, :, None],
+                                     (len(real), len(self.neighbours) - len(others), real.shape[2], 3))
+            return np.concatenate([real, parked], axis=1)
+
         u.neighbour_states = lambda: (self.neighbours, self.sizes)  # the planner sees exactly these 10
+        u.neighbour_paths = neighbour_paths
         self.state = u.ego_state()
         self.config = MPPIConfig(device=device)
         self.cost_config = DrivingCostConfig()
@@ -110,7 +126,7 @@ class Problem:
         obs = self.obs
         steps = {}
         for method in STEP_METHODS:
-            base = method.removesuffix(REFERENCE)
+            base = method.removesuffix(REFERENCE).removesuffix(PAPER_SETUP)
             needs = {"SAC": ("sac",), "Prior": ("prior",), "SAC+MPPI": ("sac", "world_model"),
                      "HOLO-MPPI": ("prior", "world_model")}.get(base, ())
             if not all(k in models for k in needs):
@@ -123,7 +139,8 @@ class Problem:
                                    world_model=models["world_model"], inference_backend="torchscript", compiled=False)
                 steps[method] = lambda planner=planner: planner.predict(obs)
             else:
-                policy = make_policy(method, self.env, models)
+                setup = {"setup": PAPER} if method.endswith(PAPER_SETUP) else {}
+                policy = make_policy(base, self.env, {**models, **setup})
                 steps[method] = lambda policy=policy: policy(obs)
         return steps
 
@@ -331,7 +348,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the lowest allowed)")
-    parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks/results/plan_time.md")
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks/results/table3.md")
     parser.add_argument("--prior", default="models/prior_dagger.zip", help="high-level prior (Prior, HOLO-MPPI)")
     parser.add_argument("--sac", default="models/sac.zip", help="low-level SAC (SAC, SAC+MPPI)")
     parser.add_argument("--world-model", default="models/world_model.pt", help="image residual (the +MPPI methods)")
