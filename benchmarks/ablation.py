@@ -22,7 +22,7 @@ from pathlib import Path
 
 from agents.planning.setup import OUR_EXTENSIONS, OURS, PAPER, with_extension, without
 from benchmarks.compare import method_difference
-from benchmarks.records import read_log, report_header
+from benchmarks.records import DEFAULT_COST, read_log, report_header
 
 # the row folder of each extension (short, stable: folders of earlier runs keep their names)
 SLUGS = {"route prediction": "route", "goal-lane term": "goal_lane", "road distance": "road_distance",
@@ -65,9 +65,10 @@ def run_row(method: str, suffix: str, args) -> None:
 
 
 def row_records(out: Path, method: str, suffix: str) -> list[dict]:
-    """The row's records, each labelled by the row (its ``method`` the row's suffix)."""
-    return [{**r, "method": suffix, "setup": ""} for r in read_log(out / f"{METHOD_SLUGS[method]}_{suffix}" /
-                                                                     "episodes.jsonl") if r["method"] == method]
+    """The row's records, each labelled by the row (its ``method`` the row's suffix, its cost the default
+    setting: rows run before the named setups wrote their cost fields into it)."""
+    return [{**r, "method": suffix, "setup": "", "cost": DEFAULT_COST}
+            for r in read_log(out / f"{METHOD_SLUGS[method]}_{suffix}" / "episodes.jsonl") if r["method"] == method]
 
 
 def differences(out: Path, method: str) -> dict[str, dict]:
