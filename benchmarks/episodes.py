@@ -21,14 +21,13 @@ import numpy as np
 
 import holo_env
 from agents.model_files import load_sb3_model, load_world_model, model_family
-from agents.planning.driving_cost import (GOAL_DISTANCES, LANE_REFERENCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS,
-                                          DrivingCostConfig)
+from agents.planning.driving_cost import GOAL_DISTANCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
 from agents.planning.setup import DEFAULT_SETUP, PlannerSetup, resolve_setup
 from agents.planning.setup import settings_digest as digest_of
 from benchmarks.records import MODEL_KIND, NO_COST, PLANNING_METHODS
 
 # a cost setting's name=value fields
-COST_FIELDS = {"goal_lane": "w_goal_lane", "lanes": "lane_reference", "distance": "goal_distance"}
+COST_FIELDS = {"goal_lane": "w_goal_lane", "distance": "goal_distance"}
 # the env options a benchmark run sets (EnvConfig fields), in every record's settings digest
 ENV_OPTIONS = ("simulation_frequency", "traffic_profile")
 
@@ -36,9 +35,8 @@ ENV_OPTIONS = ("simulation_frequency", "traffic_profile")
 def parse_cost(setting: str, base: DrivingCostConfig = DrivingCostConfig()) -> DrivingCostConfig:
     """``"saturated:5"`` -> ``base`` (the setup's cost) with that terminal form and weight. More
     fields, in any order, set more of it: the neighbours' prediction by name (``"linear:1:route"``),
-    ``goal_lane=W`` (the weight of the lateral way left to the goal's lane), ``lanes=forward`` (the
-    lateral offset never to an oncoming lane) and ``distance=road`` / ``road_forks`` (the terminal
-    distance along the road)."""
+    ``goal_lane=W`` (the weight of the lateral way left to the goal's lane) and ``distance=road`` /
+    ``road_forks`` (the terminal distance along the road)."""
     try:
         form, weight, *extras = setting.split(":")  # a ValueError on fewer than two fields
         options = {"terminal": form, "w_terminal": float(weight)}
@@ -50,8 +48,8 @@ def parse_cost(setting: str, base: DrivingCostConfig = DrivingCostConfig()) -> D
             options[key] = (float(value) if key == "w_goal_lane" else value) if value else name
         return replace(base, **options)
     except ValueError as error:
-        raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W][:lanes=L][:distance=D]' with "
-                         f"form in {TERMINAL_COSTS}, prediction in {NEIGHBOUR_PREDICTIONS}, L in {LANE_REFERENCES} "
+        raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W][:distance=D]' with "
+                         f"form in {TERMINAL_COSTS}, prediction in {NEIGHBOUR_PREDICTIONS} "
                          f"and D in {GOAL_DISTANCES}, got {setting!r}") from error
 
 

@@ -150,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
     add("--world-model", default="", help="ImageResidualNet state dict")
     add("--costs", nargs="+", default=[DEFAULT_COST],
-        help="terminal-cost settings form:w_term[:prediction][:goal_lane=W][:lanes=forward][:distance=road] over the "
+        help="terminal-cost settings form:w_term[:prediction][:goal_lane=W][:distance=road] over the "
              "setup's cost, for the MPPI methods; Table I uses the first")
     add("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
     add("--simulation-frequency", type=float, default=None,

@@ -66,7 +66,6 @@ class LaneGraph:
     - ``after_fork (L,)``: the lane starts where several roads branch (intersection, ring exits);
     - ``left_choice (L,)``, ``right_choice (L,)``: the lane LANE_LEFT / LANE_RIGHT target from
       each lane (itself when there is none; see ``_lane_choices`` for the rule);
-      ``branch_choice (L, 2)``: where that target is another branch at a fork, not a lane change;
     - ``seg_start (S, 2)``, ``seg_end (S, 2)``, ``seg_lane (S,)``, ``seg_s0 (S,)``, ``seg_is_arc (S,)``:
       the segments (lines and arcs) of all lanes, lane after lane;
     - ``outline``: per lane, ``(P, 2)`` centre-line samples (for drawing).
@@ -146,12 +145,6 @@ class LaneGraph:
         self._query_has_arcs = self.has_arcs
         self._build_grid()
         self.left_choice, self.right_choice = self._lane_choices()
-        # (L, 2) bool: LANE_LEFT / LANE_RIGHT from the lane picks another branch at a fork (rule 2
-        # of _lane_choices), not a lane change and not the lane itself
-        lanes = np.arange(len(lane_ids))
-        self.branch_choice = np.stack([(choice != lanes) & (choice != neighbour) for choice, neighbour in
-                                       ((self.left_choice, self.left_neighbour),
-                                        (self.right_choice, self.right_neighbour))], axis=1)
         for value in vars(self).values():  # shared between envs (cached_layout): keep it immutable
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
@@ -469,7 +462,7 @@ class LaneGraph:
             raise ValueError(f"LaneGraph: expected points of shape (N, 2), got {shape}")
 
     # ------------------------------------------------------------------ queries
-    def project(self, points, heading=None, lanes=None, oncoming: float = 0.0) -> LaneProjection:
+    def project(self, points, heading=None, lanes=None) -> LaneProjection:
         """Project N points on their closest lane.
 
         :param points: ``(N, 2)`` world positions [m], numpy or torch.
@@ -481,21 +474,17 @@ class LaneGraph:
             of a lane; farther, the nearest among the lanes near its grid cell.
         :param lanes: optional ``(N,)`` lane numbers: project each point on that lane instead
             (exact at any distance).
-        :param oncoming: [m] with ``heading``, added to the score of a lane heading more than 90
-            degrees away from the point's (an oncoming lane), so that it is "closest" only where
-            no lane of the point's direction is within that much more; 0 (the default): the rule
-            above.
         :return: a ``LaneProjection`` of ``(N,)`` arrays.
         """
-        return self._project(points, heading, lanes, oncoming)[0]
+        return self._project(points, heading, lanes)[0]
 
-    def project_with_on_road(self, points, heading=None, oncoming: float = 0.0) -> tuple[LaneProjection, object]:
-        """``project(points, heading, oncoming=)`` and ``on_road(points)`` from one pass over the candidates."""
-        projection, distance, seg, arr = self._project(points, heading, None, oncoming)
+    def project_with_on_road(self, points, heading=None) -> tuple[LaneProjection, object]:
+        """``project(points, heading)`` and ``on_road(points)`` from one pass over the candidates."""
+        projection, distance, seg, arr = self._project(points, heading, None)
         margin = distance - 0.5 * self._take(arr, "seg_width", seg)
         return projection, (margin.amin(-1) if is_torch(points) else margin.min(-1)) <= 0.0
 
-    def _project(self, points, heading, lanes, oncoming=0.0):
+    def _project(self, points, heading, lanes):
         self._check_points(points)
         xp = array_module(points)
         if heading is not None and is_torch(points) and not is_torch(heading):
@@ -513,8 +502,6 @@ class LaneGraph:
         if heading is not None and lanes is None:
             mismatch = xp.abs(wrap_to_pi(heading[:, None] - lane_heading))
             score = score + HEADING_WEIGHT * mismatch
-            if oncoming:
-                score = score + oncoming * (mismatch > 0.5 * np.pi)
         best = score.argmin(-1)
         rows = xp.arange(points.shape[0])
         chosen = best if seg is None else seg[rows, best]

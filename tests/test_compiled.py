@@ -50,21 +50,20 @@ def _recorded_states(scenario, steps=25, seed=0, prediction_times=None):
     return states
 
 
-@pytest.mark.parametrize("oncoming", [0.0, 100.0])
 @pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
-def test_project_point_matches_the_lane_graph(scenario, oncoming):
+def test_project_point_matches_the_lane_graph(scenario):
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     env.reset(seed=0)
     graph = env.unwrapped.lane_graph
     points = _near_lane_states(graph, np.random.default_rng(1), 500)
-    projection, on_road = graph.project_with_on_road(points[:, :2], points[:, 2], oncoming=oncoming)
+    projection, on_road = graph.project_with_on_road(points[:, :2], points[:, 2])
     table = segment_table(graph)
     for i, (x, y, psi, _) in enumerate(points):
-        row, _, d, heading, inside = project_point(x, y, psi, table, -1, oncoming)
+        row, _, d, heading, inside = project_point(x, y, psi, table, -1)
         assert int(table[row, 16]) == projection.lane[i]
         assert d == pytest.approx(projection.d[i], abs=1e-9) and heading == pytest.approx(projection.heading[i], abs=1e-9)
         assert inside == on_road[i]
-        hinted = project_point(x, y, psi, table, (i * 7) % len(table), oncoming)  # any hint: the same answer
+        hinted = project_point(x, y, psi, table, (i * 7) % len(table))  # any hint: the same answer
         assert hinted[0] == row and hinted[2] == d and hinted[4] == inside
     assert 0.3 < on_road.mean() < 0.95  # both outcomes tested
     env.close()
@@ -90,16 +89,16 @@ def test_compiled_meta_action_model_equals_g(scenario):
     env.close()
 
 
-@pytest.mark.parametrize("terminal, prediction, w_goal_lane, lane_reference, goal_distance", [
-    ("linear", "constant_velocity", 0.0, "closest", "euclidean"),
-    ("saturated", "constant_velocity", 0.0, "closest", "euclidean"),
-    ("linear", "route", 0.0, "closest", "euclidean"), ("linear", "route", 2.0, "forward", "euclidean"),
-    ("saturated", "route", 1.0, "closest", "road")])
+@pytest.mark.parametrize("terminal, prediction, w_goal_lane, goal_distance", [
+    ("linear", "constant_velocity", 0.0, "euclidean"),
+    ("saturated", "constant_velocity", 0.0, "euclidean"),
+    ("linear", "route", 0.0, "euclidean"), ("linear", "route", 2.0, "euclidean"),
+    ("saturated", "route", 1.0, "road")])
 @pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
 def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal, prediction, w_goal_lane,
-                                                                   lane_reference, goal_distance):
+                                                                   goal_distance):
     config = DrivingCostConfig(terminal=terminal, neighbour_prediction=prediction, w_goal_lane=w_goal_lane,
-                               lane_reference=lane_reference, goal_distance=goal_distance)
+                               goal_distance=goal_distance)
     mppi = MPPIConfig()
     solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, mppi, seed=0)
     events = 0

@@ -124,31 +124,3 @@ def test_the_term_is_zero_on_the_goal_lane_centre_and_one_lane_per_width_elsewhe
         changes = abs(graph.lane_ids[lane][2] - graph.lane_ids[state.goal_lane][2])
         assert float(cost(states, torch.zeros(1, 1, 2, dtype=torch.float64))) == pytest.approx(
             changes * graph.widths[lane], abs=1e-6)
-
-
-def test_forward_lanes_charge_a_plan_that_drives_against_the_traffic_on_the_oncoming_lane():
-    """A roundabout arm: the entry lane and, 4 m beside it, the exit lane of the other direction."""
-    env = gym.make("holo/Roundabout-v0")
-    env.reset(seed=0)
-    state = env.unwrapped.planning_state()
-    graph = state.lane_graph
-    entry = graph.lane_number[("wer", "wes", 0)]
-    on_entry = graph.position(np.array([entry]), np.array([20.0]))[0]
-    heading = float(graph.lane_heading(np.array([entry]), np.array([20.0]))[0])
-    beside = on_entry + 4.0 * np.array([np.sin(heading), -np.cos(heading)])  # 4 m to the entry's left
-    assert abs(graph.lateral_offset(beside[None], np.array([heading]))[0]) < 0.1  # the paper's d_lat: ~0
-    assert graph.project(beside[None], np.array([heading]), oncoming=100.0).lane[0] == entry
-    rollout = torch.tensor([[[*beside, heading, 9.0]] * 3], dtype=torch.float64)
-    controls = torch.zeros(1, 2, 2, dtype=torch.float64)
-    costs = {}
-    for reference in ("closest", "forward"):
-        config = DrivingCostConfig(lane_reference=reference, w_terminal=0.0)
-        for cost in (DrivingCost(graph, state.goal, state.neighbours[:0], state.sizes[:0], config, dtype=torch.float64),
-                     CompiledDrivingCost(graph, state.goal, state.neighbours[:0], state.sizes[:0], config)):
-            if isinstance(cost, DrivingCost):
-                costs[reference] = float(cost(rollout, controls))
-            else:  # the compiled cost integrates its own roll-out: compare the first step's lateral term only
-                _, compiled = cost.rollout_cost(rollout[0, 0], controls[:, :1])
-                assert float(compiled[0]) == pytest.approx(0.1 * 16.0 if reference == "forward" else 0.0, abs=0.3)
-    # w_lat d^2 with d = 4 m at both steps, against ~0 on the paper's reference
-    assert costs["forward"] - costs["closest"] == pytest.approx(2 * 0.1 * 16.0, abs=0.2)

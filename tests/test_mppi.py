@@ -202,24 +202,21 @@ def test_the_planner_passes_the_held_plans_of_its_meta_action_samples():
     env.close()
 
 
-def test_the_meta_action_samples_are_kept_for_forks_and_junctions_where_asked():
-    config = MPPIConfig(samples=50, meta_action_samples=(0, 1, 2), meta_action_sites="branches")
+def test_the_meta_action_samples_are_kept_for_junctions_where_asked():
     junctions = MPPIConfig(samples=50, meta_action_samples=(0, 1, 2), meta_action_sites="junctions")
     straight = gym.make("holo/Straight-v0")
     straight.reset(seed=0)
-    highway = MPPIRefiner(straight, "high", mppi_config=config)
-    assert not highway.observe().lane_graph.branch_choice.any()  # lane changes only: no branch
-    assert highway.meta_action_samples(highway.observe()) == [1]
-    assert MPPIRefiner(straight, "high", mppi_config=junctions).meta_action_samples(highway.observe()) == []
+    highway = MPPIRefiner(straight, "high", mppi_config=junctions)
+    assert not highway.observe().lane_graph.after_fork.any()  # no fork on the highway
+    assert highway.meta_action_samples(highway.observe()) == []
     env = _intersection_episode("left")
-    junction = MPPIRefiner(env, "high", mppi_config=config)
+    junction = MPPIRefiner(env, "high", mppi_config=junctions)
     state = junction.observe()
     graph = state.lane_graph
     start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
     ahead = list(graph.successors[start])
-    assert len(ahead) == 3 and graph.branch_choice[ahead].any(axis=0).all()  # the arms of the node
+    assert len(ahead) == 3 and graph.after_fork[ahead].all()  # the arms of the node
     assert junction.meta_action_samples(state) == [0, 1, 2]
-    assert MPPIRefiner(env, "high", mppi_config=junctions).meta_action_samples(state) == [0, 1, 2]
     assert MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=50, meta_action_samples=(0, 2))
                        ).meta_action_samples(state) == [0, 2]
     straight.close()

@@ -25,7 +25,6 @@ def test_paper_is_the_paper_s_algorithm_and_cost_field_by_field():
     assert (cost.w_offroad, cost.w_collision, cost.target_speed) == (100.0, 100.0, 9.0)
     assert (cost.terminal, cost.w_terminal, cost.neighbour_prediction, cost.goal_distance, cost.w_goal_lane) == (
         "linear", 1.0, "constant_velocity", "euclidean", 0.0)
-    assert cost.lane_reference == "closest"
     # the planner's g is the env's: a_max both ways
     assert PAPER.g_max_speedup is None and PAPER.meta_action(MetaActionConfig()) == MetaActionConfig()
     # every field at its dataclass default, which are the paper's (one departure, documented in

@@ -29,7 +29,7 @@ from numba import njit
 from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import LANE, S0, WIDTH, project_point, segment_coordinates, segment_table
 from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCostConfig, checked_goal_lane, checked_paths,
-                                          goal_lane_tables, oncoming_score, uses_goal_lane)
+                                          goal_lane_tables, uses_goal_lane)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
 
@@ -87,7 +87,7 @@ def _fork_branch_way(seg, fork_siblings, lane, px, py, road_table, goal_lane, go
 
 @njit(cache=True)
 def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, dt, half_wheelbase, goal_lane,
-                  candidates, oncoming, road_table, fork_siblings):
+                  candidates, road_table, fork_siblings):
     """Roll out and cost K control sequences (``DrivingCost`` on ``MPPI.rollout``).
 
     :param state: ``(4,)`` ``[px, py, psi, v]``; ``controls``: ``(K, H, 2)`` float32 or float64.
@@ -100,7 +100,6 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
         a global of another module as it was compiled).
     :param goal_lane: ``(3, L)`` ``driving_cost.goal_lane_tables`` (``(3, 0)`` when ``w_goal_lane``
         is 0) and ``candidates`` ``(L, L)`` ``LaneGraph.candidate_matrix``.
-    :param oncoming: [m] the lane projections' ``oncoming`` (``driving_cost.oncoming_score``).
     :param road_table: ``(L, 3, 2)`` ``LaneGraph.road_distance_table`` (``(0, 3, 2)`` for the straight line)
         and ``fork_siblings`` ``(L, L)`` ``LaneGraph.fork_siblings`` (``(0, 0)`` then).
     :return: states ``(K, H + 1, 4)`` in the controls' dtype and costs ``(K,)`` float64.
@@ -113,7 +112,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
     road_goal_lane, road_goal_s, unreachable = int(weights[12]), weights[13], weights[14]
     start_lane, start_way = -1, 0.0
     if w_goal_lane > 0.0 or along_road:
-        start_row, start_t = project_point(state[0], state[1], state[2], seg, -1, oncoming)[:2]
+        start_row, start_t = project_point(state[0], state[1], state[2], seg, -1)[:2]
         start_lane = int(seg[start_row, LANE])
         if along_road:
             start_s = seg[start_row, S0] + start_t
@@ -147,7 +146,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             if ended:  # frozen: a failure's penalty again, nothing after an arrival
                 total += frozen
                 continue
-            row, along_row, lateral, _, on_road = project_point(px, py, psi, seg, row, oncoming)
+            row, along_row, lateral, _, on_road = project_point(px, py, psi, seg, row)
             collision = False
             if n:
                 for i in range(n):
@@ -250,6 +249,6 @@ class CompiledDrivingCost:
         states, costs = rollout_costs(
             np.asarray(state.detach().cpu(), dtype=np.float64), np.ascontiguousarray(controls.detach().cpu().numpy()),
             self.segments, self.neighbour_poses(controls.shape[1]), self.sizes, self.ego_size, self.goal, self.weights,
-            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates, oncoming_score(self.config),
+            float(self.config.dt), self.half_wheelbase, self.goal_lane, self.candidates,
             self.road_table, self.fork_siblings)
         return torch.from_numpy(states), torch.from_numpy(costs).to(controls.dtype)

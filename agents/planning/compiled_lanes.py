@@ -86,15 +86,13 @@ def _distance_bound(px, py, seg, j):
 
 
 @njit(cache=True)
-def project_point(px, py, psi, seg, hint=-1, oncoming=0.0):
+def project_point(px, py, psi, seg, hint=-1):
     """The closest valid lane of one point over every row of ``seg`` (``LaneGraph.project`` with the
     heading, and ``on_road``): ``(row, t along it, lateral offset d, lane heading, on_road)``.
 
     A segment whose distance bound is beyond the best score so far cannot be the closest lane (the
     heading term is >= 0) and is skipped unless it could still put the point on the road; ``hint``
     (e.g. the row a roll-out's previous point chose) is scored first, so that most are skipped.
-    ``oncoming`` [m]: added to the score of a lane heading more than 90 degrees from ``psi``
-    (``LaneGraph.project``'s ``oncoming``).
     Ties go to the lowest row, as the reference's argmin.
     """
     best, best_score = -1, math.inf
@@ -114,7 +112,7 @@ def project_point(px, py, psi, seg, hint=-1, oncoming=0.0):
             on_road = True
         heading = seg[j, HEADING] + seg[j, HEADING_CHANGE] * t / seg[j, LENGTH]
         mismatch = abs(wrap_to_pi(psi - heading))
-        score = distance + HEADING_WEIGHT * mismatch + (oncoming if mismatch > 0.5 * math.pi else 0.0)
+        score = distance + HEADING_WEIGHT * mismatch
         if score < best_score or (score == best_score and j < best):
             best, best_score, best_t, best_d, best_heading = j, score, t, lateral, heading
     return best, best_t, best_d, best_heading, on_road

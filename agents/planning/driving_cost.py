@@ -6,10 +6,7 @@ last control is judged too; the paper's Algorithm 1 writes ``l(x_t, o_t, u_t)``)
     w_v (v - v*)^2 + w_a a^2 + w_delta delta^2 + w_lat d_lat^2 + w_off 1[offroad] + w_col 1[collision]
 
 ``d_lat`` is the lateral offset to the closest valid lane centre-line of the lane graph (with the
-heading, ``LaneGraph.project``; with ``lane_reference="forward"``, ours, not to an oncoming lane:
-by highway-env's heading rule an oncoming lane 4 m away scores 0 + pi against 4 m for the ego's own, so
-the paper's d_lat is ~0 for a plan driving against the traffic on it, e.g. on a roundabout
-arm's exit lane beside its entry), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
+heading, ``LaneGraph.project``), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
 rule), collision the SAT test of ``holo_env.geometry.rectangles_overlap`` against every neighbour
 predicted at constant velocity in the world frame (the paper), or along its lanes and route
 (``neighbour_prediction="route"``, ``holo_env.prediction``: the paths come with the planning state).
@@ -64,8 +61,6 @@ from holo_env.validation import check_choice
 
 TERMINAL_COSTS = ("linear", "saturated")
 NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
-LANE_REFERENCES = ("closest", "forward")  # which lanes d_lat may be measured to (DrivingCostConfig.lane_reference)
-ONCOMING_SCORE = 100.0  # [m] "forward": an oncoming lane is the reference only with no other lane this near
 GOAL_DISTANCES = ("euclidean", "road", "road_forks")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
 UNREACHABLE_DISTANCE = 1000.0  # [m] "road": added to the straight line on a lane that does not lead to the goal
 
@@ -88,13 +83,12 @@ class DrivingCostConfig:
     neighbour_prediction: str = "constant_velocity"  # the paper's; "route" (ours) along their lanes
     neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
     w_goal_lane: float = 0.0  # [1/m] terminal: the lateral way left to the goal's lane (ours; paper: 0)
-    lane_reference: str = "closest"  # the paper's closest valid lane; "forward" (ours): not an oncoming one
     goal_distance: str = "euclidean"  # the paper's ||g_H||; "road" (ours): along the road, >= the straight line;
     # "road_forks" (ours): "road", and a point on another branch of its fork that leads to the goal has its way
 
     def __post_init__(self):
         for name, choices in (("terminal", TERMINAL_COSTS), ("neighbour_prediction", NEIGHBOUR_PREDICTIONS),
-                              ("lane_reference", LANE_REFERENCES), ("goal_distance", GOAL_DISTANCES)):
+                              ("goal_distance", GOAL_DISTANCES)):
             check_choice("DrivingCostConfig", name, getattr(self, name), choices)
         if not self.w_goal_lane >= 0:
             raise ValueError(f"DrivingCostConfig.w_goal_lane must be >= 0, got {self.w_goal_lane!r}")
@@ -178,11 +172,6 @@ def uses_goal_lane(config: DrivingCostConfig) -> bool:
     return config.w_goal_lane > 0 or config.goal_distance != "euclidean"
 
 
-def oncoming_score(config: DrivingCostConfig) -> float:
-    """The ``oncoming`` [m] of the cost's lane projections (``LaneGraph.project``) for ``config``."""
-    return ONCOMING_SCORE if config.lane_reference == "forward" else 0.0
-
-
 def checked_goal_lane(goal_lane) -> int:
     """``goal_lane`` as an int, or a message naming where a cost that ``uses_goal_lane`` gets it."""
     if goal_lane is None:
@@ -250,7 +239,6 @@ class DrivingCost:
                  ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH), device="cpu", dtype=torch.float32, neighbour_paths=None,
                  goal_lane: int | None = None):
         kw = dict(device=device, dtype=dtype)
-        self.oncoming = oncoming_score(config)
         self.goal_lane = checked_goal_lane(goal_lane) if uses_goal_lane(config) else None
         self.candidates = None  # LaneGraph.candidate_matrix, for the terms that use the goal lane
         if self.goal_lane is not None:
@@ -289,7 +277,7 @@ class DrivingCost:
         cfg = self.config
         k, t_count, _ = states.shape
         flat = states.reshape(-1, 4)
-        projection, on_road = self.graph.project_with_on_road(flat[:, :2], flat[:, 2], oncoming=self.oncoming)
+        projection, on_road = self.graph.project_with_on_road(flat[:, :2], flat[:, 2])
         terms = {
             "speed": cfg.w_speed * (states[..., 3] - cfg.target_speed) ** 2,
             "accel": cfg.w_accel * controls[..., 0] ** 2,
@@ -358,8 +346,8 @@ class DrivingCost:
         distance = torch.linalg.norm(final[:, :2] - self.goal, dim=-1)
         if self.goal_lane is None:
             return stage + terminal_cost(distance, cfg)
-        start = self.graph.project(states[:1, 0, :2], states[:1, 0, 2], oncoming=self.oncoming)
-        projection = self.graph.project(final[:, :2], final[:, 2], oncoming=self.oncoming)
+        start = self.graph.project(states[:1, 0, :2], states[:1, 0, 2])
+        projection = self.graph.project(final[:, :2], final[:, 2])
         start_lane = int(start.lane[0])
         if self.road_table is not None:
             # a lane the roll-out cannot have reached (not a local candidate) gives no credit: at

@@ -52,7 +52,7 @@ from holo_env.validation import check_choice, check_real
 
 Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 Cost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-META_ACTION_SITES = ("anywhere", "branches", "junctions")  # MPPIConfig.meta_action_sites
+META_ACTION_SITES = ("anywhere", "junctions")  # MPPIConfig.meta_action_sites
 
 
 @dataclass(frozen=True)
@@ -70,8 +70,7 @@ class MPPIConfig:
     # meta-actions whose held plans are noise-free samples (extension; paper: none): the planner
     # builds the plans (MPPIRefiner, from its lane graph) and passes them to solve(fixed=...)
     meta_action_samples: tuple[int, ...] = ()
-    # where they are used (MPPIRefiner.meta_action_samples): "anywhere"; "branches": LANE_LEFT /
-    # LANE_RIGHT only where they choose a branch at a fork; "junctions": all only near a fork
+    # where they are used (MPPIRefiner.meta_action_samples): "anywhere"; "junctions": all only near a fork
     meta_action_sites: str = "anywhere"
     # the planner's g (the prior's roll-out, the held meta-action plans) on the surface of a fork's
     # branch that leads to the goal follows that branch, not the closest lane (LaneGraph.goal_branches;

@@ -31,7 +31,7 @@ from agents.planning.setup import DEFAULT_SETUP, PlannerSetup, resolve_setup
 from holo_env.geometry import bicycle_step
 from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph
-from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaAction, MetaActionConfig, meta_action_control
+from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
 from holo_env.planning_state import PlanningState
 
 PRIOR_TYPES = ("none", "high", "low")
@@ -184,22 +184,16 @@ class MPPIRefiner:
 
     def meta_action_samples(self, state: PlanningState) -> list[int]:
         """The meta-actions whose held plans are this step's fixed samples: ``meta_action_samples``
-        where ``meta_action_sites`` allows them. The ego's lane and its successors decide:
-        ``"branches"`` keeps LANE_LEFT / LANE_RIGHT only where one of them offers another branch
-        on that side (``LaneGraph.branch_choice``), ``"junctions"`` keeps all only where one of
-        them starts at a fork (``LaneGraph.after_fork``: the Roundabout's ring and the
-        Intersection's arms, no lane of Straight or Merge)."""
+        where ``meta_action_sites`` allows them: with ``"junctions"`` all, only where the ego's lane
+        or one of its successors starts at a fork (``LaneGraph.after_fork``: the Roundabout's ring
+        and the Intersection's arms, no lane of Straight or Merge)."""
         config = self.mppi_config
         if config.meta_action_sites == "anywhere" or not config.meta_action_samples:
             return list(config.meta_action_samples)
         graph = state.lane_graph
         lane = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
         near = [lane, *graph.successors[lane]]
-        if config.meta_action_sites == "junctions":
-            return list(config.meta_action_samples) if graph.after_fork[near].any() else []
-        branches = graph.branch_choice[near].any(axis=0)
-        side = {int(MetaAction.LANE_LEFT): branches[0], int(MetaAction.LANE_RIGHT): branches[1]}
-        return [h for h in config.meta_action_samples if side.get(h, True)]
+        return list(config.meta_action_samples) if graph.after_fork[near].any() else []  # "junctions"
 
     def meta_action(self, state: PlanningState) -> MetaActionConfig:
         """The planner's ``g``: the env's (``state.meta_action``) with the setup's planner-side settings."""
