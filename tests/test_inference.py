@@ -71,3 +71,29 @@ def test_compiled_residual_equals_the_net(backend):
 def test_an_unknown_backend_is_named():
     with pytest.raises(ValueError, match="inference backend must be one of"):
         compiled_residual(ImageResidualNet(), "tensorrt")
+
+
+def test_an_onnx_export_is_kept_on_disk_and_reused_by_a_fresh_process(tmp_path, monkeypatch):
+    """A second compile after the in-process cache is gone (a fresh process) loads the export from the
+    disk cache, without exporting, and computes the same; other weights are another export."""
+    monkeypatch.setenv("HOLO_MPPI_CACHE", str(tmp_path))
+    torch.manual_seed(0)
+    net = ImageResidualNet()
+    inputs = (*_tensors(_observations(gym.make("holo/Straight-v0").observation_space, n=1)[0]), torch.zeros(1, 2))
+    first = compiled_residual(net)(*inputs)
+    assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 1
+    clear_cache()
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("exported again")
+
+    monkeypatch.setattr(torch.onnx, "export", no_export)
+    torch.testing.assert_close(compiled_residual(net)(*inputs), first)
+    monkeypatch.undo()
+    monkeypatch.setenv("HOLO_MPPI_CACHE", str(tmp_path))
+    clear_cache()
+    with torch.no_grad():
+        next(net.parameters()).add_(1.0)
+    compiled_residual(net)(*inputs)
+    assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 2
+    clear_cache()

@@ -11,9 +11,13 @@ a time. At batch 1 these small networks cost PyTorch's per-operator dispatch, no
   eager module; the reference, and the backend of a CUDA planner.
 
 Both take and return tensors and equal the eager modules to float rounding
-(``tests/test_inference.py``). Each model is compiled once per process and backend (0.1-1 s)
-and reused for every planner built on it; they hold a copy of the weights, so after training a
-model that was already compiled, call ``clear_cache()``.
+(``tests/test_inference.py``). Each model is compiled once per process and backend and reused
+for every planner built on it; they hold a copy of the weights, so after training a model that
+was already compiled, call ``clear_cache()``. An ONNX export is also kept on disk, once per
+machine (``onnx_cache_dir``: ``$HOLO_MPPI_CACHE``, else ``~/.cache/holo-mppi``), named by a digest
+of the weights, the code of every module class and the torch version: a fresh process (a
+benchmark worker, the first episode of a script) loads it instead of importing the exporter and
+exporting again, seconds per process on this machine.
 
 Tensors: kinematics ``(1, 10, 7)``, image ``(1, 1, 80, 80)`` in [0, 1], goal ``(1, 2)``,
 low-level action ``(1, 2)`` (physical units).
@@ -21,10 +25,15 @@ low-level action ``(1, 2)`` (physical units).
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import io
+import os
+import tempfile
 import warnings
 import weakref
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -54,22 +63,63 @@ def _compile(module: nn.Module, example: tuple[torch.Tensor, ...], backend: str)
     return _onnx(module, example) if backend == "onnx" else _trace(module, example)
 
 
-def _onnx(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
-    """The module as an ONNX Runtime session on one thread, called with and returning tensors."""
-    import onnxruntime
+ONNX_OPSET = 17
 
-    names = [f"input{i}" for i in range(len(example))]
+
+def onnx_cache_dir() -> Path:
+    """Where ONNX exports are kept between processes: ``$HOLO_MPPI_CACHE/onnx``, else ``~/.cache/holo-mppi/onnx``."""
+    return Path(os.environ.get("HOLO_MPPI_CACHE") or Path.home() / ".cache" / "holo-mppi") / "onnx"
+
+
+def export_digest(module: nn.Module, example: tuple[torch.Tensor, ...]) -> str:
+    """What an export of ``module`` on ``example`` depends on: its weights and buffers, the source of
+    every module class in it (their ``forward`` is what is traced), the example's shapes, torch's
+    version and the opset."""
+    digest = hashlib.sha256(f"{torch.__version__};{ONNX_OPSET};{[tuple(x.shape) for x in example]}".encode())
+    for name, tensor in module.state_dict().items():
+        digest.update(name.encode() + tensor.detach().cpu().contiguous().numpy().tobytes())
+    for cls in sorted({type(m) for m in module.modules()}, key=lambda c: f"{c.__module__}.{c.__qualname__}"):
+        digest.update(f"{cls.__module__}.{cls.__qualname__}".encode())
+        try:
+            digest.update(inspect.getsource(cls).encode())
+        except (OSError, TypeError):  # no source (a C extension): its module's name and torch's version say it
+            pass
+    return digest.hexdigest()[:24]
+
+
+def _onnx_bytes(module: nn.Module, example: tuple[torch.Tensor, ...], names: list[str]) -> bytes:
+    """The module exported to ONNX, from the disk cache when an export with the same digest is there."""
+    path = onnx_cache_dir() / f"{export_digest(module, example)}.onnx"
+    if path.is_file():
+        return path.read_bytes()
     buffer = io.BytesIO()
     # the TorchScript-based exporter (dynamo=False): the dynamo one needs onnxscript, a further
     # dependency, for the same graph; its deprecation and tracer warnings are not the user's concern
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(module.eval(), example, buffer, input_names=names, output_names=["output"],
-                          dynamo=False, opset_version=17)
+                          dynamo=False, opset_version=ONNX_OPSET)
+    data = buffer.getvalue()
+    try:  # written whole, then renamed: a process reading it never sees half a file
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False, suffix=".part") as part:
+            part.write(data)
+        os.replace(part.name, path)
+    except OSError:  # a read-only home: export per process, as without the cache
+        pass
+    return data
+
+
+def _onnx(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
+    """The module as an ONNX Runtime session on one thread, called with and returning tensors."""
+    import onnxruntime
+
+    names = [f"input{i}" for i in range(len(example))]
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = 1  # batch 1: threads only add latency
     options.log_severity_level = 3
-    session = onnxruntime.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
+    session = onnxruntime.InferenceSession(_onnx_bytes(module.eval(), example, names), options,
+                                           providers=["CPUExecutionProvider"])
 
     used = {i.name for i in session.get_inputs()}  # the exporter drops unused inputs (a network without the image)
 
