@@ -97,13 +97,15 @@ def comparison_table(records_a: list[dict], records_b: list[dict], labels: tuple
 def method_difference(records: list[dict], method_a: str, method_b: str, cost: str = DEFAULT_COST,
                       draws: int = 10_000, seed: int = 0) -> dict[str, dict]:
     """Per scenario (and ``"overall"``): ``method_b``'s success minus ``method_a``'s on the episodes every
-    run of both drove, with 95% bootstrap intervals (percentile, ``draws`` resamples, numpy seed ``seed``).
+    run of both drove (a method named alone, ``"MPPI"``, or with its planner setup, ``"MPPI, ours"``), with 95% bootstrap intervals (percentile, ``draws`` resamples, numpy seed ``seed``).
 
     Returns ``{scenario: {"episodes", "runs_a", "runs_b", "success_a", "success_b", "difference",
     "ci_episodes", "ci_episodes_and_runs", "higher", "lower"}}`` in percent, where ``higher`` / ``lower``
     count the episodes on which B's share of solving runs is above / below A's.
     """
-    runs = {key: episodes for key, episodes in by_run(at_cost(records, cost)).items() if key[0] in (method_a, method_b)}
+    named = [{**r, "method": name} for r in at_cost(records, cost)
+             for name in (method_a, method_b) if name in (r["method"], f"{r['method']}, {r.get('setup')}")]
+    runs = by_run(named)
     for method in (method_a, method_b):
         if not any(key[0] == method for key in runs):
             raise ValueError(f"no {method} records at cost {cost}")
