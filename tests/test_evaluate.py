@@ -331,3 +331,18 @@ def test_sampler_seeds_repeat_vanilla_mppi_only(tmp_path, monkeypatch):
           "--sampler-seeds", "0", "1", "2", "--out", str(tmp_path)])
     assert sorted((j.method, j.sampler_seed) for j in ran if j.episode == 0) == [
         ("MPPI", 0), ("MPPI", 1), ("MPPI", 2), ("Prior", 0)]
+
+
+def test_a_log_from_before_the_named_setups_still_renders(tmp_path):
+    """Records without ``settings`` / ``setup`` and a session that names its settings by the flags of
+    then: the report renders them as before (rows without a setup), and a new run into the same
+    --out is kept apart from them."""
+    old = record("MPPI", "", True, 0, "linear:1:route:goal_lane=1:distance=road_forks", scenario="straight")
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(old) + "\n")
+    (tmp_path / "sessions.jsonl").write_text(json.dumps({
+        "command": "python -m benchmarks.evaluate --methods MPPI --brake-levels 1.0 --rate-weight 0.5", "commit": "0abde55",
+        "cpu": "Intel", "workers": 1, "methods": ["MPPI"], "episodes_run": 1, "wall_time_s": 6.0,
+        "finished": "2026-12-19T18:44:10+00:00", "models": {}, "brake_levels": [1.0], "rate_weight": 0.5}) + "\n")
+    main(["--methods", "MPPI", "--episodes", "0", "--costs", old["cost"], "--out", str(tmp_path)])
+    table = (tmp_path / "table.md").read_text()
+    assert "--brake-levels 1.0 --rate-weight 0.5" in table and "| straight | MPPI | 1 | 1 | 100.0 |" in table
