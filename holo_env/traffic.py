@@ -121,12 +121,20 @@ class ScenarioTraffic:
     """Speed of a new vehicle as a share of its target speed, drawn uniformly."""
     warmup: float = 0.0
     """[s] traffic simulated before the ego appears (highway-env's intersection: 3 s)."""
+    ego_speed: tuple[float, float] = (3.0, 9.0)
+    """[m/s] the ego's initial speed, drawn uniformly (the default profile's 3-9 m/s)."""
     time_limit: float = 20.0
     """[s] episode truncation on this profile."""
 
     def __post_init__(self):
+        for name in ("initial_count", "entry_speed", "ego_speed"):  # lists (from JSON, gym.make kwargs) become tuples: hashable
+            value = getattr(self, name)
+            if not (isinstance(value, (tuple, list)) and len(value) == 2):
+                raise ValueError(f"ScenarioTraffic.{name} must be a pair (low, high), got {value!r}")
+            object.__setattr__(self, name, tuple(value))
         low, high = self.initial_count
-        if not (isinstance(low, int) and isinstance(high, int) and 0 <= low <= high <= 40):
+        if not (isinstance(low, (int, np.integer)) and isinstance(high, (int, np.integer))
+                and not isinstance(low, bool) and 0 <= low <= high <= 40):
             raise ValueError(f"ScenarioTraffic.initial_count must be (low, high) integers with "
                              f"0 <= low <= high <= 40, got {self.initial_count!r}")
         for name, low_bound in (("inflow_rate", 0.0), ("inflow_s", 0.0), ("warmup", 0.0)):
@@ -139,6 +147,9 @@ class ScenarioTraffic:
         lo, hi = self.entry_speed
         if not (is_finite_real(lo) and is_finite_real(hi) and 0.0 <= lo <= hi <= 1.0):
             raise ValueError(f"ScenarioTraffic.entry_speed must be (low, high) in [0, 1], got {self.entry_speed!r}")
+        lo, hi = self.ego_speed
+        if not (is_finite_real(lo) and is_finite_real(hi) and 0.0 <= lo <= hi <= 10.0):
+            raise ValueError(f"ScenarioTraffic.ego_speed must be (low, high) in [0, 10] m/s, got {self.ego_speed!r}")
         if not (is_finite_real(self.time_limit) and self.time_limit > 0):
             raise ValueError(f"ScenarioTraffic.time_limit must be > 0 s, got {self.time_limit!r}")
 
@@ -160,39 +171,39 @@ class PaperTraffic:
 
     straight: ScenarioTraffic = ScenarioTraffic(
         behaviour=_behaviour(target_speed=(4.0, 9.0)),  # the default profile's speeds (issue 36: "as today")
-        initial_count=(1, 3),  # per lane: the default profile's n_lanes..3*n_lanes
-        inflow_rate=0.05,  # calibrated (step 0): a slow trickle from the road's start per lane
+        initial_count=(2, 4),  # per lane; calibrated (step 2: 1-3 gave MPPI 95, 2-12 gave 67.5)
+        inflow_rate=0.1,  # [1/s] per lane, at the road's start; calibrated (step 2)
         inflow_s=0.0,
-        time_limit=20.0)  # farthest goal ~120 m: 13 s at 9 m/s (highway-v0: 40 s at 20-30 m/s)
+        time_limit=20.0)  # the default's: farthest goal ~120 m, 13 s at 9 m/s (highway-v0: 40 s at 20-30 m/s)
     merge: ScenarioTraffic = ScenarioTraffic(
         behaviour=_behaviour(target_speed=(6.0, 9.0)),  # under the 10 m/s limit (merge-v0: 29-31.5 m/s)
-        initial_count=(1, 3),  # per lane: the default profile's n_lanes..3*n_lanes (merge-v0: 3 on 2 lanes)
-        inflow_rate=0.1,  # calibrated (step 0), per highway lane and ramp
+        initial_count=(2, 4),  # per highway lane; calibrated (step 2: 1-3 gave MPPI 75; merge-v0: 3 on 2 lanes)
+        inflow_rate=0.15,  # [1/s] per highway lane and the ramp, at their start; calibrated (step 2)
         inflow_s=0.0,
         time_limit=36.0)  # farthest goal ~270 m at 9 m/s: 30 s (merge-v0: 40 s)
     roundabout: ScenarioTraffic = ScenarioTraffic(
         behaviour=_behaviour(target_speed=(7.0, 9.0)),  # under the limit (roundabout-v0: 16 +- 2 m/s)
         initial_count=(2, 8),  # the default profile's (roundabout-v0: 4-5)
-        inflow_rate=0.1,  # calibrated (step 0), per approach
+        inflow_rate=0.1,  # [1/s] per approach, at its start; step 0's value, kept (MPPI 52.5 at steps 0, 1, 6)
         inflow_s=0.0,
         time_limit=25.0)  # farthest goal (exit 3) ~180 m: 20 s at 9 m/s (roundabout-v0: 11-17 s)
     intersection: ScenarioTraffic = ScenarioTraffic(
-        # intersection_env.py _make_vehicles: DISTANCE_WANTED 7, COMFORT_ACC_MAX 6, COMFORT_ACC_MIN -3
+        # intersection_env.py _make_vehicles: DISTANCE_WANTED 7, COMFORT_ACC_MAX 6, COMFORT_ACC_MIN -3;
+        # target speeds 7-9 m/s (its spawns: 8 +- 1 m/s)
         behaviour=_behaviour(distance_wanted=(7.0, 7.0), comfort_acc_max=(6.0, 6.0), comfort_acc_min=(-3.0, -3.0)),
-        initial_count=(6, 10),  # intersection-v0: 9 draws with p = 0.6 (mean 5.4) + the challenger
-        inflow_rate=0.3,  # intersection-v0: p = 0.6 per 1 Hz step over 4 approaches (0.15); calibrated (step 1)
+        initial_count=(14, 20),  # calibrated (steps 5-12; intersection-v0: 9 draws with p = 0.6, + the challenger)
+        inflow_rate=0.3,  # [1/s] per approach; calibrated (step 1; intersection-v0: p = 0.6 per 1 Hz step, 4 approaches)
         inflow_gap=15.0,  # intersection_env.py _spawn_vehicle: dropped within 15 m
         inflow_s=5.0,  # intersection_env.py _spawn_vehicle: longitudinal 5 + N(0, 1) m
         warmup=3.0,  # intersection_env.py _make_vehicles: simulation_steps = 3 [s]
-        time_limit=14.0)  # intersection-v0 "duration": 13 s; farthest goal ~97 m: 10.8 s at 9 m/s
+        ego_speed=(7.0, 9.0),  # calibrated (step 3; intersection-v0: the lane's limit, 10 m/s)
+        time_limit=18.0)  # calibrated (step 7; intersection-v0: 13 s): the farthest goal, ~97 m, is 10.8 s at 9 m/s
     intersection_challenger: bool = True
     """intersection_env.py ``_make_vehicles``: a "challenger" on a crossing approach, going straight,
     timed to meet the ego at the conflict point (here: from the approach whose straight path crosses
     every turn of the ego, as far from the junction as the ego at v*)."""
     intersection_ego_distance: tuple[float, float] = (30.0, 40.0)
     """[m] ego before the stop line (intersection-v0: 60 + 5 N(1, 1) m into a 100 m approach, ~35 m)."""
-    ego_speed: tuple[float, float] = (3.0, 9.0)
-    """[m/s] the ego's initial speed, drawn uniformly (the default profile's)."""
     merge_sections: tuple[float, float, float, float] = (150.0, 80.0, 80.0, 150.0)
     """[m] ramp, converge, merge, after (merge_env.py ``_make_road``: ends = [150, 80, 80, 150])."""
     priority_only: bool = True
@@ -203,13 +214,15 @@ class PaperTraffic:
         for name in ("straight", "merge", "roundabout", "intersection"):
             if not isinstance(getattr(self, name), ScenarioTraffic):
                 raise ValueError(f"PaperTraffic.{name} must be a ScenarioTraffic, got {getattr(self, name)!r}")
+        for name in ("intersection_ego_distance", "merge_sections"):
+            value = getattr(self, name)
+            if not isinstance(value, (tuple, list)):
+                raise ValueError(f"PaperTraffic.{name} must be a tuple, got {value!r}")
+            object.__setattr__(self, name, tuple(value))
         lo, hi = self.intersection_ego_distance
         if not (is_finite_real(lo) and is_finite_real(hi) and 5.0 <= lo <= hi <= 60.0):
             raise ValueError(f"PaperTraffic.intersection_ego_distance must be (low, high) in [5, 60] m, "
                              f"got {self.intersection_ego_distance!r}")
-        lo, hi = self.ego_speed
-        if not (is_finite_real(lo) and is_finite_real(hi) and 0.0 <= lo <= hi <= 10.0):
-            raise ValueError(f"PaperTraffic.ego_speed must be (low, high) in [0, 10] m/s, got {self.ego_speed!r}")
         sections = tuple(self.merge_sections)
         if not (len(sections) == 4 and all(is_finite_real(x) and 20.0 <= x <= 500.0 for x in sections)):
             raise ValueError(f"PaperTraffic.merge_sections must be 4 lengths in [20, 500] m (ramp, converge, "
@@ -462,12 +475,14 @@ class TrafficVehicle(IDMVehicle):
 
 
 def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times: np.ndarray,
-                        lanes_ahead: int = 1, accelerate: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                        lanes_ahead: int = 1, accelerate: bool = False,
+                        speeds: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Traffic predicted along its lane and the next ``lanes_ahead`` lanes of its route, on the centre-line.
 
     :param vehicles: F traffic vehicles; ``times``: ``(T,)`` increasing prediction times > 0 [s].
     :param accelerate: hold each vehicle's current IDM acceleration, the speed kept within
         ``[0, max(speed, target_speed)]`` (a braking leader stops); else constant speed.
+    :param speeds: ``(F,)`` the speeds to predict at instead of the current ones (constant speed only).
     :return: positions ``(F, T, 2)`` and headings ``(F, T)``. Past the last lane known the
         vehicle stays at its end.
     """
@@ -479,7 +494,7 @@ def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times:
     offsets = np.array([np.r_[0.0, np.cumsum(graph.lengths[c[:-1]]), [np.inf] * (width - len(c))] for c in chains])
     # highway-env's own longitudinal coordinate: equal to the polyline's for straight and circular lanes
     s0 = np.array([v.lane.local_coordinates(v.position)[0] for v in vehicles])
-    speed = np.array([max(v.speed, 0.0) for v in vehicles])
+    speed = np.array([max(v.speed, 0.0) for v in vehicles]) if speeds is None else np.asarray(speeds, float)
     if accelerate:
         accel = np.array([float(v.action.get("acceleration", 0.0)) if v.action else 0.0 for v in vehicles])
         cap = np.maximum(speed, [getattr(v, "target_speed", 0.0) for v in vehicles])
@@ -580,7 +595,8 @@ class FastRoad(Road):
                 v.is_yielding = False
         if len(vehicles) < 2:
             return
-        xy, heading_t = self.predict(vehicles, self.YIELD_STEP, len(self.YIELD_HORIZON))
+        xy, heading_t = self.predict(vehicles, self.YIELD_STEP, len(self.YIELD_HORIZON),
+                                     at_cruise_speed=self.priority_only)
         close = np.linalg.norm(xy[:, None] - xy[None], axis=-1) < VEHICLE_LENGTH  # (N, N, T)
         size = np.array([1.5 * VEHICLE_LENGTH, 0.9 * VEHICLE_WIDTH])
         i, j = np.nonzero(np.triu(close.any(-1), k=1))
@@ -593,9 +609,16 @@ class FastRoad(Road):
                 yielding.target_speed = 0.0
                 yielding.is_yielding = True
 
-    def predict(self, vehicles, step: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, vehicles, step: float, count: int,
+                at_cruise_speed: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Positions ``(N, T, 2)`` and headings ``(N, T)`` at times ``step * (1..T)``, ``T = count``,
         at constant speed (the yielding rule's prediction, also the expert's in ``agents.training.expert``).
+
+        ``at_cruise_speed`` (the paper profile's yielding rule): traffic is predicted at least at its
+        cruise speed, "if it went now". At its current speed a vehicle waiting at the stop line is
+        predicted to stay there, so it is released, pulls out at 6 m/s^2 and meets the main road:
+        with that, 17 of 40 Intersection episodes of traffic alone (14-20 vehicles) had a crash
+        between traffic vehicles and 18 of 40 a standstill inside the junction.
 
         Traffic is predicted along its lane and the next lane of its route (highway-env predicts
         at constant steering, which misses every turn that has not started yet); other vehicles
@@ -621,7 +644,9 @@ class FastRoad(Road):
             xy[others] = state[:, None, :2] + np.cumsum(moves, 1)
             heading[others] = psi[:, 1:]
         if follows:
-            xy[follows], heading[follows] = predict_along_route(graph, [vehicles[i] for i in follows], times)
+            traffic = [vehicles[i] for i in follows]
+            speeds = [max(v.speed, v.cruise_speed) for v in traffic] if at_cruise_speed else None
+            xy[follows], heading[follows] = predict_along_route(graph, traffic, times, speeds=speeds)
         return xy, heading
 
     def _yielding_vehicle(self, v1: Vehicle, v2: Vehicle) -> Vehicle | None:

@@ -92,7 +92,8 @@ def test_profile_names_and_ids():
         assert env.config.traffic_profile == "paper"
         assert env.config.scenarios == ((scenario,) if scenario else holo_env.SCENARIOS)
     # the time limits follow the profile unless given
-    assert EnvConfig.from_kwargs(traffic_profile="paper", time_limit={"merge": 5.0}).time_limit["intersection"] == 14.0
+    assert EnvConfig.from_kwargs(traffic_profile="paper", time_limit={"merge": 5.0}).time_limit["intersection"] == \
+        PaperTraffic().intersection.time_limit
     assert EnvConfig.from_kwargs(traffic_profile="paper", time_limit={"merge": 5.0}).time_limit["merge"] == 5.0
     assert EnvConfig.from_kwargs(EnvConfig(traffic_profile="paper"), traffic_profile="default").time_limit == \
         EnvConfig().time_limit

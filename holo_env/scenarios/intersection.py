@@ -94,22 +94,31 @@ def _build_paper(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     exit_corner = (corner + TURNS[turn]) % 4
     count = paper_count(rng, traffic, config)
     for k, share in enumerate(rng.multinomial(count, [0.25] * 4)):
-        spawn_traffic(road, rng, config, [((f"o{k}", f"ir{k}", 0), 0.0, access_length - 2.0)], share,
+        # up to 15 m before the stop line, as intersection_env.py (5 + linspace(0, 80) of 100 m)
+        spawn_traffic(road, rng, config, [((f"o{k}", f"ir{k}", 0), 0.0, access_length - 15.0)], share,
                       destinations=[f"o{j}" for j in range(4) if j != k], min_gap=traffic.inflow_gap,
                       behaviour=traffic.behaviour)
     warm_up(road, traffic.warmup, config)
+    # a placement that crashed while warming up is not part of the episode (it would block the junction)
+    road.vehicles = [v for v in road.vehicles if not v.crashed]
     ego_distance = rng.uniform(*profile.intersection_ego_distance)
     ego = place_ego(road, (f"o{corner}", f"ir{corner}", 0), access_length - ego_distance,
-                    rng.uniform(*profile.ego_speed))
+                    rng.uniform(*traffic.ego_speed))
     clear_around(road, ego.position, 20.0, keep=(ego,))  # intersection_env.py: "Prevent early collisions"
     if profile.intersection_challenger:
-        # From the next corner, straight on: its path crosses the ego's straight and left turns and
-        # joins the ego's right-turn exit. As far from its stop line as it drives in the time the
-        # ego needs at v* (intersection_env.py: both ~35 m out, at 8 and ~9 m/s).
-        source = (corner + 1) % 4
+        # Straight on, from an approach with priority over the ego: on the minor road from the next
+        # corner (its path crosses the ego's straight and left turns and joins its right-turn exit),
+        # on the main road from the opposite corner (it has priority over the ego's left turn). As
+        # far from its stop line as it drives in the time the ego needs at v* (intersection_env.py:
+        # both ~35 m out, at 8 and ~9 m/s; its challenger's approach is drawn at random).
+        source = (corner + 1) % 4 if corner % 2 == 0 else (corner + 2) % 4
         target_speed = rng.uniform(*traffic.behaviour.target_speed)
         distance = ego_distance * target_speed / EGO_REFERENCE_SPEED + rng.normal(0.0, 1.0)
         s = float(np.clip(access_length - distance, 0.0, access_length - VEHICLE_LENGTH))
+        # it takes its place: traffic within the gap of it on its approach makes way (highway-env
+        # drops the challenger instead, which in this denser traffic left 36 of 40 episodes without one)
+        lane = road.network.get_lane((f"o{source}", f"ir{source}", 0))
+        clear_around(road, lane.position(s, 0.0), traffic.inflow_gap, keep=(ego,))
         challenger = spawn_vehicle(road, rng, traffic, (f"o{source}", f"ir{source}", 0), s,
                                    (f"o{(source + 2) % 4}",), gap=traffic.inflow_gap, speed_share=1.0)
         if challenger is not None:

@@ -100,7 +100,7 @@ def _build_paper(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     road = make_road(cached_layout(_network, n_lanes, sections), rng, priority_only=config.paper_traffic.priority_only)
     merge_lane = road.network.get_lane(("b", "c", n_lanes))
     road.objects.append(Obstacle(road, merge_lane.position(merge, 0)))
-    speed = rng.uniform(*config.paper_traffic.ego_speed)
+    speed = rng.uniform(*traffic.ego_speed)
     goal_lane = ("c", "d", int(rng.integers(n_lanes)))
     goal, region = draw_goal(road, rng, goal_lane, 15.0, 50.0)
     ramp_slots = [(("j", "k", 0), 0.0, ramp), (("k", "b", 0), 0.0, converge)]

@@ -104,7 +104,7 @@ def _build_paper(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     d_in, d_out = DIRECTIONS[entry], DIRECTIONS[(entry + exit_number) % 4]
     entry_length = road.network.get_lane((f"{d_in}er", f"{d_in}es", 0)).length
     ego = place_ego(road, (f"{d_in}er", f"{d_in}es", 0), entry_length - rng.uniform(15.0, 45.0),
-                    rng.uniform(*config.paper_traffic.ego_speed))
+                    rng.uniform(*traffic.ego_speed))
     goal, region = draw_goal(road, rng, (f"{d_out}xs", f"{d_out}xr", 0), 5.0, 30.0)
     ring = [((RING_NODES[k], RING_NODES[(k + 1) % 8], lane), 0.0, 10.0)
             for k in range(8) for lane in range(n_ring)]

@@ -54,7 +54,7 @@ def _build_paper(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     road = make_road(cached_layout(_network, n_lanes), rng, priority_only=config.paper_traffic.priority_only)
     ego_lane = int(rng.integers(n_lanes))
     ego_s = rng.uniform(20.0, 60.0)
-    ego = place_ego(road, ("a", "b", ego_lane), ego_s, rng.uniform(*config.paper_traffic.ego_speed))
+    ego = place_ego(road, ("a", "b", ego_lane), ego_s, rng.uniform(*traffic.ego_speed))
     goal_lane = int(rng.choice([i for i in range(n_lanes) if i != ego_lane]))
     goal, region = draw_goal(road, rng, ("a", "b", goal_lane), ego_s + 70.0, ego_s + 120.0)
     manoeuvre = "lane_change_left" if goal_lane < ego_lane else "lane_change_right"
