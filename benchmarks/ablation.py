@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from agents.planning.setup import OUR_EXTENSIONS, OURS, PAPER, with_extension, without
+from benchmarks import evaluate
 from benchmarks.compare import method_difference
 from benchmarks.records import DEFAULT_COST, read_log, report_header
 
@@ -51,8 +52,6 @@ def overrides_of(setup) -> list[str]:
 
 def run_row(method: str, suffix: str, args) -> None:
     """One row: ``benchmarks.evaluate`` with the row's setup as the paper's plus overrides."""
-    from benchmarks import evaluate
-
     label, setup = rows()[suffix]
     models = ["--prior", *args.prior, "--world-model", args.world_model] if method == "HOLO-MPPI" else []
     overrides = overrides_of(setup)

@@ -97,7 +97,8 @@ def comparison_table(records_a: list[dict], records_b: list[dict], labels: tuple
 def method_difference(records: list[dict], method_a: str, method_b: str, cost: str = DEFAULT_COST,
                       draws: int = 10_000, seed: int = 0) -> dict[str, dict]:
     """Per scenario (and ``"overall"``): ``method_b``'s success minus ``method_a``'s on the episodes every
-    run of both drove (a method named alone, ``"MPPI"``, or with its planner setup, ``"MPPI, ours"``), with 95% bootstrap intervals (percentile, ``draws`` resamples, numpy seed ``seed``).
+    run of both drove (a method named alone, ``"MPPI"``, or with its planner setup, ``"MPPI, ours"``),
+    with 95% bootstrap intervals (percentile, ``draws`` resamples, numpy seed ``seed``).
 
     Returns ``{scenario: {"episodes", "runs_a", "runs_b", "success_a", "success_b", "difference",
     "ci_episodes", "ci_episodes_and_runs", "higher", "lower"}}`` in percent, where ``higher`` / ``lower``

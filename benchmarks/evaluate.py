@@ -75,6 +75,7 @@ from agents.provenance import cpu_model, git_commit
 from benchmarks.episodes import (Job, episode_seed, load_models, model_paths, parse_cost, relative_path, run_job,
                                  settings_digest, setup_fields, env_differences)
 from benchmarks.figures import plot_success
+from benchmarks.ray_backend import run_on_ray  # imports Ray only when it runs (an optional extra)
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS, SWEEP,
                                 done_jobs, read_log, record_session, report_header)
 from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_table, summarise, sweep_table,
@@ -105,8 +106,6 @@ def job_records(jobs: list[Job], args, models: dict | None = None):
     processes, or here; ``models``: ``load_models(args)`` if the caller has them (one local worker
     uses them, not a reload)."""
     if getattr(args, "backend", "local") == "ray":
-        from benchmarks.ray_backend import run_on_ray  # Ray is an optional extra
-
         yield from run_on_ray(jobs, args)
     elif args.workers > 1 and len(jobs) > 1:
         with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
