@@ -323,7 +323,13 @@ def load_step_models(args) -> tuple[dict, dict[str, str]]:
 
 
 def render(results: dict[str, dict[str, tuple[float, float]]], header: list[str]) -> str:
-    lines = ["# Planning time: one MPPI call (K = 1000, H = 8, 10 neighbours, one CPU thread)", ""]
+    lines = ["# Table III: time of one control step", "",
+             "The paper's Table III: one whole control step, observation in and control out, one thread pinned to one "
+             "core, the same 10-neighbour problems for every method (the planners with the default setup, \"ours\", "
+             "and again with the paper's), and one MPPI call against the `pytorch-mppi` package "
+             "(`pip install -e \".[bench]\"`) on the same problem. The machine's load moves these numbers: compare "
+             "ratios within one run, and machines only by the CPU named below.", "",
+             "## One MPPI call (K = 1000, H = 8, 10 neighbours, one CPU thread)", ""]
     lines += [f"- {h}" for h in header] + [""]
     lines += ["| scenario | ours median (ms) | ours p90 | ours (torch) median | pytorch-mppi median (ms) | "
               "pytorch-mppi p90 | speed-up vs pytorch-mppi | vs ours (torch) |",
