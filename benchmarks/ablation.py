@@ -40,21 +40,11 @@ def rows() -> dict[str, tuple[str, object]]:
     return table
 
 
-def overrides_of(setup) -> list[str]:
-    """``--set`` words that give ``setup`` from the paper's."""
-    words = []
-    for key, value in setup.differences().items():
-        text = ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value).lower() \
-            if isinstance(value, bool) else str(value)
-        words.append(f"{key}={text}")
-    return words
-
-
 def run_row(method: str, suffix: str, args) -> None:
     """One row: ``benchmarks.evaluate`` with the row's setup as the paper's plus overrides."""
     label, setup = rows()[suffix]
     models = ["--prior", *args.prior, "--world-model", args.world_model] if method == "HOLO-MPPI" else []
-    overrides = overrides_of(setup)
+    overrides = setup.overrides()
     argv = ["--methods", method, *models, "--setup", "paper", *(["--set", *overrides] if overrides else []),
             "--name", label,
             "--episodes", str(args.episodes), "--seed", str(args.seed), "--workers", str(args.workers),
@@ -66,8 +56,11 @@ def run_row(method: str, suffix: str, args) -> None:
 def row_records(out: Path, method: str, suffix: str) -> list[dict]:
     """The row's records, each labelled by the row (its ``method`` the row's suffix, its cost the default
     setting: rows run before the named setups wrote their cost fields into it)."""
-    return [{**r, "method": suffix, "setup": "", "cost": DEFAULT_COST}
-            for r in read_log(out / f"{METHOD_SLUGS[method]}_{suffix}" / "episodes.jsonl") if r["method"] == method]
+    folder = out / f"{METHOD_SLUGS[method]}_{suffix}"
+    records = [r for r in read_log(folder / "episodes.jsonl") if r["method"] == method]
+    if len({r.get("settings", "") for r in records}) > 1:
+        raise ValueError(f"{folder} holds {method} episodes of several settings: move the stale ones away")
+    return [{**r, "method": suffix, "setup": "", "cost": DEFAULT_COST} for r in records]
 
 
 def differences(out: Path, method: str) -> dict[str, dict]:
@@ -118,12 +111,14 @@ def verdicts(out: Path, found: dict[str, dict[str, dict]], negligible: float, wo
     return verdict
 
 
-def render(out: Path, methods: list[str], negligible: float, worse: float, command: str) -> str:
+def render(out: Path, methods: list[str], negligible: float, worse: float, command: str, episodes: int = 100,
+           seed: int = 200_000, priors: tuple[str, ...] = ("models/prior_dagger.zip",)) -> str:
     found = {m: differences(out, m) for m in methods}
     labels = rows()
     lines = ["# Ablation of the planner setups", "", f"- Command: `{command}`",
-             "- Each row: one `benchmarks.evaluate` run of the benchmark's paired episodes (seeds from 200000, 100 per "
-             "scenario), HOLO-MPPI with one prior (`--prior`) and vanilla MPPI with sampler seed 0; the difference is "
+             f"- Each row: one `benchmarks.evaluate` run of paired episodes (seeds from {seed}, {episodes} per "
+             f"scenario), HOLO-MPPI with the prior(s) {', '.join(f'`{p}`' for p in priors)} and vanilla MPPI with "
+             "sampler seed 0; the difference is "
              "the row's success minus its reference's (\"ours\" for the rows without an extension, \"paper\" for the "
              "rows with one added), on the episodes both drove, with the 95% percentile-bootstrap interval over "
              "episodes (`benchmarks.compare.method_difference`, 10,000 resamples).",
@@ -220,11 +215,13 @@ def main(argv=None) -> None:
     if not args.report_only:
         for suffix in args.rows or list(rows()):
             for method in args.methods:
-                if len(row_records(args.out, method, suffix)) >= 4 * args.episodes:
+                runs = len(args.prior) if method == "HOLO-MPPI" else 1
+                if len(row_records(args.out, method, suffix)) >= 4 * args.episodes * runs:
                     continue  # done (perhaps by an earlier form of the command line: its folder keeps its name)
                 run_row(method, suffix, args)
     command = "python -m benchmarks.ablation " + shlex.join(sys.argv[1:] if argv is None else argv)
-    text = render(args.out, args.methods, args.negligible, args.worse, command)
+    text = render(args.out, args.methods, args.negligible, args.worse, command, args.episodes, args.seed,
+                  tuple(args.prior))
     args.report.parent.mkdir(parents=True, exist_ok=True)
     args.report.write_text(text)
     plot(args.out, args.methods, args.figure)

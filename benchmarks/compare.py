@@ -42,6 +42,17 @@ def mcnemar_p(won: int, lost: int) -> float:
     return min(1.0, 2 * tail)
 
 
+def _one_setting_each(records: list[dict]) -> None:
+    """Raise ``ValueError`` when one method's records hold more than one settings digest (two runs of
+    other settings in one folder): pairing them would keep one record per episode at random."""
+    by_method: dict[str, set[str]] = {}
+    for r in records:
+        by_method.setdefault(r["method"], set()).add(r.get("settings", ""))
+    mixed = sorted(m for m, settings in by_method.items() if len(settings) > 1)
+    if mixed:
+        raise ValueError(f"{', '.join(mixed)}: records of several settings in one run; pass --setup")
+
+
 def episode_key(record: dict) -> tuple[str, int, int]:
     """``(scenario, episode, seed)``: what makes two runs' records the same episode."""
     return record["scenario"], record["episode"], record["seed"]
@@ -106,6 +117,12 @@ def method_difference(records: list[dict], method_a: str, method_b: str, cost: s
     """
     named = [{**r, "method": name} for r in at_cost(records, cost)
              for name in (method_a, method_b) if name in (r["method"], f"{r['method']}, {r.get('setup')}")]
+    for name in (method_a, method_b):
+        settings = {r.get("settings", "") for r in named if r["method"] == name}
+        if len(settings) > 1:
+            raise ValueError(f"{name} names records of {len(settings)} different settings (digests "
+                             f"{', '.join(sorted(s or '-' for s in settings))}): name its setup ('{name}, ours') or "
+                             "pass --setup")
     runs = by_run(named)
     for method in (method_a, method_b):
         if not any(key[0] == method for key in runs):
@@ -192,7 +209,13 @@ def main(argv=None) -> None:
         if len(args.runs) != 2:
             parser.error("pass two runs (A and B), or --methods A B to compare two methods")
         labels = tuple(args.labels or (args.runs[0].name, args.runs[1].name))
-        table = comparison_table(of_setup(read_log(logs[0])), of_setup(read_log(logs[1])), labels, args.cost)
+        runs_ab = [of_setup(read_log(log)) for log in logs]
+        try:
+            for records in runs_ab:
+                _one_setting_each(records)
+        except ValueError as error:
+            parser.error(str(error))
+        table = comparison_table(*runs_ab, labels, args.cost)
         title = args.title or "Two runs on paired episodes"
         runs = [(f"{label} (`{run}`)", run) for label, run in zip(labels, args.runs)]
         footnote = ("*Success: goal reached without collision or leaving the road, on the episodes both runs drove "

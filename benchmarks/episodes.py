@@ -14,7 +14,7 @@ settings are other jobs, never mixed with these or skipped as done.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ from benchmarks.records import MODEL_KIND, NO_COST, PLANNING_METHODS
 COST_FIELDS = {"goal_lane": "w_goal_lane", "distance": "goal_distance"}
 # the env options a benchmark run sets (EnvConfig fields), in every record's settings digest
 ENV_OPTIONS = ("simulation_frequency", "traffic_profile")
+WORLD_MODEL_METHODS = ("HOLO-MPPI", "SAC+MPPI")  # the methods whose prior is rolled out through the world model
 
 
 def parse_cost(setting: str, base: DrivingCostConfig = DrivingCostConfig()) -> DrivingCostConfig:
@@ -72,15 +73,19 @@ def control_metrics(controls: np.ndarray) -> tuple[float, float]:
 def env_differences(env_kwargs: dict) -> dict[str, object]:
     """The env options of ``env_kwargs`` that differ from ``EnvConfig``'s defaults, as ``env.<field>``."""
     defaults = holo_env.EnvConfig()
-    return {f"env.{k}": v for k, v in sorted(env_kwargs.items())
-            if k in ENV_OPTIONS and getattr(defaults, k, None) != v}
+    return {f"env.{k}": float(v) if isinstance(getattr(defaults, k), float) and not isinstance(v, bool) else v
+            for k, v in sorted(env_kwargs.items()) if k in ENV_OPTIONS and getattr(defaults, k, None) != v}
 
 
-def settings_digest(method: str, setup: PlannerSetup, env_kwargs: dict) -> str:
+def settings_digest(method: str, setup: PlannerSetup, env_kwargs: dict, world_model: str = "") -> str:
     """12 hex digits naming what, besides the job's key fields, decides how an episode of ``method``
-    ends: the env options (``env_differences``) and, for the MPPI methods, the planner setup: on the
-    default env, the setup's own ``digest``."""
-    return digest_of({**env_differences(env_kwargs), **(setup.differences() if method in PLANNING_METHODS else {})})
+    ends: the env options (``env_differences``), for the MPPI methods the planner setup (on the
+    default env and without a world model, the setup's own ``digest``) and for those with a world
+    model its file."""
+    parts = {**env_differences(env_kwargs), **(setup.differences() if method in PLANNING_METHODS else {})}
+    if world_model and method in WORLD_MODEL_METHODS:
+        parts["world_model"] = world_model
+    return digest_of(parts)
 
 
 @dataclass(frozen=True)
@@ -132,6 +137,7 @@ def load_models(args) -> dict:
             models[kind] = models["by_path"][paths[0]]
     if getattr(args, "world_model", ""):
         models["world_model"] = load_world_model(args.world_model)
+        models["world_model_path"] = args.world_model
     return models
 
 
@@ -200,7 +206,11 @@ def run_job(job: Job, models: dict) -> dict:
               "cost": job.cost, "model": job.model, "sampler_seed": job.sampler_seed}
     if job.method in PLANNING_METHODS:
         record["setup"] = setup.name
-    record["settings"] = job.settings
+    # what the episode ran with, whatever the job claimed (a job built by hand may leave it empty)
+    settings = settings_digest(job.method, setup, models.get("env_kwargs", {}), models.get("world_model_path", ""))
+    if job.settings and job.settings != settings:
+        raise ValueError(f"run_job: the job's settings {job.settings} are not the models' {settings}")
+    record["settings"] = settings
     record.update({"family": models.get("family", {}).get(job.model, ""),
                    "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
                    "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,
@@ -222,13 +232,3 @@ def relative_path(path) -> str:
     return text
 
 
-def setup_fields() -> list[str]:
-    """The dotted names an override can set (``--set``), for the help text."""
-    names = []
-    for f in fields(PlannerSetup):
-        value = getattr(PlannerSetup(), f.name)
-        if hasattr(value, "__dataclass_fields__"):
-            names += [f"{f.name}.{g.name}" for g in fields(value) if g.name not in ("device", "dtype")]
-        elif f.compare:
-            names.append(f.name)
-    return names

@@ -63,7 +63,6 @@ import multiprocessing as mp
 import shlex
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -72,8 +71,9 @@ import holo_env
 from agents.model_files import ModelError
 from agents.planning.setup import DEFAULT_SETUP, SETUPS, resolve_setup
 from agents.provenance import cpu_model, git_commit
-from benchmarks.episodes import (Job, episode_seed, load_models, model_paths, parse_cost, relative_path, run_job,
-                                 settings_digest, setup_fields, env_differences)
+from agents.planning.setup import PlannerSetup
+from benchmarks.episodes import (Job, env_differences, episode_seed, load_models, model_paths, parse_cost, relative_path,
+                                 run_job, settings_digest)
 from benchmarks.figures import plot_success
 from benchmarks.ray_backend import run_on_ray  # imports Ray only when it runs (an optional extra)
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS, SWEEP,
@@ -138,9 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     add("--setup", choices=tuple(SETUPS), default=DEFAULT_SETUP,
         help="the MPPI methods' planner setup (agents.planning.setup): ours, our measured best, or paper, the "
              "paper's algorithm and cost")
-    add("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+    add("--set", nargs="+", action="extend", default=[], metavar="FIELD=VALUE",
         help="override fields of the setup, e.g. mppi.rate_weight=0.3 mppi.horizon=12 g_max_speedup=none; the fields: "
-             + ", ".join(setup_fields()))
+             + ", ".join(PlannerSetup.field_names()))
     add("--name", default=None, help="the setup's name in records and reports (default: the preset and its overrides)")
     add("--sampler-seeds", type=int, nargs="+", default=[0], metavar="OFFSET",
         help="vanilla MPPI drives every episode once per offset, its sampler seeded with the episode's seed plus it "
@@ -214,8 +214,8 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
 
 def planned_jobs(args, models: dict) -> tuple[list[Job], list[Job]]:
     """``(validation jobs, benchmark jobs)`` of this run that its logs do not hold yet."""
-    setup, env = models["setup"], models["env_kwargs"]
-    digest = {m: settings_digest(m, setup, env) for m in (*args.run_methods, "Prior")}
+    setup, env, world_model = models["setup"], models["env_kwargs"], models.get("world_model_path", "")
+    digest = {m: settings_digest(m, setup, env, world_model) for m in (*args.run_methods, "Prior")}
     validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p, 0, digest["Prior"])
                   for s in args.scenarios for i in range(args.validation_episodes) for p in args.prior] \
         if args.validate else []
@@ -292,9 +292,7 @@ def main(argv=None) -> None:
         models = load_models(args)
     except ModelError as error:
         parser.error(str(error))
-    models.setdefault("setup", resolve_setup(args.setup, args.set))
-    if args.name:
-        models["setup"] = replace(models["setup"], name=args.name)
+    models.setdefault("setup", resolve_setup(args.setup, args.set))  # (a test's stand-in load_models has none)
     models.setdefault("env_kwargs", {})
     validation, jobs = planned_jobs(args, models)
     started, commit = time.time(), git_commit()

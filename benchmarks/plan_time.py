@@ -112,10 +112,10 @@ class Problem:
         self.state = u.ego_state()
         self.config = MPPIConfig(device=device)
         self.cost_config = DrivingCostConfig()
-        self.refiner = MPPIRefiner(self.env, "none", mppi_config=self.config, cost_config=self.cost_config, seed=seed,
-                                   num_threads=None)
-        self.torch_refiner = MPPIRefiner(self.env, "none", mppi_config=self.config, cost_config=self.cost_config,
-                                         seed=seed, num_threads=None, compiled=False)
+        self.refiner = MPPIRefiner(self.env, "none", setup=PAPER, mppi_config=self.config,
+                                   cost_config=self.cost_config, seed=seed, num_threads=None)
+        self.torch_refiner = MPPIRefiner(self.env, "none", setup=PAPER, mppi_config=self.config,
+                                         cost_config=self.cost_config, seed=seed, num_threads=None, compiled=False)
         self.reference = self._pytorch_mppi()
 
     def step_functions(self, models: dict) -> dict[str, Callable[[], None]]:

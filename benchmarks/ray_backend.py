@@ -78,6 +78,8 @@ def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]]
         for table in ("by_path", "family"):
             if table in models:
                 models[table] = {given[copy]: value for copy, value in models[table].items()}
+        if "world_model_path" in models:  # the path as the driver gave it: the records' settings name that
+            models["world_model_path"] = args.world_model
         _LOADED[key] = models
     return _LOADED[key]
 

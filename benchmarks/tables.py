@@ -27,18 +27,18 @@ FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger pooled+DAgger", 
 
 def row_base(row: str) -> str:
     """The method of a table row: ``"HOLO-MPPI (DAgger prior), ours"`` -> ``"HOLO-MPPI"``."""
-    return row.split(", ")[0].split(" (")[0]
+    return row.split(", ")[0].split(" (")[0].split(" [")[0]
 
 
 def row_setup(row: str) -> str:
     """The planner setup of a table row: ``"MPPI, paper"`` -> ``"paper"`` (``""``: none named)."""
-    return row.partition(", ")[2]
+    return row.partition(", ")[2].split(" [")[0]
 
 
 def row_order(row: str) -> tuple:
     """Sort key of table rows: ``ROWS``, then the planner setup (``paper``, ``ours``, then others by
     name), then the prior's family (``FAMILY_ORDER``, unknown ones last)."""
-    method = row.partition(", ")[0]
+    method = row.partition(", ")[0].split(" [")[0]
     family = method[len(row_base(row)):].strip(" ()").removesuffix(" prior")
     setup = row_setup(row)
     return (ROWS.index(row_base(row)), SETUP_ORDER.index(setup) if setup in SETUP_ORDER else len(SETUP_ORDER), setup,
@@ -112,10 +112,18 @@ def row_name(record: dict, collapsed: set[str] = frozenset()) -> str:
 
 def labelled(records: list[dict], collapsed: set[str] = frozenset()) -> list[dict]:
     """The records with ``method`` set to their table row (``row_name``: the method, the family of its
-    prior, the planner setup). A relabelled record keeps its cost setting explicitly (``cost_setting``
+    prior, the planner setup). Records of one row name under different settings (their ``settings``
+    digests: another env option, two setups given one ``--name``, a log from before the named
+    setups beside newer records) are never pooled: each digest gets a row of its own, the digest in
+    brackets after the name. A relabelled record keeps its cost setting explicitly (``cost_setting``
     infers it from the method for old records)."""
-    return [{**r, "method": row_name(r, collapsed), "cost": cost_setting(r)}
+    rows = [{**r, "method": row_name(r, collapsed), "cost": cost_setting(r)}
             if r["method"] in COLLAPSED_LABEL or r.get("setup") else r for r in records]
+    digests: dict[str, set[str]] = {}
+    for r in rows:
+        digests.setdefault(r["method"], set()).add(r.get("settings", ""))
+    return [{**r, "method": f"{r['method']} [{r.get('settings') or 'before named setups'}]"}
+            if len(digests[r["method"]]) > 1 else r for r in rows]
 
 
 def present_rows(records: list[dict]) -> list[str]:

@@ -232,8 +232,7 @@ def test_runs_with_other_settings_into_one_out_are_kept_apart_never_mixed(tmp_pa
 def test_a_preset_and_the_same_settings_as_overrides_give_identical_records(tmp_path):
     """"ours" by name and the paper's setup with every extension of ours set by hand drive the same
     episode control for control, under the same digest."""
-    overrides = [f"{k}={','.join(str(x) for x in v) if isinstance(v, tuple) else str(v).lower()}"
-                 for k, v in OURS.differences().items()]
+    overrides = OURS.overrides()
     named = _mppi(tmp_path / "named", "--setup", "ours", scenario="intersection")[0]
     by_hand = _mppi(tmp_path / "by_hand", "--setup", "paper", "--set", *overrides, scenario="intersection")[0]
     assert named["settings"] == by_hand["settings"] == OURS.digest

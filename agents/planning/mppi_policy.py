@@ -104,8 +104,10 @@ class MPPIRefiner:
         if num_threads is not None:
             torch.set_num_threads(num_threads)
         setup = resolve_setup(setup)
-        if mppi_config is not None or cost_config is not None:
-            setup = replace(setup, mppi=mppi_config or setup.mppi, cost=cost_config or setup.cost)
+        if mppi_config is not None or cost_config is not None:  # a section replaced whole: no preset any more
+            given = [name for name, c in (("mppi_config", mppi_config), ("cost_config", cost_config)) if c is not None]
+            setup = replace(setup, mppi=mppi_config or setup.mppi, cost=cost_config or setup.cost,
+                            name=f"{setup.name} with {' and '.join(given)}")
         self.env, self.prior_type, self.setup = env, prior_type, setup
         mppi_config, cost_config = setup.mppi, setup.cost
         # The defaults agree with the env's (holo_env.limits); an env configured otherwise is followed.

@@ -44,10 +44,20 @@ class PlannerSetup:
             check_real("PlannerSetup", "g_max_speedup", self.g_max_speedup, 0.0, low_open=True)
 
     def meta_action(self, env_config: MetaActionConfig) -> MetaActionConfig:
-        """The planner's ``g``: the env's ``env_config`` with this setup's planner-side settings."""
+        """The planner's ``g``: the env's ``env_config`` with this setup's planner-side settings (the
+        bound on acceleration only ever tightens the env's)."""
         if self.g_max_speedup is None:
             return env_config
-        return replace(env_config, max_speedup=float(self.g_max_speedup))
+        return replace(env_config, max_speedup=min(env_config.max_speedup, float(self.g_max_speedup)))
+
+    @staticmethod
+    def field_names() -> list[str]:
+        """The dotted names an override can set, in field order."""
+        return [key for key, _ in _settable(PlannerSetup(), "")]
+
+    def overrides(self) -> list[str]:
+        """``"field=value"`` overrides that give this setup from the paper's (``with_overrides``' inverse)."""
+        return [f"{key}={_canonical(value)}" for key, value in self.differences().items()]
 
     def differences(self) -> dict[str, object]:
         """``{dotted field: value}`` of every setting that differs from the paper's, in field order."""
@@ -75,6 +85,7 @@ class PlannerSetup:
 
 
 def _differences(value, default, prefix: str):
+    hints = typing.get_type_hints(type(value))
     for f in fields(value):
         if not f.compare:
             continue
@@ -82,7 +93,18 @@ def _differences(value, default, prefix: str):
         if is_dataclass(mine):
             yield from _differences(mine, theirs, f"{prefix}{f.name}.")
         elif mine != theirs:
-            yield prefix + f.name, mine
+            yield prefix + f.name, _typed(hints[f.name], mine)
+
+
+def _typed(hint, value):
+    """``value`` as its field's type holds it: an int given to a float field is that float (``1`` and
+    ``1.0`` are one setting, so one digest)."""
+    floats = hint is float or float in typing.get_args(hint)
+    if isinstance(value, (tuple, list)):
+        return tuple(_typed(float if float in typing.get_args(hint) else None, v) for v in value)
+    if floats and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
 
 
 def _canonical(value) -> str:
@@ -94,6 +116,28 @@ def _canonical(value) -> str:
     return "none" if value is None else str(value)
 
 
+# fields a setup holds but does not decide: the env sets the model's step, the arrival radius and
+# the control box (MPPIRefiner follows the env), --costs / a cost setting the terminal form and
+# weight, and the device and dtype are the machine's
+NOT_SETTABLE = {"cost.dt": "the env's control period", "cost.arrival_radius": "the env's arrival radius",
+                "mppi.control_low": "the env's action space", "mppi.control_high": "the env's action space",
+                "cost.terminal": "the cost setting (benchmarks.evaluate --costs form:w_term)",
+                "cost.w_terminal": "the cost setting (benchmarks.evaluate --costs form:w_term)",
+                "mppi.device": "benchmarks.evaluate --device", "mppi.dtype": "the solver's dtype"}
+
+
+def _settable(config, prefix: str):
+    """``(dotted name, field)`` of every field of ``config`` an override can set."""
+    for f in fields(config):
+        if not (f.init and f.compare):
+            continue
+        value = getattr(config, f.name)
+        if is_dataclass(value):
+            yield from _settable(value, f"{prefix}{f.name}.")
+        elif prefix + f.name not in NOT_SETTABLE:
+            yield prefix + f.name, f
+
+
 def _get(config, path: list[str]):
     for name in path:
         config = getattr(config, name)
@@ -102,7 +146,9 @@ def _get(config, path: list[str]):
 
 def _set(config, path: list[str], text: str, key: str):
     """``config`` with the field at ``path`` parsed from ``text``."""
-    names = [f.name for f in fields(config) if f.init and f.compare and f.name not in ("device", "dtype")]
+    if key in NOT_SETTABLE:
+        raise ValueError(f"setup field {key!r} is not the planner's to set: it follows {NOT_SETTABLE[key]}")
+    names = [f.name for f in fields(config) if f.init and f.compare]
     if path[0] not in names:
         raise ValueError(f"unknown setup field {key!r}: {type(config).__name__} has {', '.join(names)}")
     current = getattr(config, path[0])
@@ -141,7 +187,12 @@ def _parse(hint, text: str, name: str):
         if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
             raise ValueError(f"expected true or false, got {text!r}")
         return text.lower() in ("true", "1", "yes")
-    if hint in (int, float, str):
+    if hint is int:
+        number = float(text)
+        if number != int(number):
+            raise ValueError(f"{name} takes an integer, got {text!r}")
+        return int(number)
+    if hint in (float, str):
         return hint(text)
     raise TypeError(f"{name} has type {hint}, which no override sets")
 
