@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import os
 import platform
+import shlex
 import subprocess
+import sys
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -20,6 +22,26 @@ def _run_text(args: Sequence[str]) -> str:
         return subprocess.run(list(args), capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def relative_path(path) -> str:
+    """``path`` as given, or relative to the working directory when it is an absolute path inside it
+    (``--out=/…/runs/x`` too): what records and reports write, so they carry no machine's paths."""
+    text = str(path)
+    option, sep, value = text.partition("=")
+    if sep and option.startswith("--"):
+        return f"{option}={relative_path(value)}"
+    if os.path.isabs(text):
+        inside = os.path.relpath(os.path.abspath(text), os.getcwd())
+        return text if inside.startswith("..") else inside
+    return text
+
+
+def command_line(module: str, argv) -> str:
+    """``python -m module <argv>`` (default: this process's arguments), quoted for a POSIX shell, its
+    paths inside the working directory relative."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    return shlex.join(["python", "-m", module, *(relative_path(w) for w in words)])
 
 
 def git_commit() -> str:

@@ -16,10 +16,10 @@ measurable leaves "ours": for both methods the success interval holds zero with 
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from pathlib import Path
 
+from agents.provenance import command_line, relative_path
 from agents.planning.setup import OUR_EXTENSIONS, OURS, PAPER, with_extension, without
 from benchmarks import evaluate
 from benchmarks.compare import method_difference
@@ -49,7 +49,7 @@ def run_row(method: str, suffix: str, args) -> None:
             "--name", label,
             "--episodes", str(args.episodes), "--seed", str(args.seed), "--workers", str(args.workers),
             "--out", str(args.out / f"{METHOD_SLUGS[method]}_{suffix}")]
-    print(f"== {method}, {label}: python -m benchmarks.evaluate {shlex.join(argv)}", file=sys.stderr)
+    print(f"== {method}, {label}: {command_line('benchmarks.evaluate', argv)}", file=sys.stderr)
     evaluate.main(argv)
 
 
@@ -158,7 +158,7 @@ def render(out: Path, methods: list[str], negligible: float, worse: float, comma
             folder = out / f"{METHOD_SLUGS[method]}_{suffix}"
             header = report_header(folder).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
             if header:
-                lines += [f"### {method}, {labels[suffix][0]} (`{folder}`)", "", header, ""]
+                lines += [f"### {method}, {labels[suffix][0]} (`{relative_path(folder)}`)", "", header, ""]
     return "\n".join(lines) + "\n"
 
 
@@ -219,7 +219,7 @@ def main(argv=None) -> None:
                 if len(row_records(args.out, method, suffix)) >= 4 * args.episodes * runs:
                     continue  # done (perhaps by an earlier form of the command line: its folder keeps its name)
                 run_row(method, suffix, args)
-    command = "python -m benchmarks.ablation " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = command_line("benchmarks.ablation", argv)
     text = render(args.out, args.methods, args.negligible, args.worse, command, args.episodes, args.seed,
                   tuple(args.prior))
     args.report.parent.mkdir(parents=True, exist_ok=True)

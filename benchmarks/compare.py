@@ -22,12 +22,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from agents.provenance import command_line, relative_path
 from benchmarks.records import DEFAULT_COST, at_cost, read_log, report_header, run_id
 
 SCENARIO_ORDER = ("straight", "merge", "roundabout", "intersection")
@@ -200,7 +199,7 @@ def main(argv=None) -> None:
         except ValueError as error:
             parser.error(str(error))
         title = args.title or " against ".join(reversed(args.methods)) + " on paired episodes"
-        runs = [(f"`{run}`", run) for run in args.runs]
+        runs = [(f"`{relative_path(run)}`", run) for run in args.runs]
         footnote = ("*Success: the mean over episodes of the share of a method's runs (priors, sampler seeds) that "
                     "solved the episode. 95% CI: percentile bootstrap of the difference, 10,000 resamples, of the "
                     "episodes alone and of the episodes and each method's runs. Episodes higher / lower: where B's "
@@ -217,13 +216,12 @@ def main(argv=None) -> None:
             parser.error(str(error))
         table = comparison_table(*runs_ab, labels, args.cost)
         title = args.title or "Two runs on paired episodes"
-        runs = [(f"{label} (`{run}`)", run) for label, run in zip(labels, args.runs)]
+        runs = [(f"{label} (`{relative_path(run)}`)", run) for label, run in zip(labels, args.runs)]
         footnote = ("*Success: goal reached without collision or leaving the road, on the episodes both runs drove "
                     "(same seeds, so the same initial scenes). won / lost: episodes only the second / only the first "
                     "run solved; McNemar p: exact two-sided test of won against lost. Effort, comfort: mean ± std "
                     "over episodes.*")
-    command = shlex.join(sys.argv[1:] if argv is None else argv)
-    report = [f"# {title}", "", f"- Command: `python -m benchmarks.compare {command}`"]
+    report = [f"# {title}", "", f"- Command: `{command_line('benchmarks.compare', argv)}`"]
     for name, run in runs:
         header = report_header(run).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
         report += ["", f"## Run {name}", "", header]

@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 import holo_env
 from agents.model_files import load_sb3_model, load_world_model, model_family
+from agents.provenance import relative_path  # noqa: F401 (its home for the benchmarks: paths as records write them)
 from agents.planning.driving_cost import GOAL_DISTANCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
 from agents.planning.setup import DEFAULT_SETUP, PlannerSetup, resolve_setup
 from agents.planning.setup import settings_digest as digest_of
@@ -219,16 +219,5 @@ def run_job(job: Job, models: dict) -> dict:
     return record
 
 
-def relative_path(path) -> str:
-    """``path`` as given, or relative to the working directory when it is an absolute path inside it:
-    what records and reports write (no machine's paths in them)."""
-    text = str(path)
-    candidate = Path(text)
-    if candidate.is_absolute():
-        try:
-            return str(candidate.resolve().relative_to(Path.cwd().resolve()))
-        except ValueError:
-            return text
-    return text
 
 

@@ -60,7 +60,6 @@ import csv
 import datetime
 import json
 import multiprocessing as mp
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -70,7 +69,7 @@ from tqdm import tqdm
 import holo_env
 from agents.model_files import ModelError
 from agents.planning.setup import DEFAULT_SETUP, SETUPS, resolve_setup
-from agents.provenance import cpu_model, git_commit
+from agents.provenance import command_line, cpu_model, git_commit
 from agents.planning.setup import PlannerSetup
 from benchmarks.episodes import (Job, env_differences, episode_seed, load_models, model_paths, parse_cost, relative_path,
                                  run_job, settings_digest)
@@ -230,9 +229,8 @@ def planned_jobs(args, models: dict) -> tuple[list[Job], list[Job]]:
 
 def session_record(args, models: dict, jobs: int, validation_jobs: int, wall_time_s: float, argv, commit: str) -> dict:
     """What ``sessions.jsonl`` keeps of this invocation (paths as given, relative inside the working directory)."""
-    words = [relative_path(w) if w.startswith("/") else w for w in (sys.argv[1:] if argv is None else argv)]
     setup = models["setup"]
-    session = {"command": "python -m benchmarks.evaluate " + shlex.join(words), "commit": commit, "cpu": cpu_model(),
+    session = {"command": command_line("benchmarks.evaluate", argv), "commit": commit, "cpu": cpu_model(),
                "workers": args.workers, "methods": list(args.run_methods), "episodes_run": jobs,
                "wall_time_s": round(wall_time_s, 1),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

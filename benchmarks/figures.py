@@ -128,8 +128,8 @@ def telling_episode(records: list[dict], scenario: str = "intersection") -> int:
     common = sorted(e for e, runs in by_episode.items() if set(runs) == methods)
     if not common:
         raise SystemExit(f"no {scenario} episode with recorded paths for every method")
-    scored = [(runs.get("HOLO-MPPI", False), -sum(runs.values()), -e) for e, runs in
-              ((e, by_episode[e]) for e in common)]
+    scored = [(any(ok for m, ok in runs.items() if row_base(m) == "HOLO-MPPI"), -sum(runs.values()), -e)
+              for e, runs in ((e, by_episode[e]) for e in common)]
     best = max(range(len(common)), key=lambda i: scored[i])
     return common[best] if scored[best][0] else common[0]
 

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
-import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -53,7 +52,7 @@ from agents.planning.mppi import MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, planning_reach
 from agents.planning.setup import PAPER
 from benchmarks.episodes import load_models, make_policy
-from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
+from agents.provenance import REPO_ROOT, command_line, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
 from holo_env.prediction import predict_paths
 
@@ -372,8 +371,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         if not args.no_steps:
             step_times[name] = measure_steps(problem, models, args.calls, args.warmup)
             tool_times[name] = measure_tools(problem, models, args.calls, args.warmup)
-    extra = shlex.join(sys.argv[1:] if argv is None else argv)
-    header = [f"Command: `python -m benchmarks.plan_time{' ' + extra if extra else ''}`",
+    header = [f"Command: `{command_line('benchmarks.plan_time', argv)}`",
               f"Commit: `{git_commit()}`", f"Date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
               f"CPU: {cpu_model()}, pinned to core {core}, torch {torch.__version__} with 1 thread, "
               f"pytorch-mppi {package_version('pytorch-mppi')}, Python {platform.python_version()}",
