@@ -82,7 +82,7 @@ def test_mppi_starts_the_lane_change_early_only_with_the_goal_lane_term():
         env = _straight(lanes=3, traffic_density=0.0)
         u = env.unwrapped
         start = u.ego_state()[1]
-        planner = MPPIRefiner(env, "none", cost_config=DrivingCostConfig(w_goal_lane=weight), seed=0)
+        planner = MPPIRefiner(env, "none", setup="paper", cost_config=DrivingCostConfig(w_goal_lane=weight), seed=0)
         for _ in range(20):  # 4 s: far from the goal (70-120 m ahead)
             env.step(planner())
         moved[weight] = abs(u.ego_state()[1] - start)

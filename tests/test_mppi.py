@@ -189,7 +189,7 @@ def test_a_meta_action_sample_takes_the_turn_the_draws_around_a_straight_prior_m
 def test_the_planner_passes_the_held_plans_of_its_meta_action_samples():
     env = _intersection_episode("left")
     config = MPPIConfig(samples=50, brake_levels=(1.0,), meta_action_samples=(0, 2))
-    refiner = MPPIRefiner(env, "high", mppi_config=config)
+    refiner = MPPIRefiner(env, "high", setup="paper", mppi_config=config)
     refiner(1)
     state = refiner.observe()
     plans = meta_action_plans(state.lane_graph, state.ego, [0, 2], config.horizon, refiner.cost_config.dt,
@@ -206,18 +206,18 @@ def test_the_meta_action_samples_are_kept_for_junctions_where_asked():
     junctions = MPPIConfig(samples=50, meta_action_samples=(0, 1, 2), meta_action_sites="junctions")
     straight = gym.make("holo/Straight-v0")
     straight.reset(seed=0)
-    highway = MPPIRefiner(straight, "high", mppi_config=junctions)
+    highway = MPPIRefiner(straight, "high", setup="paper", mppi_config=junctions)
     assert not highway.observe().lane_graph.after_fork.any()  # no fork on the highway
     assert highway.meta_action_samples(highway.observe()) == []
     env = _intersection_episode("left")
-    junction = MPPIRefiner(env, "high", mppi_config=junctions)
+    junction = MPPIRefiner(env, "high", setup="paper", mppi_config=junctions)
     state = junction.observe()
     graph = state.lane_graph
     start = int(graph.project(state.ego[None, :2], state.ego[None, 2]).lane[0])
     ahead = list(graph.successors[start])
     assert len(ahead) == 3 and graph.after_fork[ahead].all()  # the arms of the node
     assert junction.meta_action_samples(state) == [0, 1, 2]
-    assert MPPIRefiner(env, "high", mppi_config=MPPIConfig(samples=50, meta_action_samples=(0, 2))
+    assert MPPIRefiner(env, "high", setup="paper", mppi_config=MPPIConfig(samples=50, meta_action_samples=(0, 2))
                        ).meta_action_samples(state) == [0, 2]
     straight.close()
     env.close()

@@ -45,8 +45,7 @@ def test_ray_and_local_runs_log_the_same_records(local_ray, tmp_path):
 
 def test_models_load_on_workers_under_the_drivers_paths(tmp_path):
     path = str(MODELS / "prior_bc.zip")
-    args = argparse.Namespace(prior=[path], sac=[], world_model="", simulation_frequency=15.0,
-                              previous_plan_share=0.0)
+    args = argparse.Namespace(prior=[path], sac=[], world_model="", simulation_frequency=15.0)
     payload = model_payload(args)
     assert set(payload[path]) == {"prior_bc.zip", "prior_bc.json"}
     models = worker_models(args, payload)
