@@ -39,9 +39,9 @@ class HoloMPPI(MPPIPolicy):
     :param world_model: the learned image residual ``F_img``; ``None`` uses ``T`` alone.
     :param inference_backend: how the prior and ``F_img`` run at batch 1
         (``agents.networks.inference.BACKENDS``: ``"onnx"``, ``"torchscript"``).
-    :param refiner_kwargs: ``setup`` (``"ours"``, the default, or ``"paper"``: ``agents.planning.setup``),
-        ``prior_type``, ``mppi_config``, ``cost_config``, ``seed``, ``num_threads``, ``compiled``
-        (``agents.planning.mppi_policy.MPPIRefiner``).
+    :param refiner_kwargs: ``prior_type`` (``MPPIPolicy``'s) and ``MPPIRefiner``'s ``setup`` (``"ours"``,
+        the default, or ``"paper"``: ``agents.planning.setup``), ``mppi_config``, ``cost_config``, ``seed``,
+        ``num_threads``, ``compiled``.
     """
 
     def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None,

@@ -1,7 +1,7 @@
 """Paired benchmark episodes as a library: the jobs, the models, the policies and the episode runner.
 
-``benchmarks.evaluate`` (the command line), ``benchmarks.ray_backend``, ``benchmarks.plan_time``,
-``benchmarks.figures`` and ``benchmarks.ablation`` import this; it imports none of them.
+``benchmarks.evaluate`` (the command line), ``benchmarks.ray_backend``, ``benchmarks.plan_time`` and
+``benchmarks.figures`` import this; it imports none of them.
 
 An episode ``i`` of scenario ``s`` is reset with seed ``base + 1000 * s + i`` (``episode_seed``),
 so every method drives the same initial scene. A ``Job`` is one episode of one method with one

@@ -123,4 +123,3 @@ def report_header(out: Path) -> str:
     if (out / "NOTES.md").exists():
         lines += ["", (out / "NOTES.md").read_text().strip()]
     return "\n".join(lines) + "\n\n"
-

@@ -8,7 +8,7 @@ from highway_env.road.lane import StraightLane
 from highway_env.road.road import RoadNetwork
 
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
-from agents.planning.mppi import MPPI, MPPIConfig, control_rate_cost, importance_weights, shift_plan
+from agents.planning.mppi import MPPI, MPPIConfig, control_cost, control_rate_cost, importance_weights, shift_plan
 from agents.planning.mppi_policy import MPPIPolicy, MPPIRefiner, held_prior, meta_action_plans, meta_action_prior
 from benchmarks.evaluate import parse_cost
 from holo_env.geometry import bicycle_step, rectangle_corners, rectangles_overlap
@@ -364,3 +364,12 @@ def test_mppi_avoids_a_parked_car(make_env):
         if terminated:
             break
     assert u.ego.position[0] > 60.0  # it went past the parked car (around it), not just stopped
+
+
+def test_the_control_term_is_the_paper_s_by_hand():
+    """``C(V) = lambda sum_t U_prior_t^T Sigma^-1 v_t``; an input without noise (``inv_sigma`` 0) adds nothing."""
+    prior = torch.tensor([[1.0, 0.5], [2.0, -1.0]])  # (H, A) = (2, 2)
+    samples = torch.tensor([[[0.5, 1.0], [1.0, 2.0]], [[0.0, 0.0], [-1.0, 4.0]]])  # (K, H, A) = (2, 2, 2)
+    inv_sigma = torch.tensor([4.0, 0.0])
+    # sample 0: 4 * (1 * 0.5 + 2 * 1) = 10; sample 1: 4 * (1 * 0 + 2 * -1) = -8; times lambda = 0.5
+    torch.testing.assert_close(control_cost(samples, prior, inv_sigma, 0.5), torch.tensor([5.0, -4.0]))
