@@ -97,3 +97,19 @@ def test_an_onnx_export_is_kept_on_disk_and_reused_by_a_fresh_process(tmp_path, 
     compiled_residual(net)(*inputs)
     assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 2
     clear_cache()
+    for damaged in (tmp_path / "onnx").glob("*.onnx"):  # a truncated file is exported again, not fatal
+        damaged.write_bytes(damaged.read_bytes()[:100])
+    torch.testing.assert_close(compiled_residual(net)(*inputs), compiled_residual(net)(*inputs))
+    clear_cache()
+
+
+def test_the_export_digest_follows_the_weights_and_the_constants_the_tracer_bakes_in():
+    from agents.networks.inference import export_digest
+
+    torch.manual_seed(0)
+    net, example = torch.nn.Linear(2, 1), (torch.zeros(1, 2),)
+    first = export_digest(net, example)
+    assert export_digest(net, example) == first
+    net.input_scale = 2.0  # a plain attribute a forward could read: another graph
+    assert export_digest(net, example) != first
+    assert export_digest(net, (torch.zeros(3, 2),)) != export_digest(net, example)

@@ -26,6 +26,7 @@ low-level action ``(1, 2)`` (physical units).
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import inspect
 import io
 import os
@@ -72,12 +73,19 @@ def onnx_cache_dir() -> Path:
 
 
 def export_digest(module: nn.Module, example: tuple[torch.Tensor, ...]) -> str:
-    """What an export of ``module`` on ``example`` depends on: its weights and buffers, the source of
-    every module class in it (their ``forward`` is what is traced), the example's shapes, torch's
-    version and the opset."""
-    digest = hashlib.sha256(f"{torch.__version__};{ONNX_OPSET};{[tuple(x.shape) for x in example]}".encode())
+    """What an export of ``module`` on ``example`` depends on: its weights and buffers, every
+    submodule's plain attributes (numbers, strings: the tracer bakes them in as constants, e.g. an
+    input scale), the source of every module class in it (their ``forward`` is what is traced), the
+    example's shapes, the versions of torch and SB3 (whose preprocessing runs inside the SB3 heads)
+    and the opset."""
+    versions = f"{torch.__version__};{_version('stable-baselines3')};{ONNX_OPSET};{[tuple(x.shape) for x in example]}"
+    digest = hashlib.sha256(versions.encode())
     for name, tensor in module.state_dict().items():
         digest.update(name.encode() + tensor.detach().cpu().contiguous().numpy().tobytes())
+    for name, submodule in module.named_modules():
+        plain = {k: v for k, v in vars(submodule).items()
+                 if isinstance(v, (bool, int, float, str, tuple)) and not k.startswith("_")}
+        digest.update(f"{name}:{sorted(plain.items())!r}".encode())
     for cls in sorted({type(m) for m in module.modules()}, key=lambda c: f"{c.__module__}.{c.__qualname__}"):
         digest.update(f"{cls.__module__}.{cls.__qualname__}".encode())
         try:
@@ -87,10 +95,18 @@ def export_digest(module: nn.Module, example: tuple[torch.Tensor, ...]) -> str:
     return digest.hexdigest()[:24]
 
 
-def _onnx_bytes(module: nn.Module, example: tuple[torch.Tensor, ...], names: list[str]) -> bytes:
-    """The module exported to ONNX, from the disk cache when an export with the same digest is there."""
+def _version(package: str) -> str:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "none"
+
+
+def _onnx_bytes(module: nn.Module, example: tuple[torch.Tensor, ...], names: list[str], cached: bool = True) -> bytes:
+    """The module exported to ONNX, from the disk cache when an export with the same digest is there
+    (``cached=False``: exported again, and the cache's copy replaced)."""
     path = onnx_cache_dir() / f"{export_digest(module, example)}.onnx"
-    if path.is_file():
+    if cached and path.is_file():
         return path.read_bytes()
     buffer = io.BytesIO()
     # the TorchScript-based exporter (dynamo=False): the dynamo one needs onnxscript, a further
@@ -118,8 +134,12 @@ def _onnx(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[...,
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = 1  # batch 1: threads only add latency
     options.log_severity_level = 3
-    session = onnxruntime.InferenceSession(_onnx_bytes(module.eval(), example, names), options,
-                                           providers=["CPUExecutionProvider"])
+    try:
+        session = onnxruntime.InferenceSession(_onnx_bytes(module.eval(), example, names), options,
+                                               providers=["CPUExecutionProvider"])
+    except Exception:  # noqa: BLE001 (ONNX Runtime's own errors): a damaged cache file, exported again
+        session = onnxruntime.InferenceSession(_onnx_bytes(module.eval(), example, names, cached=False), options,
+                                               providers=["CPUExecutionProvider"])
 
     used = {i.name for i in session.get_inputs()}  # the exporter drops unused inputs (a network without the image)
 
