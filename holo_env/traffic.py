@@ -176,9 +176,11 @@ class PaperTraffic:
         inflow_s=0.0,
         time_limit=20.0)  # the default's: farthest goal ~120 m, 13 s at 9 m/s (highway-v0: 40 s at 20-30 m/s)
     merge: ScenarioTraffic = ScenarioTraffic(
-        behaviour=_behaviour(target_speed=(6.0, 9.0)),  # under the 10 m/s limit (merge-v0: 29-31.5 m/s)
-        initial_count=(2, 4),  # per highway lane; calibrated (step 2: 1-3 gave MPPI 75; merge-v0: 3 on 2 lanes)
-        inflow_rate=0.15,  # [1/s] per highway lane and the ramp, at their start; calibrated (step 2)
+        # under the 10 m/s limit (merge-v0: 29-31.5 m/s); calibrated (step 17): the default profile's
+        # 4-9 m/s, as Straight's (8-10 m/s made it far easier, step 15)
+        behaviour=_behaviour(target_speed=(4.0, 9.0)),
+        initial_count=(4, 8),  # per highway lane; calibrated (step 17; merge-v0: 3 on 2 lanes)
+        inflow_rate=0.3,  # [1/s] per highway lane and the ramp, at their start; calibrated (step 17)
         inflow_s=0.0,
         time_limit=36.0)  # farthest goal ~270 m at 9 m/s: 30 s (merge-v0: 40 s)
     roundabout: ScenarioTraffic = ScenarioTraffic(
