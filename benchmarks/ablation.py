@@ -1,14 +1,15 @@
-"""The ablation of the "ours" planner setup: ``python -m benchmarks.ablation --help``.
+"""The ablation that decides the "ours" planner setup: ``python -m benchmarks.ablation --help``.
 
-From ``"ours"``, each extension removed alone (``agents.planning.setup.without``), and from
+From all the extensions (``agents.planning.setup.ALL``), each removed alone (``without``), and from
 ``"paper"``, each added alone (``with_extension``), for vanilla MPPI and HOLO-MPPI on the benchmark's
 paired episodes. Each row is one ``benchmarks.evaluate`` run into ``<out>/<method>_<row>`` (resumed
 like any run); the report gives each row's success and its paired difference from its reference
-("ours" or "paper") with the 95% bootstrap interval over episodes (``benchmarks.compare``), and a
+(all extensions, or "paper") with the 95% bootstrap interval over episodes (``benchmarks.compare``), and a
 figure of those differences.
 
-The rule, decided before the rows ran: an extension whose removal from "ours" costs nothing
-measurable leaves "ours": for both methods the success interval holds zero with a mean loss under
+The rule, decided before the rows ran: an extension whose removal from all of them costs nothing
+measurable leaves "ours" (``agents.planning.setup.LEFT_OUT`` records it, the report checks it): for
+both methods the success interval holds zero with a mean loss under
 ``--negligible`` (0.5) points, and the mean control effort and comfort rise by less than ``--worse``
 (10%): two extensions exist for those metrics, not for success.
 """
@@ -20,7 +21,7 @@ import sys
 from pathlib import Path
 
 from agents.provenance import command_line, relative_path
-from agents.planning.setup import OUR_EXTENSIONS, OURS, PAPER, with_extension, without
+from agents.planning.setup import ALL, EXTENSIONS, LEFT_OUT, PAPER, with_extension, without
 from benchmarks import evaluate
 from benchmarks.compare import method_difference
 from benchmarks.records import DEFAULT_COST, read_log, report_header
@@ -34,9 +35,9 @@ METHOD_SLUGS = {"MPPI": "mppi", "HOLO-MPPI": "holo"}
 
 def rows() -> dict[str, tuple[str, object]]:
     """``{row folder suffix: (label, PlannerSetup)}`` of the whole ablation, references first."""
-    table = {"ours": ("ours", OURS), "paper": ("paper", PAPER)}
-    table.update({f"no_{SLUGS[e]}": (f"ours without {e}", without(e)) for e in OUR_EXTENSIONS})
-    table.update({f"paper_{SLUGS[e]}": (f"paper + {e}", with_extension(e)) for e in OUR_EXTENSIONS})
+    table = {"all": ("all extensions", ALL), "paper": ("paper", PAPER)}
+    table.update({f"no_{SLUGS[e]}": (f"all without {e}", without(e, ALL)) for e in EXTENSIONS})
+    table.update({f"paper_{SLUGS[e]}": (f"paper + {e}", with_extension(e)) for e in EXTENSIONS})
     return table
 
 
@@ -66,11 +67,13 @@ def row_records(out: Path, method: str, suffix: str) -> list[dict]:
 def differences(out: Path, method: str) -> dict[str, dict]:
     """``{row suffix: method_difference of the row against its reference}`` for the rows present."""
     result = {}
-    references = {reference: row_records(out, method, reference) for reference in ("ours", "paper")}
+    references = {reference: row_records(out, method, reference) for reference in ("all", "paper")}
     for suffix in rows():
-        if suffix in ("ours", "paper"):
+        if suffix in ("all", "paper"):
             continue
-        reference = "ours" if suffix.startswith("no_") else "paper"
+        reference = "all" if suffix.startswith("no_") else "paper"
+        if len(row_records(out, method, suffix)) < len(references[reference]):
+            continue  # a row still running: no difference until it drove every episode of its reference
         mine = row_records(out, method, suffix)
         if not mine or not references[reference]:
             continue
@@ -95,19 +98,22 @@ def control_change(out: Path, method: str, suffix: str, reference: str) -> dict[
 def verdicts(out: Path, found: dict[str, dict[str, dict]], negligible: float, worse: float) -> dict[str, str]:
     """``{extension: "kept (...)" | "leaves ours" | "not measured for every method"}`` by the module's rule."""
     verdict = {}
-    for extension in OUR_EXTENSIONS:
+    for extension in EXTENSIONS:
         suffix = f"no_{SLUGS[extension]}"
         measured = {m: found[m][suffix]["overall"] for m in found if "overall" in found[m].get(suffix, {})}
-        if len(measured) < len(found) or not measured:
-            verdict[extension] = "not measured for every method"
-            continue
         reasons = []
         for method, d in measured.items():
             if not (d["ci_episodes"][0] <= 0 <= d["ci_episodes"][1] and -d["difference"] < negligible):
                 reasons.append(f"{method} success")
-            reasons += [f"{method} {k} +{100 * v:.0f}%" for k, v in control_change(out, method, suffix, "ours").items()
+            reasons += [f"{method} {k} +{100 * v:.0f}%" for k, v in control_change(out, method, suffix, "all").items()
                         if v >= worse]
+        if not reasons and len(measured) < len(found):  # a cost for one method keeps it; none needs them all
+            verdict[extension] = "not measured for every method"
+            continue
         verdict[extension] = f"kept ({', '.join(reasons)})" if reasons else "leaves ours"
+        if (extension in LEFT_OUT) != (verdict[extension] == "leaves ours"):
+            verdict[extension] += (" (**ours still has it**: update agents.planning.setup.LEFT_OUT)"
+                                   if extension not in LEFT_OUT else " (**left out of ours, but this says keep**)")
     return verdict
 
 
@@ -119,7 +125,7 @@ def render(out: Path, methods: list[str], negligible: float, worse: float, comma
              f"- Each row: one `benchmarks.evaluate` run of paired episodes (seeds from {seed}, {episodes} per "
              f"scenario), HOLO-MPPI with the prior(s) {', '.join(f'`{p}`' for p in priors)} and vanilla MPPI with "
              "sampler seed 0; the difference is "
-             "the row's success minus its reference's (\"ours\" for the rows without an extension, \"paper\" for the "
+             "the row's success minus its reference's (all extensions for the rows without one, \"paper\" for the "
              "rows with one added), on the episodes both drove, with the 95% percentile-bootstrap interval over "
              "episodes (`benchmarks.compare.method_difference`, 10,000 resamples).",
              f"- Rule (decided before the rows ran): an extension whose removal costs nothing measurable leaves \"ours\": "
@@ -144,7 +150,7 @@ def render(out: Path, methods: list[str], negligible: float, worse: float, comma
             lines.append(f"| {label} | {len(records)} | {overall:.1f} | " + " | ".join(f"{v:.0f}" for v in per.values())
                          + f" | {effort:.2f} | {comfort:.2f} | {diff} |")
         lines.append("")
-    lines += ["## Verdicts", "", "| extension | removed from ours | added to paper | verdict |", "|---|---|---|---|"]
+    lines += ["## Verdicts", "", "| extension | removed from all | added to paper | verdict |", "|---|---|---|---|"]
     for extension, verdict in verdicts(out, found, negligible, worse).items():
         cells = []
         for prefix in ("no_", "paper_"):
@@ -171,8 +177,8 @@ def plot(out: Path, methods: list[str], path: Path) -> None:
 
     found = {m: differences(out, m) for m in methods}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
-    for ax, prefix, title in zip(axes, ("no_", "paper_"), ("removed from ours", "added to paper")):
-        names = list(OUR_EXTENSIONS)
+    for ax, prefix, title in zip(axes, ("no_", "paper_"), ("removed from all", "added to paper")):
+        names = list(EXTENSIONS)
         for offset, (method, colour) in zip((-0.18, 0.18), zip(methods, ("tab:gray", "tab:blue"))):
             for i, extension in enumerate(names):
                 d = found[method].get(prefix + SLUGS[extension], {}).get("overall")

@@ -6,8 +6,8 @@ import pytest
 
 from agents.planning.driving_cost import DrivingCostConfig
 from agents.planning.mppi import MPPIConfig
-from agents.planning.setup import (OUR_EXTENSIONS, OURS, PAPER, SETUPS, PlannerSetup, resolve_setup, with_extension,
-                                   without)
+from agents.planning.setup import (ALL, EXTENSIONS, LEFT_OUT, OUR_EXTENSIONS, OURS, PAPER, SETUPS, PlannerSetup,
+                                   resolve_setup, with_extension, without)
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import MetaActionConfig
 
@@ -33,15 +33,18 @@ def test_paper_is_the_paper_s_algorithm_and_cost_field_by_field():
     assert PAPER.differences() == {} and mppi.include_prior
 
 
-def test_ours_is_the_paper_with_each_extension_and_nothing_else():
+def test_ours_is_the_paper_with_the_extensions_the_ablation_kept_and_nothing_else():
+    assert set(OUR_EXTENSIONS) == set(EXTENSIONS) - set(LEFT_OUT) and set(LEFT_OUT) == {"goal branch at forks"}
     expected = {}
-    for overrides in OUR_EXTENSIONS.values():
-        expected.update(PAPER.with_overrides(overrides).differences())
+    for extension in OUR_EXTENSIONS:
+        expected.update(PAPER.with_overrides(EXTENSIONS[extension]).differences())
     assert OURS.differences() == expected
     assert OURS == resolve_setup() == SETUPS["ours"]  # the default
-    for extension in OUR_EXTENSIONS:  # removing one and adding one are inverses around the presets
-        assert without(extension).differences().keys() == expected.keys() - with_extension(extension).differences().keys()
-        assert with_extension(extension, without(extension)) == OURS
+    assert ALL == with_extension("goal branch at forks", OURS) and not OURS.mppi.goal_branch_at_forks
+    for extension in EXTENSIONS:  # removing one and adding one are inverses around the presets
+        keys = ALL.differences().keys()
+        assert without(extension, ALL).differences().keys() == keys - with_extension(extension).differences().keys()
+        assert with_extension(extension, without(extension, ALL)) == ALL
     assert OURS.meta_action(MetaActionConfig()).max_speedup == OURS.g_max_speedup == 2.0
 
 
@@ -60,8 +63,8 @@ def test_an_override_changes_exactly_the_field_it_names():
 
 def test_the_digest_names_the_settings_not_the_name():
     assert PAPER.digest == PlannerSetup(name="other").digest
-    assert OURS.digest == PAPER.with_overrides([f"{k}={v}" for k, v in [
-        ("mppi.brake_levels", "1,0.5,0.25"), ("mppi.meta_action_samples", "0,2,4"),
+    assert ALL.digest == PAPER.with_overrides([f"{k}={v}" for k, v in [
+        ("mppi.brake_levels", "1,0.5,0.25"), ("mppi.meta_action_samples", "LANE_LEFT,2,4"),
         ("mppi.meta_action_sites", "junctions"), ("mppi.goal_branch_at_forks", "yes"), ("mppi.rate_weight", "0.5"),
         ("cost.neighbour_prediction", "route"), ("cost.w_goal_lane", "1"), ("cost.goal_distance", "road_forks"),
         ("g_max_speedup", "2")]]).digest

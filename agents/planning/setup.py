@@ -9,6 +9,9 @@ agents act through, is never changed by a planner setup). Two presets are define
 - ``"ours"``: our measured best, the paper plus the extensions that earned their place in the
   ablation (``benchmarks/results/ablation.md``; ``docs/planning.md`` says what each does and why).
 
+``EXTENSIONS`` are every extension the ablation measures, ``ALL`` the paper with all of them (where
+the ablation removes each from), ``OUR_EXTENSIONS`` the ones ``"ours"`` keeps.
+
 Any field can be overridden by its dotted name, ``"mppi.rate_weight=0.3"``
 (``PlannerSetup.with_overrides``, ``resolve_setup``, ``benchmarks.evaluate --set``). A setup's
 ``digest`` names its resolved settings: two setups with the same settings have the same digest
@@ -197,9 +200,9 @@ def _parse(hint, text: str, name: str):
     raise TypeError(f"{name} has type {hint}, which no override sets")
 
 
-# The extensions of "ours", each a field of the paper's setup set to our value: the ablation
-# (benchmarks.ablation) removes each alone from "ours" and adds each alone to "paper".
-OUR_EXTENSIONS: dict[str, tuple[str, ...]] = {
+# The extensions, each a field of the paper's setup set to our value: the ablation (benchmarks.ablation)
+# removes each alone from all of them and adds each alone to "paper".
+EXTENSIONS: dict[str, tuple[str, ...]] = {
     "route prediction": ("cost.neighbour_prediction=route",),
     "goal-lane term": ("cost.w_goal_lane=1.0",),
     "road distance": ("cost.goal_distance=road_forks",),
@@ -210,8 +213,15 @@ OUR_EXTENSIONS: dict[str, tuple[str, ...]] = {
     "bounded g": ("g_max_speedup=2.0",),
 }
 
+# What the ablation's rule took out of "ours" (an extension whose removal costs nothing measurable for
+# both methods), and the measurement (benchmarks/results/ablation.md): the field stays, off.
+LEFT_OUT = {"goal branch at forks": "removed from all extensions: MPPI +0.0 [-0.7, +0.7], HOLO-MPPI +0.7 [-0.7, +2.3] "
+                                    "points of success, effort and comfort within 2%"}
+OUR_EXTENSIONS = tuple(e for e in EXTENSIONS if e not in LEFT_OUT)
+
 PAPER = PlannerSetup(name="paper")
-OURS = PAPER.with_overrides([o for extension in OUR_EXTENSIONS.values() for o in extension], name="ours")
+ALL = PAPER.with_overrides([o for extension in EXTENSIONS.values() for o in extension], name="all extensions")
+OURS = PAPER.with_overrides([o for extension in OUR_EXTENSIONS for o in EXTENSIONS[extension]], name="ours")
 SETUPS: dict[str, PlannerSetup] = {"paper": PAPER, "ours": OURS}
 DEFAULT_SETUP = "ours"
 
@@ -234,12 +244,12 @@ def resolve_setup(setup: str | PlannerSetup = DEFAULT_SETUP, overrides: typing.I
 
 
 def without(extension: str, setup: PlannerSetup = OURS) -> PlannerSetup:
-    """``setup`` with one of ``OUR_EXTENSIONS`` set back to the paper's values."""
+    """``setup`` with one of ``EXTENSIONS`` set back to the paper's values."""
     paper_values = [f"{o.partition('=')[0]}={_canonical(_get(PAPER, o.partition('=')[0].split('.')))}"
-                    for o in OUR_EXTENSIONS[extension]]
+                    for o in EXTENSIONS[extension]]
     return setup.with_overrides(paper_values, name=f"{setup.name} without {extension}")
 
 
 def with_extension(extension: str, setup: PlannerSetup = PAPER) -> PlannerSetup:
-    """``setup`` with one of ``OUR_EXTENSIONS`` added."""
-    return setup.with_overrides(OUR_EXTENSIONS[extension], name=f"{setup.name} + {extension}")
+    """``setup`` with one of ``EXTENSIONS`` added."""
+    return setup.with_overrides(EXTENSIONS[extension], name=f"{setup.name} + {extension}")
