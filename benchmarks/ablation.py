@@ -194,7 +194,10 @@ def plot(out: Path, methods: list[str], path: Path) -> None:
         ax.set_xlabel("success difference (points), 95% CI")
         handles, labels = ax.get_legend_handles_labels()
         unique = dict(zip(labels, handles))
-        ax.legend(unique.values(), unique.keys(), fontsize=8)
+        if unique:
+            ax.legend(unique.values(), unique.keys(), fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "not run yet", transform=ax.transAxes, ha="center", color="gray")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
