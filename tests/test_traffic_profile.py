@@ -101,6 +101,15 @@ def test_profile_names_and_ids():
         EnvConfig.from_kwargs(traffic_profile="paper", paper_traffic={"inflow": 1.0})
 
 
+@pytest.mark.parametrize("env_id", ["holo/MultiScenario-PaperTraffic-v0", "holo/Intersection-PaperTraffic-v0"])
+def test_paper_traffic_ids_pass_the_env_checker(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
 def test_merge_paper_profile_has_highway_env_sections():
     env = gym.make("holo/Merge-v0", traffic_profile="paper").unwrapped
     env.reset(seed=0)
