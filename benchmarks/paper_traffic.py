@@ -177,8 +177,10 @@ def main(argv=None) -> int:
     parser.add_argument("--note", default="", help="what this step changed (written into the report)")
     parser.add_argument("--report", default=str(REPORT), help="the markdown report ('' for none)")
     args = parser.parse_args(argv)
-    if 200000 <= args.seed <= 203999 + 1000 * len(holo_env.SCENARIOS):
-        parser.error("--seed: 200000-203999 are the benchmark's seeds; calibrate on others (400000 on)")
+    seeds = [episode_seed(args.seed, s, e) for s in args.scenarios for e in range(args.episodes)]
+    if any(200000 <= seed <= 203999 for seed in seeds):
+        parser.error("--seed: the episodes would use the benchmark's seeds 200000-203999; calibrate on others "
+                     "(400000 on)")
     env_kwargs = {"traffic_profile": args.profile, **json.loads(args.env_kwargs)}
 
     import torch
