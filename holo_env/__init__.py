@@ -5,7 +5,7 @@
 >>> env = gym.make("holo/Intersection-v0")               # a single scenario
 >>> env = gym.make("holo/MultiScenario-v0", scenarios={"merge": 2, "roundabout": 1})
 >>> env = gym.make("holo/Merge-v0", action_type="high")   # Discrete(5) meta-actions
->>> env = gym.make("holo/Intersection-PaperTraffic-v0")   # the "paper" traffic profile (issue 36)
+>>> env = gym.make("holo/Intersection-PaperTraffic-v0")   # the "paper" traffic profile
 >>> env = gym.make("holo/Intersection-v0", traffic_profile="paper")  # the same
 """
 

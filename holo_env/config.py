@@ -15,7 +15,7 @@ SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 MAX_TRAFFIC_DENSITY = 10.0  # see EnvConfig.__post_init__
 TRAFFIC_PROFILES = ("default", "paper")  # see EnvConfig.traffic_profile
 # [s] the default profile's time limits (not given in the paper; ~30% spare at 9 m/s was the
-# intent, but the Intersection's 25 s is ~130% spare over its farthest goal, ~97 m: issue 36)
+# intent, but the Intersection's 25 s is ~130% spare over its farthest goal, ~97 m)
 DEFAULT_TIME_LIMITS = {"straight": 20.0, "merge": 30.0, "roundabout": 35.0, "intersection": 25.0}
 
 
@@ -66,7 +66,7 @@ class EnvConfig:
     itself; ``simulation_frequency=5`` makes them one (the setting before 2026-12). In [5, 200]."""
     traffic_profile: str = "default"
     """Which traffic the scenarios build (``holo_env.traffic``): ``"default"``, this project's
-    since its start (every result before issue 36 is on it), or ``"paper"``, highway-env's envs
+    since its start (every result before the paper profile is on it), or ``"paper"``, highway-env's envs
     at the paper's speeds: continuous inflow, an Intersection challenger, priority-only yielding,
     highway-env's IDM / MOBIL, its section lengths and time limits (``paper_traffic``)."""
     time_limit: Mapping[str, float] | None = None

@@ -170,7 +170,7 @@ class PaperTraffic:
     """
 
     straight: ScenarioTraffic = ScenarioTraffic(
-        behaviour=_behaviour(target_speed=(4.0, 9.0)),  # the default profile's speeds (issue 36: "as today")
+        behaviour=_behaviour(target_speed=(4.0, 9.0)),  # the default profile's speeds
         initial_count=(2, 4),  # per lane; calibrated (step 2: 1-3 gave MPPI 95, 2-12 gave 67.5)
         inflow_rate=0.1,  # [1/s] per lane, at the road's start; calibrated (step 2)
         inflow_s=0.0,
