@@ -103,7 +103,7 @@ def verdicts(out: Path, found: dict[str, dict[str, dict]], negligible: float, wo
         measured = {m: found[m][suffix]["overall"] for m in found if "overall" in found[m].get(suffix, {})}
         reasons = []
         for method, d in measured.items():
-            if not (d["ci_episodes"][0] <= 0 <= d["ci_episodes"][1] and -d["difference"] < negligible):
+            if d["ci_episodes"][1] < 0 or -d["difference"] >= negligible:  # a loss; a gain is no cost
                 reasons.append(f"{method} success")
             reasons += [f"{method} {k} +{100 * v:.0f}%" for k, v in control_change(out, method, suffix, "all").items()
                         if v >= worse]
