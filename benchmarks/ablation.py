@@ -9,8 +9,8 @@ figure of those differences.
 
 The rule, decided before the rows ran: an extension whose removal from all of them costs nothing
 measurable leaves "ours" (``agents.planning.setup.LEFT_OUT`` records it, the report checks it): for
-both methods the success interval holds zero with a mean loss under
-``--negligible`` (0.5) points, and the mean control effort and comfort rise by less than ``--worse``
+both methods the success interval is not below zero and the mean loss under ``--negligible`` (0.5)
+points (a gain is no cost), and the mean control effort and comfort rise by less than ``--worse``
 (10%): two extensions exist for those metrics, not for success.
 """
 
@@ -129,8 +129,9 @@ def render(out: Path, methods: list[str], negligible: float, worse: float, comma
              "rows with one added), on the episodes both drove, with the 95% percentile-bootstrap interval over "
              "episodes (`benchmarks.compare.method_difference`, 10,000 resamples).",
              f"- Rule (decided before the rows ran): an extension whose removal costs nothing measurable leaves \"ours\": "
-             f"for both methods the success interval holds zero with a mean loss under {negligible:g} points, and the "
-             f"mean control effort and comfort (the paper's other two metrics) rise by less than {100 * worse:.0f}%.",
+             f"for both methods the success interval is not below zero and the mean loss is under {negligible:g} points "
+             "(a gain is no cost), and the mean control effort and comfort (the paper's other two metrics) rise by "
+             f"less than {100 * worse:.0f}%.",
              ""]
     for method in methods:
         lines += [f"## {method}", "", "| row | episodes | success (%) | S | M | R | I | effort | comfort | "
