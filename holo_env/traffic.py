@@ -296,9 +296,19 @@ def spawn_vehicle(road: "FastRoad", rng: np.random.Generator, traffic: ScenarioT
                 position[None], np.array([heading]), np.array([[VEHICLE_LENGTH + 2.0, VEHICLE_WIDTH + 2.0]]),
                 v.position[None], np.array([v.heading]), np.array([[v.LENGTH, v.WIDTH]]))[0]:
             return None
+    return add_vehicle(road, rng, lane_index, lane, position, heading, traffic.behaviour, traffic.entry_speed,
+                       destinations, speed_share)
+
+
+def add_vehicle(road: "FastRoad", rng: np.random.Generator, lane_index, lane, position, heading, behaviour,
+                speed_range, destinations=(), speed_share=None) -> "TrafficVehicle":
+    """An IDM vehicle on ``lane`` at ``position``, added to ``road``: its behaviour drawn from
+    ``behaviour``, its speed a share of its target speed (``speed_share``, else drawn from
+    ``speed_range``), its route to one of ``destinations`` (drawn) if any. The draws come in that
+    order, whichever scenario places it (the recorded default episodes depend on it)."""
     vehicle = TrafficVehicle(road, position, heading, 0.0)
-    vehicle.set_behaviour(rng, traffic.behaviour)
-    share = rng.uniform(*traffic.entry_speed) if speed_share is None else speed_share
+    vehicle.set_behaviour(rng, behaviour)
+    share = rng.uniform(*speed_range) if speed_share is None else speed_share
     vehicle.speed = share * vehicle.target_speed
     vehicle.lane_index = lane_index
     vehicle.lane = lane

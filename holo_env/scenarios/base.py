@@ -12,7 +12,7 @@ from highway_env.road.road import RoadNetwork
 from holo_env.config import EnvConfig
 from holo_env.geometry import VEHICLE_LENGTH
 from holo_env.lane_graph import LaneGraph, LaneIndex
-from holo_env.traffic import BehaviourRanges, EgoVehicle, FastRoad, Inflow, ScenarioTraffic, TrafficVehicle
+from holo_env.traffic import BehaviourRanges, EgoVehicle, FastRoad, Inflow, ScenarioTraffic, add_vehicle
 
 SPEED_LIMIT = 10.0  # [m/s] urban roads: the paper's speed grid tops at 9 m/s
 LANE_WIDTH = 4.0  # [m] highway-env's default
@@ -102,15 +102,8 @@ def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
                 continue
             if keep_clear is not None and np.linalg.norm(position - keep_clear) < clear_radius:
                 continue
-            vehicle = TrafficVehicle(road, position, lane.heading_at(s), 0.0)
-            vehicle.set_behaviour(rng, config.behaviour if behaviour is None else behaviour)
-            vehicle.speed = rng.uniform(0.6, 1.0) * vehicle.target_speed
-            vehicle.lane_index = lane_index
-            vehicle.lane = lane
-            vehicle.target_lane_index = lane_index
-            if destinations:
-                vehicle.plan_route_to(destinations[rng.integers(len(destinations))])
-            road.vehicles.append(vehicle)
+            add_vehicle(road, rng, lane_index, lane, position, lane.heading_at(s),
+                        config.behaviour if behaviour is None else behaviour, (0.6, 1.0), destinations)
             break
 
 
