@@ -7,11 +7,12 @@
 >>> env = gym.make("holo/Merge-v0", action_type="high")   # Discrete(5) meta-actions
 >>> env = gym.make("holo/Intersection-PaperTraffic-v0")   # the "paper" traffic profile
 >>> env = gym.make("holo/Intersection-v0", traffic_profile="paper")  # the same
+>>> env = gym.make("holo/Unseen-v0")                     # one of three held-out types per episode
 """
 
 from gymnasium.envs.registration import register, registry
 
-from holo_env.config import SCENARIOS, TRAFFIC_PROFILES, EnvConfig, RewardConfig
+from holo_env.config import SCENARIOS, TRAFFIC_PROFILES, UNSEEN_SCENARIOS, EnvConfig, RewardConfig
 from holo_env.env import HoloDrivingEnv
 from holo_env.lane_graph import LaneGraph, LaneProjection
 from holo_env.meta_actions import MetaAction, MetaActionConfig, meta_action_control
@@ -34,6 +35,14 @@ PAPER_TRAFFIC_IDS = {
     "holo/Roundabout-PaperTraffic-v0": "roundabout",
     "holo/Intersection-PaperTraffic-v0": "intersection",
 }
+# Held-out scenario types (``UNSEEN_SCENARIOS``, issue 37): never in ``holo/MultiScenario-v0``'s draw;
+# ``holo/Unseen-v0`` draws one of them per episode. ``traffic_profile="paper"`` works on each.
+UNSEEN_ENV_IDS = {
+    "holo/Unseen-v0": UNSEEN_SCENARIOS,
+    "holo/TJunction-v0": ("tjunction",),
+    "holo/Exit-v0": ("exit",),
+    "holo/LaneDrop-v0": ("lane_drop",),
+}
 
 
 def _register() -> None:
@@ -46,6 +55,9 @@ def _register() -> None:
         # The per-scenario time limit is enforced inside the env (it depends on the scenario drawn).
         # The entry point lives in the layer that has every action interface; named, not imported.
         register(id=env_id, entry_point="wrappers.registration:make_env", kwargs=kwargs)
+    for env_id, scenarios in UNSEEN_ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point="wrappers.registration:make_env", kwargs={"scenarios": scenarios})
 
 
 def _preload_in_forkserver() -> None:
@@ -67,5 +79,6 @@ def _preload_in_forkserver() -> None:
 _register()
 _preload_in_forkserver()
 
-__all__ = ["ENV_IDS", "PAPER_TRAFFIC_IDS", "SCENARIOS", "TRAFFIC_PROFILES", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
+__all__ = ["ENV_IDS", "PAPER_TRAFFIC_IDS", "UNSEEN_ENV_IDS", "SCENARIOS", "UNSEEN_SCENARIOS",
+           "TRAFFIC_PROFILES", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
            "LaneProjection", "MetaAction", "MetaActionConfig", "PlanningState", "meta_action_control"]

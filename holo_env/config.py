@@ -12,6 +12,12 @@ from holo_env.traffic import BehaviourRanges, PaperTraffic
 from holo_env.validation import check_int, check_real, is_real
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
+# Held-out scenario types (issue 37): registered IDs of their own and ``holo/Unseen-v0``, never in
+# ``SCENARIOS``, so the default draw (``holo/MultiScenario-v0``), training and the benchmarks never see them.
+UNSEEN_SCENARIOS = ("tjunction", "exit", "lane_drop")
+# [s] their time limits on both profiles (the same layouts and ego speeds on each): ~30-50% spare at
+# 7 m/s over the farthest goal (T-junction ~110 m, exit ~210 m, lane drop ~160 m)
+UNSEEN_TIME_LIMITS = {"tjunction": 25.0, "exit": 35.0, "lane_drop": 30.0}
 MAX_TRAFFIC_DENSITY = 10.0  # see EnvConfig.__post_init__
 TRAFFIC_PROFILES = ("default", "paper")  # see EnvConfig.traffic_profile
 # [s] the default profile's time limits (not given in the paper; ~30% spare at 9 m/s was the
@@ -106,10 +112,16 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.paper_traffic must be a PaperTraffic, got {self.paper_traffic!r}")
         if self.time_limit is None:  # the profile's limits (frozen: set once, here)
             object.__setattr__(self, "time_limit", self.profile_time_limits())
-        unknown = [s for s in self.scenarios if s not in SCENARIOS]
+        unknown = [s for s in self.scenarios if s not in SCENARIOS + UNSEEN_SCENARIOS]
         if unknown or not self.scenarios:
             raise ValueError(f"EnvConfig.scenarios: unknown or empty {list(self.scenarios)}; "
-                             f"valid names are {list(SCENARIOS)}")
+                             f"valid names are {list(SCENARIOS + UNSEEN_SCENARIOS)}")
+        # A held-out type's limit joins only the configs that draw it: those of the four keep their
+        # mappings (and the records and tests that compare them) as they were.
+        drawn_unseen = {s: UNSEEN_TIME_LIMITS[s] for s in self.scenarios
+                        if s in UNSEEN_TIME_LIMITS and isinstance(self.time_limit, Mapping) and s not in self.time_limit}
+        if drawn_unseen:
+            object.__setattr__(self, "time_limit", {**self.time_limit, **drawn_unseen})
         if self.scenario_weights is not None:
             weights = self.scenario_weights
             if len(weights) != len(self.scenarios) or not all(is_real(w) and 0 <= w < math.inf for w in weights) \
@@ -159,9 +171,10 @@ class EnvConfig:
         if not isinstance(limits, Mapping):
             raise ValueError(f"EnvConfig.time_limit must be a mapping scenario -> seconds, e.g. "
                              f"{{'straight': 20.0}}, got {limits!r}")
-        unknown = sorted(str(s) for s in limits if s not in SCENARIOS)
+        unknown = sorted(str(s) for s in limits if s not in SCENARIOS + UNSEEN_SCENARIOS)
         if unknown:
-            raise ValueError(f"EnvConfig.time_limit: unknown scenario(s) {unknown}; valid names are {list(SCENARIOS)}")
+            raise ValueError(f"EnvConfig.time_limit: unknown scenario(s) {unknown}; valid names are "
+                             f"{list(SCENARIOS + UNSEEN_SCENARIOS)}")
         missing = [s for s in self.scenarios if s not in limits]
         if missing:
             raise ValueError(f"EnvConfig.time_limit: no limit for {missing}")
@@ -173,9 +186,9 @@ class EnvConfig:
 
     def profile_time_limits(self) -> dict[str, float]:
         """[s] the time limits of this config's traffic profile (what ``time_limit=None`` gives)."""
-        if self.traffic_profile == "paper":
-            return self.paper_traffic.time_limits
-        return dict(DEFAULT_TIME_LIMITS)
+        limits = self.paper_traffic.time_limits if self.traffic_profile == "paper" else dict(DEFAULT_TIME_LIMITS)
+        # the held-out types this config draws (none for the four's configs: their limits as before)
+        return {**limits, **{s: UNSEEN_TIME_LIMITS[s] for s in self.scenarios if s in UNSEEN_TIME_LIMITS}}
 
     @property
     def dt(self) -> float:
@@ -214,7 +227,7 @@ class EnvConfig:
                 kwargs["scenarios"] = tuple(scenarios)
             except TypeError:
                 raise ValueError(f"EnvConfig.scenarios must be a name, a list of names or a mapping name -> "
-                                 f"weight (valid names {list(SCENARIOS)}), got {scenarios!r}") from None
+                                 f"weight (valid names {list(SCENARIOS + UNSEEN_SCENARIOS)}), got {scenarios!r}") from None
         for key, sub in (("reward", RewardConfig), ("behaviour", BehaviourRanges),
                          ("meta_action", MetaActionConfig)):
             if isinstance(kwargs.get(key), Mapping):

@@ -1,0 +1,153 @@
+"""Methods on the held-out scenario types (issue 37): success per type on episodes no benchmark uses.
+
+``python -m benchmarks.unseen --methods Expert --episodes 50`` drives each method on every held-out
+type (``holo_env.UNSEEN_ENV_IDS``) and prints its success per type; ``--out`` writes one JSON line per
+episode. ``run_episodes`` is the library call: a policy factory, the env IDs, the episode count and
+the base seed in, one record per episode out (the zero-shot table builds on it).
+
+Episode ``i`` of the ``k``-th ID is reset with seed ``seed + 1000 * k + i`` (``episode_seed``), the
+benchmark's scheme on a base, ``UNSEEN_SEED``, that no other run uses: the benchmark's episodes start
+at 200000, the held-out checks at 100000, 400000 and 500000 (``benchmarks/results/heldout.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import holo_env
+
+UNSEEN_SEED = 700000
+TYPE_IDS = tuple(env_id for env_id, scenarios in holo_env.UNSEEN_ENV_IDS.items() if len(scenarios) == 1)
+"""The single-type IDs (``holo/TJunction-v0``, ``holo/Exit-v0``, ``holo/LaneDrop-v0``)."""
+
+Policy = Callable[[dict], np.ndarray]  # observation -> physical [a, delta]
+
+
+def episode_seed(base: int, index: int, episode: int) -> int:
+    """The reset seed of episode ``episode`` of the ``index``-th env ID of a run."""
+    return base + 1000 * index + episode
+
+
+def run_episode(env: gym.Env, policy_factory: Callable[[gym.Env], Policy], seed: int) -> dict:
+    """One episode from ``env.reset(seed=seed)``; ``policy_factory(env)`` is called after the reset."""
+    obs, info = env.reset(seed=seed)
+    policy = policy_factory(env)
+    total, steps, terminated, truncated = 0.0, 0, False, False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(np.asarray(policy(obs), dtype=np.float32))
+        total += reward
+        steps += 1
+    u = env.unwrapped
+    return {"scenario": info["scenario"], "manoeuvre": info["manoeuvre"], "seed": seed,
+            "success": bool(info["is_success"]), "crashed": bool(info["crashed"]), "offroad": bool(info["offroad"]),
+            "timeout": bool(truncated), "steps": steps, "return": round(float(total), 6),
+            "layout": {k: v for k, v in u._scenario.layout.items() if isinstance(v, (int, float, str))}}
+
+
+def run_episodes(policy_factory: Callable[[gym.Env], Policy], env_ids: Sequence[str] = TYPE_IDS,
+                 episodes: int = 50, seed: int = UNSEEN_SEED, env_kwargs: dict | None = None,
+                 log: Callable[[str], None] | None = None) -> list[dict]:
+    """``episodes`` episodes of each env ID, driven by ``policy_factory(env)`` (made once per episode).
+
+    :param env_ids: registered IDs (any, the four's included); the ``k``-th gets seeds ``episode_seed(seed, k, i)``.
+    :param env_kwargs: ``gym.make`` overrides (``traffic_profile``, ``simulation_frequency``, ...).
+    :return: one record per episode: ``env_id``, ``episode``, ``scenario``, ``manoeuvre``, ``seed``,
+        ``success``, ``crashed``, ``offroad``, ``timeout``, ``steps``, ``return``, ``layout``.
+    """
+    if episodes < 1 or episodes > 1000:
+        raise ValueError(f"run_episodes: episodes must be in [1, 1000] (seeds of one ID stay below the next's), got {episodes}")
+    records = []
+    for index, env_id in enumerate(env_ids):
+        env = gym.make(env_id, **(env_kwargs or {}))
+        for episode in range(episodes):
+            record = run_episode(env, policy_factory, episode_seed(seed, index, episode))
+            records.append({"env_id": env_id, "episode": episode, **record})
+            if log is not None:
+                log(f"{env_id} {episode}: {'success' if record['success'] else failure_kind(record)}")
+        env.close()
+    return records
+
+
+def failure_kind(record: dict) -> str:
+    return ("success" if record["success"] else "crash" if record["crashed"] else "off-road" if record["offroad"]
+            else "time-out" if record["timeout"] else "other")
+
+
+def summary(records: Sequence[dict]) -> dict[tuple[str, str], dict]:
+    """``(method, scenario) -> {"episodes", "success" [%], "crash", "offroad", "timeout"}``; a record
+    without ``method`` counts as ``""``; ``scenario`` ``"overall"`` pools a method's episodes."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        for scenario in (r["scenario"], "overall"):
+            groups.setdefault((r.get("method", ""), scenario), []).append(r)
+    return {key: {"episodes": len(rs), "success": 100.0 * np.mean([r["success"] for r in rs]),
+                  **{kind: sum(failure_kind(r) == kind for r in rs) for kind in ("crash", "off-road", "time-out")}}
+            for key, rs in groups.items()}
+
+
+def markdown_table(records: Sequence[dict]) -> str:
+    lines = ["| method | scenario | episodes | success [%] | crash | off-road | time-out |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for (method, scenario), row in sorted(summary(records).items(), key=lambda kv: (kv[0][0], kv[0][1] == "overall")):
+        lines.append(f"| {method} | {scenario} | {row['episodes']} | {row['success']:.1f} | {row['crash']} | "
+                     f"{row['off-road']} | {row['time-out']} |")
+    return "\n".join(lines)
+
+
+def method_factory(method: str, models: dict) -> Callable[[gym.Env], Policy]:
+    """A policy factory for a benchmark method (``benchmarks.episodes.make_policy``: Expert, MPPI,
+    Prior, SAC, HOLO-MPPI, SAC+MPPI with the models ``models`` holds)."""
+    from benchmarks.episodes import make_policy
+
+    return lambda env: make_policy(method, env, models)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--methods", nargs="+", default=["Expert"])
+    parser.add_argument("--env-ids", nargs="+", default=list(TYPE_IDS), help="registered IDs to drive")
+    parser.add_argument("--episodes", type=int, default=50, help="per env ID")
+    parser.add_argument("--seed", type=int, default=UNSEEN_SEED, help="base seed (episode_seed)")
+    parser.add_argument("--traffic-profile", dest="traffic_profile", choices=holo_env.TRAFFIC_PROFILES, default=None)
+    parser.add_argument("--simulation-frequency", dest="simulation_frequency", type=float, default=None)
+    parser.add_argument("--prior", nargs="*", default="", help="prior model(s) (Prior, HOLO-MPPI)")
+    parser.add_argument("--sac", nargs="*", default="", help="SAC model(s) (SAC, SAC+MPPI)")
+    parser.add_argument("--world-model", dest="world_model", default="")
+    parser.add_argument("--setup", default=None, help="planner setup of the MPPI methods (agents.planning.setup)")
+    parser.add_argument("--out", type=Path, default=None, help="write one JSON record per episode here")
+    parser.add_argument("--quiet", action="store_true", help="no line per episode on stderr")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(1)
+    from agents.planning.setup import DEFAULT_SETUP
+    from benchmarks.episodes import load_models
+
+    args.setup = args.setup or DEFAULT_SETUP
+    models = load_models(args)
+    log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    records, start = [], time.perf_counter()
+    for method in args.methods:
+        records += [{"method": method, **r} for r in run_episodes(method_factory(method, models), args.env_ids,
+                                                                  args.episodes, args.seed, models["env_kwargs"], log)]
+    minutes = (time.perf_counter() - start) / 60
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text("".join(json.dumps(r) + "\n" for r in records))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    print(f"{len(records)} episodes in {minutes:.1f} min, commit {commit}, seeds from {args.seed}")
+    print(markdown_table(records))
+
+
+if __name__ == "__main__":
+    main()

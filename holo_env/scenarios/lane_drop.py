@@ -1,0 +1,72 @@
+"""Lane drop (held out): a 2-3 lane road loses its left or right lane; the ego, in the ending lane,
+must zip into the traffic of the lane beside it before the barrier or the works zone."""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.lane import LineType
+from highway_env.road.road import RoadNetwork
+from highway_env.vehicle.objects import Obstacle
+
+from holo_env.config import EnvConfig
+from holo_env.lanes import FastStraightLane
+from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_layout, draw_goal, make_road,
+                                     paper_count, paper_traffic, place_ego, spawn_traffic, start_inflow,
+                                     traffic_count)
+
+DROP_POSITIONS = (100.0, 130.0)  # [m] where the lane ends (node b), drawn per episode
+AFTER = 100.0  # [m] the narrower road after the drop (b->c)
+SIDES = ("left", "right")  # which lane ends
+CLOSURES = ("barrier", "works")  # one obstacle at the lane's end, or a works zone closing its last metres
+WORKS_LENGTH = 20.0  # [m] the works zone: an obstacle every WORKS_SPACING over the lane's last metres
+WORKS_SPACING = 5.0  # [m]
+
+
+def _network(n_lanes: int, side: str, drop: float) -> RoadNetwork:
+    """a->b with ``n_lanes`` lanes (0 leftmost), of which lane 0 (``side="left"``) or the last ends at
+    b; b->c carries the others on, one lane fewer (a dead end: the ending lane has no successor)."""
+    c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
+    kept = range(1, n_lanes) if side == "left" else range(n_lanes - 1)
+    net = RoadNetwork()
+    kw = dict(speed_limit=SPEED_LIMIT)
+    for i in range(n_lanes):
+        y = i * LANE_WIDTH
+        net.add_lane("a", "b", FastStraightLane([0.0, y], [drop, y], line_types=[c if i == 0 else n,
+                                                c if i == n_lanes - 1 else s], **kw))
+    for j, i in enumerate(kept):
+        y = i * LANE_WIDTH
+        net.add_lane("b", "c", FastStraightLane([drop, y], [drop + AFTER, y], line_types=[
+            c if j == 0 else n, c if j == len(kept) - 1 else s], **kw))
+    return net
+
+
+def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
+    """2-3 lanes, the left or the right one ending 100 or 130 m in (closed by a barrier at its end or a
+    20 m works zone); ego 20-60 m in, in the ending lane; goal 15-50 m past the drop in any lane left.
+    On the paper profile the Merge's traffic (count per lane, inflow on every lane, the ending one too)."""
+    paper = config.traffic_profile == "paper"
+    traffic = paper_traffic(config, "merge") if paper else None
+    n_lanes = int(rng.integers(2, 4))
+    side = str(rng.choice(SIDES))
+    drop = float(rng.choice(DROP_POSITIONS))
+    closure = str(rng.choice(CLOSURES))
+    road = make_road(cached_layout(_network, n_lanes, side, drop), rng,
+                     priority_only=paper and config.paper_traffic.priority_only)
+    ending = ("a", "b", 0 if side == "left" else n_lanes - 1)
+    lane = road.network.get_lane(ending)
+    # Obstacles stop IDM traffic in the ending lane, as the Merge's at its merge lane's end.
+    stops = [drop] if closure == "barrier" else np.arange(drop - WORKS_LENGTH, drop + 1e-6, WORKS_SPACING)
+    road.objects.extend(Obstacle(road, lane.position(float(x), 0.0)) for x in stops)
+
+    ego = place_ego(road, ending, rng.uniform(20.0, 60.0), rng.uniform(*traffic.ego_speed) if paper else rng.uniform(3.0, 9.0))
+    goal, region = draw_goal(road, rng, ("b", "c", int(rng.integers(n_lanes - 1))), 15.0, 50.0)
+    slots = [(("a", "b", i), 0.0, drop - WORKS_LENGTH - 10.0) for i in range(n_lanes)]
+    slots += [(("b", "c", j), 0.0, AFTER - 40.0) for j in range(n_lanes - 1)]
+    count = sum(paper_count(rng, traffic, config) for _ in range(n_lanes)) if paper else \
+        traffic_count(rng, n_lanes, 3 * n_lanes, config)
+    spawn_traffic(road, rng, config, slots, count, keep_clear=ego.position,
+                  behaviour=traffic.behaviour if paper else None)
+    if paper:
+        start_inflow(road, rng, traffic, [(("a", "b", i), ()) for i in range(n_lanes)])
+    return Scenario("lane_drop", road, road.lane_graph, ego, goal, region, "zip_right" if side == "left" else "zip_left",
+                    {"lanes": n_lanes, "side": side, "drop": drop, "closure": closure})
