@@ -2,8 +2,9 @@
 
 ``python -m benchmarks.unseen --methods Expert --episodes 50`` drives each method on every held-out
 type (``holo_env.UNSEEN_ENV_IDS``) and prints its success per type; ``--out`` writes one JSON line per
-episode. ``run_episodes`` is the library call: a policy factory, the env IDs, the episode count and
-the base seed in, one record per episode out (the zero-shot table builds on it).
+episode; ``--figure docs/images/unseen_scenarios.png --seed 0`` draws the types instead.
+``run_episodes`` is the library call: a policy factory, the env IDs, the episode count and the base
+seed in, one record per episode out (the zero-shot table builds on it).
 
 Episode ``i`` of the ``k``-th ID is reset with seed ``seed + 1000 * k + i`` (``episode_seed``), the
 benchmark's scheme on a base, ``UNSEEN_SEED``, that no other run uses: the benchmark's episodes start
@@ -111,6 +112,39 @@ def method_factory(method: str, models: dict) -> Callable[[gym.Env], Policy]:
     return lambda env: make_policy(method, env, models)
 
 
+def plot_types(path: Path, seed: int = 0, env_ids: Sequence[str] = TYPE_IDS, view_m: float = 50.0) -> None:
+    """The README's picture of the held-out types (as ``holo_env.rollout``'s of the four): per type the
+    colour render and the 80 x 80 observation image, the expert driving, when the goal first comes
+    within ``view_m`` [m] of the ego (the render's window is 120 m), with the goal red, its region yellow."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from agents.training.expert import TrafficAwareExpert
+
+    fig, axes = plt.subplots(2, len(env_ids), figsize=(4 * len(env_ids), 8))
+    for col, env_id in enumerate(env_ids):
+        env = gym.make(env_id, render_mode="rgb_array")
+        obs, info = env.reset(seed=seed)
+        u, expert = env.unwrapped, TrafficAwareExpert(env)
+        while np.linalg.norm(u.ego.position - u.goal) > view_m:
+            obs, _, terminated, truncated, info = env.step(u.meta_action_control(expert()))
+            if terminated or truncated:
+                break
+        axes[0, col].imshow(env.render())
+        axes[0, col].set_title(f"{info['scenario']}: {info['manoeuvre']}")
+        axes[1, col].imshow(obs["image"][0], cmap="gray", vmin=0, vmax=255)
+        axes[1, col].set_title("observation image (80x80, 1 m/px)")
+        for ax in axes[:, col]:
+            ax.set_xticks([])
+            ax.set_yticks([])
+        env.close()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--methods", nargs="+", default=["Expert"])
@@ -125,7 +159,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--setup", default=None, help="planner setup of the MPPI methods (agents.planning.setup)")
     parser.add_argument("--out", type=Path, default=None, help="write one JSON record per episode here")
     parser.add_argument("--quiet", action="store_true", help="no line per episode on stderr")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="only draw the types (docs/images/unseen_scenarios.png), reset with --seed")
     args = parser.parse_args(argv)
+    if args.figure is not None:
+        plot_types(args.figure, args.seed, args.env_ids)
+        print(f"saved {args.figure}")
+        return
 
     import torch
 
