@@ -132,13 +132,11 @@ def plot_types(path: Path, seed: int = 0, env_ids: Sequence[str] = TYPE_IDS, vie
             obs, _, terminated, truncated, info = env.step(u.meta_action_control(expert()))
             if terminated or truncated:
                 break
-        axes[0, col].imshow(env.render())
-        axes[0, col].set_title(f"{info['scenario']}: {info['manoeuvre']}")
-        axes[1, col].imshow(obs["image"][0], cmap="gray", vmin=0, vmax=255)
-        axes[1, col].set_title("observation image (80x80, 1 m/px)")
-        for ax in axes[:, col]:
-            ax.set_xticks([])
-            ax.set_yticks([])
+        panels = ((env.render(), f"{info['scenario']}: {info['manoeuvre']}"),
+                  (obs["image"][0], "observation image (80x80, 1 m/px)"))
+        for ax, (image, title) in zip(axes[:, col], panels):
+            ax.imshow(image, cmap="gray", vmin=0, vmax=255)  # the colour map is for the grey image only
+            ax.set(title=title, xticks=[], yticks=[])
         env.close()
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
