@@ -43,9 +43,28 @@ def existing_file(option: str, path: str) -> Path:
     raise ModelError(f"{option} {path}: {problem}{hint}; {SHIPPED_MODELS}")
 
 
+def non_finite_tensors(state: dict) -> list[str]:
+    """The names of the tensors of a state dict that hold a NaN or an infinity."""
+    import torch
+
+    return [name for name, tensor in state.items()
+            if torch.is_tensor(tensor) and tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())]
+
+
+def check_finite(option: str, path: str, state: dict) -> None:
+    """``ModelError`` naming ``option``, the file and the first tensors unless every weight is finite:
+    a diverged training run's model would drive an ordinary-looking row of a table."""
+    bad = non_finite_tensors(state)
+    if bad:
+        raise ModelError(f"{option} {path}: {len(bad)} of its {len(state)} tensors hold NaN or infinite values "
+                         f"({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}): a diverged training run; "
+                         "retrain it, or take an earlier checkpoint")
+
+
 def load_sb3_model(kind: str, path: str, option: str = ""):
     """The ``--prior`` (DQN, Discrete(5) actions) or ``--sac`` (SAC, Box actions) model at ``path``,
-    checked: ``ModelError`` naming ``option`` (default ``--<kind>``), the path and the problem otherwise."""
+    checked (every weight finite too): ``ModelError`` naming ``option`` (default ``--<kind>``), the
+    path and the problem otherwise."""
     import zipfile
 
     import gymnasium as gym
@@ -74,11 +93,16 @@ def load_sb3_model(kind: str, path: str, option: str = ""):
             else isinstance(space, gym.spaces.Box))
     if not fits:
         raise ModelError(f"{option} {path}: its action space is {space}; {option} takes {role}")
+    state = dict(model.policy.state_dict())
+    if getattr(model, "log_ent_coef", None) is not None:
+        state["log_ent_coef"] = model.log_ent_coef.detach()
+    check_finite(option, path, state)
     return model
 
 
 def load_world_model(path: str):
-    """The ``ImageResidualNet`` whose state dict is at ``path``, checked (``ModelError`` otherwise)."""
+    """The ``ImageResidualNet`` whose state dict is at ``path``, checked (``ModelError`` otherwise: not a
+    state dict, another network's, a non-finite weight)."""
     import zipfile
 
     import torch
@@ -101,6 +125,7 @@ def load_world_model(path: str):
                          f"{wanted}") from None
     if not isinstance(state, dict):
         raise ModelError(f"--world-model {path}: holds a {type(state).__name__}; {wanted}")
+    check_finite("--world-model", path, state)
     net = ImageResidualNet().eval()
     try:
         net.load_state_dict(state)

@@ -51,7 +51,7 @@ def parse_cost(setting: str, base: DrivingCostConfig = DrivingCostConfig()) -> D
     except ValueError as error:
         raise ValueError(f"a cost setting is 'form:w_term[:prediction][:goal_lane=W][:distance=D]' with "
                          f"form in {TERMINAL_COSTS}, prediction in {NEIGHBOUR_PREDICTIONS} "
-                         f"and D in {GOAL_DISTANCES}, got {setting!r}") from error
+                         f"and D in {GOAL_DISTANCES}, got {setting!r} ({error})") from error
 
 
 def episode_seed(base: int, scenario: str, episode: int) -> int:
@@ -77,14 +77,19 @@ def env_differences(env_kwargs: dict) -> dict[str, object]:
             for k, v in sorted(env_kwargs.items()) if k in ENV_OPTIONS and getattr(defaults, k, None) != v}
 
 
-def settings_digest(method: str, setup: PlannerSetup, env_kwargs: dict, world_model: str = "") -> str:
+def settings_digest(method: str, setup: PlannerSetup, env_kwargs: dict, world_model: str = "",
+                    seed_base: int | None = None) -> str:
     """12 hex digits naming what, besides the job's key fields, decides how an episode of ``method``
     ends: the env options (``env_differences``), for the MPPI methods the planner setup (on the
-    default env and without a world model, the setup's own ``digest``) and for those with a world
-    model its file."""
+    default env and without a world model, the setup's own ``digest``), for those with a world
+    model its file, and the base of the episode seeds where it is not its log's default
+    (``seed_base``; None: the default ``--seed`` or ``--validation-seed``): episode 3 of another
+    ``--seed`` is another episode."""
     parts = {**env_differences(env_kwargs), **(setup.differences() if method in PLANNING_METHODS else {})}
     if world_model and method in WORLD_MODEL_METHODS:
         parts["world_model"] = world_model
+    if seed_base is not None:
+        parts["seed"] = int(seed_base)
     return digest_of(parts)
 
 
@@ -98,6 +103,7 @@ class Job:
     model: str = ""  # the path of the learned model that drives it ("" for MPPI)
     sampler_seed: int = 0  # added to the episode's seed to seed the MPPI sampler (--sampler-seeds)
     settings: str = ""  # settings_digest of the run's settings for this method
+    seed_base: int | None = None  # the base of its log's episode seeds where not the default (in the digest)
 
     @property
     def key(self) -> tuple:
@@ -207,7 +213,8 @@ def run_job(job: Job, models: dict) -> dict:
     if job.method in PLANNING_METHODS:
         record["setup"] = setup.name
     # what the episode ran with, whatever the job claimed (a job built by hand may leave it empty)
-    settings = settings_digest(job.method, setup, models.get("env_kwargs", {}), models.get("world_model_path", ""))
+    settings = settings_digest(job.method, setup, models.get("env_kwargs", {}), models.get("world_model_path", ""),
+                               job.seed_base)
     if job.settings and job.settings != settings:
         raise ValueError(f"run_job: the job's settings {job.settings} are not the models' {settings}")
     record["settings"] = settings

@@ -59,9 +59,13 @@ import argparse
 import csv
 import datetime
 import json
+import math
 import multiprocessing as mp
+import os
 import sys
+import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -71,15 +75,18 @@ from agents.model_files import ModelError
 from agents.planning.setup import DEFAULT_SETUP, SETUPS, resolve_setup
 from agents.provenance import command_line, cpu_model, git_commit
 from agents.planning.setup import PlannerSetup
+from agents.training.state_files import FolderBusy, claim_folder, write_json_atomically
 from benchmarks.episodes import (Job, env_differences, episode_seed, load_models, model_paths, parse_cost, relative_path,
                                  run_job, settings_digest)
 from benchmarks.figures import plot_success
 from benchmarks.ray_backend import run_on_ray  # imports Ray only when it runs (an optional extra)
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS, SWEEP,
-                                done_jobs, read_log, record_session, report_header)
+                                done_jobs, read_log, record_session, repair_logs, report_header)
 from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_table, summarise, sweep_table,
                                timing_table, validation_success)
 
+DEFAULT_SEED, DEFAULT_VALIDATION_SEED = 200_000, 100_000
+OPEN_SESSION = ".session.json"  # <out>/: the account of the invocation running now (sessions.jsonl once it ends)
 _MODELS: dict = {}
 _INIT_ERROR: str = ""  # why this worker could not load the models ("" once it did)
 
@@ -115,15 +122,18 @@ def job_records(jobs: list[Job], args, models: dict | None = None):
             yield run_job(job, models)
 
 
-def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = None) -> None:
-    """Run ``jobs`` (``job_records``), appending each record to ``log`` as it finishes."""
+def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = None, done=None) -> None:
+    """Run ``jobs`` (``job_records``), appending each record to ``log`` as it finishes (one write
+    per record, flushed), then calling ``done()`` if given."""
     if not jobs:
         return
     with log.open("a") as f, tqdm(total=len(jobs), desc=desc, file=sys.stderr) as bar:
         for record in job_records(jobs, args, models):
-            f.write(json.dumps(record) + "\n")
+            f.write(json.dumps(record, allow_nan=False) + "\n")
             f.flush()
             bar.update()
+            if done is not None:
+                done()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="default: the paper's five; Expert is the privileged TrafficAwareExpert")
     add("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
     add("--episodes", type=int, default=100, help="per scenario")
-    add("--seed", type=int, default=200_000)
+    add("--seed", type=int, default=DEFAULT_SEED, help="the episode seeds' base (episode i of scenario s: seed + 1000 s + i)")
     add("--setup", choices=tuple(SETUPS), default=DEFAULT_SETUP,
         help="the MPPI methods' planner setup (agents.planning.setup): ours, our measured best, or paper, the "
              "paper's algorithm and cost")
@@ -155,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"[Hz] the env's simulation rate (default EnvConfig's, {holo_env.EnvConfig.simulation_frequency:g})")
     add("--traffic-profile", default=None, help="the env's traffic (EnvConfig.traffic_profile; default: its default)")
     add("--validation-episodes", type=int, default=25, help="per scenario, for the FHP rule (several priors only)")
-    add("--validation-seed", type=int, default=100_000)
+    add("--validation-seed", type=int, default=DEFAULT_VALIDATION_SEED)
     add("--collapse-ratio", type=float, default=0.5,
         help="FHP rule: collapsed below this share of the best prior's validation success")
     add("--device", default="cpu", help="torch device of the MPPI samples and cost (cuda: the torch path)")
@@ -181,18 +191,23 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
     elif args.address:
         parser.error("--address is for --backend ray")
     args.costs = list(SWEEP) if args.sweep else args.costs
+    check_counts(parser, args)
     try:
         setup = resolve_setup(args.setup, args.set)
-        for setting in args.costs:
-            parse_cost(setting, setup.cost)
+        if args.device != "cpu":  # a CUDA device without CUDA fails here, not in a worker
+            setup = replace(setup, mppi=replace(setup.mppi, device=args.device))
+        for setting in args.costs:  # each setting's numbers checked as a whole setup (finite, in range)
+            try:
+                replace(setup, cost=parse_cost(setting, setup.cost))
+            except ValueError as error:
+                raise ValueError(f"--costs {setting}: {error}") from None
         if args.traffic_profile is not None or args.simulation_frequency is not None:
             holo_env.EnvConfig(**{k: v for k, v in (("traffic_profile", args.traffic_profile),
                                                     ("simulation_frequency", args.simulation_frequency))
                                   if v is not None})
     except (TypeError, ValueError) as error:
-        parser.error(str(error))
-    if args.episodes > 1000 or args.validation_episodes > 1000:
-        parser.error("at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on")
+        parser.error(" ".join(str(error).split()))
+    check_out(parser, args.out)
     args.prior, args.sac = ([relative_path(p) for p in model_paths(getattr(args, k))] for k in ("prior", "sac"))
     args.world_model, args.out = relative_path(args.world_model) if args.world_model else "", Path(relative_path(args.out))
     for kind in ("prior", "sac"):
@@ -211,14 +226,62 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
     return args
 
 
+def check_counts(parser: argparse.ArgumentParser, args) -> None:
+    """Every count, seed and ratio of the command line in range, else a usage error naming the option."""
+    def check(option: str, value, low, high, integer: bool = True) -> None:
+        ok = isinstance(value, int) if integer else isinstance(value, float) and math.isfinite(value)
+        if not (ok and low <= value <= high):
+            kind = "an integer" if integer else "a finite number"
+            parser.error(f"{option} must be {kind} in [{low}, {high}], got {value!r}")
+
+    # at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on
+    check("--episodes", args.episodes, 1, 1000)
+    check("--validation-episodes", args.validation_episodes, 1, 1000)
+    check("--workers", args.workers, 1, 4096)
+    for option in ("--seed", "--validation-seed"):  # numpy seeds are >= 0 and below 2**32
+        check(option, getattr(args, option[2:].replace("-", "_")), 0, 2**31)
+    for offset in args.sampler_seeds:
+        check("--sampler-seeds", offset, 0, 2**31)
+    check("--collapse-ratio", float(args.collapse_ratio), 0.0, 1.0, integer=False)
+
+
+def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    """A usage error unless ``out`` is a folder this process can write (made if missing)."""
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=out).close()
+    except OSError as error:
+        parser.error(f"--out {out} cannot be written ({type(error).__name__}: {error.strerror or error})")
+
+
+def capped_workers(args, jobs: int) -> int:
+    """``--workers`` capped by the jobs to run and this machine's cores (a note when capped): more
+    processes than either only wait, and each loads every model."""
+    if args.backend != "local":
+        return args.workers
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = max(1, min(args.workers, jobs, cores))
+    if workers < args.workers:
+        print(f"note: --workers {args.workers} capped to {workers} ({jobs} episode(s) to run, {cores} core(s))",
+              file=sys.stderr)
+    return workers
+
+
 def planned_jobs(args, models: dict) -> tuple[list[Job], list[Job]]:
     """``(validation jobs, benchmark jobs)`` of this run that its logs do not hold yet."""
     setup, env, world_model = models["setup"], models["env_kwargs"], models.get("world_model_path", "")
-    digest = {m: settings_digest(m, setup, env, world_model) for m in (*args.run_methods, "Prior")}
-    validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p, 0, digest["Prior"])
+    # the seeds' base is part of the settings where it is not the default: another --seed, other episodes
+    base = None if args.seed == DEFAULT_SEED else args.seed
+    validation_base = None if args.validation_seed == DEFAULT_VALIDATION_SEED else args.validation_seed
+    digest = {m: settings_digest(m, setup, env, world_model, base) for m in args.run_methods}
+    validation_digest = settings_digest("Prior", setup, env, world_model, validation_base)
+    validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p, 0, validation_digest,
+                      validation_base)
                   for s in args.scenarios for i in range(args.validation_episodes) for p in args.prior] \
         if args.validate else []
-    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p, k, digest[m])
+    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p, k, digest[m], base)
             for s in args.scenarios for i in range(args.episodes) for m in args.run_methods
             for c in (args.costs if m in PLANNING_METHODS else [NO_COST])
             for p in (getattr(args, MODEL_KIND[m]) if m in MODEL_KIND else [""])
@@ -245,6 +308,8 @@ def session_record(args, models: dict, jobs: int, validation_jobs: int, wall_tim
         session.update(validation_episodes_run=validation_jobs, collapse_ratio=args.collapse_ratio)
     if list(args.sampler_seeds) != [0]:
         session["sampler_seeds"] = list(args.sampler_seeds)
+    if args.seed != DEFAULT_SEED:
+        session["seed"] = args.seed
     if args.backend != "local":
         session["backend"] = args.backend + (f" at {args.address}" if args.address else "")
     return session
@@ -285,20 +350,61 @@ def render_report(out: Path, costs: list[str], collapse_ratio: float, validation
 def main(argv=None) -> None:
     parser = build_parser()
     args = checked_args(parser, argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:  # one invocation at a time per --out: a second would run every job again into the same logs
+        with claim_folder(args.out, "--out"):
+            run(parser, args, argv)
+    except FolderBusy as error:
+        parser.error(str(error))
+
+
+def close_open_session(out: Path) -> None:
+    """The account of an invocation that was killed (``OPEN_SESSION`` left behind) appended to
+    ``sessions.jsonl``, marked interrupted, its episodes counted from the logs (what it added)."""
+    path = out / OPEN_SESSION
+    if not path.exists():
+        return
+    try:
+        session = json.loads(path.read_text())
+        logged = {name: len(read_log(out / name)) for name in ("episodes.jsonl", "validation.jsonl")}
+        session.update(interrupted=True, episodes_run=logged["episodes.jsonl"] - session.pop("episodes_before"),
+                       validation_episodes_run=logged["validation.jsonl"] - session.pop("validation_before"))
+        if session["episodes_run"] or session["validation_episodes_run"]:
+            record_session(out, session)
+    except (OSError, ValueError, KeyError) as error:
+        print(f"warning: {path} is unreadable ({error}): the killed run it describes is not in sessions.jsonl",
+              file=sys.stderr)
+    path.unlink(missing_ok=True)
+
+
+def run(parser: argparse.ArgumentParser, args, argv) -> None:
+    """The body of ``main`` while it holds ``--out``: models, jobs, episodes, the session, the tables."""
     try:  # every model once, here, before a worker starts: a bad path fails now, with the path as given
         models = load_models(args)
     except ModelError as error:
         parser.error(str(error))
     models.setdefault("setup", resolve_setup(args.setup, args.set))  # (a test's stand-in load_models has none)
     models.setdefault("env_kwargs", {})
+    repair_logs(args.out)  # a line a killed run tore, cut off (with a warning naming it) before appending
+    close_open_session(args.out)
     validation, jobs = planned_jobs(args, models)
+    args.workers = capped_workers(args, max(len(jobs), len(validation), 1))
     started, commit = time.time(), git_commit()
-    run_jobs(validation, args.out / "validation.jsonl", args, "validation episodes (the FHP rule)", models)
-    run_jobs(jobs, args.out / "episodes.jsonl", args, "episodes", models)
+    before = {"episodes_before": len(read_log(args.out / "episodes.jsonl")),
+              "validation_before": len(read_log(args.out / "validation.jsonl"))}
+
+    def account(ran: int = 0, validated: int = 0) -> dict:
+        return session_record(args, models, ran, validated, time.time() - started, argv, commit)
+
+    if jobs or validation:  # kept up to date, so that a kill still leaves an account (close_open_session)
+        progress = lambda: write_json_atomically(args.out / OPEN_SESSION, {**account(), **before})  # noqa: E731
+        progress()
+    else:
+        progress = None
+    run_jobs(validation, args.out / "validation.jsonl", args, "validation episodes (the FHP rule)", models, progress)
+    run_jobs(jobs, args.out / "episodes.jsonl", args, "episodes", models, progress)
     if jobs or validation:
-        record_session(args.out, session_record(args, models, len(jobs), len(validation), time.time() - started,
-                                                argv, commit))
+        record_session(args.out, account(len(jobs), len(validation)))
+        (args.out / OPEN_SESSION).unlink(missing_ok=True)
     table = render_report(args.out, args.costs, args.collapse_ratio, args.validation_seed)
     (args.out / "table.md").write_text(table)
     if args.report:

@@ -22,6 +22,7 @@ import re
 from pathlib import Path
 
 from agents.model_files import FAMILY_NAMES
+from agents.training.state_files import append_line, read_lines, repair_log
 from agents.planning.driving_cost import TERMINAL_COSTS  # the one list of terminal forms (this imports torch)
 
 METHODS = ("MPPI", "SAC", "Prior", "SAC+MPPI", "HOLO-MPPI", "Expert")
@@ -31,6 +32,7 @@ PLANNING_METHODS = ("MPPI", "SAC+MPPI", "HOLO-MPPI")  # the ones a terminal cost
 SWEEP = tuple(f"{form}:{w}" for form in TERMINAL_COSTS for w in (1, 5, 10))  # Table II
 DEFAULT_COST = "linear:1"
 NO_COST = "-"  # the cost field of a method without MPPI
+LOGS = ("episodes.jsonl", "validation.jsonl", "sessions.jsonl")  # what a run appends to in its --out
 
 
 def cost_setting(record: dict) -> str:
@@ -70,19 +72,33 @@ def job_key(record: dict) -> tuple[str, str, int, str, str, int, str]:
             record.get("sampler_seed", 0), record.get("settings", ""))
 
 
+def _record(line: str) -> dict:
+    """One line of a log, parsed and checked to have a key (a torn or foreign line: ``ValueError``)."""
+    record = json.loads(line)
+    if not isinstance(record, dict):
+        raise ValueError(f"a {type(record).__name__}, not a record")
+    job_key(record)  # KeyError without the key fields
+    return record
+
+
 def read_log(path: Path) -> list[dict]:
     """The records of a log (``episodes.jsonl``, ``validation.jsonl``), one per job: a job logged
-    twice (two runs merged into one log) counts once, as first logged."""
-    if not path.exists():
-        return []
+    twice (two runs merged into one log) counts once, as first logged. A line a kill tore (the
+    last, or one a later run appended after) is left out with a warning naming the file and the
+    line (``agents.training.state_files.read_lines``): its job is not done and runs again."""
     records, seen = [], set()
-    for line in path.read_text().splitlines():
-        if line.strip():
-            record = json.loads(line)
-            if job_key(record) not in seen:
-                seen.add(job_key(record))
-                records.append(record)
+    for record in read_lines(Path(path), _record):
+        if job_key(record) not in seen:
+            seen.add(job_key(record))
+            records.append(record)
     return records
+
+
+def repair_logs(out: Path) -> None:
+    """Before a run appends to ``out``'s logs: a torn line of each cut off, with a warning naming the
+    file and the line (``agents.training.state_files.repair_log``)."""
+    for name in LOGS:
+        repair_log(Path(out) / name, _record if name != "sessions.jsonl" else json.loads)
 
 
 def done_jobs(path: Path) -> set[tuple]:
@@ -92,13 +108,11 @@ def done_jobs(path: Path) -> set[tuple]:
 def record_session(out: Path, session: dict) -> None:
     """Append one invocation's account (command, commit, machine, setup, models, wall time) to
     ``<out>/sessions.jsonl``."""
-    with (out / "sessions.jsonl").open("a") as f:
-        f.write(json.dumps(session) + "\n")
+    append_line(out / "sessions.jsonl", json.dumps(session))
 
 
 def read_sessions(out: Path) -> list[dict]:
-    path = out / "sessions.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    return read_lines(Path(out) / "sessions.jsonl")
 
 
 def report_header(out: Path) -> str:
@@ -117,7 +131,8 @@ def report_header(out: Path) -> str:
                            for k, v in s["models"].items()) or "none"
         setup = f"planner setup {s['setup']} (`{s['setup_digest']}`); " if s.get("setup") else ""
         env = "".join(f"; {k.removeprefix('env.').replace('_', ' ')} {v}" for k, v in s.get("env", {}).items())
-        lines.append(f"- `{s['command']}`: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
+        ended = " (interrupted: the run was killed; recorded by the next)" if s.get("interrupted") else ""
+        lines.append(f"- `{s['command']}`{ended}: {s['episodes_run']} episodes, {s['wall_time_s'] / 60:.1f} min, "
                      f"{s['workers']} worker(s), commit `{s['commit']}`, {s['finished']}, {s['cpu']}; {setup}"
                      f"models: {models}{env}")
     if (out / "NOTES.md").exists():

@@ -94,8 +94,8 @@ def test_a_kill_during_a_checkpoint_resumes_from_the_last_whole_one(run, tmp_pat
     with pytest.warns(UserWarning, match="skipping checkpoint .*checkpoint_400_steps.zip: not a whole model zip"):
         model, checkpoint, buffer = resume(out)
     assert checkpoint.name == "checkpoint_300_steps.zip" and buffer.name == "replay_buffer_300.pkl"
-    # SB3 calls the callback before it stores the vec step's transitions: the checkpoint lacks the last two
-    assert model.num_timesteps == 300 and model.replay_buffer.size() * 2 == 298
+    # taken at the start of a roll-out, after SB3 stored the vec step's transitions: all 300 are in it
+    assert model.num_timesteps == 300 and model.replay_buffer.size() * 2 == 300
     model.save_replay_buffer(tmp_path / "sb3.pkl")  # as runs from before one buffer per checkpoint saved it: all 2000 rows
     # a buffer truncated by a kill (as the one rewritten in place could be): skipped, named
     data = (checkpoints / "replay_buffer_300.pkl").read_bytes()
@@ -110,7 +110,7 @@ def test_a_kill_during_a_checkpoint_resumes_from_the_last_whole_one(run, tmp_pat
     (checkpoints / "replay_buffer_300.pkl").unlink()
     shutil.copyfile(tmp_path / "sb3.pkl", checkpoints / "replay_buffer.pkl")
     model, checkpoint, buffer = resume(out)
-    assert buffer.name == "replay_buffer.pkl" and model.replay_buffer.size() * 2 == 298
+    assert buffer.name == "replay_buffer.pkl" and model.replay_buffer.size() * 2 == 300
 
 
 def resume(out):
@@ -159,5 +159,5 @@ def test_max_wall_time_stops_with_a_checkpoint_and_resumes(tmp_path):
     # the budget is the run's, over its sessions: a resume of a spent run stops at its first step
     again = train(timed, resume=True, progress_bar=False)
     assert model.num_timesteps <= again.num_timesteps <= model.num_timesteps + timed.n_envs
-    with pytest.raises(ValueError, match="max_wall_time_s must be >= 0"):
+    with pytest.raises(ValueError, match=r"max_wall_time_s must be a finite number in \[0, inf\)"):
         replace(timed, max_wall_time_s=-1.0)

@@ -267,9 +267,10 @@ def test_the_env_s_g_is_the_paper_s_whatever_the_planner_setup():
     high.close()
 
 
-def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys):
+def test_a_log_from_before_records_named_their_model_is_flagged(tmp_path, capsys, monkeypatch):
     (tmp_path / "episodes.jsonl").write_text(json.dumps(record("Prior", "", True)).replace('"model": "", ', "") + "\n")
-    main(["--methods", "MPPI", "--episodes", "0", "--out", str(tmp_path)])
+    monkeypatch.setattr("benchmarks.evaluate.run_jobs", lambda *a, **k: None)  # the report alone
+    main(["--methods", "MPPI", "--episodes", "1", "--scenarios", "straight", "--out", str(tmp_path)])
     assert "Prior episodes that name no model" in capsys.readouterr().err
 
 
@@ -332,7 +333,7 @@ def test_sampler_seeds_repeat_vanilla_mppi_only(tmp_path, monkeypatch):
         ("MPPI", 0), ("MPPI", 1), ("MPPI", 2), ("Prior", 0)]
 
 
-def test_a_log_from_before_the_named_setups_still_renders(tmp_path):
+def test_a_log_from_before_the_named_setups_still_renders(tmp_path, monkeypatch):
     """Records without ``settings`` / ``setup`` and a session that names its settings by the flags of
     then: the report renders them as before (rows without a setup), and a new run into the same
     --out is kept apart from them."""
@@ -342,6 +343,8 @@ def test_a_log_from_before_the_named_setups_still_renders(tmp_path):
         "command": "python -m benchmarks.evaluate --methods MPPI --brake-levels 1.0 --rate-weight 0.5", "commit": "0abde55",
         "cpu": "Intel", "workers": 1, "methods": ["MPPI"], "episodes_run": 1, "wall_time_s": 6.0,
         "finished": "2026-12-19T18:44:10+00:00", "models": {}, "brake_levels": [1.0], "rate_weight": 0.5}) + "\n")
-    main(["--methods", "MPPI", "--episodes", "0", "--costs", old["cost"], "--out", str(tmp_path)])
+    monkeypatch.setattr("benchmarks.evaluate.run_jobs", lambda *a, **k: None)  # the report alone
+    main(["--methods", "MPPI", "--episodes", "1", "--scenarios", "straight", "--costs", old["cost"], "--out",
+          str(tmp_path)])
     table = (tmp_path / "table.md").read_text()
     assert "--brake-levels 1.0 --rate-weight 0.5" in table and "| straight | MPPI | 1 | 1 | 100.0 |" in table

@@ -41,7 +41,7 @@ def test_dqn_exploration_schedule_is_the_configs(tmp_path):
     assert (model.exploration_initial_eps, model.exploration_final_eps, model.exploration_fraction) == (0.1, 0.02, 0.5)
     assert model.exploration_schedule(1.0) == pytest.approx(0.1)  # SB3's progress runs from 1 down to 0
     assert model.exploration_schedule(0.0) == pytest.approx(0.02)
-    with pytest.raises(ValueError, match="exploration_initial_eps must be in"):
+    with pytest.raises(ValueError, match="exploration_initial_eps must be a finite number in"):
         TrainConfig(exploration_initial_eps=1.5)
 
 

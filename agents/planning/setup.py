@@ -45,6 +45,7 @@ class PlannerSetup:
     def __post_init__(self):
         if self.g_max_speedup is not None:
             check_real("PlannerSetup", "g_max_speedup", self.g_max_speedup, 0.0, low_open=True)
+        check_numbers(self)
 
     def meta_action(self, env_config: MetaActionConfig) -> MetaActionConfig:
         """The planner's ``g``: the env's ``env_config`` with this setup's planner-side settings (the
@@ -85,6 +86,32 @@ class PlannerSetup:
             setup = _set(setup, key.strip().split("."), value.strip(), key.strip())
         label = name if name is not None else ", ".join([self.name, *overrides]) if overrides else self.name
         return replace(setup, name=label)
+
+
+# The range of every number of a setup (beyond what MPPIConfig and DrivingCostConfig check
+# themselves): finite, and within what a planner can mean. A weight above WEIGHT_MAX swamps every
+# other term and overflows float32 costs (1e308 is inf there); NaN passes a bare `x < 0` test.
+WEIGHT_MAX = 1e6
+NUMBER_RANGES: dict[str, tuple[float, float, bool]] = {  # dotted field: (low, high, low open)
+    "mppi.horizon": (1, 200, False), "mppi.samples": (1, 100_000, False), "mppi.noise_std": (0.0, 100.0, False),
+    "mppi.temperature": (0.0, WEIGHT_MAX, True), "mppi.rate_weight": (0.0, WEIGHT_MAX, False),
+    "mppi.brake_levels": (0.0, 1.0, True),
+    "cost.w_speed": (0.0, WEIGHT_MAX, False), "cost.target_speed": (0.0, 50.0, False),
+    "cost.w_accel": (0.0, WEIGHT_MAX, False), "cost.w_steer": (0.0, WEIGHT_MAX, False),
+    "cost.w_lateral": (0.0, WEIGHT_MAX, False), "cost.w_offroad": (0.0, WEIGHT_MAX, False),
+    "cost.w_collision": (0.0, WEIGHT_MAX, False), "cost.w_terminal": (0.0, WEIGHT_MAX, False),
+    "cost.arrival_radius": (0.0, 1000.0, True), "cost.dt": (0.0, 10.0, True),
+    "cost.neighbour_braking": (0.0, 50.0, False), "cost.w_goal_lane": (0.0, WEIGHT_MAX, False),
+}
+
+
+def check_numbers(setup: PlannerSetup) -> None:
+    """``ValueError`` naming the field (``PlannerSetup.mppi.noise_std``), its range and the value unless
+    every number of ``NUMBER_RANGES`` is finite and in its range (each element of a tuple)."""
+    for key, (low, high, low_open) in NUMBER_RANGES.items():
+        value = _get(setup, key.split("."))
+        for item in value if isinstance(value, tuple) else (value,):
+            check_real("PlannerSetup", key, item, low, high, low_open=low_open)
 
 
 def _differences(value, default, prefix: str):

@@ -16,6 +16,7 @@ import functools
 import inspect
 import io
 import json
+import re
 import shlex
 import textwrap
 import tokenize
@@ -145,6 +146,18 @@ def config_from_options(cls: type, options: dict):
     for head, values in nested.items():
         flat[head] = config_from_options(hints[head], values)
     return cls(**flat)
+
+
+def config_or_usage_error(parser: argparse.ArgumentParser, cls: type, options: dict):
+    """``config_from_options(cls, options)``, a bad value (the config's ``ValueError``, e.g.
+    ``TrainConfig.gamma must be a finite number in [0, 1], got nan``) a usage error naming its option
+    (``--gamma``), before any work starts."""
+    try:
+        return config_from_options(cls, options)
+    except (TypeError, ValueError) as error:
+        message = re.sub(r"\b[A-Z]\w*Config\.([a-z_]+)\b",
+                         lambda m: f"--{m.group(1).replace('_', '-')} ({m.group(0)})", str(error), count=1)
+        parser.error(message)
 
 
 def parse_resumable(parser: argparse.ArgumentParser, argv=None, out_dir_dest: str = "out_dir") -> dict:

@@ -14,15 +14,14 @@ import argparse
 import copy
 import csv
 import json
-import os
 import pickle
 import re
 import shlex
 import sys
-import tempfile
 import time
 import warnings
 import zipfile
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -33,8 +32,11 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.training.cli import add_config_options, command_line, config_from_options, parse_resumable  # noqa: F401 (command_line: its former home)
+from agents.training.cli import add_config_options, command_line, config_or_usage_error, parse_resumable  # noqa: F401 (command_line: its former home)
 from agents.networks.policy import NetworkConfig, policy_kwargs
+from agents.training.state_files import (append_line, claim_folder, remove_stale_temporaries, repair_log,
+                                         write_atomically, write_json_atomically, write_text_atomically)
+from holo_env.validation import check_choice, check_int, check_real
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
 SESSION_PATTERN = re.compile(r"session_(\d+)$")
@@ -78,18 +80,34 @@ class TrainConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self):
-        if self.algorithm not in ("dqn", "sac"):
-            raise ValueError(f"TrainConfig.algorithm must be 'dqn' or 'sac', got {self.algorithm!r}")
-        if self.vec_env not in ("subproc", "dummy"):
-            raise ValueError(f"TrainConfig.vec_env must be 'subproc' or 'dummy', got {self.vec_env!r}")
-        for name in ("total_steps", "n_envs", "buffer_size", "batch_size", "checkpoint_every", "eval_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if not self.max_wall_time_s >= 0:
-            raise ValueError(f"TrainConfig.max_wall_time_s must be >= 0 (0: no limit), got {self.max_wall_time_s!r}")
+        """Every number checked (finite, in range) before a run starts: ``ValueError`` naming the field."""
+        check_choice("TrainConfig", "algorithm", self.algorithm, ("dqn", "sac"))
+        check_choice("TrainConfig", "vec_env", self.vec_env, ("subproc", "dummy"))
+        for name in ("total_steps", "n_envs", "buffer_size", "batch_size", "checkpoint_every", "eval_every",
+                     "target_update_interval", "torch_threads"):
+            check_int("TrainConfig", name, getattr(self, name), 1, 10**12)
+        check_int("TrainConfig", "n_envs", self.n_envs, 1, 1024)
+        check_int("TrainConfig", "torch_threads", self.torch_threads, 1, 1024)
+        check_int("TrainConfig", "seed", self.seed, 0, 2**32 - 1 - self.n_envs)  # env i gets seed + i
+        check_int("TrainConfig", "learning_starts", self.learning_starts, 0, 10**12)
+        check_int("TrainConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
+        check_real("TrainConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
+        check_real("TrainConfig", "gamma", self.gamma, 0.0, 1.0)
+        check_real("TrainConfig", "replay_ratio", self.replay_ratio, 0.0, low_open=True,
+                   hint="sampled per collected transition")
+        check_real("TrainConfig", "max_wall_time_s", self.max_wall_time_s, 0.0, unit="[s] (0: no limit)")
         for name in ("exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"TrainConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
+            check_real("TrainConfig", name, getattr(self, name), 0.0, 1.0)
+        coefficient = self.ent_coef.removeprefix("auto").removeprefix("_") if self.ent_coef.startswith("auto") \
+            else self.ent_coef
+        if coefficient and not (_is_number(coefficient) and 0 < float(coefficient) < float("inf")):
+            raise ValueError(f"TrainConfig.ent_coef must be a finite number > 0, 'auto' or 'auto_<initial value "
+                             f"> 0>', got {self.ent_coef!r}")
+        if self.target_entropy != "auto" and not (_is_number(self.target_entropy)
+                                                  and abs(float(self.target_entropy)) < float("inf")):
+            raise ValueError(f"TrainConfig.target_entropy must be 'auto' or a finite number, got {self.target_entropy!r}")
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"TrainConfig.device is {self.device!r} but CUDA is not available; use 'cpu'")
 
     @property
     def action_type(self) -> str:
@@ -146,6 +164,14 @@ def make_model(config: TrainConfig, env):
         raise ValueError("TrainConfig.init is for DQN priors only")
     return SAC("MultiInputPolicy", env, ent_coef=sb3_number(config.ent_coef),
                target_entropy=sb3_number(config.target_entropy), **common)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def sb3_number(text: str) -> float | str:
@@ -210,22 +236,6 @@ def latest_checkpoint(out_dir: Path) -> tuple[Path, int] | None:
 def buffer_path(directory: Path, steps: int) -> Path:
     """The replay buffer saved with ``checkpoint_<steps>_steps.zip``."""
     return Path(directory) / f"replay_buffer_{steps}.pkl"
-
-
-def write_atomically(path: Path, write) -> None:
-    """``write(file)`` into a temporary file next to ``path``, then rename it to ``path``: a kill
-    halfway leaves the previous ``path`` (or none), never a truncated one."""
-    path = Path(path)
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())  # on disk before the rename makes it the one to resume from
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def _map_arrays(buffer, function) -> None:
@@ -319,9 +329,59 @@ def evaluate(model, config: TrainConfig, episodes: int, seed: int = 10_000) -> d
             for name in holo_env.SCENARIOS}
 
 
+class NonFiniteTraining(RuntimeError):
+    """A loss or a parameter of the model became NaN or infinite: the run stops, keeping its last good checkpoint."""
+
+
+# the losses SB3 logs per gradient step (DQN: loss; SAC: the other three)
+LOSS_KEYS = ("train/loss", "train/actor_loss", "train/critic_loss", "train/ent_coef_loss")
+
+
+def non_finite(model) -> str:
+    """What of an SB3 model is not finite ("" when all is): a logged loss of the last gradient step,
+    a policy parameter, SAC's entropy coefficient."""
+    logged = getattr(getattr(model, "logger", None), "name_to_value", {}) or {}
+    for key in LOSS_KEYS:
+        if key in logged and not np.isfinite(logged[key]):
+            return f"its {key.removeprefix('train/')} is {logged[key]}"
+    tensors = [(f"parameter {name}", p) for name, p in model.policy.named_parameters()]
+    if getattr(model, "log_ent_coef", None) is not None:
+        tensors.append(("entropy coefficient", model.log_ent_coef))
+    for name, tensor in tensors:
+        if not bool(torch.isfinite(tensor).all()):
+            return f"its {name} holds NaN or infinite values"
+    return ""
+
+
+def history_row(line: str) -> list[str]:
+    """One row of ``eval.csv`` (``EVAL_COLUMNS``), checked: a row a kill tore is a ``ValueError``."""
+    row = next(csv.reader([line]))
+    int(row[0]), float(row[2]), float(row[3])
+    return row
+
+
+def trim_history(path: Path, steps: int) -> None:
+    """``eval.csv`` as a run resumed at ``steps`` finds it: rows after ``steps`` (written after the
+    checkpoint it resumes from, by the session a kill ended) removed, so that they are not written
+    twice; a torn last row removed with a warning. Atomic."""
+    if not path.exists():
+        return
+    repair_log(path, history_row, skip=1, strict_tail=True)
+    header, *rows = path.read_text().splitlines()
+    kept = [row for row in rows if row.strip() and int(history_row(row)[0]) <= steps]
+    if len(kept) < len(rows):
+        write_text_atomically(path, "".join(line + "\n" for line in [header, *kept]))
+
+
 class TrainingCallback(BaseCallback):
     """Periodic checkpoints (model + replay buffer), per-scenario evaluation to ``eval.csv``,
-    the learning-curve plot, and a ``status.json`` of where the run stands."""
+    the learning-curve plot, and a ``status.json`` of where the run stands.
+
+    Checkpoints and evaluations are taken at the start of a roll-out: SB3 stores a step's
+    transitions after ``_on_step`` and trains after the roll-out, so only there does a checkpoint of
+    N steps hold N transitions and the gradient steps taken on them (a resume then loses none).
+    There too the model is checked (``non_finite``): a NaN stops the run with ``NonFiniteTraining``
+    before it reaches a checkpoint."""
 
     def __init__(self, config: TrainConfig):
         super().__init__()
@@ -330,24 +390,35 @@ class TrainingCallback(BaseCallback):
         self._next_checkpoint = self._next_eval = 0
         self._last_checkpoint = -1
         self._start = time.time()
-        status = self.out / "status.json"
-        self._previous_wall = json.loads(status.read_text()).get("wall_time_s", 0.0) if status.exists() else 0.0
+        self._previous_wall = read_status(self.out).get("wall_time_s", 0.0)
 
     def _on_training_start(self) -> None:
         done = self._last_checkpoint = self.model.num_timesteps  # resumed from its checkpoint, or 0
         self._next_checkpoint = (done // self.config.checkpoint_every + 1) * self.config.checkpoint_every
         self._next_eval = (done // self.config.eval_every + 1) * self.config.eval_every
 
-    def _on_step(self) -> bool:
+    def _on_rollout_start(self) -> None:
         steps = self.model.num_timesteps
+        self.check_finite(steps)
         if steps >= self._next_eval:
-            self._next_eval += self.config.eval_every
-            self.record_evaluation(steps)
+            self._next_eval = (steps // self.config.eval_every + 1) * self.config.eval_every
+            if self.config.eval_episodes:
+                self.record_evaluation(steps)
         if steps >= self._next_checkpoint:
-            self._next_checkpoint += self.config.checkpoint_every
+            self._next_checkpoint = (steps // self.config.checkpoint_every + 1) * self.config.checkpoint_every
             self.save_checkpoint(steps)
+
+    def _on_step(self) -> bool:
         # False stops model.learn; _on_training_end then checkpoints where it stopped
         return not (self.config.max_wall_time_s and self.wall_time() >= self.config.max_wall_time_s)
+
+    def check_finite(self, steps: int) -> None:
+        problem = non_finite(self.model)
+        if problem:
+            last = latest_checkpoint(self.out)
+            kept = f"the last good checkpoint, {last[0]} ({last[1]} steps), is kept" if last else "no checkpoint yet"
+            raise NonFiniteTraining(f"training stopped at {steps} steps: the model is not finite ({problem}); {kept}. "
+                                    "Lower --learning-rate, or check --gamma and the rewards")
 
     def wall_time(self) -> float:
         """[s] the run's training time over all its sessions (status.json's ``wall_time_s``)."""
@@ -355,6 +426,7 @@ class TrainingCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         # a last checkpoint where training stopped, so that resuming to a larger total loses nothing
+        self.check_finite(self.model.num_timesteps)
         if self.model.num_timesteps != self._last_checkpoint:
             self.save_checkpoint(self.model.num_timesteps)
 
@@ -385,14 +457,12 @@ class TrainingCallback(BaseCallback):
         # wall_time_s (the run's, over its sessions, evaluations included): runs written before it have none
         header = EVAL_COLUMNS if new else path.read_text().splitlines()[0].split(",")
         wall = round(self.wall_time(), 1)
-        with path.open("a", newline="") as f:
-            writer = csv.writer(f)
-            if new:
-                writer.writerow(EVAL_COLUMNS)
-            for name, r in results.items():
-                row = [steps, name, r["success_rate"], r["mean_return"], self.config.eval_episodes, wall]
-                writer.writerow(row[:len(header)])
-                self.logger.record(f"eval/success_{name}", r["success_rate"])
+        lines = [",".join(EVAL_COLUMNS)] if new else []
+        for name, r in results.items():
+            row = [steps, name, r["success_rate"], r["mean_return"], self.config.eval_episodes, wall]
+            lines.append(",".join(map(str, row[:len(header)])))
+            self.logger.record(f"eval/success_{name}", r["success_rate"])
+        append_line(path, "\n".join(lines))  # one write: a kill leaves all the rows or a torn last one
         overall = float(np.mean([r["success_rate"] for r in results.values()]))
         self.logger.record("eval/success_overall", overall)
         from agents.training.curves import plot_learning_curves
@@ -405,11 +475,48 @@ class TrainingCallback(BaseCallback):
                   "checkpoint": f"checkpoints/checkpoint_{steps}_steps.zip"}
         if buffer is not None:
             status["replay_buffer"] = f"checkpoints/{buffer.name}"
-        (self.out / "status.json").write_text(json.dumps(status, indent=2))
+        write_json_atomically(self.out / "status.json", status)
+
+
+def read_status(out: Path) -> dict:
+    """``<out>/status.json`` ({} if none); one a kill left unreadable (written in place before
+    status files were atomic) is ``{}`` with a warning naming it, never a run that cannot resume."""
+    path = Path(out) / "status.json"
+    if not path.exists():
+        return {}
+    try:
+        status = json.loads(path.read_text())
+        return status if isinstance(status, dict) else {}
+    except (OSError, ValueError) as error:
+        warnings.warn(f"{path} is unreadable ({type(error).__name__}: {error}): its wall time is lost, the run "
+                      "resumes from its checkpoints", stacklevel=2)
+        return {}
+
+
+SESSION_COLUMNS = 3  # sessions.csv: finished, timesteps (or updates), wall time [s]
+
+
+def session_row(line: str) -> list[str]:
+    """One row of a training run's ``sessions.csv``, checked (a torn one is a ``ValueError``)."""
+    row = line.split(",")
+    if len(row) != SESSION_COLUMNS:
+        raise ValueError(f"{len(row)} fields, not {SESSION_COLUMNS}")
+    int(row[1]), float(row[2])
+    return row
+
+
+def append_session(out: Path, steps: int, elapsed: float) -> None:
+    """One row of ``<out>/sessions.csv`` for a session that finished (a torn row of a killed one repaired first)."""
+    path = Path(out) / "sessions.csv"
+    repair_log(path, session_row, strict_tail=True)
+    append_line(path, f"{time.strftime('%Y-%m-%dT%H:%M:%S')},{steps},{elapsed:.1f}")
 
 
 def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, argv: list[str] | None = None):
     """Train (or resume) and save ``final_model.zip`` in ``config.out_dir``. Returns the model.
+
+    One run at a time per ``out_dir`` (``claim_folder``: a second is refused). ``NonFiniteTraining``
+    if the model becomes NaN; its last good checkpoint is kept, no final model is written.
 
     :param argv: the command-line words that gave ``config`` (recorded; default ``sys.argv[1:]``)."""
     torch.set_num_threads(config.torch_threads)
@@ -419,9 +526,13 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, 
         config = replace(config, network=prior_network(initial_prior(config)))
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with claim_folder(out, "--out-dir"):
+        return _train(config, resume, progress_bar, argv, out)
+
+
+def _train(config: TrainConfig, resume: bool, progress_bar: bool, argv, out: Path):
     # temporary files of a checkpoint that a kill interrupted (write_atomically): GBs of nothing
-    for stale in (out / "checkpoints").glob(".*.tmp"):
-        stale.unlink(missing_ok=True)
+    remove_stale_temporaries(out, out / "checkpoints")
     session = new_monitor_session(out)
     env = make_envs(config, session)
     resumed = resume_checkpoint(config, env) if resume else None
@@ -435,24 +546,23 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, 
         if resume:
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
+    # the history as the model has it: evaluations a killed session wrote after its checkpoint go
+    trim_history(out / "eval.csv", model.num_timesteps)
     module = f"agents.training.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
     command = shlex.join(["python", "-m", module, *(sys.argv[1:] if argv is None else argv)])
     # where this session's monitor files start on the run's step axis (agents.training.curves), and
     # its command (a resumed run's shipped record lists every session's: agents.training.ship)
-    (session / "session.json").write_text(json.dumps(
-        {"start_timesteps": model.num_timesteps, "resumed_from": str(checkpoint) if checkpoint else None,
-         "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "command": command}, indent=2))
-    record = {**asdict(config), "command": command}
-    (out / "config.json").write_text(json.dumps(record, indent=2, default=str))
+    write_json_atomically(session / "session.json", {
+        "start_timesteps": model.num_timesteps, "resumed_from": str(checkpoint) if checkpoint else None,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "command": command})
+    write_json_atomically(out / "config.json", {**asdict(config), "command": command}, default=str)
     remaining = config.total_steps - model.num_timesteps
     start = time.time()
     if remaining > 0:
         model.learn(remaining, callback=CallbackList([TrainingCallback(config)]), progress_bar=progress_bar,
                     reset_num_timesteps=checkpoint is None, tb_log_name=config.algorithm)
-    model.save(out / "final_model.zip")
-    elapsed = time.time() - start
-    with (out / "sessions.csv").open("a") as f:
-        f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')},{model.num_timesteps},{elapsed:.1f}\n")
+    write_atomically(out / "final_model.zip", model.save)
+    append_session(out, model.num_timesteps, time.time() - start)
     env.close()
     return model
 
@@ -486,17 +596,30 @@ def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
 
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
     """``(config, resume, progress_bar)`` from the command line (``make_parser``)."""
-    args = parse_resumable(make_parser(algorithm, description), argv)  # --resume: the run's own options unless given
+    parser = make_parser(algorithm, description)
+    args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
     resume, no_bar = args.pop("resume"), args.pop("no_progress_bar")
-    return config_from_options(TrainConfig, {"algorithm": algorithm, **args}), resume, not no_bar
+    return config_or_usage_error(parser, TrainConfig, {"algorithm": algorithm, **args}), resume, not no_bar
 
 
 def main(algorithm: str, description: str, argv=None) -> None:
     from agents.model_files import model_errors_exit
 
     config, resume, progress_bar = parse_config(algorithm, description, argv)
-    with model_errors_exit():  # a bad --init: a usage error naming it, not a traceback
+    with model_errors_exit(), run_errors_exit():  # a bad --init: a usage error naming it, not a traceback
         train(config, resume=resume, progress_bar=progress_bar, argv=argv)
+
+
+@contextmanager
+def run_errors_exit():
+    """A training command line's body: a run that cannot go on (another holds its folder, the model
+    became NaN) ends it as ``SystemExit("error: ...")``, one line, instead of a traceback."""
+    from agents.training.state_files import FolderBusy
+
+    try:
+        yield
+    except (FolderBusy, NonFiniteTraining) as error:
+        raise SystemExit(f"error: {error}") from None
 
 
 __all__ = ["TrainConfig", "train", "evaluate", "latest_checkpoint", "resume_checkpoint", "save_replay_buffer",

@@ -17,6 +17,7 @@ import argparse
 import csv
 import json
 import re
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -33,7 +34,10 @@ def session_rows(paths) -> list[tuple[float, float, int]]:
             first = f.readline()
             start = json.loads(first[1:]).get("t_start", 0.0) if first.startswith("#") else 0.0
             for row in csv.DictReader(f):
-                rows.append((start + float(row["t"]), float(row["r"]), int(row["l"])))
+                try:
+                    rows.append((start + float(row["t"]), float(row["r"]), int(row["l"])))
+                except (TypeError, ValueError):  # the row a kill tore (SB3's Monitor writes in place)
+                    warnings.warn(f"{path}: a torn row left out ({row})", stacklevel=2)
     return sorted(rows)
 
 
@@ -78,14 +82,21 @@ def training_episodes(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def evaluations(run_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per scenario: ``(timesteps, success_rate)`` from ``eval.csv``."""
-    data = defaultdict(list)
-    path = run_dir / "eval.csv"
-    if path.exists():
-        with path.open() as f:
-            for row in csv.DictReader(f):
-                data[row["scenario"]].append((int(row["timesteps"]), float(row["success_rate"])))
-    return {k: tuple(map(np.asarray, zip(*sorted(v)))) for k, v in data.items()}
+    """Per scenario: ``(timesteps, success_rate)`` from ``eval.csv``, one point per step: where a
+    run from before resumes trimmed its history has a step twice, the last row written counts."""
+    from agents.training.common import history_row
+    from agents.training.state_files import read_lines
+
+    path = Path(run_dir) / "eval.csv"
+    if not path.exists():
+        return {}
+    header = path.read_text().split("\n", 1)[0].split(",")
+    points: dict[str, dict[int, float]] = defaultdict(dict)
+    for row in read_lines(path, history_row if header[0] == "timesteps" else lambda line: line.split(","), skip=1,
+                          strict_tail=True):
+        row = dict(zip(header, row))
+        points[row["scenario"]][int(row["timesteps"])] = float(row["success_rate"])
+    return {k: tuple(map(np.asarray, zip(*sorted(v.items())))) for k, v in points.items()}
 
 
 def plot_learning_curves(run_dir: Path, out: Path) -> None:

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from agents.training.train_world_model import WorldModelTrainConfig, command_line as world_model_command
 from agents.training.cli import command_line
-from agents.training.common import default_config, latest_checkpoint
+from agents.training.common import default_config, latest_checkpoint, read_status, session_row
+from agents.training.state_files import read_lines
 from agents.provenance import git_commit
 
 MAX_ARTIFACT_BYTES = 20 * 2**20
@@ -59,10 +60,11 @@ def main(argv=None) -> None:
     found = latest_checkpoint(args.run_dir)
     final = args.run_dir / "final_model.zip"
     config = json.loads((args.run_dir / "config.json").read_text())
-    status = json.loads((args.run_dir / "status.json").read_text()) if (args.run_dir / "status.json").exists() else {}
+    status = read_status(args.run_dir)
     if found is None and not final.exists():
         raise SystemExit(f"no checkpoint or final model in {args.run_dir}")
     source, steps = found if found is not None else (final, None)
+    check_shippable(source, "sac" if config.get("algorithm") == "sac" else "prior")
     if source.stat().st_size > MAX_ARTIFACT_BYTES:
         raise SystemExit(f"{source} is {source.stat().st_size / 2**20:.1f} MB, over the 20 MB limit for shipped models")
     args.models_dir.mkdir(parents=True, exist_ok=True)
@@ -81,11 +83,23 @@ def main(argv=None) -> None:
     print(json.dumps({k: record[k] for k in ("model", "timesteps", "wall_time_s", "command")}, indent=2))
 
 
+def check_shippable(source: Path, kind: str) -> None:
+    """``SystemExit`` naming ``source`` unless it loads as a model of ``kind`` (``"prior"``, ``"sac"``,
+    ``"world_model"``) with every weight finite: no NaN model reaches ``models/``."""
+    from agents.model_files import ModelError, load_sb3_model, load_world_model
+
+    try:
+        load_world_model(str(source)) if kind == "world_model" else load_sb3_model(kind, str(source), option="ship")
+    except ModelError as error:
+        raise SystemExit(f"error: not shipped: {error}") from None
+
+
 def ship_world_model(args) -> None:
     """``world_model.pt`` plus its record: the command, updates, data and wall time over all sessions."""
     source = args.run_dir / "world_model.pt"
+    check_shippable(source, "world_model")
     config = json.loads((args.run_dir / "config.json").read_text())
-    sessions = [line.split(",") for line in (args.run_dir / "sessions.csv").read_text().splitlines() if line]
+    sessions = read_lines(args.run_dir / "sessions.csv", session_row, strict_tail=True)  # a torn row of a killed session left out
     args.models_dir.mkdir(parents=True, exist_ok=True)
     target = args.models_dir / f"{args.name}.pt"
     shutil.copyfile(source, target)

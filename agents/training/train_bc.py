@@ -41,6 +41,16 @@ class BCConfig:
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
 
+    def __post_init__(self):
+        """Every number checked (finite, in range) before a run starts: ``ValueError`` naming the field."""
+        from holo_env.validation import check_int, check_real
+
+        for name in ("episodes", "epochs", "batch_size"):
+            check_int("BCConfig", name, getattr(self, name), 1, 10**9)
+        check_int("BCConfig", "seed", self.seed, 0, 2**32 - 1 - self.episodes)  # episode i: seed + i
+        check_real("BCConfig", "noise", self.noise, 0.0, 1.0)
+        check_real("BCConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
+
 
 def collect(config: BCConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
     env = gym.make("holo/MultiScenario-v0", action_type="high")
@@ -113,13 +123,19 @@ def train(config: BCConfig):
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
     history = fit_labels(model, observations, labels, config.epochs, config.batch_size, optimiser,
                          torch.Generator().manual_seed(config.seed))
-    model.save(out / "final_model.zip")
+    from agents.training.common import NonFiniteTraining, non_finite
+    from agents.training.state_files import write_atomically, write_json_atomically
+
+    if problem := (f"its loss is {history[-1]['loss']}" if not np.isfinite(history[-1]["loss"]) else non_finite(model)):
+        raise NonFiniteTraining(f"behaviour cloning gave a model that is not finite ({problem}): not saved. "
+                                "Lower --learning-rate")
+    write_atomically(out / "final_model.zip", model.save)
     elapsed = time.time() - start
     record = {**asdict(config), "algorithm": "bc", "demonstrations": int(len(labels)),
               "command": shlex.join(["python", "-m", "agents.training.train_bc", *sys.argv[1:]])}
-    (out / "config.json").write_text(json.dumps(record, indent=2))
-    (out / "status.json").write_text(json.dumps({"timesteps": int(len(labels)), "wall_time_s": round(elapsed, 1),
-                                                 "history": history}, indent=2))
+    write_json_atomically(out / "config.json", record)
+    write_json_atomically(out / "status.json", {"timesteps": int(len(labels)), "wall_time_s": round(elapsed, 1),
+                                                "history": history})
     env.close()
     return model, history
 
@@ -131,7 +147,13 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> None:
-    _, history = train(BCConfig(**vars(make_parser().parse_args(argv))))
+    from agents.training.cli import config_or_usage_error
+    from agents.training.common import run_errors_exit
+
+    parser = make_parser()
+    config = config_or_usage_error(parser, BCConfig, vars(parser.parse_args(argv)))
+    with run_errors_exit():
+        _, history = train(config)
     print(json.dumps(history[-1]))
 
 

@@ -42,10 +42,12 @@ from tqdm import tqdm
 
 import holo_env
 from agents.networks.policy import NetworkConfig
-from agents.training.cli import add_config_options, config_from_options, parse_resumable
-from agents.training.common import write_atomically, zip_problem
+from agents.training.cli import add_config_options, config_or_usage_error, parse_resumable
+from agents.training.common import NonFiniteTraining, run_errors_exit, zip_problem
+from agents.training.state_files import claim_folder, remove_stale_temporaries, write_atomically, write_json_atomically
 from agents.training.expert import TrafficAwareExpert
 from agents.training.train_bc import fit_labels, new_prior
+from holo_env.validation import check_int, check_real
 
 OBSERVATION_KEYS = ("kinematics", "image", "goal")
 NEW_STATUS = {"iterations_done": 0, "timesteps": 0, "wall_time_s": 0.0}  # status.json of a run not started
@@ -74,18 +76,20 @@ class DaggerConfig:
     network: NetworkConfig = field(default_factory=lambda: NetworkConfig(goal_input_scale=20.0))
 
     def __post_init__(self):
+        """Every number checked (finite, in range) before a run starts: ``ValueError`` naming the field."""
         for name in ("iterations", "episodes", "updates", "batch_size"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"DaggerConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+            check_int("DaggerConfig", name, getattr(self, name), 1, 10**9)
+        check_int("DaggerConfig", "iterations", self.iterations, 1, 999)  # episode_seed: 1000 seeds per iteration
+        check_int("DaggerConfig", "episodes", self.episodes, 1, 1000)
+        check_int("DaggerConfig", "seed", self.seed, 0, 4000)  # episode_seed below 2**32
+        check_int("DaggerConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
         for name in ("beta_decay", "beta_start"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"DaggerConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
+            check_real("DaggerConfig", name, getattr(self, name), 0.0, 1.0)
+        check_real("DaggerConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
         unknown = [name for name in self.scenarios if name not in holo_env.SCENARIOS]
         if unknown or not self.scenarios:
             raise ValueError(f"DaggerConfig.scenarios must name some of {', '.join(holo_env.SCENARIOS)}, "
                              f"got {' '.join(self.scenarios) or 'none'}")
-        if self.eval_episodes < 0 or self.learning_rate <= 0:
-            raise ValueError("DaggerConfig: eval_episodes must be >= 0 and learning_rate > 0")
 
 
 def episode_seed(config: DaggerConfig, iteration: int, episode: int) -> int:
@@ -215,7 +219,7 @@ class DaggerRun:
         return json.loads(path.read_text()) if path.exists() else dict(NEW_STATUS, history=[])
 
     def write_status(self, status: dict) -> None:
-        write_atomically(self.out / "status.json", lambda f: f.write(json.dumps(status, indent=2).encode()))
+        write_json_atomically(self.out / "status.json", status)
 
     def write_eval(self, history: list[dict]) -> None:
         def write(f):
@@ -229,13 +233,22 @@ class DaggerRun:
 def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = None):
     """Run (or resume) DAgger; returns the final learner (an SB3 DQN).
 
+    One run at a time per ``out_dir`` (``claim_folder``); ``NonFiniteTraining`` if a fit leaves a
+    NaN (``check_fit``).
+
     :param argv: the command-line words that gave ``config`` (recorded; default ``sys.argv[1:]``)."""
+    torch.set_num_threads(1)
+    run = DaggerRun(config)
+    with claim_folder(run.out, "--out-dir"):
+        return _train(config, run, resume, argv)
+
+
+def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
     from stable_baselines3 import DQN
 
     from agents.training.curves import plot_learning_curves
 
-    torch.set_num_threads(1)
-    run = DaggerRun(config)
+    remove_stale_temporaries(run.out, run.out / "data", run.out / "iterations")  # what a kill left of a write
     status = run.status() if resume else dict(NEW_STATUS, history=[])
     done = status["iterations_done"]
     initial = None
@@ -253,7 +266,7 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
     record = {**asdict(config), "algorithm": "dagger",
               "command": shlex.join(["python", "-m", "agents.training.train_dagger",
                                      *(sys.argv[1:] if argv is None else argv)])}
-    (run.out / "config.json").write_text(json.dumps(record, indent=2))
+    write_json_atomically(run.out / "config.json", record)
     env = gym.make("holo/MultiScenario-v0", action_type="high")
     model = new_prior(env, config.seed, config.learning_rate, config.network)
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
@@ -281,7 +294,8 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
         epochs = max(1, round(config.updates / math.ceil(len(labels) / config.batch_size)))
         fit = fit_labels(model, observations, labels, epochs, config.batch_size, optimiser, generator,
                          desc=f"iteration {i} epochs")
-        model.save(run.model_path(i))
+        check_fit(model, fit, i, run)
+        write_atomically(run.model_path(i), model.save)
         evaluation = evaluate_learner(model, config.eval_episodes) if config.eval_episodes else {}
         status["history"].append({
             "iteration": i, "beta": beta(config, i), "timesteps": int(len(labels)),
@@ -294,7 +308,7 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
             "wall_time_s": round(time.time() - start, 1)})
         status.update(iterations_done=i + 1, timesteps=int(len(labels)),
                       wall_time_s=round(status["wall_time_s"] + time.time() - start, 1))
-        model.save(run.out / "final_model.zip")
+        write_atomically(run.out / "final_model.zip", model.save)
         run.write_eval(status["history"])
         run.write_status(status)
         if evaluation:
@@ -303,6 +317,19 @@ def train(config: DaggerConfig, resume: bool = False, argv: list[str] | None = N
                        + " ".join(f"{k} {v:.0%}" for k, v in evaluation.items()), file=sys.stderr)
     env.close()
     return model
+
+
+def check_fit(model, fit: list[dict], iteration: int, run: DaggerRun) -> None:
+    """``NonFiniteTraining`` if the fit of ``iteration`` left a NaN loss or parameter (the models of
+    the iterations before are kept; nothing of this one is saved)."""
+    from agents.training.common import non_finite
+
+    problem = f"its loss is {fit[-1]['loss']}" if fit and not math.isfinite(fit[-1]["loss"]) else non_finite(model)
+    if problem:
+        kept = run.model_path(iteration - 1) if iteration else None
+        raise NonFiniteTraining(f"DAgger stopped in iteration {iteration}: the learner is not finite ({problem}); "
+                                + (f"{kept} is the last good model" if kept else "no model was saved")
+                                + ". Lower --learning-rate")
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -315,10 +342,12 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> None:
     from agents.model_files import model_errors_exit
 
-    args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
+    parser = make_parser()
+    args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
-    with model_errors_exit():  # a bad --init: a usage error naming it, not a traceback
-        train(config_from_options(DaggerConfig, args), resume=resume, argv=argv)
+    config = config_or_usage_error(parser, DaggerConfig, args)
+    with model_errors_exit(), run_errors_exit():  # a bad --init: a usage error naming it, not a traceback
+        train(config, resume=resume, argv=argv)
 
 
 if __name__ == "__main__":

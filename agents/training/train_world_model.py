@@ -22,7 +22,6 @@ thread). Checkpoints, progress bar, ``--resume``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -53,6 +52,17 @@ class WorldModelTrainConfig:
     teacher_forcing_start: float = 1.0  # probability of a true input image at the first update (paper)
     teacher_forcing_end: float = 0.25  # probability at the last update, linear in between (paper)
     checkpoint_every: int = 1000  # [updates] between checkpoints (for --resume)
+
+    def __post_init__(self):
+        """Every number checked (finite, in range) before a run starts: ``ValueError`` naming the field."""
+        from holo_env.validation import check_int, check_real
+
+        for name in ("episodes", "rollout", "batch_size", "updates", "checkpoint_every"):
+            check_int("WorldModelTrainConfig", name, getattr(self, name), 1, 10**9)
+        check_int("WorldModelTrainConfig", "seed", self.seed, 0, 2**32 - 1 - self.episodes)  # episode i: seed + i
+        for name in ("epsilon", "teacher_forcing_start", "teacher_forcing_end"):
+            check_real("WorldModelTrainConfig", name, getattr(self, name), 0.0, 1.0)
+        check_real("WorldModelTrainConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
 
 
 def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0") -> dict[str, np.ndarray]:
@@ -171,16 +181,30 @@ def rollout_loss(net: ImageResidualNet, data: dict[str, torch.Tensor], inputs: d
 
 
 def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualNet:
-    torch.set_num_threads(1)
-    start = time.time()  # the session's wall time counts the data collection too
+    """Collect (or, resumed, reuse) the data and train to ``config.updates``; one run at a time per
+    ``out_dir`` (``claim_folder``). ``NonFiniteTraining`` if a loss or weight becomes NaN: the last
+    checkpoint is kept, no ``world_model.pt`` written."""
+    from agents.training.state_files import claim_folder
+
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with claim_folder(out, "--out-dir"):
+        return _train(config, resume, out)
+
+
+def _train(config: WorldModelTrainConfig, resume: bool, out: Path) -> ImageResidualNet:
+    from agents.training.common import NonFiniteTraining, append_session
+    from agents.training.state_files import remove_stale_temporaries, write_atomically, write_json_atomically
+
+    torch.set_num_threads(1)
+    start = time.time()  # the session's wall time counts the data collection too
+    remove_stale_temporaries(out)
     data_path = out / "data.npz"
     if resume and data_path.exists():
         raw = dict(np.load(data_path))
     else:
         raw = collect(config)
-        np.savez_compressed(data_path, **raw)
+        write_atomically(data_path, lambda f: np.savez_compressed(f, **raw))
     if "ego" not in raw:
         raise ValueError(f"{data_path} has no ego / neighbour states (collected before the world model was "
                          "trained on planner inputs): delete it to collect again")
@@ -198,7 +222,7 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
         optimiser.load_state_dict(state["optimiser"])
         done = state["updates"]
     generator = torch.Generator().manual_seed(config.seed + done)
-    (out / "config.json").write_text(json.dumps({**asdict(config), "command": command_line(config)}, indent=2))
+    write_json_atomically(out / "config.json", {**asdict(config), "command": command_line(config)})
     bar = tqdm(range(done, config.updates), desc="training", initial=done, total=config.updates)
     for update in bar:
         progress = update / max(1, config.updates - 1)
@@ -208,12 +232,17 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
+        if not (torch.isfinite(loss) and all(bool(torch.isfinite(p).all()) for p in net.parameters())):
+            kept = f"{checkpoint} ({done} updates) is kept" if done or checkpoint.exists() else "no checkpoint yet"
+            raise NonFiniteTraining(f"world-model training stopped at update {update + 1}: its loss ({loss.item()}) "
+                                    f"or weights are not finite; {kept}. Lower --learning-rate")
         bar.set_postfix(loss=f"{loss.item():.4f}", tf=f"{teacher_forcing:.2f}")
         if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.updates:
-            torch.save({"net": net.state_dict(), "optimiser": optimiser.state_dict(), "updates": update + 1}, checkpoint)
-    torch.save(net.state_dict(), out / "world_model.pt")
-    with (out / "sessions.csv").open("a") as f:
-        f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')},{config.updates},{time.time() - start:.1f}\n")
+            state = {"net": net.state_dict(), "optimiser": optimiser.state_dict(), "updates": update + 1}
+            write_atomically(checkpoint, lambda f: torch.save(state, f))
+            done = update + 1
+    write_atomically(out / "world_model.pt", lambda f: torch.save(net.state_dict(), f))
+    append_session(out, config.updates, time.time() - start)
     return net
 
 
@@ -236,9 +265,15 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> None:
     from agents.training.cli import parse_resumable
 
-    args = parse_resumable(make_parser(), argv)  # --resume: the run's own options unless given
+    from agents.training.cli import config_or_usage_error
+    from agents.training.common import run_errors_exit
+
+    parser = make_parser()
+    args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
-    train(WorldModelTrainConfig(**args), resume=resume)
+    config = config_or_usage_error(parser, WorldModelTrainConfig, args)
+    with run_errors_exit():
+        train(config, resume=resume)
 
 
 if __name__ == "__main__":
