@@ -29,8 +29,11 @@ def test_every_type_has_an_id_and_none_is_in_the_default_draw():
 
 @pytest.mark.parametrize("env_id", list(holo_env.UNSEEN_ENV_IDS))
 def test_check_env_and_the_step_contract(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
     env = gym.make(env_id)
     check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
     obs, info = env.reset(seed=1)
     assert env.observation_space.contains(obs)
     assert info["scenario"] in UNSEEN_SCENARIOS and info["manoeuvre"] in MANOEUVRES[info["scenario"]]
@@ -103,14 +106,18 @@ def test_randomisation_and_the_lane_graph_connects_start_to_goal(name):
 
 
 def test_lane_drop_ends_the_lane_and_exit_needs_the_deceleration_lane():
-    """The ending lane has no successor (the road narrows); the ramp is reached only through the
-    deceleration lane, itself reached by a lane change."""
+    """The ego's lane ends (obstacles at its end) before the goal, which lies in another lane; the
+    ramp is reached only through the deceleration lane, itself reached by lane changes."""
     env = gym.make(TYPE_IDS["lane_drop"])
-    env.reset(seed=0)
-    graph = env.unwrapped.lane_graph
-    ending = graph.lane_number[env.unwrapped.ego.lane_index]
-    assert graph.successors[ending] == () and graph.lane_changes_to(env.unwrapped._scenario.goal_region[0])[ending] >= 1
-    assert env.unwrapped.road.objects  # the barrier or the works zone
+    for seed in range(4):
+        env.reset(seed=seed)
+        u = env.unwrapped
+        graph, drop = u.lane_graph, u._scenario.layout["drop"]
+        ending, goal_lane = graph.lane_number[u.ego.lane_index], u._scenario.goal_region[0]
+        assert graph.lengths[ending] == pytest.approx(drop)
+        assert graph.project_on_lane(u.goal[None], goal_lane).s[0] > drop
+        assert goal_lane != ending and graph.lane_changes_to(goal_lane)[ending] >= 1
+        assert max(o.position[0] for o in u.road.objects) == pytest.approx(drop)  # the barrier or the works zone
     env = gym.make(TYPE_IDS["exit"])
     env.reset(seed=0)
     u = env.unwrapped

@@ -58,6 +58,12 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     deceleration = float(rng.choice(DECELERATION_LENGTHS))
     road = make_road(cached_layout(_network, n_lanes, deceleration), rng,
                      priority_only=paper and config.paper_traffic.priority_only)
+    # highway-env's IDM / MOBIL see the vehicles of the next and the previous section too: else a
+    # vehicle that just crossed node b or c changes lanes blind to those behind it, before the node
+    # (3 of 100 expert episodes ended in such a cut-in, into the ego or into another vehicle). The
+    # price: near c the ramp's vehicles count as ahead in every lane (highway-env connects each lane
+    # to every next road), so through traffic may brake for a vehicle on the ramp.
+    road.neighbour_vehicles_connected_lanes = True
     ego_lane = int(rng.integers(n_lanes - 1))
     ego = place_ego(road, ("a", "b", ego_lane), rng.uniform(10.0, 40.0),
                     rng.uniform(*traffic.ego_speed) if paper else rng.uniform(3.0, 9.0))
@@ -72,8 +78,11 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     count = sum(paper_count(rng, traffic, config) for _ in range(n_lanes)) if paper else \
         traffic_count(rng, n_lanes, 3 * n_lanes, config)
     spawn_traffic(road, rng, config, highway, count, keep_clear=ego.position, behaviour=behaviour)
+    through = len(road.vehicles)
     spawn_traffic(road, rng, config, exiting, traffic_count(rng, 0, 2, config), keep_clear=ego.position,
                   behaviour=behaviour)
+    for vehicle in road.vehicles[through:]:  # placed to exit: it keeps to the deceleration lane
+        vehicle.enable_lane_change = False
     if paper:
         start_inflow(road, rng, traffic, [(("a", "b", i), ()) for i in range(n_lanes)])
     return Scenario("exit", road, road.lane_graph, ego, goal, region, f"exit_{changes}_changes",

@@ -15,7 +15,7 @@ from holo_env.scenarios.base import (LANE_WIDTH, SPEED_LIMIT, Scenario, cached_l
                                      traffic_count)
 
 DROP_POSITIONS = (100.0, 130.0)  # [m] where the lane ends (node b), drawn per episode
-AFTER = 100.0  # [m] the narrower road after the drop (b->c)
+AFTER = 100.0  # [m] the narrower road after the drop
 SIDES = ("left", "right")  # which lane ends
 CLOSURES = ("barrier", "works")  # one obstacle at the lane's end, or a works zone closing its last metres
 WORKS_LENGTH = 20.0  # [m] the works zone: an obstacle every WORKS_SPACING over the lane's last metres
@@ -23,20 +23,24 @@ WORKS_SPACING = 5.0  # [m]
 
 
 def _network(n_lanes: int, side: str, drop: float) -> RoadNetwork:
-    """a->b with ``n_lanes`` lanes (0 leftmost), of which lane 0 (``side="left"``) or the last ends at
-    b; b->c carries the others on, one lane fewer (a dead end: the ending lane has no successor)."""
+    """One road a->b of ``n_lanes`` lanes (0 leftmost), of which lane 0 (``side="left"``) or the last
+    ends at ``drop`` and the others run ``AFTER`` metres on.
+
+    One road, not a road per section: highway-env's IDM and MOBIL look for neighbours on the vehicle's
+    own road only, so at a node traffic that just crossed it changes lanes blind to the vehicles
+    behind it on the section before (with a road per section, 2 of 100 episodes had the expert hit
+    by such a cut-in at the drop). Lanes of a road share their longitudinal coordinate, as the lane
+    graph's lane changes assume. The ending lane is ``forbidden`` to traffic's MOBIL (highway-env's
+    flag, as the Merge's ramp): traffic leaves it but never enters it.
+    """
     c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
-    kept = range(1, n_lanes) if side == "left" else range(n_lanes - 1)
+    ending = 0 if side == "left" else n_lanes - 1
     net = RoadNetwork()
-    kw = dict(speed_limit=SPEED_LIMIT)
     for i in range(n_lanes):
         y = i * LANE_WIDTH
-        net.add_lane("a", "b", FastStraightLane([0.0, y], [drop, y], line_types=[c if i == 0 else n,
-                                                c if i == n_lanes - 1 else s], **kw))
-    for j, i in enumerate(kept):
-        y = i * LANE_WIDTH
-        net.add_lane("b", "c", FastStraightLane([drop, y], [drop + AFTER, y], line_types=[
-            c if j == 0 else n, c if j == len(kept) - 1 else s], **kw))
+        net.add_lane("a", "b", FastStraightLane([0.0, y], [drop if i == ending else drop + AFTER, y],
+                                                line_types=[c if i == 0 else n, c if i == n_lanes - 1 else s],
+                                                forbidden=i == ending, speed_limit=SPEED_LIMIT))
     return net
 
 
@@ -59,9 +63,10 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     road.objects.extend(Obstacle(road, lane.position(float(x), 0.0)) for x in stops)
 
     ego = place_ego(road, ending, rng.uniform(20.0, 60.0), rng.uniform(*traffic.ego_speed) if paper else rng.uniform(3.0, 9.0))
-    goal, region = draw_goal(road, rng, ("b", "c", int(rng.integers(n_lanes - 1))), 15.0, 50.0)
+    kept = [i for i in range(n_lanes) if i != ending[2]]
+    goal, region = draw_goal(road, rng, ("a", "b", int(rng.choice(kept))), drop + 15.0, drop + 50.0)
     slots = [(("a", "b", i), 0.0, drop - WORKS_LENGTH - 10.0) for i in range(n_lanes)]
-    slots += [(("b", "c", j), 0.0, AFTER - 40.0) for j in range(n_lanes - 1)]
+    slots += [(("a", "b", i), drop, drop + AFTER - 40.0) for i in kept]
     count = sum(paper_count(rng, traffic, config) for _ in range(n_lanes)) if paper else \
         traffic_count(rng, n_lanes, 3 * n_lanes, config)
     spawn_traffic(road, rng, config, slots, count, keep_clear=ego.position,
