@@ -99,9 +99,10 @@ class Problem:
         u = self.env.unwrapped
         others = [u._others()[i] for i in picked]
 
-        def neighbour_paths(times, braking: float = 0.0) -> np.ndarray:
+        def neighbour_paths(times, braking: float = 0.0, reach: float | None = None) -> np.ndarray:
             """The route predictions of these 10 (``holo_env.prediction``), the parked ones standing."""
-            real = predict_paths(others, times, braking=braking)
+            near = None if reach is None else (u.ego.position.copy(), float(reach))
+            real = predict_paths(others, times, braking=braking, near=near)
             parked = np.broadcast_to(self.neighbours[len(others):, :3][None, :, None],
                                      (len(real), len(self.neighbours) - len(others), real.shape[2], 3))
             return np.concatenate([real, parked], axis=1)

@@ -29,6 +29,11 @@ import numpy as np
 
 from holo_env.geometry import constant_velocity
 
+# [m] how far a route path may stray beyond the vehicle's speed x time from where it is: its
+# lateral offset decaying to the lane's centre (under a lane's width) and the fallback to an edge's
+# last lane where the next edge has fewer lanes (route_paths; two lane widths at most)
+ROUTE_SLACK = 15.0
+
 
 def route_paths(vehicle, times: np.ndarray, decelerations=(0.0,)) -> np.ndarray:
     """``(T, G, 3)`` ``[px, py, psi]`` of a highway-env ``ControlledVehicle`` at ``times`` ``(T,)`` [s]
@@ -67,7 +72,8 @@ def route_paths(vehicle, times: np.ndarray, decelerations=(0.0,)) -> np.ndarray:
     return paths
 
 
-def predict_paths(others: list, times: np.ndarray, model: str = "route", braking: float = 0.0) -> np.ndarray:
+def predict_paths(others: list, times: np.ndarray, model: str = "route", braking: float = 0.0,
+                  near: tuple | None = None) -> np.ndarray:
     """``(T, M, G, 3)`` ``[px, py, psi]`` of the highway-env vehicles and objects ``others`` at
     ``times`` ``(T,)``: G hypotheses per vehicle, each of which a plan must avoid.
 
@@ -75,6 +81,11 @@ def predict_paths(others: list, times: np.ndarray, model: str = "route", braking
         ``"constant_velocity"`` (all of them).
     :param braking: [m/s^2] with ``> 0``, a second hypothesis (G = 2): the vehicle brakes at this
         rate along its route until it stops (an obstacle's second is its first: it stands still).
+    :param near: ``(xy (2,), radius [m])`` or ``None``: only the vehicles that might come within
+        ``radius`` of ``xy`` plus their own half diagonal by ``times[-1]`` (their distance, less
+        their speed times it and ``ROUTE_SLACK``) follow their routes; the others, whose every path
+        stays out of that circle, at constant velocity: a planner that cannot reach farther than
+        ``radius`` (``MPPIRefiner.observe``) gets the same costs for less work.
     """
     if model not in ("route", "constant_velocity"):
         raise ValueError(f"predict_paths: model must be 'route' or 'constant_velocity', got {model!r}")
@@ -83,8 +94,14 @@ def predict_paths(others: list, times: np.ndarray, model: str = "route", braking
     times = np.asarray(times, dtype=float).reshape(-1)
     decelerations = (0.0, braking) if braking > 0 else (0.0,)
     paths = np.empty((len(times), len(others), len(decelerations), 3))
+    horizon = float(times.max(initial=0.0))
     for i, other in enumerate(others):
-        if model == "route" and getattr(other, "target_lane_index", None) is not None:
+        route = model == "route" and getattr(other, "target_lane_index", None) is not None
+        if route and near is not None:
+            centre, radius = near
+            reach = radius + 0.5 * math.hypot(other.LENGTH, other.WIDTH) + abs(other.speed) * horizon + ROUTE_SLACK
+            route = float(np.hypot(*(np.asarray(other.position) - centre))) <= reach
+        if route:
             paths[:, i] = route_paths(other, times, decelerations)
         else:
             state = np.array([other.position[0], other.position[1], other.heading, getattr(other, "speed", 0.0)])

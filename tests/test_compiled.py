@@ -16,10 +16,10 @@ from agents.networks.policy import policy_kwargs
 from agents.networks.world_model import ImageResidualNet
 from agents.planning.compiled_cost import CompiledDrivingCost
 from agents.planning.compiled_lanes import project_point, segment_table
-from agents.planning.compiled_meta_action import meta_action_control_one
+from agents.planning.compiled_meta_action import meta_action_control_one, meta_action_plans_compiled
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
 from agents.planning.mppi import MPPI, MPPIConfig
-from agents.planning.mppi_policy import MPPIRefiner, planning_reach
+from agents.planning.mppi_policy import MPPIRefiner, meta_action_plans, planning_reach
 from holo_env.geometry import bicycle_step
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
 
@@ -86,6 +86,25 @@ def test_compiled_meta_action_model_equals_g(scenario):
     assert np.abs(expected[:, 1]).max() > 0.1  # the lateral controller is exercised, not just idle
     with pytest.raises(ValueError, match="must be in 0..4"):
         meta_action_control_one(graph, states[0], 5)
+    env.close()
+
+
+@pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
+def test_compiled_held_plans_equal_the_reference(scenario):
+    """The held plans of the meta-action samples (g and the bicycle model in one compiled call)
+    follow the batched numpy reference; the compiled bicycle step's sum formula differs in the
+    last bits only."""
+    env = gym.make(f"holo/{scenario.capitalize()}-v0")
+    env.reset(seed=0)
+    graph = env.unwrapped.lane_graph
+    goal_lane = int(graph.closest_lane(env.unwrapped.planning_state().goal[None])[0])
+    for state in _near_lane_states(graph, np.random.default_rng(3), 20):
+        for branch in (None, graph.goal_branches(goal_lane)):
+            expected = meta_action_plans(graph, state, [0, 2, 4, 1], 8, 0.2, goal_branch=branch)
+            got = meta_action_plans_compiled(graph, state, [0, 2, 4, 1], 8, 0.2, goal_branch=branch)
+            np.testing.assert_allclose(got, expected, atol=1e-7)
+    with pytest.raises(ValueError, match="must be in 0..4"):
+        meta_action_plans_compiled(graph, state, [1, 7], 8, 0.2)
     env.close()
 
 

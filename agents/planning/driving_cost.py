@@ -204,6 +204,33 @@ def predict_neighbours(states: torch.Tensor, steps: torch.Tensor, dt: float) -> 
     return predicted[..., :2], predicted[..., 2]
 
 
+def ego_reach(speed: float, horizon: int, dt: float, max_accel: float) -> np.ndarray:
+    """``(H + 1,)`` [m]: the farthest the ego can be from where it is after 0..H steps of the
+    bicycle model (``holo_env.geometry.bicycle_step``: each step moves it at its speed then, which
+    changes by at most ``max_accel * dt`` a step): ``|v| t dt + max_accel dt^2 t (t - 1) / 2``."""
+    t = np.arange(horizon + 1, dtype=float)
+    return abs(float(speed)) * t * dt + max_accel * dt * dt * t * (t - 1.0) / 2.0
+
+
+def touchable_neighbours(ego, poses, sizes, reach, ego_size=(VEHICLE_LENGTH, VEHICLE_WIDTH)) -> np.ndarray:
+    """``(N,)`` bool: the neighbours some plan from ``ego`` might collide with. A neighbour whose
+    every pose at step t (every hypothesis) is farther from the ego's start than ``reach[t]`` plus
+    both half diagonals cannot overlap the ego at step t (the collision test's bounding circles,
+    ``compiled_cost.rollout_costs``), so leaving it out changes no cost.
+
+    :param ego: ``(4,)``; ``poses``: ``(H, N, G, 3)`` ``[px, py, psi]`` at steps 1..H; ``sizes``: ``(N, 2)``.
+    :param reach: ``(H + 1,)`` ``ego_reach``; ``ego_size``: ``[length, width]`` [m].
+    """
+    poses = np.asarray(poses, dtype=float)
+    if poses.shape[1] == 0:
+        return np.zeros(0, dtype=bool)
+    horizon = poses.shape[0]
+    distance = np.linalg.norm(poses[..., :2] - np.asarray(ego, dtype=float)[:2], axis=-1).min(axis=2)  # (H, N)
+    clearance = 0.5 * np.hypot(*np.asarray(ego_size, dtype=float)) + 0.5 * np.hypot(sizes[:, 0], sizes[:, 1])
+    slack = 1e-6 * (1.0 + distance)  # float rounding of the roll-outs' positions
+    return (distance <= np.asarray(reach)[1:horizon + 1, None] + clearance[None] + slack).any(axis=0)
+
+
 def checked_paths(paths, sizes, config: DrivingCostConfig):
     """What a cost of ``config`` checks collisions against: ``(None, sizes)`` for constant velocity
     (the cost predicts it), else every hypothesis as a neighbour of its own, ``(T, N G, 3)`` poses

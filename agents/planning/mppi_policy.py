@@ -16,6 +16,7 @@ env wrapper ``wrappers.MPPIAction`` exposes it as an action interface.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Any
 
@@ -24,11 +25,11 @@ import numpy as np
 import torch
 
 from agents.planning.compiled_cost import CompiledDrivingCost
-from agents.planning.compiled_meta_action import meta_action_control_one
-from agents.planning.driving_cost import DrivingCost, DrivingCostConfig
+from agents.planning.compiled_meta_action import meta_action_plans_compiled
+from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, ego_reach, touchable_neighbours
 from agents.planning.mppi import MPPI, MPPIConfig, MPPIResult, shift_plan
 from agents.planning.setup import DEFAULT_SETUP, PlannerSetup, resolve_setup
-from holo_env.geometry import bicycle_step
+from holo_env.geometry import VEHICLE_LENGTH, VEHICLE_WIDTH, bicycle_step, constant_velocity
 from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
@@ -46,17 +47,16 @@ def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon:
 def meta_action_plans(graph: LaneGraph, state: np.ndarray, actions, horizon: int, dt: float = LIMITS.control_period,
                       config: MetaActionConfig = DEFAULT_META, compiled: bool = False, goal_branch=None) -> np.ndarray:
     """``(M, H, 2)``: for each of the M meta-actions ``actions``, its controls held for H steps
-    from ``state`` ``(4,)`` along the analytic model (traffic ignored). ``compiled``: ``g`` by
-    ``meta_action_control_one`` (~20x faster for a few states than the batched numpy call);
+    from ``state`` ``(4,)`` along the analytic model (traffic ignored). ``compiled``: ``g`` and the bicycle model
+    in one compiled call (``compiled_meta_action.meta_action_plans_compiled``);
     ``goal_branch``: ``g``'s lane at forks (``meta_action_control``)."""
+    if compiled:
+        return meta_action_plans_compiled(graph, state, actions, horizon, dt, config, goal_branch)
     h = np.asarray(actions, dtype=int).reshape(-1)
     x = np.repeat(np.asarray(state, dtype=float).reshape(1, 4), len(h), axis=0)
     controls = []
     for _ in range(horizon):
-        if compiled:
-            u = np.stack([meta_action_control_one(graph, x_m, h_m, config, goal_branch) for x_m, h_m in zip(x, h)])
-        else:
-            u = meta_action_control(graph, x, h, config, goal_branch)
+        u = meta_action_control(graph, x, h, config, goal_branch)
         controls.append(u)
         x = bicycle_step(x, u, dt)
     return np.stack(controls, axis=1)
@@ -117,6 +117,7 @@ class MPPIRefiner:
                               control_high=tuple(float(x) for x in u.action_space.high))
         self.mppi_config, self.cost_config = mppi_config, cost_config
         self.compiled = compiled and mppi_config.device == "cpu"
+        self._max_accel = max(abs(mppi_config.control_low[0]), abs(mppi_config.control_high[0]))
         dt = cost_config.dt
         self.solver = MPPI(lambda x, u: bicycle_step(x, u, dt), None, mppi_config, seed=seed)
         self.seed = seed or 0
@@ -147,10 +148,15 @@ class MPPIRefiner:
     def observe(self) -> PlanningState:
         """The env's current ``PlanningState`` (one call per control step), with the neighbours'
         paths over the horizon when the cost predicts them along their routes."""
+        u = self.env.unwrapped
         if self.cost_config.neighbour_prediction != "route":
-            return self.env.unwrapped.planning_state()
-        times = self.cost_config.dt * np.arange(1, self.mppi_config.horizon + 1)
-        return self.env.unwrapped.planning_state(prediction_times=times, braking=self.cost_config.neighbour_braking)
+            return u.planning_state()
+        horizon, dt = self.mppi_config.horizon, self.cost_config.dt
+        # the vehicles no plan can reach are predicted at constant velocity (cheaper, the same costs:
+        # touchable_neighbours leaves them out of the cost either way)
+        reach = ego_reach(u.ego_state()[3], horizon, dt, self._max_accel)[-1] + 0.5 * math.hypot(VEHICLE_LENGTH, VEHICLE_WIDTH)
+        return u.planning_state(prediction_times=dt * np.arange(1, horizon + 1),
+                                braking=self.cost_config.neighbour_braking, reach=reach)
 
     def prior(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI) from ``state``
@@ -171,12 +177,27 @@ class MPPIRefiner:
         state = state or self.observe()
         graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], self.mppi_config,
                                                                      self.cost_config.dt))
+        neighbours, sizes, paths = self.touchable(state)
         if self.compiled:
-            return CompiledDrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
-                                       neighbour_paths=state.neighbour_paths, goal_lane=state.goal_lane)
-        return DrivingCost(graph, state.goal, state.neighbours, state.sizes, self.cost_config,
+            return CompiledDrivingCost(graph, state.goal, neighbours, sizes, self.cost_config,
+                                       neighbour_paths=paths, goal_lane=state.goal_lane)
+        return DrivingCost(graph, state.goal, neighbours, sizes, self.cost_config,
                            device=self.mppi_config.device, dtype=self.mppi_config.dtype,
-                           neighbour_paths=state.neighbour_paths, goal_lane=state.goal_lane)
+                           neighbour_paths=paths, goal_lane=state.goal_lane)
+
+    def touchable(self, state: PlanningState) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``state``'s neighbours, sizes and paths without those no plan can reach over the horizon
+        (``driving_cost.touchable_neighbours``): fewer to check, the same costs."""
+        horizon, dt = self.mppi_config.horizon, self.cost_config.dt
+        paths = state.neighbour_paths if self.cost_config.neighbour_prediction == "route" else None
+        if paths is not None:
+            poses = np.asarray(paths)[:horizon]
+        else:
+            times = dt * np.arange(1, horizon + 1)[:, None, None]
+            poses = constant_velocity(np.asarray(state.neighbours, dtype=float), times)[..., None, :3]
+        keep = touchable_neighbours(state.ego, poses, np.asarray(state.sizes, dtype=float),
+                                    ego_reach(state.ego[3], horizon, dt, self._max_accel))
+        return state.neighbours[keep], state.sizes[keep], None if paths is None else paths[:, keep]
 
     def __call__(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """The physical ``[a, delta]`` to execute now."""
