@@ -51,6 +51,16 @@ workers busy: ``benchmarks.plan_time`` is the controlled measurement) and the eg
 policies are the library ``benchmarks.episodes``; ``benchmarks.tables`` renders the tables and
 ``benchmarks.records`` holds the record keys, reads a log and writes the sessions; none imports
 this module.
+
+What a run can trust (issue 38, ``benchmarks/results/reliability.md``): every count, seed, ratio and
+planner number is checked before any work (a usage error naming the option and the value); one
+invocation at a time holds ``--out`` (``agents.training.state_files.claim_folder``: a second is
+refused at once); a log line a kill tore is cut off with a warning naming the file and the line,
+and its episode runs again; the seeds' base is in the settings digest, so another ``--seed`` is
+other episodes, never skipped as done; ``--workers`` is capped by the episodes to run and the cores;
+an invocation that is killed leaves ``<out>/.session.json``, which the next one records in
+``sessions.jsonl`` as interrupted, with the episodes it added; a model with a NaN weight is refused
+(``agents.model_files``).
 """
 
 from __future__ import annotations

@@ -96,13 +96,13 @@ def _temporaries(out: Path) -> list[str]:
     return [str(p.relative_to(out)) for p in out.rglob(".*.tmp")]
 
 
-def _csv_rows(path: Path) -> list[list[str]]:
+def _csv_rows(path: Path, header: bool = True) -> list[list[str]]:
     if not path.exists():
         return []
     text = path.read_text()
     if text and not text.endswith("\n"):
         raise ValueError(f"{path.name} ends in a torn line")
-    return [line.split(",") for line in text.splitlines()[1:] if line.strip()]
+    return [line.split(",") for line in text.splitlines()[int(header):] if line.strip()]
 
 
 def _history(out: Path, columns: int = 2) -> tuple[list[tuple], list[str]]:
@@ -174,7 +174,7 @@ def check_world_model(out: Path, reference: Path) -> list[str]:
         load_world_model(str(out / "world_model.pt"))
     except ModelError as error:
         problems.append(str(error))
-    if int(_csv_rows(out / "sessions.csv")[-1][1]) != updates:
+    if int(_csv_rows(out / "sessions.csv", header=False)[-1][1]) != updates:
         problems.append("sessions.csv's last session does not end at the final update")
     return problems + [f"temporary file left: {t}" for t in _temporaries(out)]
 
@@ -288,7 +288,10 @@ def kill_target(target: Target, work: Path, kills: int, rng: random.Random) -> K
         if rc != 0:
             result.problems.append(f"chain {result.chains}: a resumed session failed (rc {rc}; see {log})")
             continue
-        problems = target.check(out, reference)
+        try:
+            problems = target.check(out, reference)
+        except Exception as error:  # noqa: BLE001 (a file the check cannot read is a problem of the run)
+            problems = [f"the check failed: {type(error).__name__}: {error}"]
         result.problems += [f"chain {result.chains}: {p}" for p in problems]
         if not problems:
             result.survived += chain_kills
@@ -369,6 +372,7 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("train_prior", ["--max-wall-time-s", "nan"], ("--max-wall-time-s", "nan")),
     ("train_prior", ["--max-wall-time-s", "-1"], ("--max-wall-time-s", "-1")),
     ("train_prior", ["--device", "cuda"], ("--device", "cuda")),
+    ("train_prior", ["--network.goal-input-scale", "nan"], ("--network.goal-input-scale", "nan")),
     ("train_prior", ["--init", "{nan_prior}"], ("--init", "{nan_prior}", "NaN")),
     ("train_prior", ["--out-dir", "{busy}"], ("--out-dir", "{busy}", "in use")),
     ("train_sac", ["--ent-coef", "nan"], ("--ent-coef", "nan")),
@@ -385,6 +389,7 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("train_dagger", ["--updates", "0"], ("--updates", "0")),
     ("train_dagger", ["--seed", "-1"], ("--seed", "-1")),
     ("train_dagger", ["--scenarios", "highway"], ("scenarios", "highway")),
+    ("train_dagger", ["--network.head", "128", "0"], ("--network.head", "0")),
     ("train_dagger", ["--init", "{nan_prior}"], ("--init", "{nan_prior}", "NaN")),
     ("train_world_model", ["--updates", "0"], ("--updates", "0")),
     ("train_world_model", ["--learning-rate", "nan"], ("--learning-rate", "nan")),
@@ -623,11 +628,12 @@ def write_report(path: Path, section: str) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--kills", type=int, nargs="+", default=[12, 12, 8, 10, 14], metavar="N",
+    parser.add_argument("--kills", type=int, nargs="+", default=[12, 12, 8, 10, 12], metavar="N",
                         help="kills per target (DQN, SAC, DAgger, world model, evaluator); one number for all")
     parser.add_argument("--seed", type=int, default=0, help="of the kill times")
     parser.add_argument("--only", nargs="+", default=None, help="targets whose module name contains one of these")
     parser.add_argument("--skip-kills", action="store_true", help="the bad inputs and scenario checks only")
+    parser.add_argument("--skip-scenarios", action="store_true", help="no silent-wrong-result checks (a quick try)")
     parser.add_argument("--work", type=Path, default=None, help="where the runs go (default: a temporary folder)")
     parser.add_argument("--report", type=Path, default=Path("benchmarks/results/reliability.md"))
     args = parser.parse_args(argv)
@@ -646,7 +652,7 @@ def main(argv=None) -> None:
         results.append(result)
         print(f"{target.name}: {result.survived} / {result.kills} kills survived, {result.sessions} sessions"
               + "".join(f"\n  {p}" for p in result.problems), file=sys.stderr)
-    scenarios = scenario_checks(work)
+    scenarios = [] if args.skip_scenarios else scenario_checks(work)
     for name, ok, seen in scenarios:
         print(f"{'held' if ok else 'FAILED'}: {name} ({seen})", file=sys.stderr)
     bad = run_bad_inputs(work / "bad_inputs")

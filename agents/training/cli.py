@@ -154,8 +154,8 @@ def config_or_usage_error(parser: argparse.ArgumentParser, cls: type, options: d
     (``--gamma``), before any work starts."""
     try:
         return config_from_options(cls, options)
-    except (TypeError, ValueError) as error:
-        message = re.sub(r"\b[A-Z]\w*Config\.([a-z_]+)\b",
+    except (TypeError, ValueError, ArithmeticError) as error:
+        message = re.sub(r"\b[A-Z]\w*Config\.([a-z_.]+[a-z_])\b",
                          lambda m: f"--{m.group(1).replace('_', '-')} ({m.group(0)})", str(error), count=1)
         parser.error(message)
 

@@ -6,6 +6,12 @@ Replay ratio instead of the literal ``train_freq``: the paper trains with 40 env
 and (SB3's default) one gradient step every 4 vec steps, i.e. ``1024 / (40 * 4) = 6.4`` sampled
 transitions per collected one. This machine runs few envs and smaller batches, so the config
 fixes that ratio and derives how often to take a gradient step.
+
+A kill -9 at any moment leaves a run that ``--resume`` continues (``agents.training.state_files``):
+state files are written atomically, one run at a time holds ``--out-dir``, checkpoints are taken
+where a checkpoint of N steps holds N transitions, ``eval.csv`` rows after the resumed checkpoint are
+dropped (not written twice), and a model that becomes NaN stops the run (``NonFiniteTraining``) with
+its last good checkpoint kept and no final model written.
 """
 
 from __future__ import annotations
@@ -71,7 +77,7 @@ class TrainConfig:
     target_update_interval: int = 10_000  # DQN: [env steps] between target network updates, SB3's default
     checkpoint_every: int = 100_000  # [env steps] between checkpoints (model + the buffer's filled rows: ~13 KB each)
     eval_every: int = 50_000  # [env steps] between evaluations on every scenario (eval.csv)
-    eval_episodes: int = 10  # per scenario and evaluation
+    eval_episodes: int = 10  # per scenario and evaluation (0: no evaluation)
     ent_coef: str = "auto"  # SAC: entropy coefficient, a number or SB3's "auto" / "auto_<initial value>" (tuned)
     target_entropy: str = "auto"  # SAC: entropy the tuned coefficient aims at; "auto" is SB3's -dim(action) = -2
     max_wall_time_s: float = 0.0  # [s] stop (checkpoint and final model saved) once the run has trained this long; 0: no limit
@@ -108,6 +114,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.target_entropy must be 'auto' or a finite number, got {self.target_entropy!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"TrainConfig.device is {self.device!r} but CUDA is not available; use 'cpu'")
+        check_network("TrainConfig", self.network)
 
     @property
     def action_type(self) -> str:
@@ -164,6 +171,19 @@ def make_model(config: TrainConfig, env):
         raise ValueError("TrainConfig.init is for DQN priors only")
     return SAC("MultiInputPolicy", env, ent_coef=sb3_number(config.ent_coef),
                target_entropy=sb3_number(config.target_entropy), **common)
+
+
+def check_network(owner: str, network: NetworkConfig) -> None:
+    """Every size of the policy network a whole number in range and its goal scale finite (beyond
+    ``NetworkConfig``'s own checks): ``ValueError`` naming ``owner.network.<field>`` and the value."""
+    name = f"{owner}.network"
+    for field_name, low in (("kinematics_features", 1), ("attention_heads", 1), ("image_features", 0),
+                            ("goal_features", 1)):
+        check_int(name, field_name, getattr(network, field_name), low, 4096)
+    for field_name in ("image_channels", "head"):
+        for size in getattr(network, field_name):
+            check_int(name, field_name, size, 1, 4096)
+    check_real(name, "goal_input_scale", network.goal_input_scale, 0.0, 1e6, low_open=True)
 
 
 def _is_number(text: str) -> bool:

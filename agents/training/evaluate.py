@@ -58,15 +58,17 @@ def load_model(path: Path):
     """An SB3 DQN (high-level) or SAC (low-level) model and its interface, told apart by the saved policy class."""
     import zipfile
 
-    from stable_baselines3 import DQN, SAC
-
     if not path.exists():
         raise SystemExit(f"no model at {path}")
     module = json.loads(zipfile.ZipFile(path).read("data"))["policy_class"].get("__module__", "")
-    if ".dqn." in module:
-        return DQN.load(path, device="cpu"), "high"
-    if ".sac." in module:
-        return SAC.load(path, device="cpu"), "low"
+    from agents.model_files import ModelError, load_sb3_model
+
+    for algorithm, kind, interface in (("dqn", "prior", "high"), ("sac", "sac", "low")):
+        if f".{algorithm}." in module:
+            try:  # checked as the benchmark checks it: a NaN weight is refused, naming the file
+                return load_sb3_model(kind, str(path), option="--model"), interface
+            except ModelError as error:
+                raise SystemExit(f"error: {error}") from None
     raise SystemExit(f"{path}: expected an SB3 DQN or SAC model, its policy is from {module!r}")
 
 
@@ -79,6 +81,8 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     parser.add_argument("--append", action="store_true", help="append to --out instead of replacing it")
     args = parser.parse_args(argv)
+    if args.episodes < 1 or args.seed < 0:
+        parser.error(f"--episodes must be >= 1 and --seed >= 0, got --episodes {args.episodes} --seed {args.seed}")
     import torch
 
     torch.set_num_threads(1)

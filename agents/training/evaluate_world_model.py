@@ -115,9 +115,15 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="write the report (markdown) here")
     parser.add_argument("--figure", type=Path, default=None, help="save the roll-out figure here")
     args = parser.parse_args(argv)
+    if args.episodes < 1 or args.seed < 0:
+        parser.error(f"--episodes must be >= 1 and --seed >= 0, got --episodes {args.episodes} --seed {args.seed}")
     torch.set_num_threads(1)
-    net = ImageResidualNet().eval()
-    net.load_state_dict(torch.load(args.model))
+    from agents.model_files import ModelError, load_world_model
+
+    try:  # checked: not a state dict, another network's, a NaN weight: refused, naming the file
+        net = load_world_model(str(args.model))
+    except ModelError as error:
+        parser.error(str(error))
     started = time.time()
     lines = ["| scenario | predictor | " + " | ".join(f"{k} step" for k in range(1, HORIZON + 1)) + " |",
              "|---|---|" + "---:|" * HORIZON]

@@ -86,6 +86,9 @@ class DaggerConfig:
         for name in ("beta_decay", "beta_start"):
             check_real("DaggerConfig", name, getattr(self, name), 0.0, 1.0)
         check_real("DaggerConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
+        from agents.training.common import check_network
+
+        check_network("DaggerConfig", self.network)
         unknown = [name for name in self.scenarios if name not in holo_env.SCENARIOS]
         if unknown or not self.scenarios:
             raise ValueError(f"DaggerConfig.scenarios must name some of {', '.join(holo_env.SCENARIOS)}, "
