@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -169,11 +168,13 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.set_num_threads(1)
     from agents.planning.setup import DEFAULT_SETUP
+    from agents.provenance import command_line, cpu_model, git_commit
     from benchmarks.episodes import load_models
 
     args.setup = args.setup or DEFAULT_SETUP
     models = load_models(args)
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    commit = git_commit()  # before the run: what it ran, even if the tree moves on meanwhile
     records, start = [], time.perf_counter()
     for method in args.methods:
         records += [{"method": method, **r} for r in run_episodes(method_factory(method, models), args.env_ids,
@@ -182,8 +183,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text("".join(json.dumps(r) + "\n" for r in records))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    print(f"{len(records)} episodes in {minutes:.1f} min, commit {commit}, seeds from {args.seed}")
+    print(f"`{command_line('benchmarks.unseen', argv)}`: {len(records)} episodes in {minutes:.1f} min, commit {commit}, "
+          f"{cpu_model()}, seeds from {args.seed}, env options {models['env_kwargs'] or 'default'}")
     print(markdown_table(records))
 
 

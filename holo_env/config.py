@@ -15,9 +15,10 @@ SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 # Held-out scenario types (issue 37): registered IDs of their own and ``holo/Unseen-v0``, never in
 # ``SCENARIOS``, so the default draw (``holo/MultiScenario-v0``), training and the benchmarks never see them.
 UNSEEN_SCENARIOS = ("tjunction", "exit", "lane_drop")
-# [s] their time limits on both profiles (the same layouts and ego speeds on each): ~30-50% spare at
-# 7 m/s over the farthest goal (T-junction ~110 m, exit ~210 m, lane drop ~160 m)
-UNSEEN_TIME_LIMITS = {"tjunction": 25.0, "exit": 35.0, "lane_drop": 30.0}
+# [s] their time limits on both profiles (the same layouts and ego speeds on each): the T-junction
+# the Intersection's (farthest goal ~110 m); the exit ~210 m at 6 m/s; the lane drop ~180 m behind the
+# slowest leader (4 m/s, BehaviourRanges.target_speed), which one lane left after the drop cannot pass
+UNSEEN_TIME_LIMITS = {"tjunction": 25.0, "exit": 35.0, "lane_drop": 45.0}
 MAX_TRAFFIC_DENSITY = 10.0  # see EnvConfig.__post_init__
 TRAFFIC_PROFILES = ("default", "paper")  # see EnvConfig.traffic_profile
 # [s] the default profile's time limits (not given in the paper; ~30% spare at 9 m/s was the

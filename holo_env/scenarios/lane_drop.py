@@ -20,6 +20,9 @@ SIDES = ("left", "right")  # which lane ends
 CLOSURES = ("barrier", "works")  # one obstacle at the lane's end, or a works zone closing its last metres
 WORKS_LENGTH = 20.0  # [m] the works zone: an obstacle every WORKS_SPACING over the lane's last metres
 WORKS_SPACING = 5.0  # [m]
+# [m] the goal's region past the drop: room for a second lane change after the zip (at 15-50 m the
+# expert missed a goal two lanes from the ending one in 1 of 100 episodes)
+GOAL_AFTER = (25.0, 70.0)
 
 
 def _network(n_lanes: int, side: str, drop: float) -> RoadNetwork:
@@ -46,8 +49,9 @@ def _network(n_lanes: int, side: str, drop: float) -> RoadNetwork:
 
 def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
     """2-3 lanes, the left or the right one ending 100 or 130 m in (closed by a barrier at its end or a
-    20 m works zone); ego 20-60 m in, in the ending lane; goal 15-50 m past the drop in any lane left.
-    On the paper profile the Merge's traffic (count per lane, inflow on every lane, the ending one too)."""
+    20 m works zone); ego 20-60 m in, in the ending lane; goal 25-70 m past the drop in any lane left;
+    traffic in those lanes. On the paper profile the Merge's traffic (count per lane, inflow at the start
+    of every lane that goes on)."""
     paper = config.traffic_profile == "paper"
     traffic = paper_traffic(config, "merge") if paper else None
     n_lanes = int(rng.integers(2, 4))
@@ -64,14 +68,17 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
 
     ego = place_ego(road, ending, rng.uniform(20.0, 60.0), rng.uniform(*traffic.ego_speed) if paper else rng.uniform(3.0, 9.0))
     kept = [i for i in range(n_lanes) if i != ending[2]]
-    goal, region = draw_goal(road, rng, ("a", "b", int(rng.choice(kept))), drop + 15.0, drop + 50.0)
-    slots = [(("a", "b", i), 0.0, drop - WORKS_LENGTH - 10.0) for i in range(n_lanes)]
+    goal, region = draw_goal(road, rng, ("a", "b", int(rng.choice(kept))), drop + GOAL_AFTER[0], drop + GOAL_AFTER[1])
+    # Traffic in the lanes that go on only: in the ending lane it queued at the closure and, pulling
+    # out at a standstill, stuck across both lanes (highway-env's bicycle cannot turn in place), which
+    # froze the road in 1 of 100 expert episodes. The ego zips into these lanes' traffic.
+    slots = [(("a", "b", i), 0.0, drop - WORKS_LENGTH - 10.0) for i in kept]
     slots += [(("a", "b", i), drop, drop + AFTER - 40.0) for i in kept]
-    count = sum(paper_count(rng, traffic, config) for _ in range(n_lanes)) if paper else \
+    count = sum(paper_count(rng, traffic, config) for _ in kept) if paper else \
         traffic_count(rng, n_lanes, 3 * n_lanes, config)
     spawn_traffic(road, rng, config, slots, count, keep_clear=ego.position,
                   behaviour=traffic.behaviour if paper else None)
     if paper:
-        start_inflow(road, rng, traffic, [(("a", "b", i), ()) for i in range(n_lanes)])
+        start_inflow(road, rng, traffic, [(("a", "b", i), ()) for i in kept])
     return Scenario("lane_drop", road, road.lane_graph, ego, goal, region, "zip_right" if side == "left" else "zip_left",
                     {"lanes": n_lanes, "side": side, "drop": drop, "closure": closure})
