@@ -131,10 +131,12 @@ def test_a_resume_continues_the_run_and_its_curves(run, tmp_path):
     first_steps, _ = training_episodes(out)
     assert len(first_steps) > 0
     (out / "checkpoints" / ".replay_buffer_400.pkl.x.tmp").write_bytes(b"left by a kill")
-    model = train(config(out, 500), resume=True, progress_bar=False)
-    assert 500 <= model.num_timesteps <= 502
-    assert (out / "checkpoints" / "replay_buffer_500.pkl").exists()
-    assert not (out / "checkpoints" / "replay_buffer_300.pkl").exists()  # replaced once 500 was whole
+    # 150 steps per env: longer than the first episodes of the envs' seeds (102, 130 steps), so that
+    # the second session ends some whatever the exploration draws
+    model = train(config(out, 600), resume=True, progress_bar=False)
+    assert 600 <= model.num_timesteps <= 602
+    assert (out / "checkpoints" / "replay_buffer_600.pkl").exists()
+    assert not (out / "checkpoints" / "replay_buffer_300.pkl").exists()  # replaced once 600 was whole
     assert not list((out / "checkpoints").glob(".*.tmp"))
     sessions = monitor_sessions(out)
     assert [start for start, _ in sessions] == [0, 300]

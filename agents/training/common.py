@@ -445,10 +445,14 @@ class TrainingCallback(BaseCallback):
         return self._previous_wall + time.time() - self._start
 
     def _on_training_end(self) -> None:
-        # a last checkpoint where training stopped, so that resuming to a larger total loses nothing
-        self.check_finite(self.model.num_timesteps)
-        if self.model.num_timesteps != self._last_checkpoint:
-            self.save_checkpoint(self.model.num_timesteps)
+        # the evaluation due at the last step, and a last checkpoint where training stopped, so that
+        # resuming to a larger total loses nothing
+        steps = self.model.num_timesteps
+        self.check_finite(steps)
+        if steps >= self._next_eval and self.config.eval_episodes:
+            self.record_evaluation(steps)
+        if steps != self._last_checkpoint:
+            self.save_checkpoint(steps)
 
     def save_checkpoint(self, steps: int) -> None:
         directory = self.out / "checkpoints"
