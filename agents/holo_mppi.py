@@ -50,10 +50,17 @@ class HoloMPPI(MPPIPolicy):
         self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend,
                                       compiled=self.refiner.compiled)
         self._traced = compiled_policy(policy, inference_backend) if policy is not None else None
+        self._bound = None  # (call, output, the world's buffers it reads): the prior on them, without conversions
 
     def _prior_action(self, deterministic: bool):
         """The prior's action on the world model's current prediction."""
         if self._traced is not None and deterministic:
+            if self.world.compiled and hasattr(self._traced, "bind"):
+                if self._bound is None or self._bound[2] is not self.world.buffers:
+                    self._bound = (*self._traced.bind(list(self.world.buffers[:3])), self.world.buffers)
+                call, output, _ = self._bound
+                call()
+                return self._prior_units(output[0].copy())
             with torch.no_grad():
                 action = self._traced(self.world.kinematics, self.world.image, self.world.goal_observation)[0]
             return self._prior_units(action.numpy())

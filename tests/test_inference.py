@@ -113,3 +113,24 @@ def test_the_export_digest_follows_the_weights_and_the_constants_the_tracer_bake
     net.input_scale = 2.0  # a plain attribute a forward could read: another graph
     assert export_digest(net, example) != first
     assert export_digest(net, (torch.zeros(3, 2),)) != export_digest(net, example)
+
+
+def test_a_bound_onnx_call_reads_its_buffers_in_place():
+    """``OnnxFunction.bind``: the buffers updated in place between calls give what the tensor call gives."""
+    torch.manual_seed(0)
+    net = ImageResidualNet().eval()
+    torch.nn.init.normal_(net.up1.weight, std=0.05)
+    onnx = compiled_residual(net, "onnx")
+    env = gym.make("holo/Intersection-v0")
+    observations = _observations(env.observation_space, n=3, seed=2)
+    buffers = [np.zeros(t.shape, np.float32) for t in (*_tensors(observations[0]), torch.zeros(1, 2))]
+    call, output = onnx.bind(buffers)
+    for obs in observations:
+        tensors = (*_tensors(obs), torch.randn(1, 2))
+        for buffer, tensor in zip(buffers, tensors):
+            buffer[...] = tensor.numpy()
+        call()
+        np.testing.assert_array_equal(output, onnx(*tensors).numpy())
+    with pytest.raises(ValueError, match="float32"):
+        onnx.bind([b.astype(np.float64) for b in buffers])
+    env.close()

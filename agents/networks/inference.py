@@ -37,6 +37,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -141,13 +142,47 @@ def _onnx(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable[...,
         session = onnxruntime.InferenceSession(_onnx_bytes(module.eval(), example, names, cached=False), options,
                                                providers=["CPUExecutionProvider"])
 
-    used = {i.name for i in session.get_inputs()}  # the exporter drops unused inputs (a network without the image)
+    return OnnxFunction(session, names)
 
-    def run(*inputs: torch.Tensor) -> torch.Tensor:
-        feeds = {n: x.detach().numpy() for n, x in zip(names, inputs) if n in used}
-        return torch.from_numpy(session.run(None, feeds)[0])
 
-    return run
+class OnnxFunction:
+    """An ONNX Runtime session called with tensors (``fn(*tensors) -> tensor``), and ``bind`` for
+    the planner's loop: the same call on fixed numpy buffers, without a conversion per call."""
+
+    def __init__(self, session, names: list[str]):
+        self.session, self.names = session, names
+        self.used = {i.name for i in session.get_inputs()}  # the exporter drops unused inputs (a network without the image)
+
+    def __call__(self, *inputs: torch.Tensor) -> torch.Tensor:
+        feeds = {n: x.detach().numpy() for n, x in zip(self.names, inputs) if n in self.used}
+        return torch.from_numpy(self.session.run(None, feeds)[0])
+
+    def bind(self, inputs: list[np.ndarray]) -> tuple[Callable[[], None], np.ndarray]:
+        """``(call, output)``: ``call()`` reads ``inputs`` (C-contiguous float32 arrays of the export's
+        shapes, in the order of ``__call__``'s; ONNX Runtime reads their memory, so the caller updates
+        them in place) and writes the result into ``output``. ~0.1 ms less per call than ``__call__``."""
+        import onnxruntime
+
+        binding = self.session.io_binding()
+        values = []  # an OrtValue on the CPU shares the array's memory: both are kept alive with the call
+        for name, array in zip(self.names, inputs):
+            if name in self.used:
+                if array.dtype != np.float32 or not array.flags.c_contiguous:
+                    raise ValueError(f"OnnxFunction.bind: {name} must be a C-contiguous float32 array, got {array.dtype}")
+                values.append(onnxruntime.OrtValue.ortvalue_from_numpy(array))
+                binding.bind_ortvalue_input(name, values[-1])
+        spec = self.session.get_outputs()[0]
+        dtype = {"tensor(float)": np.float32, "tensor(int64)": np.int64}[spec.type]
+        output = np.zeros([d if isinstance(d, int) else 1 for d in spec.shape], dtype=dtype)
+        values.append(onnxruntime.OrtValue.ortvalue_from_numpy(output))
+        binding.bind_ortvalue_output(spec.name, values[-1])
+        session, kept = self.session, (values, list(inputs))
+
+        def call() -> None:
+            session.run_with_iobinding(binding)
+
+        call.kept = kept
+        return call, output
 
 
 def _cached(model: Any, backend: str, build: Callable[[], Callable[..., torch.Tensor]]):

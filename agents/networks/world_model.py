@@ -166,15 +166,34 @@ class HybridWorldModel:
 
         self.net, self.config, self.compiled = net, config, compiled
         self._residual = None if net is None else net.eval() if backend is None else compiled_residual(net, backend)
+        # the observation, the control and the residual in fixed float32 buffers, the tensors
+        # (kinematics, image, goal_observation) views of them: a bound ONNX call
+        # (inference.OnnxFunction.bind) reads and writes them in place on the compiled path
+        self.buffers: tuple[np.ndarray, ...] | None = None
+        self._bound_residual = None
 
     def reset(self, obs: dict, ego: np.ndarray, neighbours: np.ndarray, goal: np.ndarray) -> None:
         """Start from the env's observation and states (ego ``(4,)``, neighbours ``(M, 4)``, goal ``(2,)``)."""
         self.ego = np.asarray(ego, dtype=float).copy()
         self.neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 4).copy()
         self.goal = np.asarray(goal, dtype=float)
-        self.kinematics = torch.as_tensor(np.asarray(obs["kinematics"], dtype=np.float32))[None]  # (1, V, F)
-        self.image = torch.as_tensor(np.asarray(obs["image"]), dtype=torch.float32)[None] / 255.0  # (1, 1, n, n)
-        self.goal_observation = torch.as_tensor(np.asarray(obs["goal"], dtype=np.float32))[None]  # (1, 2)
+        kinematics = np.asarray(obs["kinematics"], dtype=np.float32)[None]  # (1, V, F)
+        image = np.asarray(obs["image"], dtype=np.float32)[None] / np.float32(255.0)  # (1, 1, n, n)
+        goal_observation = np.asarray(obs["goal"], dtype=np.float32)[None]  # (1, 2)
+        if self.buffers is None or self.buffers[0].shape != kinematics.shape or self.buffers[1].shape != image.shape:
+            self.buffers = (np.empty_like(kinematics), np.empty_like(image), np.empty_like(goal_observation),
+                            np.zeros((1, 2), np.float32))
+            self._bound_residual = None
+            if self.compiled and hasattr(self._residual, "bind"):
+                self._bound_residual = self._residual.bind(list(self.buffers))
+        self._write(image[0, 0], kinematics[0], goal_observation[0])
+
+    def _write(self, image: np.ndarray, kinematics: np.ndarray, goal_observation: np.ndarray) -> None:
+        """The observation into the buffers, and the tensors as views of them."""
+        kin, img, goal, _ = self.buffers
+        kin[0], img[0, 0], goal[0] = kinematics, image, goal_observation
+        self.kinematics, self.image, self.goal_observation = (torch.from_numpy(kin), torch.from_numpy(img),
+                                                              torch.from_numpy(goal))
 
     @property
     def obs(self) -> dict:
@@ -205,16 +224,19 @@ class HybridWorldModel:
 
         cfg = self.config
         residual = np.zeros((0, 0), np.float32)
-        if self._residual is not None:
+        if self._bound_residual is not None:
+            call, output = self._bound_residual
+            self.buffers[3][0] = action
+            call()
+            residual = output[0, 0]
+        elif self._residual is not None:
             control = torch.as_tensor(action, dtype=torch.float32)[None]
             residual = self._residual(self.kinematics, self.image, self.goal_observation, control)[0, 0].numpy()
         self.ego, self.neighbours, image, kinematics, goal = world_step(
-            self.ego, self.neighbours, action, self.image[0, 0].numpy(), residual, self.goal, cfg.dt,
+            self.ego, self.neighbours, action, self.buffers[1][0, 0], residual, self.goal, cfg.dt,
             HALF_WHEELBASE, cfg.image_scale, cfg.max_vehicles, cfg.perception_range, cfg.position_scale,
             cfg.speed_scale, GOAL_BOUND)
-        self.image = torch.from_numpy(image)[None, None]
-        self.kinematics = torch.from_numpy(kinematics)[None]
-        self.goal_observation = torch.from_numpy(goal)[None]
+        self._write(image, kinematics, goal)
 
     def step(self, action) -> dict:
         """``advance(action)``, then the predicted observation."""
