@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import holo_env
+from agents.planning.setup import DEFAULT_SETUP, SETUPS
 from benchmarks.episodes import load_models
 from benchmarks.records import DEFAULT_COST, at_cost, read_log, run_id
 from benchmarks.tables import collapsed_priors, labelled, over_models, present_rows, row_base, row_order
@@ -210,15 +211,16 @@ def annotated_frame(env, planner, samples: int = 30, rng: np.random.Generator | 
     return image.crop((RENDER_SIZE // 2 - half, RENDER_SIZE // 2 - half, RENDER_SIZE // 2 + half, RENDER_SIZE // 2 + half))
 
 
-def record_animation(scenario: str, seed: int, models: dict, path: Path, size: int = 320, max_steps: int = 150) -> dict:
-    """One HOLO-MPPI episode as a GIF (``size`` px, 5 frames per second: real time)."""
+def record_animation(scenario: str, seed: int, models: dict, path: Path, size: int = 320, max_steps: int = 150,
+                     setup: str = "ours") -> dict:
+    """One HOLO-MPPI episode with the planner setup ``setup`` as a GIF (``size`` px, 5 frames per second: real time)."""
     import gymnasium as gym
 
     from agents.holo_mppi import HoloMPPI
 
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     obs, _ = env.reset(seed=seed)
-    planner = HoloMPPI(models["prior"], env, world_model=models.get("world_model"))
+    planner = HoloMPPI(models["prior"], env, world_model=models.get("world_model"), setup=setup)
     frames, done, info = [], False, {}
     while not done and len(frames) < max_steps:
         action, _ = planner.predict(obs)
@@ -244,7 +246,8 @@ def main(argv=None) -> None:
     trajectories.add_argument("--episode", type=int, default=None, help="default: a telling one (telling_episode)")
     trajectories.add_argument("--out", type=Path, default=Path("docs/images/trajectories.png"))
     animation = sub.add_parser("animation", help="GIFs of HOLO-MPPI, one per scenario")
-    animation.add_argument("--prior", default="models/prior_bc.zip")
+    animation.add_argument("--prior", default="models/prior_dagger.zip")
+    animation.add_argument("--setup", choices=sorted(SETUPS), default=DEFAULT_SETUP, help="the planner setup")
     animation.add_argument("--world-model", default="models/world_model.pt")
     animation.add_argument("--seed", type=int, default=7)
     animation.add_argument("--tries", type=int, default=1,
@@ -269,7 +272,7 @@ def main(argv=None) -> None:
         for scenario in args.scenarios:
             out = args.out_dir / f"holo_mppi_{scenario}.gif"
             for seed in range(args.seed, args.seed + max(1, args.tries)):
-                info = record_animation(scenario, seed, models, out)
+                info = record_animation(scenario, seed, models, out, setup=args.setup)
                 if info["success"]:
                     break
             print(json.dumps({**info, "gif": str(out), "seeds_tried": seed - args.seed + 1}))
