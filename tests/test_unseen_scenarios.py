@@ -173,3 +173,18 @@ def test_time_limits_join_only_the_configs_that_draw_a_new_type():
     assert paper.time_limit["exit"] == UNSEEN_TIME_LIMITS["exit"] and paper.time_limit == paper.profile_time_limits()
     with pytest.raises(ValueError, match=r"unknown or empty \['highway'\]; valid names are .*'lane_drop'"):
         EnvConfig.from_kwargs(scenarios="highway")
+
+
+def test_run_episodes_returns_one_record_per_episode_on_the_seed_scheme():
+    from benchmarks.unseen import UNSEEN_SEED, episode_seed, markdown_table, run_episodes
+
+    brake = lambda env: (lambda obs: np.array([-5.0, 0.0]))  # noqa: E731  (stops: the episode times out)
+    records = run_episodes(brake, ["holo/LaneDrop-v0", "holo/Exit-v0"], episodes=2, seed=UNSEEN_SEED,
+                           env_kwargs={"time_limit": {"lane_drop": 1.0, "exit": 1.0}})
+    assert [(r["env_id"], r["episode"], r["seed"]) for r in records] == [
+        ("holo/LaneDrop-v0", 0, UNSEEN_SEED), ("holo/LaneDrop-v0", 1, UNSEEN_SEED + 1),
+        ("holo/Exit-v0", 0, episode_seed(UNSEEN_SEED, 1, 0)), ("holo/Exit-v0", 1, UNSEEN_SEED + 1001)]
+    assert all(r["timeout"] and not r["success"] and r["steps"] == 5 for r in records)
+    assert "| lane_drop | 2 | 0.0 | 0 | 0 | 2 |" in markdown_table(records)
+    with pytest.raises(ValueError, match=r"episodes must be in \[1, 1000\]"):
+        run_episodes(brake, ["holo/Exit-v0"], episodes=0)
