@@ -62,7 +62,7 @@ def build(rng: np.random.Generator, config: EnvConfig) -> Scenario:
                      priority_only=paper and config.paper_traffic.priority_only)
     ending = ("a", "b", 0 if side == "left" else n_lanes - 1)
     lane = road.network.get_lane(ending)
-    # Obstacles stop IDM traffic in the ending lane, as the Merge's at its merge lane's end.
+    # The closure: fixed obstacles in the planner's neighbours (the lane graph only shows the lane end).
     stops = [drop] if closure == "barrier" else np.arange(drop - WORKS_LENGTH, drop + 1e-6, WORKS_SPACING)
     road.objects.extend(Obstacle(road, lane.position(float(x), 0.0)) for x in stops)
 
