@@ -142,7 +142,11 @@ class HoloDrivingEnv(gym.Env):
         return obs, float(reward), terminated, truncated, info
 
     def _validate_action(self, action) -> np.ndarray:
-        array = np.asarray(action, dtype=np.float64)
+        try:
+            array = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"step: expected a numeric action of shape (2,) [a, delta], got {type(action).__name__} "
+                             f"{action!r}") from None
         if array.shape != (2,):
             raise ValueError(f"step: expected an action of shape (2,) [a, delta], got shape {array.shape}")
         if not np.all(np.isfinite(array)):

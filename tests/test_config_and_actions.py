@@ -27,6 +27,8 @@ def test_reset_rejects_unknown_scenario_option(make_env):
     (np.zeros(3), r"shape \(2,\).*got shape \(3,\)"),
     (np.zeros((1, 2)), r"got shape \(1, 2\)"),
     (1.0, r"got shape \(\)"),
+    ({"a": 1.0, "delta": 0.0}, r"numeric action of shape \(2,\).*got dict"),
+    ("fast", r"numeric action.*got str"),
 ])
 def test_bad_actions_raise(make_env, action, match):
     env = make_env("holo/Straight-v0")
