@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 import holo_env
+from holo_env.config import TRAFFIC_PROFILES
 from agents.training.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
 from agents.networks.world_model import ImageResidualNet, shift_image
 
@@ -114,6 +115,8 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=500_000, help="first data seed (training used 0..)")
     parser.add_argument("--out", type=Path, default=None, help="write the report (markdown) here")
     parser.add_argument("--figure", type=Path, default=None, help="save the roll-out figure here")
+    parser.add_argument("--traffic-profile", choices=TRAFFIC_PROFILES, default=None,
+                        help="the env's traffic (EnvConfig.traffic_profile; default: its default)")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.seed < 0:
         parser.error(f"--episodes must be >= 1 and --seed >= 0, got --episodes {args.episodes} --seed {args.seed}")
@@ -130,7 +133,8 @@ def main(argv=None) -> None:
     beats, rollouts = [], {}
     for name in holo_env.SCENARIOS:
         config = replace(WorldModelTrainConfig(), episodes=args.episodes, seed=args.seed, prior=args.prior)
-        data = collect(config, env_id=f"holo/{name.capitalize()}-v0")
+        env_kwargs = {"traffic_profile": args.traffic_profile} if args.traffic_profile else {}
+        data = collect(config, env_id=f"holo/{name.capitalize()}-v0", env_kwargs=env_kwargs)
         errors = horizon_errors(net, data)
         for predictor in ("model", "shift", "copy"):
             lines.append(f"| {name} | {predictor} | " + " | ".join(f"{e:.4f}" for e in errors[predictor]) + " |")
@@ -143,7 +147,8 @@ def main(argv=None) -> None:
               f"Commit: `{git_commit()}`; date {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}; "
               f"CPU: {cpu_model()}; wall time {time.time() - started:.0f} s",
               f"Model: `{args.model}`; data policy: `{args.prior or 'scripted goal search'}` with the training "
-              f"epsilon; {args.episodes} held-out episodes per scenario from seed {args.seed}",
+              f"epsilon; {args.episodes} held-out episodes per scenario from seed {args.seed}, traffic profile "
+              f"{args.traffic_profile or 'default'}",
               "Mean absolute pixel error (images in [0, 1]) of open-loop roll-outs from every start with 8 "
               "steps ahead: model = T + learned residual, shift = T alone, copy = the start frame",
               f"The model beats both baselines at every horizon in {sum(beats)} of {len(beats)} scenarios"]

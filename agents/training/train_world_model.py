@@ -65,11 +65,13 @@ class WorldModelTrainConfig:
         check_real("WorldModelTrainConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
 
 
-def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0") -> dict[str, np.ndarray]:
-    """Roll out the data policy; per step: obs, executed action, pixel shift, episode id."""
+def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0",
+            env_kwargs: dict | None = None) -> dict[str, np.ndarray]:
+    """Roll out the data policy; per step: obs, executed action, pixel shift, episode id
+    (``env_kwargs``: the env's options, e.g. ``{"traffic_profile": "paper"}``)."""
     from agents.training.scripted import GoalSearchPolicy
 
-    env = gym.make(env_id, action_type="high")
+    env = gym.make(env_id, action_type="high", **(env_kwargs or {}))
     rng = np.random.default_rng(config.seed)
     if config.prior:
         from stable_baselines3 import DQN
