@@ -97,7 +97,7 @@ def test_a_goal_lane_cost_without_the_goal_lane_fails_with_a_message():
     for cost in (DrivingCost, CompiledDrivingCost):
         with pytest.raises(ValueError, match="goal_lane="):
             cost(state.lane_graph, state.goal, state.neighbours, state.sizes, config)
-    with pytest.raises(ValueError, match="w_goal_lane must be >= 0"):
+    with pytest.raises(ValueError, match=r"w_goal_lane must be a finite number in \[0, inf\)"):
         DrivingCostConfig(w_goal_lane=-1.0)
     with pytest.raises(ValueError, match="goal_lane: 99"):
         PlanningState(state.ego, state.neighbours, state.sizes, state.goal, state.lane_graph, goal_lane=99)

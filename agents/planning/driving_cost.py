@@ -57,7 +57,7 @@ from holo_env.geometry import (VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity,
                                rectangles_overlap)
 from holo_env.lane_graph import LaneGraph
 from holo_env.limits import LIMITS
-from holo_env.validation import check_choice
+from holo_env.validation import check_choice, check_real
 
 TERMINAL_COSTS = ("linear", "saturated")
 NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
@@ -90,11 +90,11 @@ class DrivingCostConfig:
         for name, choices in (("terminal", TERMINAL_COSTS), ("neighbour_prediction", NEIGHBOUR_PREDICTIONS),
                               ("goal_distance", GOAL_DISTANCES)):
             check_choice("DrivingCostConfig", name, getattr(self, name), choices)
-        if not self.w_goal_lane >= 0:
-            raise ValueError(f"DrivingCostConfig.w_goal_lane must be >= 0, got {self.w_goal_lane!r}")
-        if not self.neighbour_braking >= 0:
-            raise ValueError("DrivingCostConfig.neighbour_braking must be >= 0 [m/s^2], "
-                             f"got {self.neighbour_braking!r}")
+        # every number finite (a NaN or an infinite weight plans nonsense without an error) and in range
+        for name in ("w_speed", "target_speed", "w_accel", "w_steer", "w_lateral", "w_offroad", "w_collision",
+                     "w_terminal", "arrival_radius", "neighbour_braking", "w_goal_lane"):
+            check_real("DrivingCostConfig", name, getattr(self, name), 0.0)
+        check_real("DrivingCostConfig", "dt", self.dt, 0.0, low_open=True, unit="s")
 
 
 def terminal_cost(distance: torch.Tensor, config: DrivingCostConfig) -> torch.Tensor:

@@ -85,13 +85,14 @@ class MPPIConfig:
     def __post_init__(self):
         if self.horizon < 1 or self.samples < 1:
             raise ValueError(f"MPPIConfig: horizon and samples must be >= 1, got {self.horizon}, {self.samples}")
-        if not self.temperature > 0:
-            raise ValueError(f"MPPIConfig.temperature must be > 0, got {self.temperature}")
+        check_real("MPPIConfig", "temperature", self.temperature, 0.0, low_open=True)
         if not (len(self.noise_std) == len(self.control_low) == len(self.control_high)):
             raise ValueError("MPPIConfig: noise_std, control_low and control_high need one entry per "
                              f"control dimension, got {self.noise_std}, {self.control_low}, {self.control_high}")
-        if any(s < 0 for s in self.noise_std) or any(lo > hi for lo, hi in zip(self.control_low, self.control_high)):
-            raise ValueError("MPPIConfig: noise_std must be >= 0 and control_low <= control_high")
+        for i, (std, low, high) in enumerate(zip(self.noise_std, self.control_low, self.control_high)):
+            check_real("MPPIConfig", f"noise_std[{i}]", std, 0.0)
+            check_real("MPPIConfig", f"control_low[{i}]", low)
+            check_real("MPPIConfig", f"control_high[{i}]", high, low, low_label=f"control_low[{i}]")
         if any(not 0.0 < level <= 1.0 for level in self.brake_levels) or len(self.brake_levels) >= self.samples:
             raise ValueError(f"MPPIConfig.brake_levels must be in (0, 1] and fewer than the samples, got "
                              f"{self.brake_levels}")
