@@ -36,9 +36,9 @@ def test_local_sweep_trains_each_seed_and_resumes_when_resubmitted(tmp_path):
 def test_failed_runs_are_reported_with_their_exit_status(tmp_path):
     with pytest.raises(SystemExit, match="2 run\\(s\\) failed"):
         sweep.main(["--algorithm", "dqn", "--seeds", "0", "1", "--out-dir", str(tmp_path), "--", *TINY_DQN,
-                    "--n-envs", "0"])  # TrainConfig rejects it
+                    "--n-envs", "0"])  # a usage error of the training CLI: exit status 2
     table = (tmp_path / "sweep.md").read_text()
-    assert "| 0 | 1 | 0 |" in table and "| 1 | 1 | 0 |" in table
+    assert "| 0 | 2 | 0 |" in table and "| 1 | 2 | 0 |" in table
 
 
 def test_sweep_arguments_are_checked():
