@@ -98,6 +98,10 @@ class HoloDrivingEnv(gym.Env):
             name = self.config.scenarios[self.np_random.choice(len(self.config.scenarios), p=self._scenario_probs)]
         elif name not in BUILDERS:
             raise ValueError(f"reset: unknown scenario {name!r}; valid names are {list(BUILDERS)}")
+        elif name not in self.config.time_limit:  # a held-out type on a config that does not draw it
+            raise ValueError(f"reset: this env's config has no time limit for {name!r} (it draws "
+                             f"{list(self.config.scenarios)}); make one that draws it, e.g. "
+                             f"EnvConfig(scenarios=({name!r},))")
         self._scenario = BUILDERS[name](self.np_random, self.config)
         self._bev = BirdsEyeView(self.lane_graph, self.config.image_size, self.config.image_scale)
         self._render_view = None

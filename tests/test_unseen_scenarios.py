@@ -188,3 +188,10 @@ def test_run_episodes_returns_one_record_per_episode_on_the_seed_scheme():
     assert "| lane_drop | 2 | 0.0 | 0 | 0 | 2 |" in markdown_table(records)
     with pytest.raises(ValueError, match=r"episodes must be in \[1, 1000\]"):
         run_episodes(brake, ["holo/Exit-v0"], episodes=0)
+
+
+def test_forcing_a_held_out_type_on_an_env_that_does_not_draw_it_is_refused_at_reset():
+    env = gym.make("holo/MultiScenario-v0")
+    with pytest.raises(ValueError, match="no time limit for 'exit'"):
+        env.reset(seed=0, options={"scenario": "exit"})
+    env.close()
