@@ -183,17 +183,18 @@ class HybridWorldModel:
         if self.buffers is None or self.buffers[0].shape != kinematics.shape or self.buffers[1].shape != image.shape:
             self.buffers = (np.empty_like(kinematics), np.empty_like(image), np.empty_like(goal_observation),
                             np.zeros((1, 2), np.float32))
+            self._views = tuple(torch.from_numpy(b) for b in self.buffers[:3])
             self._bound_residual = None
             if self.compiled and hasattr(self._residual, "bind"):
                 self._bound_residual = self._residual.bind(list(self.buffers))
         self._write(image[0, 0], kinematics[0], goal_observation[0])
 
     def _write(self, image: np.ndarray, kinematics: np.ndarray, goal_observation: np.ndarray) -> None:
-        """The observation into the buffers, and the tensors as views of them."""
+        """The observation into the buffers, and the tensors the views of them (made once with the buffers;
+        the reference path's ``advance`` replaces the tensors, the next ``reset`` restores the views)."""
         kin, img, goal, _ = self.buffers
         kin[0], img[0, 0], goal[0] = kinematics, image, goal_observation
-        self.kinematics, self.image, self.goal_observation = (torch.from_numpy(kin), torch.from_numpy(img),
-                                                              torch.from_numpy(goal))
+        self.kinematics, self.image, self.goal_observation = self._views
 
     @property
     def obs(self) -> dict:

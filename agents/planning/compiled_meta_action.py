@@ -20,6 +20,7 @@ import weakref
 import numpy as np
 from numba import njit
 
+from agents.planning.compiled_dynamics import bicycle_step_one
 from agents.planning.compiled_lanes import (LANE, WIDTH, distance_to_lane, lane_heading, project_on_lane,
                                             project_point, segment_table, wrap_to_pi)
 from holo_env.lane_graph import LaneGraph
@@ -110,22 +111,21 @@ def _held_plans(state, actions, horizon, dt, goal_branch, query, segments, lane_
     plans = np.empty((actions.shape[0], horizon, 2))
     for m in range(actions.shape[0]):
         px, py, psi, v = state[0], state[1], state[2], state[3]
+        cos_psi, sin_psi = math.cos(psi), math.sin(psi)
         for t in range(horizon):
             accel, steer = _control(px, py, psi, v, actions[m], goal_branch, query, segments, lane_first, lane_length,
                                     left, right, grid, gains)
             plans[m, t, 0], plans[m, t, 1] = accel, steer
-            # holo_env.geometry.bicycle_step's own formula (not bicycle_step_one's sum formula): the
-            # held plans stay the ones the numpy path gives
-            beta = math.atan(0.5 * math.tan(steer))
-            px, py, psi, v = (px + v * math.cos(psi + beta) * dt, py + v * math.sin(psi + beta) * dt,
-                              psi + v * math.sin(beta) / gains[9] * dt, v + accel * dt)
+            px, py, psi, v, cos_psi, sin_psi = bicycle_step_one(px, py, psi, cos_psi, sin_psi, v, accel, steer, dt,
+                                                                gains[9])
     return plans
 
 
 def meta_action_plans_compiled(graph: LaneGraph, state, actions, horizon: int, dt: float,
                                config: MetaActionConfig = DEFAULT_CONFIG, goal_branch=None) -> np.ndarray:
     """``mppi_policy.meta_action_plans``, compiled: ``(M, H, 2)`` the controls of each meta-action of
-    ``actions`` ``(M,)`` held for H steps from ``state`` ``(4,)``, ``g`` and the bicycle model in one call."""
+    ``actions`` ``(M,)`` held for H steps from ``state`` ``(4,)``, ``g`` and the bicycle model
+    (``compiled_dynamics.bicycle_step_one``, the roll-outs' own) in one call."""
     actions = np.asarray(actions, dtype=np.int64).reshape(-1)
     if actions.size and not ((actions >= 0) & (actions <= 4)).all():
         raise ValueError(f"meta_action_plans: the meta-actions must be in 0..4 ({', '.join(a.name for a in MetaAction)}), "
