@@ -111,6 +111,19 @@ def method_factory(method: str, models: dict) -> Callable[[gym.Env], Policy]:
     return lambda env: make_policy(method, env, models)
 
 
+PLANNERS = ("MPPI", "HOLO-MPPI", "SAC+MPPI")  # the methods that plan with a setup
+
+
+def method_labels(method: str, args) -> dict:
+    """What identifies a method's episodes besides its name: the planner setup (the planners), the
+    prior / SAC model (the learned methods), the traffic profile; ``summary`` groups by them."""
+    labels = {"setup": args.setup} if method in PLANNERS else {}
+    paths = args.prior if method in ("Prior", "HOLO-MPPI") else args.sac if method in ("SAC", "SAC+MPPI") else ""
+    if paths:
+        labels["model"] = paths if isinstance(paths, str) else paths[0]  # the one make_policy uses
+    return {**labels, "traffic_profile": args.traffic_profile or "default"}
+
+
 def plot_types(path: Path, seed: int = 0, env_ids: Sequence[str] = TYPE_IDS, view_m: float = 50.0) -> None:
     """The README's picture of the held-out types (as ``holo_env.rollout``'s of the four): per type the
     colour render and the 80 x 80 observation image, the expert driving, when the goal first comes
@@ -177,8 +190,9 @@ def main(argv: list[str] | None = None) -> None:
     commit = git_commit()  # before the run: what it ran, even if the tree moves on meanwhile
     records, start = [], time.perf_counter()
     for method in args.methods:
-        records += [{"method": method, **r} for r in run_episodes(method_factory(method, models), args.env_ids,
-                                                                  args.episodes, args.seed, models["env_kwargs"], log)]
+        labels = {"method": method, **method_labels(method, args)}
+        records += [{**labels, **r} for r in run_episodes(method_factory(method, models), args.env_ids,
+                                                          args.episodes, args.seed, models["env_kwargs"], log)]
     minutes = (time.perf_counter() - start) / 60
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
