@@ -189,7 +189,7 @@ def run_job(job: Job, models: dict) -> dict:
     kind = MODEL_KIND.get(job.method)
     if kind and job.model:
         models = {**models, kind: models["by_path"][job.model]}
-    env = gym.make(f"holo/{job.scenario.capitalize()}-v0", **models.get("env_kwargs", {}))
+    env = gym.make(holo_env.scenario_env_id(job.scenario), **models.get("env_kwargs", {}))
     obs, info = env.reset(seed=job.seed)
     setup = models.get("setup") or resolve_setup()
     cost = parse_cost(job.cost, setup.cost) if job.cost != NO_COST else None

@@ -45,6 +45,16 @@ UNSEEN_ENV_IDS = {
 }
 
 
+def scenario_env_id(scenario: str) -> str:
+    """The registered single-scenario ID of a scenario name (the four and the held-out types):
+    ``"intersection"`` -> ``"holo/Intersection-v0"``, ``"lane_drop"`` -> ``"holo/LaneDrop-v0"``."""
+    ids = {s: i for i, s in ENV_IDS.items() if s is not None}
+    ids.update({s[0]: i for i, s in UNSEEN_ENV_IDS.items() if len(s) == 1})
+    if scenario not in ids:
+        raise ValueError(f"unknown scenario {scenario!r}; valid names are {list(ids)}")
+    return ids[scenario]
+
+
 def _register() -> None:
     for env_id, scenario in {**ENV_IDS, **PAPER_TRAFFIC_IDS}.items():
         if env_id in registry:
@@ -81,4 +91,5 @@ _preload_in_forkserver()
 
 __all__ = ["ENV_IDS", "PAPER_TRAFFIC_IDS", "UNSEEN_ENV_IDS", "SCENARIOS", "UNSEEN_SCENARIOS",
            "TRAFFIC_PROFILES", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
-           "LaneProjection", "MetaAction", "MetaActionConfig", "PlanningState", "meta_action_control"]
+           "LaneProjection", "MetaAction", "MetaActionConfig", "PlanningState", "meta_action_control",
+           "scenario_env_id"]

@@ -131,6 +131,29 @@ def test_dagger_starts_from_an_init_prior_in_the_scenarios_named(tmp_path, monke
         train_dagger.main(["--out-dir", str(tmp_path / "bad"), "--init", str(tmp_path / "nothing.zip"), *TINY])
 
 
+@pytest.mark.slow
+def test_dagger_mixes_traffic_profiles_and_held_out_types(tmp_path, monkeypatch):
+    """``--traffic-profiles default paper``: each cycle through --scenarios drives the next profile
+    (recorded per episode), and the held-out evaluation covers every scenario named on every profile."""
+    import numpy as np
+
+    monkeypatch.setattr(train_dagger, "fit_labels", lambda *args, **kwargs: [{"loss": 0.0, "accuracy": 0.0}])
+    made = []
+    real_make = gym.make
+    monkeypatch.setattr(train_dagger.gym, "make", lambda *a, **k: made.append((a[0], k.get("traffic_profile")))
+                        or real_make(*a, **k))
+    out = tmp_path / "run"
+    train_dagger.main(["--out-dir", str(out), "--iterations", "1", "--scenarios", "merge", "lane_drop",
+                       "--traffic-profiles", "default", "paper", *TINY])
+    with np.load(out / "data" / "iteration_0.npz") as data:
+        assert [train_dagger.ROLLOUT_SCENARIOS[i] for i in data["scenario"]] == ["merge", "lane_drop"] * 2
+        assert data["traffic_profile"].tolist() == [0, 0, 1, 1]  # default, default, paper, paper
+    assert {("holo/Merge-v0", "default"), ("holo/LaneDrop-v0", "default"),  # the roll-outs' (and evaluation's)
+            ("holo/Merge-v0", "paper"), ("holo/LaneDrop-v0", "paper")} <= set(made)
+    names = ("straight", "merge", "roundabout", "intersection", "lane_drop")
+    assert [r["scenario"] for r in eval_rows(out)] == [*names, *(f"{n}/paper" for n in names)]
+
+
 def test_dagger_config_rejects_bad_values():
     with pytest.raises(ValueError, match="beta_decay"):
         train_dagger.DaggerConfig(beta_decay=1.5)
@@ -138,6 +161,8 @@ def test_dagger_config_rejects_bad_values():
         train_dagger.DaggerConfig(beta_start=-0.1)
     with pytest.raises(ValueError, match="scenarios"):
         train_dagger.DaggerConfig(scenarios=("roundabout", "highway"))
+    with pytest.raises(ValueError, match="traffic_profiles"):
+        train_dagger.DaggerConfig(traffic_profiles=("dense",))
     with pytest.raises(ValueError, match="iterations"):
         train_dagger.DaggerConfig(iterations=0)
 

@@ -24,9 +24,11 @@ import holo_env
 from holo_env.meta_actions import MetaAction
 
 
-def run_episodes(policy, scenario: str, episodes: int, seed: int, action_type: str = "high") -> dict[str, float]:
-    """``policy(obs, rng) -> action`` on ``episodes`` seeded episodes of one scenario."""
-    env = gym.make(f"holo/{scenario.capitalize()}-v0", action_type=action_type)
+def run_episodes(policy, scenario: str, episodes: int, seed: int, action_type: str = "high",
+                 env_kwargs: dict | None = None) -> dict[str, float]:
+    """``policy(obs, rng) -> action`` on ``episodes`` seeded episodes of one scenario (``env_kwargs``:
+    ``gym.make`` options, e.g. ``{"traffic_profile": "paper"}``)."""
+    env = gym.make(holo_env.scenario_env_id(scenario), action_type=action_type, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
     successes, returns = 0, []
     for episode in range(episodes):

@@ -12,9 +12,14 @@ it), from its previous weights: a fixed number of steps per iteration, so that t
 sets are fitted as well as the last large one (a few passes over a small first data set leave the
 network predicting its majority label, IDLE).
 
+``--traffic-profiles default paper`` mixes the traffic profiles (``EnvConfig.traffic_profile``): each
+cycle through ``--scenarios`` drives the next profile; ``--scenarios`` may name the held-out types
+(``holo_env.UNSEEN_SCENARIOS``) too, for a fine-tuning round on them.
+
 After each iteration the learner drives ``--eval-episodes`` held-out episodes per scenario (seeds
-``10_000`` onwards, as the DQN and SAC runs' ``eval.csv``): ``eval.csv`` (one row per iteration and
-scenario; ``timesteps`` is the number of labelled states) and ``learning_curves.png``.
+``10_000`` onwards, as the DQN and SAC runs' ``eval.csv``) of the four and any held-out type named, on
+every profile of the mix: ``eval.csv`` (one row per iteration and scenario, ``name/paper`` on the paper
+profile; ``timesteps`` is the number of labelled states) and ``learning_curves.png``.
 
 Files in ``--out-dir``: ``data/iteration_<i>.npz`` (the states labelled in iteration i),
 ``iterations/model_<i>.zip`` (the learner after it), ``final_model.zip`` (the latest learner: an
@@ -51,6 +56,7 @@ from holo_env.validation import check_int, check_real
 
 OBSERVATION_KEYS = ("kinematics", "image", "goal")
 NEW_STATUS = {"iterations_done": 0, "timesteps": 0, "wall_time_s": 0.0}  # status.json of a run not started
+ROLLOUT_SCENARIOS = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the data's scenario indices
 EVAL_SEED = 10_000  # the held-out evaluation episodes of every training CLI (agents.training.common.evaluate)
 
 
@@ -66,6 +72,8 @@ class DaggerConfig:
     beta_start: float = 1.0  # beta of iteration 0 (with --init below 1: the given prior drives from the start)
     init: str = ""  # start the learner from this meta-action prior (a DAgger or BC zip; its network is the run's)
     scenarios: tuple[str, ...] = holo_env.SCENARIOS  # roll-outs cycle through these (one named twice: 2x the episodes)
+    # each cycle through --scenarios drives the next of these traffic profiles (EnvConfig.traffic_profile)
+    traffic_profiles: tuple[str, ...] = ("default",)
     updates: int = 1000  # gradient steps after each iteration, as whole passes over the aggregated data (at least one)
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
@@ -89,10 +97,32 @@ class DaggerConfig:
         from agents.training.common import check_network
 
         check_network("DaggerConfig", self.network)
-        unknown = [name for name in self.scenarios if name not in holo_env.SCENARIOS]
+        known = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS
+        unknown = [name for name in self.scenarios if name not in known]
         if unknown or not self.scenarios:
-            raise ValueError(f"DaggerConfig.scenarios must name some of {', '.join(holo_env.SCENARIOS)}, "
+            raise ValueError(f"DaggerConfig.scenarios must name some of {', '.join(known)}, "
                              f"got {' '.join(self.scenarios) or 'none'}")
+        unknown = [name for name in self.traffic_profiles if name not in holo_env.TRAFFIC_PROFILES]
+        if unknown or not self.traffic_profiles:
+            raise ValueError(f"DaggerConfig.traffic_profiles must name some of {', '.join(holo_env.TRAFFIC_PROFILES)}, "
+                             f"got {' '.join(self.traffic_profiles) or 'none'}")
+
+    def episode_env(self, episode: int) -> tuple[str, str]:
+        """``(scenario, traffic profile)`` of a roll-out episode: the scenarios cycle, and each cycle
+        the next profile."""
+        cycle, position = divmod(episode, len(self.scenarios))
+        return self.scenarios[position], self.traffic_profiles[cycle % len(self.traffic_profiles)]
+
+    def evaluated(self) -> list[tuple[str, str]]:
+        """The held-out ``(scenario, profile)`` pairs after each iteration: the four and any held-out
+        type of --scenarios, on each profile of the mix."""
+        names = dict.fromkeys(holo_env.SCENARIOS + tuple(self.scenarios))
+        return [(name, profile) for profile in dict.fromkeys(self.traffic_profiles) for name in names]
+
+
+def eval_key(scenario: str, profile: str) -> str:
+    """``eval.csv``'s scenario column: the name on the default profile, ``name/profile`` otherwise."""
+    return scenario if profile == "default" else f"{scenario}/{profile}"
 
 
 def episode_seed(config: DaggerConfig, iteration: int, episode: int) -> int:
@@ -108,22 +138,24 @@ def beta(config: DaggerConfig, iteration: int) -> float:
 
 def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarray]:
     """One iteration's roll-outs with the beta-mixture (``learner`` None: the expert alone), episode
-    ``e`` in scenario ``config.scenarios[e % len]``; every state labelled by the expert.
+    ``e`` in ``config.episode_env(e)`` (scenario, traffic profile); every state labelled by the expert.
 
     :return: ``kinematics (N, 10, 7)``, ``image (N, 1, 80, 80)``, ``goal (N, 2)``, ``label (N,)``,
-        ``expert_executed (N,)`` and the roll-outs' ``success (E,)``, ``scenario (E,)`` indices.
+        ``expert_executed (N,)`` and the roll-outs' ``success (E,)``, ``scenario (E,)`` (indices into
+        ``ROLLOUT_SCENARIOS``) and ``traffic_profile (E,)`` (into ``holo_env.TRAFFIC_PROFILES``).
     """
     mixture = beta(config, iteration)
     rng = np.random.default_rng([config.seed, iteration])
-    envs = {name: gym.make(f"holo/{name.capitalize()}-v0", action_type="high")
-            for name in dict.fromkeys(config.scenarios)}  # each named scenario once, in a fixed order
-    experts = {name: TrafficAwareExpert(env) for name, env in envs.items()}
+    pairs = dict.fromkeys(config.episode_env(e) for e in range(config.episodes))  # each once, in a fixed order
+    envs = {(name, profile): gym.make(holo_env.scenario_env_id(name), action_type="high", traffic_profile=profile)
+            for name, profile in pairs}
+    experts = {key: TrafficAwareExpert(env) for key, env in envs.items()}
     rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed")}
-    success, scenario = [], []
+    success, scenario, traffic = [], [], []
     for episode in tqdm(range(config.episodes), desc=f"iteration {iteration} roll-outs (beta {mixture:.3f})",
                         file=sys.stderr, leave=False):
-        name = config.scenarios[episode % len(config.scenarios)]
-        env, expert = envs[name], experts[name]
+        name, profile = config.episode_env(episode)
+        env, expert = envs[name, profile], experts[name, profile]
         obs, _ = env.reset(seed=episode_seed(config, iteration, episode))
         done = False
         while not done:
@@ -137,19 +169,25 @@ def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarr
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
         success.append(bool(info["is_success"]))
-        scenario.append(holo_env.SCENARIOS.index(name))
+        scenario.append(ROLLOUT_SCENARIOS.index(name))
+        traffic.append(holo_env.TRAFFIC_PROFILES.index(profile))
     for env in envs.values():
         env.close()
     return {**{k: np.asarray(v) for k, v in rows.items()}, "success": np.asarray(success),
-            "scenario": np.asarray(scenario)}
+            "scenario": np.asarray(scenario), "traffic_profile": np.asarray(traffic)}
 
 
-def evaluate_learner(model, episodes: int) -> dict[str, float]:
-    """Success rate per scenario of the greedy learner on the held-out episodes."""
+def evaluate_learner(model, episodes: int, pairs=(("straight", "default"), ("merge", "default"),
+                                                  ("roundabout", "default"), ("intersection", "default"))
+                     ) -> dict[str, float]:
+    """Success rate of the greedy learner on the held-out episodes of each ``(scenario, profile)``
+    pair, keyed by ``eval_key``."""
     from agents.training.evaluate import run_episodes
 
     policy = lambda obs, rng: int(model.predict(obs, deterministic=True)[0])  # noqa: E731
-    return {name: run_episodes(policy, name, episodes, EVAL_SEED)["success"] for name in holo_env.SCENARIOS}
+    return {eval_key(name, profile): run_episodes(policy, name, episodes, EVAL_SEED,
+                                                  env_kwargs={"traffic_profile": profile})["success"]
+            for name, profile in pairs}
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -299,7 +337,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
                          desc=f"iteration {i} epochs")
         check_fit(model, fit, i, run)
         write_atomically(run.model_path(i), model.save)
-        evaluation = evaluate_learner(model, config.eval_episodes) if config.eval_episodes else {}
+        evaluation = evaluate_learner(model, config.eval_episodes, config.evaluated()) if config.eval_episodes else {}
         status["history"].append({
             "iteration": i, "beta": beta(config, i), "timesteps": int(len(labels)),
             "states_this_iteration": int(len(collected["label"])),
