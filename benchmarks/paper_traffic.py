@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import shlex
 import sys
 import time
@@ -38,16 +37,13 @@ import numpy as np
 
 import holo_env
 from agents.provenance import cpu_model, git_commit
+from benchmarks.failures import collision_kind, timeout_kind
 
 METHODS = ("MPPI", "Expert", "Stop")
 PAPER_MPPI = {"straight": 85.0, "merge": 59.0, "roundabout": 56.0, "intersection": 31.0}  # Table I
 SCENARIO_IDS = {"straight": "holo/Straight-v0", "merge": "holo/Merge-v0", "roundabout": "holo/Roundabout-v0",
                 "intersection": "holo/Intersection-v0"}
 REPORT = Path(__file__).resolve().parent / "results" / "paper_traffic.md"
-STUCK_SPEED = 0.5  # [m/s] a time-out whose last STUCK_TIME the ego spent below this is "stuck"
-STUCK_TIME = 3.0  # [s]
-MISSED_MARGIN = 5.0  # [m] a time-out that ends this much farther from the goal than its closest is "missed goal"
-SAME_DIRECTION = math.radians(30)  # [rad] within this heading difference a collision is a rear-end
 
 
 def episode_seed(base: int, scenario: str, episode: int) -> int:
@@ -76,24 +72,6 @@ def make_driver(method: str, env: gym.Env):
     raise ValueError(f"unknown method {method!r}; valid names are {list(METHODS)}")
 
 
-def collision_kind(u) -> str:
-    """What the ego hit, from the ego's frame: a vehicle ahead / behind (same heading), a crossing one, an obstacle."""
-    ego = u.ego
-    others = [v for v in u.road.vehicles if v is not ego and v.crashed] + [o for o in u.road.objects if o.crashed]
-    if not others:
-        return "unknown"
-    other = min(others, key=lambda v: np.linalg.norm(v.position - ego.position))
-    if not hasattr(other, "target_speed"):
-        return "obstacle"
-    rel = other.position - ego.position
-    ahead = rel[0] * math.cos(ego.heading) + rel[1] * math.sin(ego.heading)
-    dpsi = abs((other.heading - ego.heading + math.pi) % (2 * math.pi) - math.pi)
-    stopped = " (ego stopped)" if ego.speed < STUCK_SPEED else ""
-    if dpsi < SAME_DIRECTION:
-        return ("ego into vehicle ahead" if ahead > 0 else "hit from behind") + stopped
-    return "crossing / side" + stopped
-
-
 def run_episode(method: str, env: gym.Env, scenario: str, seed: int) -> dict:
     u = env.unwrapped
     obs, info = env.reset(seed=seed)
@@ -112,13 +90,7 @@ def run_episode(method: str, env: gym.Env, scenario: str, seed: int) -> dict:
     if outcome == "crash":
         detail = collision_kind(u)
     elif outcome == "timeout":
-        tail = int(round(STUCK_TIME / u.config.dt))
-        if max(speeds[-tail:]) < STUCK_SPEED:
-            detail = "stuck"
-        elif distances[-1] > min(distances) + MISSED_MARGIN:
-            detail = "missed goal"
-        else:
-            detail = "slow"
+        detail = timeout_kind(speeds, distances, u.config.dt)
     return {"method": method, "scenario": scenario, "seed": seed, "manoeuvre": u.manoeuvre,
             "success": bool(info["is_success"]), "outcome": outcome, "detail": detail, "steps": len(speeds),
             "final_distance": round(distances[-1], 2), "min_distance": round(min(distances), 2),

@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import holo_env
+from benchmarks.failures import collision_kind, timeout_kind
 
 UNSEEN_SEED = 700000
 TYPE_IDS = tuple(env_id for env_id, scenarios in holo_env.UNSEEN_ENV_IDS.items() if len(scenarios) == 1)
@@ -41,15 +42,18 @@ def run_episode(env: gym.Env, policy_factory: Callable[[gym.Env], Policy], seed:
     """One episode from ``env.reset(seed=seed)``; ``policy_factory(env)`` is called after the reset."""
     obs, info = env.reset(seed=seed)
     policy = policy_factory(env)
-    total, steps, terminated, truncated = 0.0, 0, False, False
+    u = env.unwrapped
+    total, terminated, truncated, speeds, distances = 0.0, False, False, [], []
     while not (terminated or truncated):
         obs, reward, terminated, truncated, info = env.step(np.asarray(policy(obs), dtype=np.float32))
         total += reward
-        steps += 1
-    u = env.unwrapped
+        speeds.append(float(u.ego.speed))
+        distances.append(float(np.linalg.norm(u.ego.position - u.goal)))
+    crashed, timeout = bool(info["crashed"]), bool(truncated)
+    detail = collision_kind(u) if crashed else timeout_kind(speeds, distances, u.config.dt) if timeout else ""
     return {"scenario": info["scenario"], "manoeuvre": info["manoeuvre"], "seed": seed,
-            "success": bool(info["is_success"]), "crashed": bool(info["crashed"]), "offroad": bool(info["offroad"]),
-            "timeout": bool(truncated), "steps": steps, "return": round(float(total), 6),
+            "success": bool(info["is_success"]), "crashed": crashed, "offroad": bool(info["offroad"]),
+            "timeout": timeout, "detail": detail, "steps": len(speeds), "return": round(float(total), 6),
             "layout": {k: v for k, v in u._scenario.layout.items() if isinstance(v, (int, float, str))}}
 
 
@@ -61,7 +65,8 @@ def run_episodes(policy_factory: Callable[[gym.Env], Policy], env_ids: Sequence[
     :param env_ids: registered IDs (any, the four's included); the ``k``-th gets seeds ``episode_seed(seed, k, i)``.
     :param env_kwargs: ``gym.make`` overrides (``traffic_profile``, ``simulation_frequency``, ...).
     :return: one record per episode: ``env_id``, ``episode``, ``scenario``, ``manoeuvre``, ``seed``,
-        ``success``, ``crashed``, ``offroad``, ``timeout``, ``steps``, ``return``, ``layout``.
+        ``success``, ``crashed``, ``offroad``, ``timeout``, ``detail`` (``benchmarks.failures``: the
+        collision's kind, the time-out's stuck / missed goal / slow), ``steps``, ``return``, ``layout``.
     """
     if episodes < 1 or episodes > 1000:
         raise ValueError(f"run_episodes: episodes must be in [1, 1000] (seeds of one ID stay below the next's), got {episodes}")
