@@ -26,10 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+import holo_env
 from agents.provenance import command_line, relative_path
 from benchmarks.records import DEFAULT_COST, at_cost, read_log, report_header, run_id
 
-SCENARIO_ORDER = ("straight", "merge", "roundabout", "intersection")
+SCENARIO_ORDER = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the four, then the held-out types
 
 
 def mcnemar_p(won: int, lost: int) -> float:

@@ -108,6 +108,66 @@ def markdown_table(records: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
+def row_name(record: dict) -> str:
+    """A record's row in the zero-shot table: the method, with its setup when it plans."""
+    return f"{record['method']}, {record['setup']}" if record.get("setup") else record["method"]
+
+
+def zero_shot_table(records: Sequence[dict]) -> str:
+    """Success per held-out type and overall, one row per method (and setup, model), with the
+    failures of all types counted by kind (crash / off-road / time-out)."""
+    types = [s for s in holo_env.UNSEEN_SCENARIOS if any(r["scenario"] == s for r in records)]
+    rows: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        rows.setdefault((row_name(r), Path(r.get("model", "")).name), []).append(r)
+    lines = ["| method | model | " + " | ".join(types) + " | **overall** | crash / off-road / time-out |",
+             "|---|---|" + "---:|" * (len(types) + 2)]
+    for (name, model), rs in rows.items():
+        cells = [f"{100 * np.mean([r['success'] for r in rs if r['scenario'] == t]):.1f}" for t in types]
+        kinds = [sum(failure_kind(r) == kind for r in rs) for kind in ("crash", "off-road", "time-out")]
+        lines.append(f"| {name} | {model or '-'} | " + " | ".join(cells) +
+                     f" | **{100 * np.mean([r['success'] for r in rs]):.1f}** | {' / '.join(map(str, kinds))} |")
+    return "\n".join(lines) + "\n"
+
+
+def failure_tally(records: Sequence[dict]) -> str:
+    """Per type and manoeuvre: episodes, successes and the failures by ``detail`` (collision kind,
+    time-out stuck / missed goal / slow), most frequent first."""
+    from collections import Counter
+
+    lines = ["| scenario | manoeuvre | episodes | success | failures by kind |", "|---|---|---:|---:|---|"]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["scenario"], r["manoeuvre"]), []).append(r)
+    for (scenario, manoeuvre), rs in sorted(groups.items(), key=lambda kv: (holo_env.UNSEEN_SCENARIOS.index(kv[0][0])
+                                                                             if kv[0][0] in holo_env.UNSEEN_SCENARIOS
+                                                                             else -1, kv[0][1])):
+        kinds = Counter(f"{failure_kind(r)}: {r['detail']}" if r.get("detail") else failure_kind(r)
+                        for r in rs if not r["success"])
+        lines.append(f"| {scenario} | {manoeuvre} | {len(rs)} | {sum(r['success'] for r in rs)} | "
+                     + (", ".join(f"{k} {n}" for k, n in kinds.most_common()) or "-") + " |")
+    return "\n".join(lines) + "\n"
+
+
+def tabulate(records: Sequence[dict]) -> str:
+    """``--tabulate``: the zero-shot table, HOLO-MPPI - MPPI per setup, and the tallies per method."""
+    from benchmarks.compare import method_table
+
+    # one record per episode of a row: a later file's replaces an earlier's (a rerun, say with details)
+    unique = {(row_name(r), r.get("model", ""), r.get("traffic_profile", "default"), r["env_id"], r["episode"],
+               r["seed"]): r for r in records}
+    records = list(unique.values())
+    parts = ["## Success per held-out type\n", zero_shot_table(records)]
+    for setup in dict.fromkeys(r["setup"] for r in records if r.get("setup")):
+        names = {f"MPPI, {setup}", f"HOLO-MPPI, {setup}"}
+        if names <= {row_name(r) for r in records}:
+            parts += [f"\n## HOLO-MPPI - MPPI, setup {setup!r} (paired episodes)\n",
+                      method_table(records, f"MPPI, {setup}", f"HOLO-MPPI, {setup}")]
+    for name in dict.fromkeys(row_name(r) for r in records):
+        parts += [f"\n## Failures of {name}\n", failure_tally([r for r in records if row_name(r) == name])]
+    return "".join(parts)
+
+
 def method_factory(method: str, models: dict) -> Callable[[gym.Env], Policy]:
     """A policy factory for a benchmark method (``benchmarks.episodes.make_policy``: Expert, MPPI,
     Prior, SAC, HOLO-MPPI, SAC+MPPI with the models ``models`` holds)."""
@@ -174,9 +234,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--setup", default=None, help="planner setup of the MPPI methods (agents.planning.setup)")
     parser.add_argument("--out", type=Path, default=None, help="write one JSON record per episode here")
     parser.add_argument("--quiet", action="store_true", help="no line per episode on stderr")
+    parser.add_argument("--tabulate", nargs="+", type=Path, default=None, metavar="JSONL",
+                        help="only table the records of earlier --out files: the zero-shot table, the paired "
+                             "HOLO-MPPI - MPPI per setup (benchmarks.compare) and each method's failure tally")
     parser.add_argument("--figure", type=Path, default=None,
                         help="only draw the types (docs/images/unseen_scenarios.png), reset with --seed")
     args = parser.parse_args(argv)
+    if args.tabulate:
+        print(tabulate([json.loads(line) for path in args.tabulate for line in path.read_text().splitlines()
+                        if line.strip()]))
+        return
     if args.figure is not None:
         plot_types(args.figure, args.seed, args.env_ids)
         print(f"saved {args.figure}")

@@ -195,3 +195,22 @@ def test_forcing_a_held_out_type_on_an_env_that_does_not_draw_it_is_refused_at_r
     with pytest.raises(ValueError, match="no time limit for 'exit'"):
         env.reset(seed=0, options={"scenario": "exit"})
     env.close()
+
+
+def test_tabulate_keeps_the_last_record_of_an_episode_and_pairs_the_setups():
+    from benchmarks.unseen import tabulate
+
+    def record(method, episode, success, setup=None, detail=""):
+        return {"method": method, **({"setup": setup} if setup else {}), "model": "models/p.zip",
+                "env_id": "holo/Exit-v0", "scenario": "exit", "manoeuvre": "exit_2_changes", "episode": episode,
+                "seed": 700000 + episode, "success": success, "crashed": not success, "offroad": False,
+                "timeout": False, "detail": detail}
+
+    old = [record("Prior", 0, False), record("Prior", 1, True)]
+    rerun = [record("Prior", 0, False, detail="crossing / side")]
+    planners = [record(m, e, ok, "ours") for m, oks in (("MPPI", (False, True)), ("HOLO-MPPI", (True, True)))
+                for e, ok in enumerate(oks)]
+    text = tabulate(old + rerun + planners)
+    assert "| Prior | p.zip | 50.0 | **50.0** | 1 / 0 / 0 |" in text  # 2 episodes, not 3
+    assert "crash: crossing / side 1" in text
+    assert "## HOLO-MPPI - MPPI, setup 'ours'" in text and "| exit | 2 | 1 / 1 | 50.0 | 100.0 | +50.0 |" in text
