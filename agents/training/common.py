@@ -83,6 +83,17 @@ class TrainConfig:
     max_wall_time_s: float = 0.0  # [s] stop (checkpoint and final model saved) once the run has trained this long; 0: no limit
     torch_threads: int = 1  # torch.set_num_threads
     init: str = ""  # DQN only: start from this model's network (e.g. the BC prior, agents.training.train_bc)
+    keep_prior: str = ""
+    """DQN with --init: keep the init's greedy actions while fine-tuning (agents.training.keep_prior): "margin"
+    (DQfD's large-margin loss on the expert labels of --demo-data), "bc" (cross-entropy to the init's greedy actions
+    on those states); "": plain DQN, which forgets a DAgger init within a few thousand updates (issue 39)"""
+    demo_data: tuple[str, ...] = ()
+    """DAgger data sets (RUN_DIR or RUN_DIR:A-B, as train_dagger --extra-data) that --keep-prior is taken on; with
+    --init, also where agreement.csv measures the agreement with the init (and the init is evaluated at step 0)"""
+    keep_prior_weight: float = 1.0  # lambda of the --keep-prior term against the TD loss: DQfD's lambda_2 = 1 (Hester et al. 2018)
+    keep_prior_margin: float = 0.8  # --keep-prior margin: l(a_E, a) for a != a_E [Q units], DQfD's 0.8
+    keep_prior_decay_steps: int = 0  # [env steps] lambda falls linearly to 0 over these (0: constant, as in DQfD)
+    keep_prior_batch_size: int = 256  # demonstration states per gradient step (DAgger's batch, train_dagger)
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self):
@@ -115,6 +126,23 @@ class TrainConfig:
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"TrainConfig.device is {self.device!r} but CUDA is not available; use 'cpu'")
         check_network("TrainConfig", self.network)
+        self._check_keep_prior()
+
+    def _check_keep_prior(self) -> None:
+        from agents.training.keep_prior import KEEP_PRIOR_MODES
+
+        check_choice("TrainConfig", "keep_prior", self.keep_prior, ("", *KEEP_PRIOR_MODES))
+        check_real("TrainConfig", "keep_prior_weight", self.keep_prior_weight, 0.0, 1e6, low_open=True)
+        check_real("TrainConfig", "keep_prior_margin", self.keep_prior_margin, 0.0, 1e6)
+        check_int("TrainConfig", "keep_prior_decay_steps", self.keep_prior_decay_steps, 0, 10**12)
+        check_int("TrainConfig", "keep_prior_batch_size", self.keep_prior_batch_size, 1, 10**6)
+        if (self.keep_prior or self.demo_data) and not (self.algorithm == "dqn" and self.init):
+            name = "keep_prior" if self.keep_prior else "demo_data"
+            raise ValueError(f"TrainConfig.{name} needs a DQN run from a prior (--init PRIOR.zip), got algorithm "
+                             f"{self.algorithm!r} and init {self.init!r}")
+        if self.keep_prior and not self.demo_data:
+            raise ValueError(f"TrainConfig.keep_prior {self.keep_prior!r} needs demonstration states: add "
+                             "--demo-data RUN_DIR (a DAgger run's data)")
 
     @property
     def action_type(self) -> str:
@@ -150,7 +178,7 @@ def make_envs(config: TrainConfig, monitor_dir: Path | None = None):
 
 
 def make_model(config: TrainConfig, env):
-    from stable_baselines3 import DQN, SAC
+    from stable_baselines3 import SAC
 
     train_freq, gradient_steps = config.gradient_schedule()
     common = dict(learning_rate=config.learning_rate, buffer_size=config.buffer_size,
@@ -159,7 +187,7 @@ def make_model(config: TrainConfig, env):
                   policy_kwargs=policy_kwargs(config.network), tensorboard_log=str(Path(config.out_dir) / "tb"),
                   verbose=0)
     if config.algorithm == "dqn":
-        model = DQN("MultiInputPolicy", env, exploration_fraction=config.exploration_fraction,
+        model = dqn_class(config)("MultiInputPolicy", env, exploration_fraction=config.exploration_fraction,
                     exploration_initial_eps=config.exploration_initial_eps,
                     exploration_final_eps=config.exploration_final_eps,
                     # in env steps: SB3 divides by n_envs itself (DQN._on_step)
@@ -171,6 +199,15 @@ def make_model(config: TrainConfig, env):
         raise ValueError("TrainConfig.init is for DQN priors only")
     return SAC("MultiInputPolicy", env, ent_coef=sb3_number(config.ent_coef),
                target_entropy=sb3_number(config.target_entropy), **common)
+
+
+def dqn_class(config: TrainConfig):
+    """SB3's DQN, or with ``--keep-prior`` its subclass that adds the keep-prior term (``KeepPriorDQN``)."""
+    from stable_baselines3 import DQN
+
+    from agents.training.keep_prior import KeepPriorDQN
+
+    return KeepPriorDQN if config.keep_prior else DQN
 
 
 def check_network(owner: str, network: NetworkConfig) -> None:
@@ -313,9 +350,9 @@ def resume_checkpoint(config: TrainConfig, env):
     """``(model, checkpoint, buffer)`` from the newest checkpoint whose model zip and replay buffer
     are whole (a truncated one is skipped with a warning naming it); failing that, the newest whole
     model with no buffer (``buffer`` None, with a warning). None without a whole checkpoint."""
-    from stable_baselines3 import DQN, SAC
+    from stable_baselines3 import SAC
 
-    cls = DQN if config.algorithm == "dqn" else SAC
+    cls = dqn_class(config) if config.algorithm == "dqn" else SAC
     directory = Path(config.out_dir) / "checkpoints"
     whole = list(whole_checkpoints(Path(config.out_dir)))
     for i, (path, steps) in enumerate(whole):
@@ -403,9 +440,9 @@ class TrainingCallback(BaseCallback):
     There too the model is checked (``non_finite``): a NaN stops the run with ``NonFiniteTraining``
     before it reaches a checkpoint."""
 
-    def __init__(self, config: TrainConfig):
+    def __init__(self, config: TrainConfig, demos=None):
         super().__init__()
-        self.config = config
+        self.config, self.demos = config, demos  # demos: agents.training.keep_prior.Demonstrations, for agreement.csv
         self.out = Path(config.out_dir)
         self._next_checkpoint = self._next_eval = 0
         self._last_checkpoint = -1
@@ -416,14 +453,15 @@ class TrainingCallback(BaseCallback):
         done = self._last_checkpoint = self.model.num_timesteps  # resumed from its checkpoint, or 0
         self._next_checkpoint = (done // self.config.checkpoint_every + 1) * self.config.checkpoint_every
         self._next_eval = (done // self.config.eval_every + 1) * self.config.eval_every
+        if self.demos is not None and done == 0:  # the init: the curves' first point
+            self.record_evaluation(0)
 
     def _on_rollout_start(self) -> None:
         steps = self.model.num_timesteps
         self.check_finite(steps)
         if steps >= self._next_eval:
             self._next_eval = (steps // self.config.eval_every + 1) * self.config.eval_every
-            if self.config.eval_episodes:
-                self.record_evaluation(steps)
+            self.record_evaluation(steps)
         if steps >= self._next_checkpoint:
             self._next_checkpoint = (steps // self.config.checkpoint_every + 1) * self.config.checkpoint_every
             self.save_checkpoint(steps)
@@ -449,7 +487,7 @@ class TrainingCallback(BaseCallback):
         # resuming to a larger total loses nothing
         steps = self.model.num_timesteps
         self.check_finite(steps)
-        if steps >= self._next_eval and self.config.eval_episodes:
+        if steps >= self._next_eval:
             self.record_evaluation(steps)
         if steps != self._last_checkpoint:
             self.save_checkpoint(steps)
@@ -475,6 +513,24 @@ class TrainingCallback(BaseCallback):
         self._write_status(steps, buffer)
 
     def record_evaluation(self, steps: int) -> None:
+        """``eval.csv``'s rows of ``steps`` (with ``--eval-episodes`` above 0) and ``agreement.csv``'s (with ``--demo-data``)."""
+        if self.demos is not None:
+            self.record_agreement(steps)
+        if self.config.eval_episodes:
+            self.record_success(steps)
+
+    def record_agreement(self, steps: int) -> None:
+        from agents.training.keep_prior import AGREEMENT_COLUMNS
+
+        with_init, with_labels = self.demos.agreement(self.model.policy.q_net)
+        keeper = getattr(self.model, "keeper", None)
+        weight = keeper.weight_at(steps) if keeper is not None else 0.0
+        path = self.out / "agreement.csv"
+        header = [] if path.exists() else [",".join(AGREEMENT_COLUMNS)]
+        append_line(path, "\n".join([*header, f"{steps},{with_init:.4f},{with_labels:.4f},{weight:g}"]))
+        self.logger.record("keep_prior/agreement_with_init", with_init)
+
+    def record_success(self, steps: int) -> None:
         results = evaluate(self.model, self.config, self.config.eval_episodes)
         path = self.out / "eval.csv"
         new = not path.exists()
@@ -571,7 +627,8 @@ def _train(config: TrainConfig, resume: bool, progress_bar: bool, argv, out: Pat
             print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch")
         model = make_model(config, env)
     # the history as the model has it: evaluations a killed session wrote after its checkpoint go
-    trim_history(out / "eval.csv", model.num_timesteps)
+    # (a run started afresh keeps none: its step-0 rows are written again)
+    trim_history(out / "eval.csv", model.num_timesteps if checkpoint is not None else -1)
     module = f"agents.training.train_{'prior' if config.algorithm == 'dqn' else 'sac'}"
     command = shlex.join(["python", "-m", module, *(sys.argv[1:] if argv is None else argv)])
     # where this session's monitor files start on the run's step axis (agents.training.curves), and
@@ -580,10 +637,14 @@ def _train(config: TrainConfig, resume: bool, progress_bar: bool, argv, out: Pat
         "start_timesteps": model.num_timesteps, "resumed_from": str(checkpoint) if checkpoint else None,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "command": command})
     write_json_atomically(out / "config.json", {**asdict(config), "command": command}, default=str)
+    from agents.training.keep_prior import attach
+
+    demos = attach(config, model, out, resumed=checkpoint is not None)  # --demo-data, --keep-prior
+    trim_history(out / "agreement.csv", model.num_timesteps if checkpoint is not None else -1)
     remaining = config.total_steps - model.num_timesteps
     start = time.time()
     if remaining > 0:
-        model.learn(remaining, callback=CallbackList([TrainingCallback(config)]), progress_bar=progress_bar,
+        model.learn(remaining, callback=CallbackList([TrainingCallback(config, demos)]), progress_bar=progress_bar,
                     reset_num_timesteps=checkpoint is None, tb_log_name=config.algorithm)
     write_atomically(out / "final_model.zip", model.save)
     append_session(out, model.num_timesteps, time.time() - start)
