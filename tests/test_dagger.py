@@ -206,3 +206,14 @@ def test_label_accuracy_scores_a_fit_on_held_out_iterations(tmp_path):
     assert all(0.0 <= h["test_accuracy"] <= 1.0 for h in record["history"]) and record["history"][-1]["updates"] >= 2
     with pytest.raises(SystemExit, match="no labelled states"):
         label_accuracy.main(["--train", f"{run}:5-6", "--test", str(run)])
+    # --init: the first score is the given prior's own, on its network
+    from stable_baselines3 import DQN
+
+    label_accuracy.main(["--init", str(run / "final_model.zip"), "--train", f"{run}:0", "--test", f"{run}:1",
+                         "--updates", "2", "--batch-size", "64", "--evaluate-every", "1", "--out", str(out)])
+    record = json.loads(out.read_text())
+    test_obs, test_labels = label_accuracy.load([f"{run}:1"])
+    given = label_accuracy.predictions(DQN.load(run / "final_model.zip"), test_obs)
+    assert record["history"][0]["updates"] == 0
+    assert record["history"][0]["test_accuracy"] == round(float((given == test_labels).mean()), 4)
+    assert record["network"]["image_features"] == 64 and record["history"][-1]["updates"] >= 2
