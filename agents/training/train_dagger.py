@@ -72,8 +72,7 @@ class DaggerConfig:
     beta_start: float = 1.0  # beta of iteration 0 (with --init below 1: the given prior drives from the start)
     init: str = ""  # start the learner from this meta-action prior (a DAgger or BC zip; its network is the run's)
     scenarios: tuple[str, ...] = holo_env.SCENARIOS  # roll-outs cycle through these (one named twice: 2x the episodes)
-    # each cycle through --scenarios drives the next of these traffic profiles (EnvConfig.traffic_profile)
-    traffic_profiles: tuple[str, ...] = ("default",)
+    traffic_profiles: tuple[str, ...] = ("default",)  # each cycle through --scenarios drives the next of these
     updates: int = 1000  # gradient steps after each iteration, as whole passes over the aggregated data (at least one)
     batch_size: int = 256  # labelled states per gradient step
     learning_rate: float = 3e-4  # Adam's step size
