@@ -88,3 +88,16 @@ def test_sac_defaults_take_a_quarter_gradient_step_per_env_step(tmp_path):
     assert model.target_entropy == float(config.target_entropy)
     dqn = default_config("dqn")  # the paper's: one batch of 1024 per 160 env steps
     assert (dqn.batch_size, dqn.replay_ratio) == (1024, 6.4) and dqn.out_dir == "runs/prior"
+
+
+def test_the_training_evaluation_drives_the_training_env_s_traffic_profile(monkeypatch):
+    import agents.training.evaluate as evaluate_module
+    from agents.training.common import TrainConfig, evaluate
+
+    seen = []
+    monkeypatch.setattr(evaluate_module, "run_episodes", lambda policy, name, episodes, seed, action_type, kwargs:
+                        seen.append((name, kwargs)) or {"success": 1.0, "return": 0.0})
+    evaluate(None, TrainConfig(env_id="holo/MultiScenario-PaperTraffic-v0"), 1)
+    evaluate(None, TrainConfig(), 1)
+    assert [k for _, k in seen] == [{"traffic_profile": "paper"}] * 4 + [{}] * 4
+    assert [n for n, _ in seen[:4]] == ["straight", "merge", "roundabout", "intersection"]

@@ -377,12 +377,14 @@ def resume_checkpoint(config: TrainConfig, env):
 
 
 def evaluate(model, config: TrainConfig, episodes: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
-    """Success rate and mean return per scenario over ``episodes`` seeded episodes each (deterministic)."""
+    """Success rate and mean return per scenario over ``episodes`` seeded episodes each (deterministic),
+    on the traffic profile of the training env (``holo/*-PaperTraffic-v0``: the paper profile)."""
     from agents.training.evaluate import run_episodes
 
     policy = lambda obs, rng: model.predict(obs, deterministic=True)[0]  # noqa: E731
+    profile = {"traffic_profile": "paper"} if config.env_id in holo_env.PAPER_TRAFFIC_IDS else {}
     return {name: dict(zip(("success_rate", "mean_return"),
-                           run_episodes(policy, name, episodes, seed, config.action_type).values()))
+                           run_episodes(policy, name, episodes, seed, config.action_type, profile).values()))
             for name in holo_env.SCENARIOS}
 
 
