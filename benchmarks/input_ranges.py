@@ -105,18 +105,18 @@ def add_novelty(seen: list[dict], by_type: dict[str, list[dict]], rng: np.random
     held_distance = nearest_distance(np.stack([s["pooled"] for s in held]), ref)
     scale = float(np.percentile(held_distance, 99))
     for s, d in zip(held, held_distance):
-        s["image_novelty"] = d / scale
+        s["image_novelty"] = float(d / scale)
     for s in reference:
-        s["image_novelty"] = np.nan  # its own reference: not scored
+        s["image_novelty"] = None  # its own reference: not scored
     for states in by_type.values():
         for s, d in zip(states, nearest_distance(np.stack([s["pooled"] for s in states]), ref)):
-            s["image_novelty"] = d / scale
+            s["image_novelty"] = float(d / scale)
 
 
 def out_of_range(seen: list[dict], states: list[dict], feature: str) -> tuple[float, float, float]:
     """``(low, high, share %)``: the four's 0.5th-99.5th percentile of ``feature`` and the share of
     ``states`` outside it (``image_novelty``: above 1, the four's own p99)."""
-    values = np.array([s[feature] for s in states], float)
+    values = np.array([np.nan if s[feature] is None else s[feature] for s in states], float)
     values = values[np.isfinite(values)]
     if feature == "image_novelty":
         return 0.0, 1.0, 100.0 * float(np.mean(values > 1.0)) if len(values) else float("nan")
