@@ -41,8 +41,6 @@ from benchmarks.failures import collision_kind, timeout_kind
 
 METHODS = ("MPPI", "Expert", "Stop")
 PAPER_MPPI = {"straight": 85.0, "merge": 59.0, "roundabout": 56.0, "intersection": 31.0}  # Table I
-SCENARIO_IDS = {"straight": "holo/Straight-v0", "merge": "holo/Merge-v0", "roundabout": "holo/Roundabout-v0",
-                "intersection": "holo/Intersection-v0"}
 REPORT = Path(__file__).resolve().parent / "results" / "paper_traffic.md"
 
 
@@ -177,7 +175,7 @@ def main(argv=None) -> int:
     with log.open("a") as handle, tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=args.step) as bar:
         for method, scenario, seed in todo:
             if scenario not in envs:
-                envs[scenario] = gym.make(SCENARIO_IDS[scenario], **env_kwargs)
+                envs[scenario] = gym.make(holo_env.scenario_env_id(scenario), **env_kwargs)
             row = {**run_episode(method, envs[scenario], scenario, seed), "env": env_key}
             handle.write(json.dumps(row) + "\n")
             handle.flush()

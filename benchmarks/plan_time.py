@@ -93,7 +93,7 @@ class Problem:
 
     def __init__(self, name: str, seed: int, device: str = "cpu"):
         self.name = name
-        self.env = gym.make(f"holo/{name.capitalize()}-v0")
+        self.env = gym.make(holo_env.scenario_env_id(name))
         self.obs, _ = self.env.reset(seed=seed)
         self.neighbours, self.sizes, picked = ten_neighbours(self.env, np.random.default_rng(seed))
         u = self.env.unwrapped

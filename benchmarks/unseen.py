@@ -139,9 +139,8 @@ def failure_tally(records: Sequence[dict]) -> str:
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in records:
         groups.setdefault((r["scenario"], r["manoeuvre"]), []).append(r)
-    for (scenario, manoeuvre), rs in sorted(groups.items(), key=lambda kv: (holo_env.UNSEEN_SCENARIOS.index(kv[0][0])
-                                                                             if kv[0][0] in holo_env.UNSEEN_SCENARIOS
-                                                                             else -1, kv[0][1])):
+    order = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS
+    for (scenario, manoeuvre), rs in sorted(groups.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])):
         kinds = Counter(f"{failure_kind(r)}: {r['detail']}" if r.get("detail") else failure_kind(r)
                         for r in rs if not r["success"])
         lines.append(f"| {scenario} | {manoeuvre} | {len(rs)} | {sum(r['success'] for r in rs)} | "

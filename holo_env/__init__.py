@@ -45,14 +45,17 @@ UNSEEN_ENV_IDS = {
 }
 
 
+# Every scenario name (the four and the held-out types) -> its registered single-scenario ID
+SCENARIO_ENV_IDS = {**{s: i for i, s in ENV_IDS.items() if s is not None},
+                    **{s[0]: i for i, s in UNSEEN_ENV_IDS.items() if len(s) == 1}}
+
+
 def scenario_env_id(scenario: str) -> str:
-    """The registered single-scenario ID of a scenario name (the four and the held-out types):
+    """The registered single-scenario ID of a scenario name (``SCENARIO_ENV_IDS``):
     ``"intersection"`` -> ``"holo/Intersection-v0"``, ``"lane_drop"`` -> ``"holo/LaneDrop-v0"``."""
-    ids = {s: i for i, s in ENV_IDS.items() if s is not None}
-    ids.update({s[0]: i for i, s in UNSEEN_ENV_IDS.items() if len(s) == 1})
-    if scenario not in ids:
-        raise ValueError(f"unknown scenario {scenario!r}; valid names are {list(ids)}")
-    return ids[scenario]
+    if scenario not in SCENARIO_ENV_IDS:
+        raise ValueError(f"unknown scenario {scenario!r}; valid names are {list(SCENARIO_ENV_IDS)}")
+    return SCENARIO_ENV_IDS[scenario]
 
 
 def _register() -> None:
@@ -92,4 +95,4 @@ _preload_in_forkserver()
 __all__ = ["ENV_IDS", "PAPER_TRAFFIC_IDS", "UNSEEN_ENV_IDS", "SCENARIOS", "UNSEEN_SCENARIOS",
            "TRAFFIC_PROFILES", "EnvConfig", "RewardConfig", "HoloDrivingEnv", "LaneGraph",
            "LaneProjection", "MetaAction", "MetaActionConfig", "PlanningState", "meta_action_control",
-           "scenario_env_id"]
+           "SCENARIO_ENV_IDS", "scenario_env_id"]

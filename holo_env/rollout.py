@@ -13,7 +13,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import holo_env  # noqa: F401  (registers the env IDs)
+from holo_env import scenario_env_id  # (importing holo_env registers the env IDs)
 from holo_env.config import SCENARIOS
 from holo_env.geometry import HALF_WHEELBASE, wrap_to_pi
 
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
 
     fig, axes = plt.subplots(2, len(SCENARIOS), figsize=(4 * len(SCENARIOS), 8))
     for col, name in enumerate(SCENARIOS):
-        env = gym.make(f"holo/{name.capitalize()}-v0", render_mode="rgb_array")
+        env = gym.make(scenario_env_id(name), render_mode="rgb_array")
         obs, info = env.reset(seed=args.seed)
         total, snapshot = 0.0, None
         for t in range(env.unwrapped.max_steps):

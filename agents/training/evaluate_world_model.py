@@ -134,7 +134,7 @@ def main(argv=None) -> None:
     for name in holo_env.SCENARIOS:
         config = replace(WorldModelTrainConfig(), episodes=args.episodes, seed=args.seed, prior=args.prior)
         env_kwargs = {"traffic_profile": args.traffic_profile} if args.traffic_profile else {}
-        data = collect(config, env_id=f"holo/{name.capitalize()}-v0", env_kwargs=env_kwargs)
+        data = collect(config, env_id=holo_env.scenario_env_id(name), env_kwargs=env_kwargs)
         errors = horizon_errors(net, data)
         for predictor in ("model", "shift", "copy"):
             lines.append(f"| {name} | {predictor} | " + " | ".join(f"{e:.4f}" for e in errors[predictor]) + " |")

@@ -176,12 +176,12 @@ def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarr
             "scenario": np.asarray(scenario), "traffic_profile": np.asarray(traffic)}
 
 
-def evaluate_learner(model, episodes: int, pairs=(("straight", "default"), ("merge", "default"),
-                                                  ("roundabout", "default"), ("intersection", "default"))
-                     ) -> dict[str, float]:
+def evaluate_learner(model, episodes: int, pairs=None) -> dict[str, float]:
     """Success rate of the greedy learner on the held-out episodes of each ``(scenario, profile)``
-    pair, keyed by ``eval_key``."""
+    pair (default: the four on the default profile), keyed by ``eval_key``."""
     from agents.training.evaluate import run_episodes
+
+    pairs = pairs or [(name, "default") for name in holo_env.SCENARIOS]
 
     policy = lambda obs, rng: int(model.predict(obs, deterministic=True)[0])  # noqa: E731
     return {eval_key(name, profile): run_episodes(policy, name, episodes, EVAL_SEED,
