@@ -100,16 +100,14 @@ def _data_files(specs) -> list[Path]:
 def _read(files: list[dict]) -> tuple[dict[str, np.ndarray], np.ndarray, list[int]]:
     """The concatenated observations and labels of the data files ``files`` (``path`` each), and
     each file's number of states."""
-    from agents.training.train_dagger import OBSERVATION_KEYS
+    from agents.training.train_dagger import OBSERVATION_KEYS, labelled_states
 
     parts = []
     for entry in files:
-        try:
-            with np.load(entry["path"]) as data:
-                parts.append({key: data[key] for key in (*OBSERVATION_KEYS, "label")})
-        except (OSError, ValueError, EOFError, KeyError) as error:
-            raise ValueError(f"demonstration file {entry['path']} is not a whole DAgger data file "
-                             f"({type(error).__name__}: {error})") from error
+        arrays = labelled_states(Path(entry["path"]))
+        if arrays is None:
+            raise ValueError(f"demonstration file {entry['path']} is not a whole DAgger data file")
+        parts.append(arrays)
     observations = {key: np.concatenate([p[key] for p in parts]) for key in OBSERVATION_KEYS}
     return observations, np.concatenate([p["label"] for p in parts]), [len(p["label"]) for p in parts]
 

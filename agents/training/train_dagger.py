@@ -215,15 +215,23 @@ def data_files(spec: str) -> list[Path]:
     return files
 
 
+def labelled_states(file: Path) -> dict[str, np.ndarray] | None:
+    """The observations and labels of one DAgger data file; None if it is not a whole one."""
+    arrays = _load_npz(file)
+    if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
+        return None
+    return {k: arrays[k] for k in (*OBSERVATION_KEYS, "label")}
+
+
 def load_data(specs) -> list[dict[str, np.ndarray]]:
     """The observations and labels of the DAgger data sets ``specs`` (``data_files``), one dict per file."""
     data = []
     for spec in specs:
         for file in data_files(spec):
-            arrays = _load_npz(file)
-            if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
+            arrays = labelled_states(file)
+            if arrays is None:
                 raise SystemExit(f"{file} is not a whole DAgger data file")
-            data.append({k: arrays[k] for k in (*OBSERVATION_KEYS, "label")})
+            data.append(arrays)
     return data
 
 
