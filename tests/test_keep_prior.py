@@ -194,11 +194,11 @@ def test_calibrate_q_head_floors_alpha_where_the_returns_do_not_identify_it(demo
 @pytest.mark.slow
 def test_calibrate_q_runs_once_before_the_first_gradient_step_and_is_kept_on_resume(demo_run, tmp_path):
     out = tmp_path / "calibrated"
-    config = fine_tuning(out, demo_run, calibrate_q=True, total_steps=400, checkpoint_every=400, learning_starts=300,
+    config = fine_tuning(out, demo_run, calibrate_q=0.5, total_steps=400, checkpoint_every=400, learning_starts=300,
                          learning_rate=1e-5)
     model = train(config, progress_bar=False)
     assert isinstance(model, KeepPriorDQN) and model.keeper is None and model.q_calibration["states"] > 0
     assert agreement_with_init(model, out) > KEEPS  # the calibration itself changes no greedy action
-    resumed = train(fine_tuning(out, demo_run, calibrate_q=True, total_steps=500, checkpoint_every=400,
+    resumed = train(fine_tuning(out, demo_run, calibrate_q=0.5, total_steps=500, checkpoint_every=400,
                                 learning_starts=300, learning_rate=1e-5), resume=True, progress_bar=False)
     assert resumed.q_calibration == model.q_calibration  # not calibrated a second time

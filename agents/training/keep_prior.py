@@ -233,17 +233,9 @@ def monte_carlo_returns(rewards: np.ndarray, episode_ends: np.ndarray, gamma: fl
     return returns, complete
 
 
-MIN_MEDIAN_GAP = 0.5
-"""[Q units] the calibrated Q-values' median lead of the greedy action over the next (alpha's floor): the
-returns of a prior's own roll-outs hardly identify alpha (it takes few other actions), and a ranking
-closer than a few TD updates move the values would be lost at once (alpha 5e-4 on a short run: agreement
-0.57 after 100 updates at 1e-5)"""
-
-
 @torch.no_grad()
 def calibrate_q_head(q_net, observations: dict[str, torch.Tensor], actions: torch.Tensor, returns: torch.Tensor,
-                     ridge: float = 1e-3, min_median_gap: float = MIN_MEDIAN_GAP,
-                     batch_size: int = 1024) -> dict[str, float]:
+                     min_median_gap: float, ridge: float = 1e-3, batch_size: int = 1024) -> dict[str, float]:
     """Rescale a cross-entropy prior's last layer into Q-values of the returns, greedy actions unchanged.
 
     The logits ``z(s, a) = w_a . h(s) + b_a`` of the last linear layer on the features ``h`` become
@@ -251,7 +243,9 @@ def calibrate_q_head(q_net, observations: dict[str, torch.Tensor], actions: torc
     ``(alpha, v, c)`` the ridge least-squares fit of ``Q(s_t, a_t)`` to the Monte-Carlo returns ``G_t``:
     the centred logits carry the action ranking (any ``alpha > 0`` keeps every argmax), ``v . h + c``
     the state's value. ``alpha`` is at least the value that gives the greedy action a median lead of
-    ``min_median_gap`` (then ``v, c`` are refitted with it; ``floored``).
+    ``min_median_gap`` (then ``v, c`` are refitted with it; ``floored``): the returns of a prior's own
+    roll-outs hardly identify ``alpha`` (it takes few other actions: ``alpha_fit`` -4e-5 on 4,839 states
+    of the paper profile), and a ranking closer than a few TD updates move the values is lost at once.
 
     :param q_net: SB3's ``QNetwork`` (its ``q_net`` a ``Sequential`` ending in ``Linear(H, A)``),
         changed in place; ``observations``: the Dict observation ``(N, ...)``; ``actions``: ``(N,)``
@@ -321,9 +315,9 @@ class KeepPriorDQN(DQN):
     SB3's DQN update). Saved and loaded as a plain DQN zip (``DQN.load`` reads it); ``keeper`` is
     not saved: the run's demonstration record gives it back on ``--resume``."""
 
-    def __init__(self, *args, keeper: PriorKeeper | None = None, calibrate_q: bool = False, **kwargs):
+    def __init__(self, *args, keeper: PriorKeeper | None = None, calibrate_q: float = 0.0, **kwargs):
         self.keeper = keeper
-        # --calibrate-q: before the first gradient step, once per run (saved: a resumed run is calibrated)
+        # --calibrate-q GAP: before the first gradient step, once per run (saved: a resumed run is calibrated)
         self.calibrate_q, self.q_calibration = calibrate_q, None
         super().__init__(*args, **kwargs)
 
@@ -334,7 +328,7 @@ class KeepPriorDQN(DQN):
         if len(returns) == 0:
             raise ValueError("--calibrate-q needs finished episodes in the replay buffer at the first gradient "
                              "step: raise --learning-starts")
-        self.q_calibration = calibrate_q_head(self.q_net, observations, actions, returns)
+        self.q_calibration = calibrate_q_head(self.q_net, observations, actions, returns, self.calibrate_q)
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         for key, value in self.q_calibration.items():
             self.logger.record(f"calibration/{key}", float(value))
