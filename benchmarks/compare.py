@@ -183,6 +183,10 @@ def main(argv=None) -> None:
     parser.add_argument("--setup", default=None,
                         help="only the MPPI methods' records of this planner setup (e.g. ours, paper); records "
                              "from before the named setups have none and are kept")
+    parser.add_argument("--models", nargs="+", default=None,
+                        help="only the learned methods' records of these model files (as the runs name them, e.g. "
+                             "models/prior_dagger.zip): one folder that several priors' runs wrote into; records "
+                             "without a model (vanilla MPPI, the expert) are kept")
     parser.add_argument("--title", default=None, help="heading of the report")
     parser.add_argument("--report", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
@@ -190,8 +194,11 @@ def main(argv=None) -> None:
     for log in logs:
         if not log.exists():
             parser.error(f"{log} does not exist: pass the --out folder of a benchmarks.evaluate run")
+    models = None if args.models is None else {Path(m).as_posix() for m in args.models}
+
     def of_setup(records):
-        return [r for r in records if args.setup is None or r.get("setup", args.setup) == args.setup]
+        return [r for r in records if (args.setup is None or r.get("setup", args.setup) == args.setup)
+                and (models is None or not r.get("model") or Path(r["model"]).as_posix() in models)]
 
     if args.methods:
         records = of_setup([r for log in logs for r in read_log(log)])

@@ -21,7 +21,7 @@ ROWS = ("Expert", "MPPI", "SAC", "Prior", "FHP", "SAC+MPPI", "FHP+MPPI", "HOLO-M
 PLANNING_ROWS = (*PLANNING_METHODS, "FHP+MPPI")  # the rows with a terminal-cost setting
 SETUP_ORDER = ("", "paper", "ours")  # rows of one method: by planner setup (agents.planning.setup) ...
 # ... then by how its prior was trained (agents.model_files.model_family)
-FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger pooled", "DAgger pooled+DAgger", "DAgger pooled+DAgger+DAgger",
+FAMILY_ORDER = ("BC", "DQN", "DAgger", "DAgger+DAgger", "DAgger pooled", "DAgger pooled+DAgger", "DAgger pooled+DAgger+DAgger",
                 "DAgger+DQN")
 
 

@@ -81,3 +81,12 @@ def test_the_methods_cli_pools_runs_and_refuses_a_method_it_does_not_have(tmp_pa
         main([str(tmp_path / "holo"), str(tmp_path / "mppi"), "--methods", "MPPI", "SAC"])
     with pytest.raises(SystemExit):  # three runs and no --methods
         main([str(tmp_path / "holo"), str(tmp_path / "mppi"), str(tmp_path / "holo")])
+
+
+def test_models_keeps_one_priors_records_of_a_folder_that_several_wrote_into(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in _two_methods()))
+    main([str(tmp_path / "run"), "--methods", "MPPI", "HOLO-MPPI", "--models", "./p1.zip",
+          "--report", str(tmp_path / "out.md")])
+    # p1.zip alone solves 0-31 of 40: 80.0, against MPPI's two sampler seeds (kept: no model) 55.0
+    assert "| intersection | 40 | 2 / 1 | 55.0 | 80.0 | +25.0 |" in (tmp_path / "out.md").read_text()
