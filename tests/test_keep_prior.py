@@ -14,8 +14,7 @@ from stable_baselines3 import DQN
 
 import holo_env  # noqa: F401 (registers the envs)
 from agents.training.common import TrainConfig, train
-from agents.training.keep_prior import (KeepPriorDQN, PriorKeeper, calibrate_q_head, large_margin_loss,
-                                        monte_carlo_returns, prepare_demonstrations)
+from agents.training.keep_prior import KeepPriorDQN, PriorKeeper, large_margin_loss, prepare_demonstrations
 from agents.training.train_dagger import OBSERVATION_KEYS
 
 INIT = str(Path(__file__).resolve().parent.parent / "models" / "prior_dagger.zip")
@@ -145,60 +144,3 @@ def test_a_resume_continues_the_steps_schedule_buffer_and_demonstrations(demo_ru
              extra=np.zeros(1))
     with pytest.raises(ValueError, match=r"iteration_0.npz changed since the run started"):
         train(fine_tuning(out, demo_run, keep_prior="margin", total_steps=600), resume=True, progress_bar=False)
-
-
-def test_monte_carlo_returns_restart_at_each_episode_end_and_mark_unfinished_tails():
-    rewards = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0], [4.0, 1.0]])
-    ends = np.array([[0, 0], [1, 0], [0, 1], [0, 0]], dtype=bool)
-    returns, complete = monte_carlo_returns(rewards, ends, gamma=0.5)
-    np.testing.assert_allclose(returns[:, 0], [1 + 0.5 * 2, 2, 3 + 0.5 * 4, 4])
-    np.testing.assert_allclose(returns[:3, 1], [1 + 0.5 + 0.25, 1 + 0.5, 1])
-    assert complete[:, 0].tolist() == [True, True, False, False]  # steps 2-3: their episode had not ended
-    assert complete[:, 1].tolist() == [True, True, True, False]
-
-
-def test_calibrate_q_head_keeps_every_greedy_action_and_fits_the_returns(demo_run):
-    q_net = DQN.load(INIT, device="cpu").policy.q_net
-    with np.load(demo_run / "data" / "iteration_0.npz") as data:
-        observations = {key: torch.as_tensor(data[key]) for key in OBSERVATION_KEYS}
-    with torch.no_grad():
-        before = q_net(observations)
-    actions = before.argmax(1)
-    # returns that a value of the state plus the logits' ranking explains, as the fit assumes
-    returns = 10.0 + 0.05 * (before.gather(1, actions[:, None]).squeeze(1) - before.mean(1)) \
-        + torch.as_tensor(np.random.default_rng(0).normal(0, 0.1, len(actions)), dtype=torch.float32)
-    stats = calibrate_q_head(q_net, observations, actions, returns, min_median_gap=0.0)
-    with torch.no_grad():
-        after = q_net(observations)
-    assert torch.equal(after.argmax(1), actions)
-    assert not stats["floored"] and 0.03 < stats["alpha"] < 0.07
-    assert stats["r2"] > stats["r2_logits"]
-    assert abs(float(after.gather(1, actions[:, None]).mean()) - float(returns.mean())) < 0.1  # the returns' scale
-    assert float(after.std()) < 0.2 * float(before.std())  # from logits' spread of ~28 to the returns'
-
-
-def test_calibrate_q_head_floors_alpha_where_the_returns_do_not_identify_it(demo_run):
-    q_net = DQN.load(INIT, device="cpu").policy.q_net
-    with np.load(demo_run / "data" / "iteration_0.npz") as data:
-        observations = {key: torch.as_tensor(data[key]) for key in OBSERVATION_KEYS}
-    with torch.no_grad():
-        actions = q_net(observations).argmax(1)
-    stats = calibrate_q_head(q_net, observations, actions, torch.full((len(actions),), 3.0), min_median_gap=0.5)
-    with torch.no_grad():
-        after = q_net(observations)
-    top2 = after.topk(2, dim=1).values
-    assert stats["floored"] and torch.equal(after.argmax(1), actions)
-    assert abs(float((top2[:, 0] - top2[:, 1]).median()) - 0.5) < 1e-3
-
-
-@pytest.mark.slow
-def test_calibrate_q_runs_once_before_the_first_gradient_step_and_is_kept_on_resume(demo_run, tmp_path):
-    out = tmp_path / "calibrated"
-    config = fine_tuning(out, demo_run, calibrate_q=0.5, total_steps=400, checkpoint_every=400, learning_starts=300,
-                         learning_rate=1e-5)
-    model = train(config, progress_bar=False)
-    assert isinstance(model, KeepPriorDQN) and model.keeper is None and model.q_calibration["states"] > 0
-    assert agreement_with_init(model, out) > KEEPS  # the calibration itself changes no greedy action
-    resumed = train(fine_tuning(out, demo_run, calibrate_q=0.5, total_steps=500, checkpoint_every=400,
-                                learning_starts=300, learning_rate=1e-5), resume=True, progress_bar=False)
-    assert resumed.q_calibration == model.q_calibration  # not calibrated a second time

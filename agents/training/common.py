@@ -94,10 +94,6 @@ class TrainConfig:
     keep_prior_margin: float = 0.8  # --keep-prior margin: l(a_E, a) for a != a_E [Q units], DQfD's 0.8
     keep_prior_decay_steps: int = 0  # [env steps] lambda falls linearly to 0 over these (0: constant, as in DQfD)
     keep_prior_batch_size: int = 256  # demonstration states per gradient step (DAgger's batch, train_dagger)
-    calibrate_q: float = 0.0
-    """DQN with --init: before the first gradient step, refit the init's last layer so that its Q-values are
-    Monte-Carlo returns of the roll-outs in the buffer, greedy actions unchanged, the greedy action's median lead
-    at least this [Q units] (keep_prior.calibrate_q_head); 0: no calibration"""
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self):
@@ -140,9 +136,8 @@ class TrainConfig:
         check_real("TrainConfig", "keep_prior_margin", self.keep_prior_margin, 0.0, 1e6)
         check_int("TrainConfig", "keep_prior_decay_steps", self.keep_prior_decay_steps, 0, 10**12)
         check_int("TrainConfig", "keep_prior_batch_size", self.keep_prior_batch_size, 1, 10**6)
-        check_real("TrainConfig", "calibrate_q", self.calibrate_q, 0.0, 1e6, unit="[Q units] (0: no calibration)")
-        if (self.keep_prior or self.demo_data or self.calibrate_q) and not (self.algorithm == "dqn" and self.init):
-            name = "keep_prior" if self.keep_prior else "demo_data" if self.demo_data else "calibrate_q"
+        if (self.keep_prior or self.demo_data) and not (self.algorithm == "dqn" and self.init):
+            name = "keep_prior" if self.keep_prior else "demo_data"
             raise ValueError(f"TrainConfig.{name} needs a DQN run from a prior (--init PRIOR.zip), got algorithm "
                              f"{self.algorithm!r} and init {self.init!r}")
         if self.keep_prior and not self.demo_data:
@@ -199,8 +194,6 @@ def make_model(config: TrainConfig, env):
                     target_update_interval=config.target_update_interval, **common)
         if config.init:
             model.policy.load_state_dict(initial_prior(config).policy.state_dict())
-        if config.calibrate_q:
-            model.calibrate_q = config.calibrate_q  # a KeepPriorDQN (dqn_class)
         return model
     if config.init:
         raise ValueError("TrainConfig.init is for DQN priors only")
@@ -209,13 +202,12 @@ def make_model(config: TrainConfig, env):
 
 
 def dqn_class(config: TrainConfig):
-    """SB3's DQN, or with ``--keep-prior`` / ``--calibrate-q`` its subclass that adds the keep-prior term
-    and the calibration (``KeepPriorDQN``)."""
+    """SB3's DQN, or with ``--keep-prior`` its subclass that adds the keep-prior term (``KeepPriorDQN``)."""
     from stable_baselines3 import DQN
 
     from agents.training.keep_prior import KeepPriorDQN
 
-    return KeepPriorDQN if config.keep_prior or config.calibrate_q else DQN
+    return KeepPriorDQN if config.keep_prior else DQN
 
 
 def check_network(owner: str, network: NetworkConfig) -> None:

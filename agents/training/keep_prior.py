@@ -213,136 +213,21 @@ class PriorKeeper:
         return large_margin_loss(q, self.demos.labels[index].to(device), self.margin).mean()
 
 
-def monte_carlo_returns(rewards: np.ndarray, episode_ends: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """The discounted return to the end of its episode of every transition of a replay buffer's rows.
-
-    :param rewards: ``(T, E)`` rewards of ``T`` steps of ``E`` envs, in the order collected;
-        ``episode_ends``: ``(T, E)`` True where the step ended its episode (terminated or truncated);
-        ``gamma``: the discount. :return: ``(returns (T, E), complete (T, E))``: ``complete`` False on
-        the steps after each env's last episode end, whose episode had not ended (their return unknown).
-    """
-    returns = np.zeros(rewards.shape, dtype=np.float64)
-    following = np.zeros(rewards.shape[1])
-    complete = np.zeros(rewards.shape, dtype=bool)
-    ended = np.zeros(rewards.shape[1], dtype=bool)  # an episode end lies at or after this step
-    for t in range(len(rewards) - 1, -1, -1):
-        ended |= episode_ends[t].astype(bool)
-        following = np.where(episode_ends[t], 0.0, following)
-        following = rewards[t] + gamma * following
-        returns[t], complete[t] = following, ended
-    return returns, complete
-
-
-@torch.no_grad()
-def calibrate_q_head(q_net, observations: dict[str, torch.Tensor], actions: torch.Tensor, returns: torch.Tensor,
-                     min_median_gap: float, ridge: float = 1e-3, batch_size: int = 1024) -> dict[str, float]:
-    """Rescale a cross-entropy prior's last layer into Q-values of the returns, greedy actions unchanged.
-
-    The logits ``z(s, a) = w_a . h(s) + b_a`` of the last linear layer on the features ``h`` become
-    ``Q(s, a) = alpha (z(s, a) - mean_a' z(s, a')) + v . h(s) + c``, still a linear layer on ``h``, with
-    ``(alpha, v, c)`` the ridge least-squares fit of ``Q(s_t, a_t)`` to the Monte-Carlo returns ``G_t``:
-    the centred logits carry the action ranking (any ``alpha > 0`` keeps every argmax), ``v . h + c``
-    the state's value. ``alpha`` is at least the value that gives the greedy action a median lead of
-    ``min_median_gap`` (then ``v, c`` are refitted with it; ``floored``): the returns of a prior's own
-    roll-outs hardly identify ``alpha`` (it takes few other actions: ``alpha_fit`` -4e-5 on 4,839 states
-    of the paper profile), and a ranking closer than a few TD updates move the values is lost at once.
-
-    :param q_net: SB3's ``QNetwork`` (its ``q_net`` a ``Sequential`` ending in ``Linear(H, A)``),
-        changed in place; ``observations``: the Dict observation ``(N, ...)``; ``actions``: ``(N,)``
-        the actions taken; ``returns``: ``(N,)`` their returns ``G_t``.
-    :return: ``alpha`` (and the fit's ``alpha_fit``, ``floored``), ``c``, ``median_gap`` [Q units], the
-        fit's ``r2`` and the raw logits' ``r2_logits`` (as ``G ~ a z + b``), ``states``."""
-    device = next(q_net.parameters()).device
-    hidden = []
-    for i in range(0, len(actions), batch_size):
-        batch = {key: value[i:i + batch_size].to(device) for key, value in observations.items()}
-        hidden.append(q_net.q_net[:-1](q_net.extract_features(batch, q_net.features_extractor)).double())
-    hidden = torch.cat(hidden)  # (N, H)
-    last = q_net.q_net[-1]
-    weight, bias = last.weight.double(), last.bias.double()  # (A, H), (A,)
-    logits = hidden @ weight.T + bias  # (N, A)
-    taken = actions.long().to(device)[:, None]
-    centred = (logits - logits.mean(dim=1, keepdim=True)).gather(1, taken).squeeze(1)  # (N,)
-    returns = returns.double().to(device)
-    ones = torch.ones_like(centred)[:, None]
-
-    def ridge_fit(design: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        penalty = ridge * len(target) * torch.eye(design.shape[1], dtype=design.dtype, device=device)
-        penalty[-1, -1] = 0.0  # the last column, the constant, is not shrunk
-        return torch.linalg.solve(design.T @ design + penalty, design.T @ target)
-
-    solution = ridge_fit(torch.cat([centred[:, None], hidden, ones], dim=1), returns)
-    alpha_fit = float(solution[0])
-    top2 = logits.topk(2, dim=1).values
-    alpha_min = min_median_gap / float((top2[:, 0] - top2[:, 1]).median().clamp(min=1e-6))
-    alpha, value, constant = solution[0], solution[1:-1], solution[-1]
-    if alpha_fit < alpha_min:
-        alpha = torch.tensor(alpha_min, dtype=torch.float64, device=device)
-        rest = ridge_fit(torch.cat([hidden, ones], dim=1), returns - alpha * centred)
-        value, constant = rest[:-1], rest[-1]
-
-    def r2(prediction: torch.Tensor) -> float:
-        return float(1 - ((returns - prediction) ** 2).sum() / ((returns - returns.mean()) ** 2).sum().clamp(min=1e-12))
-
-    raw = torch.cat([logits.gather(1, taken), ones], dim=1)
-    raw_fit = raw @ torch.linalg.lstsq(raw, returns[:, None]).solution.squeeze(1)
-    last.weight.copy_((alpha * (weight - weight.mean(dim=0)) + value[None, :]).to(last.weight.dtype))
-    last.bias.copy_((alpha * (bias - bias.mean()) + constant).to(last.bias.dtype))
-    return {"alpha": float(alpha), "alpha_fit": alpha_fit, "floored": alpha_fit < alpha_min,
-            "median_gap": float(alpha) * float((top2[:, 0] - top2[:, 1]).median()), "c": float(constant),
-            "states": len(returns), "r2": r2(alpha * centred + hidden @ value + constant), "r2_logits": r2(raw_fit)}
-
-
-def buffer_returns(buffer, gamma: float) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
-    """The filled rows of SB3's ``DictReplayBuffer`` as ``(observations (N, ...), actions (N,), returns (N,))``,
-    only the transitions whose episode ended in the buffer (``monte_carlo_returns``)."""
-    rows = buffer.buffer_size if buffer.full else buffer.pos
-    if buffer.full:  # the oldest row is at pos: roll it to the front, so time runs down the rows
-        order = np.roll(np.arange(rows), -buffer.pos)
-    else:
-        order = np.arange(rows)
-    ends = np.logical_or(buffer.dones[order], buffer.timeouts[order])
-    returns, complete = monte_carlo_returns(buffer.rewards[order], ends, gamma)
-    keep = complete.reshape(-1)
-    observations = {key: torch.as_tensor(value[order].reshape(-1, *value.shape[2:])[keep])
-                    for key, value in buffer.observations.items()}
-    actions = torch.as_tensor(buffer.actions[order].reshape(-1)[keep])
-    return observations, actions, torch.as_tensor(returns.reshape(-1)[keep])
-
-
 class KeepPriorDQN(DQN):
     """SB3's DQN whose every gradient step adds ``keeper``'s term to the TD loss (``keeper`` None:
     SB3's DQN update). Saved and loaded as a plain DQN zip (``DQN.load`` reads it); ``keeper`` is
     not saved: the run's demonstration record gives it back on ``--resume``."""
 
-    def __init__(self, *args, keeper: PriorKeeper | None = None, calibrate_q: float = 0.0, **kwargs):
+    def __init__(self, *args, keeper: PriorKeeper | None = None, **kwargs):
         self.keeper = keeper
-        # --calibrate-q GAP: before the first gradient step, once per run (saved: a resumed run is calibrated)
-        self.calibrate_q, self.q_calibration = calibrate_q, None
         super().__init__(*args, **kwargs)
-
-    def calibrate(self) -> dict[str, float]:
-        """``calibrate_q_head`` on the replay buffer's finished episodes (the init's roll-outs at
-        ``learning_starts``), the target network copied: the TD targets start on the returns' scale."""
-        observations, actions, returns = buffer_returns(self.replay_buffer, self.gamma)
-        if len(returns) == 0:
-            raise ValueError("--calibrate-q needs finished episodes in the replay buffer at the first gradient "
-                             "step: raise --learning-starts")
-        self.q_calibration = calibrate_q_head(self.q_net, observations, actions, returns, self.calibrate_q)
-        self.q_net_target.load_state_dict(self.q_net.state_dict())
-        for key, value in self.q_calibration.items():
-            self.logger.record(f"calibration/{key}", float(value))
-        return self.q_calibration
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "keeper"]
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """SB3's ``DQN.train`` (1-step TD target from the target network, Huber loss, gradient norm
-        clipped) with ``keeper.weight_at(num_timesteps) * keeper.loss`` added; with ``calibrate_q``,
-        the first call calibrates the Q head first (``calibrate``)."""
-        if self.calibrate_q and self.q_calibration is None:
-            print(f"calibrated the init's logits to returns: {self.calibrate()}")
+        clipped) with ``keeper.weight_at(num_timesteps) * keeper.loss`` added."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         weight = self.keeper.weight_at(self.num_timesteps) if self.keeper is not None else 0.0
