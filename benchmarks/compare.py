@@ -196,12 +196,12 @@ def main(argv=None) -> None:
             parser.error(f"{log} does not exist: pass the --out folder of a benchmarks.evaluate run")
     models = None if args.models is None else {Path(m).as_posix() for m in args.models}
 
-    def of_setup(records):
+    def selected(records):
         return [r for r in records if (args.setup is None or r.get("setup", args.setup) == args.setup)
                 and (models is None or not r.get("model") or Path(r["model"]).as_posix() in models)]
 
     if args.methods:
-        records = of_setup([r for log in logs for r in read_log(log)])
+        records = selected([r for log in logs for r in read_log(log)])
         try:
             table = method_table(records, *args.methods, args.cost)
         except ValueError as error:
@@ -216,7 +216,7 @@ def main(argv=None) -> None:
         if len(args.runs) != 2:
             parser.error("pass two runs (A and B), or --methods A B to compare two methods")
         labels = tuple(args.labels or (args.runs[0].name, args.runs[1].name))
-        runs_ab = [of_setup(read_log(log)) for log in logs]
+        runs_ab = [selected(read_log(log)) for log in logs]
         try:
             for records in runs_ab:
                 _one_setting_each(records)
