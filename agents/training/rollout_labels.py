@@ -131,7 +131,7 @@ class RolloutLabels:
                        "episodes": {}, "wall_time_s": 0.0}
         if resume and (self.out / "status.json").exists():
             self.status = json.loads((self.out / "status.json").read_text())
-            if self.status["episodes_done"]:
+            if self.data_path.exists():  # none until a state is labelled
                 with np.load(self.data_path) as data:
                     for key in self.rows:
                         self.rows[key] = list(data[key])
