@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.training import (common as training, rollout_labels, train_bc, train_dagger, train_prior, train_sac,
-                             train_world_model)
+from agents.training import common as training, train_bc, train_dagger, train_prior, train_sac, train_world_model
 from agents.training.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
 from agents.networks.policy import NetworkConfig
 from agents.training.ship import reconstructed_command
@@ -23,7 +22,6 @@ PARSERS = {
     "agents.training.train_bc": train_bc.make_parser,
     "agents.training.train_dagger": train_dagger.make_parser,
     "agents.training.train_world_model": train_world_model.make_parser,
-    "agents.training.rollout_labels": rollout_labels.make_parser,
 }
 MAINS = {
     "agents.training.train_prior": lambda argv: training.main("dqn", train_prior.__doc__, argv),
@@ -31,7 +29,6 @@ MAINS = {
     "agents.training.train_bc": train_bc.main,
     "agents.training.train_dagger": train_dagger.main,
     "agents.training.train_world_model": train_world_model.main,
-    "agents.training.rollout_labels": rollout_labels.main,
 }
 
 
@@ -149,13 +146,11 @@ def test_command_line_round_trip(config):
     ("agents.training.train_bc", train_bc.BCConfig(episodes=5, noise=0.0)),
     ("agents.training.train_dagger", train_dagger.DaggerConfig(episodes=8, beta_decay=0.7, out_dir="runs/d s1")),
     ("agents.training.train_world_model", train_world_model.WorldModelTrainConfig(prior="p.zip", updates=7)),
-    ("agents.training.rollout_labels", rollout_labels.RolloutLabelConfig(episodes=9, scenarios=("roundabout",) * 2,
-                                                                         weight=2.5, out_dir="runs/r s0")),
 ])
 def test_cli_command_line_round_trip(module, config):
     if module == "agents.training.train_world_model":
         command = train_world_model.command_line(config)
-    elif module in ("agents.training.train_bc", "agents.training.train_dagger", "agents.training.rollout_labels"):
+    elif module in ("agents.training.train_bc", "agents.training.train_dagger"):
         command = command_line(module, asdict(config), type(config)())
     else:  # what agents.training.ship records for a run whose config.json has no command
         command = reconstructed_command(asdict(config))

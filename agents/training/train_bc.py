@@ -82,20 +82,16 @@ def new_prior(env, seed: int, learning_rate: float, network: NetworkConfig = Net
 
 
 def fit_labels(model, observations: dict[str, np.ndarray], labels: np.ndarray, epochs: int, batch_size: int,
-               optimiser: torch.optim.Optimizer, generator: torch.Generator, desc: str = "epochs",
-               weights: np.ndarray | None = None) -> list[dict]:
+               optimiser: torch.optim.Optimizer, generator: torch.Generator, desc: str = "epochs") -> list[dict]:
     """Cross-entropy of ``model``'s Q-values (as logits) on meta-action labels, ``epochs`` passes.
 
-    :param observations: the Dict observation's arrays, each ``(N, ...)``; ``labels``: ``(N,)``;
-        ``weights``: ``(N,)`` each state's weight in the loss (None: all 1; a batch's loss is
-        ``sum w_i CE_i / sum w_i``).
+    :param observations: the Dict observation's arrays, each ``(N, ...)``; ``labels``: ``(N,)``.
     :return: per epoch ``{"epoch", "loss", "accuracy"}``. The target network is synced at the end
         and exploration switched off, so the model acts greedily as saved.
     """
     q_net = model.policy.q_net
     data = {k: torch.as_tensor(v) for k, v in observations.items()}
     target = torch.as_tensor(labels)
-    weight = None if weights is None else torch.as_tensor(weights, dtype=torch.float32)
     history = []
     for epoch in tqdm(range(epochs), desc=desc, file=sys.stderr, leave=False):
         order = torch.randperm(len(target), generator=generator)
@@ -104,11 +100,7 @@ def fit_labels(model, observations: dict[str, np.ndarray], labels: np.ndarray, e
             idx = order[i:i + batch_size]
             batch = model.policy.obs_to_tensor({k: v[idx].numpy() for k, v in data.items()})[0]
             logits = q_net(batch)
-            if weight is None:
-                loss = torch.nn.functional.cross_entropy(logits, target[idx])
-            else:
-                w = weight[idx]
-                loss = (w * torch.nn.functional.cross_entropy(logits, target[idx], reduction="none")).sum() / w.sum()
+            loss = torch.nn.functional.cross_entropy(logits, target[idx])
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -216,13 +216,11 @@ def data_files(spec: str) -> list[Path]:
 
 
 def labelled_states(file: Path) -> dict[str, np.ndarray] | None:
-    """The observations, labels and weights of one DAgger data file (``weight``: the file's own,
-    e.g. ``agents.training.rollout_labels``', else 1 per state); None if it is not a whole one."""
+    """The observations and labels of one DAgger data file; None if it is not a whole one."""
     arrays = _load_npz(file)
     if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
         return None
-    weight = arrays.get("weight", np.ones(len(arrays["label"]), np.float32))
-    return {**{k: arrays[k] for k in (*OBSERVATION_KEYS, "label")}, "weight": weight}
+    return {k: arrays[k] for k in (*OBSERVATION_KEYS, "label")}
 
 
 def load_data(specs) -> list[dict[str, np.ndarray]]:
@@ -341,10 +339,9 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
         labels = np.concatenate([d["label"] for d in data + extra])
-        weights = np.concatenate([d.get("weight", np.ones(len(d["label"]), np.float32)) for d in data + extra])
         epochs = max(1, round(config.updates / math.ceil(len(labels) / config.batch_size)))
         fit = fit_labels(model, observations, labels, epochs, config.batch_size, optimiser, generator,
-                         desc=f"iteration {i} epochs", weights=None if np.all(weights == 1) else weights)
+                         desc=f"iteration {i} epochs")
         check_fit(model, fit, i, run)
         write_atomically(run.model_path(i), model.save)
         evaluation = evaluate_learner(model, config.eval_episodes, config.evaluated()) if config.eval_episodes else {}
