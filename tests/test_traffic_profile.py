@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -13,7 +13,7 @@ import pytest
 
 import holo_env
 
-FIXTURE = Path(__file__).parent / "data" / "default_traffic_episodes.json"
+FIXTURE = Path(__file__).parent / "data" / "default_traffic_episodes.npz"
 RECORD_STEPS = 40  # 8 s per episode: long enough for traffic to reach the junctions
 # (env id, seed, driver): "brake" stops the ego at once, so the traffic runs the whole record on its
 # own; "meta" drives meta-actions drawn from the seed, so the ego also meets the traffic.
@@ -21,51 +21,116 @@ RECORDED = [(env_id, seed, driver)
             for env_id in ("holo/Straight-v0", "holo/Merge-v0", "holo/Roundabout-v0", "holo/Intersection-v0")
             for seed, driver in ((0, "brake"), (1, "meta"), (2, "brake"), (3, "meta"), (11, "meta"))] + [
     ("holo/MultiScenario-v0", seed, "meta") for seed in (5, 6, 7, 8)]
+# What a recorded episode may differ by on another CPU. numpy's SIMD kernels (AVX-512 against AVX2)
+# round trigonometry in the last bit, and 40 steps of traffic carry that on: measured on one AMD EPYC
+# with AVX-512, both paths (NPY_DISABLE_CPU_FEATURES), the largest difference of a vehicle's position
+# or speed was below 1e-12 m and no pixel of any image differed (docs/environment.md, "Recorded episodes").
+# A real change of the traffic moves a vehicle by centimetres within the record.
+STATE_ATOL = 1e-6  # [m, rad, m/s]
+OBSERVATION_ATOL = 1e-5  # the kinematics and goal observations (float32, scaled to [-1, 1])
+PIXELS_ALLOWED = 8  # per image of 6400: an edge pixel a last-bit shift may move across a border
 
 
-def record_episode(env_id: str, seed: int, driver: str, **kwargs) -> dict:
-    """An episode's digest: every vehicle's exact state and every reward, flag and observation, step by step."""
+def record_episode(env_id: str, seed: int, driver: str, **kwargs) -> dict[str, np.ndarray]:
+    """An episode's record, step by step: every vehicle's ``[x, y, heading, speed, crashed]``
+    (``vehicles``, rows of all steps one after the other, ``counts`` per step), every observation,
+    reward and flag (``terminated``, ``truncated``)."""
     env = gym.make(env_id, **kwargs)
     u = env.unwrapped
     obs, info = env.reset(seed=seed)
-    digest = hashlib.sha256()
     rng = np.random.default_rng(seed)
+    frames = {key: [] for key in ("kinematics", "image", "goal", "vehicles", "counts")}
 
     def add_state(obs) -> None:
-        for key in sorted(obs):
-            digest.update(np.ascontiguousarray(obs[key]).tobytes())
-        for v in u.road.vehicles:
-            digest.update(np.array([*v.position, v.heading, v.speed, float(v.crashed)], dtype=np.float64).tobytes())
-        digest.update(str(len(u.road.vehicles)).encode())
+        for key in ("kinematics", "image", "goal"):
+            frames[key].append(np.array(obs[key]))
+        rows = [[*v.position, v.heading, v.speed, float(v.crashed)] for v in u.road.vehicles]
+        frames["vehicles"].append(np.array(rows, dtype=np.float64).reshape(-1, 5))
+        frames["counts"].append(len(rows))
 
     add_state(obs)
-    steps, rewards, end = 0, [], "running"
-    for steps in range(1, RECORD_STEPS + 1):
+    rewards, flags = [], []
+    for _ in range(RECORD_STEPS):
         if driver == "brake":
             action = np.array([-min(5.0, max(u.ego.speed, 0.0) / 0.2), 0.0])  # to a stop, never reversing
         else:
             action = u.meta_action_control(int(rng.choice([1, 1, 3, 4, 0, 2])))
         obs, reward, terminated, truncated, info = env.step(action)
         add_state(obs)
-        digest.update(np.array([reward, terminated, truncated], dtype=np.float64).tobytes())
-        rewards.append(float(reward))
+        rewards.append(reward)
+        flags.append((terminated, truncated))
         if terminated or truncated:
-            end = "terminated" if terminated else "truncated"
             break
-    record = {"env_id": env_id, "seed": seed, "driver": driver, "scenario": info["scenario"], "steps": steps,
-              "end": end, "vehicles": len(u.road.vehicles), "return": round(sum(rewards), 9),
-              "ego": [round(float(x), 6) for x in u.ego_state()], "sha256": digest.hexdigest()}
     env.close()
+    record = {key: np.stack(frames[key]) for key in ("kinematics", "image", "goal")}
+    record["image"] = record["image"][:, 0]
+    record.update(vehicles=np.concatenate(frames["vehicles"]), counts=np.array(frames["counts"]),
+                  rewards=np.array(rewards, dtype=np.float64), flags=np.array(flags, dtype=bool),
+                  scenario=np.array(info["scenario"]))
     return record
 
 
-def test_default_profile_is_bit_identical_to_the_recorded_episodes():
-    """Every recorded episode (taken from the env before the profiles existed) is replayed exactly."""
-    expected = json.loads(FIXTURE.read_text())["episodes"]
+def load_recorded() -> list[dict[str, np.ndarray]]:
+    """The fixture's episodes, in ``RECORDED``'s order."""
+    with np.load(FIXTURE) as data:
+        return [{key.split("/", 1)[1]: data[key] for key in data.files if key.startswith(f"{i}/")}
+                for i in range(len(RECORDED))]
+
+
+def differences(got: dict, want: dict) -> str | None:
+    """What ``got`` differs from ``want`` by beyond the tolerances, or ``None``."""
+    for key in ("scenario", "counts", "flags"):
+        if got[key].shape != want[key].shape or not np.array_equal(got[key], want[key]):
+            return f"{key}: {got[key].tolist()} against {want[key].tolist()}"
+    if not np.array_equal(got["vehicles"][:, 4], want["vehicles"][:, 4]):
+        return "a vehicle crashed at another step"
+    checks = (("vehicles", STATE_ATOL), ("rewards", STATE_ATOL), ("kinematics", OBSERVATION_ATOL), ("goal", OBSERVATION_ATOL))
+    for key, atol in checks:
+        error = np.abs(got[key] - want[key]).max(initial=0.0)
+        if not error <= atol:
+            return f"{key}: differs by up to {error:.3g} (allowed {atol:g})"
+    pixels = (got["image"] != want["image"]).reshape(len(got["image"]), -1).sum(axis=1)
+    if pixels.max(initial=0) > PIXELS_ALLOWED:
+        return f"image: up to {pixels.max()} pixels differ in one frame (allowed {PIXELS_ALLOWED})"
+    return None
+
+
+def test_default_profile_replays_the_recorded_episodes():
+    """Every recorded episode (taken from the env before the profiles existed) is replayed to the tolerances."""
+    expected = load_recorded()
     assert len(expected) == len(RECORDED)
-    for want in expected:
-        got = record_episode(want["env_id"], want["seed"], want["driver"])
-        assert got == want, f"{want['env_id']} seed {want['seed']}: the default profile changed"
+    for (env_id, seed, driver), want in zip(RECORDED, expected):
+        problem = differences(record_episode(env_id, seed, driver), want)
+        assert problem is None, f"{env_id} seed {seed}: the default profile changed ({problem})"
+
+
+@pytest.mark.parametrize("change", ["idm", "vehicle"])
+def test_a_real_change_of_the_traffic_fails_the_replay(change, monkeypatch):
+    """The tolerances leave room for last-bit rounding only: IDM's time headway 1.5 -> 1.6 s, or one
+    vehicle more, is caught."""
+    index = 3  # Straight, meta-actions: the ego meets the traffic
+    env_id, seed, driver = RECORDED[index]
+    kwargs = {}
+    if change == "idm":
+        kwargs["behaviour"] = {"time_wanted": (1.6, 1.6)}  # the same random draws as the default's (1.5, 1.5)
+    else:
+        import holo_env.scenarios.straight as straight
+
+        count = straight.traffic_count
+        monkeypatch.setattr(straight, "traffic_count", lambda *args: count(*args) + 1)
+    problem = differences(record_episode(env_id, seed, driver, **kwargs), load_recorded()[index])
+    assert problem is not None and problem.startswith("vehicles" if change == "idm" else "counts"), problem
+
+
+@pytest.mark.slow
+def test_the_replay_holds_on_numpy_without_its_avx512_kernels():
+    """The same replay in a process where numpy uses its AVX2 kernels (on a CPU without AVX-512 this
+    is the plain path again): both SIMD paths are checked on any machine that has AVX-512."""
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": "AVX512_ICL AVX512_SKX AVX512F AVX512CD X86_V4"}
+    test = f"{Path(__file__)}::test_default_profile_replays_the_recorded_episodes"
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test],
+                         env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
 
 
 # ------------------------------------------------------------------ the paper profile
@@ -234,7 +299,7 @@ def test_main_road_traffic_gives_way_to_an_ego_against_priority_only_on_the_defa
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
-    FIXTURE.write_text(json.dumps({
-        "about": "Episodes of the default traffic profile, recorded by `python tests/test_traffic_profile.py "
-                 "--record` before the profiles existed; the default profile must replay them bit for bit.",
-        "episodes": [record_episode(*r) for r in RECORDED]}, indent=1) + "\n")
+    # the episodes as recorded before the profiles existed (a sha256 of their bits checked them at the
+    # change from digests to values: docs/environment.md, "Recorded episodes")
+    arrays = {f"{i}/{key}": value for i, r in enumerate(RECORDED) for key, value in record_episode(*r).items()}
+    np.savez_compressed(FIXTURE, **arrays)
