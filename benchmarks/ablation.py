@@ -27,7 +27,7 @@ from benchmarks.compare import method_difference
 from benchmarks.records import DEFAULT_COST, read_log, report_header
 
 # the row folder of each extension (short, stable: folders of earlier runs keep their names)
-SLUGS = {"route prediction": "route", "goal-lane term": "goal_lane", "road distance": "road_distance",
+SLUGS = {"lane prediction": "lanes", "goal-lane term": "goal_lane", "road distance": "road_distance",
          "brake samples": "brake", "meta-action samples": "meta_samples", "goal branch at forks": "goal_branch",
          "control rate weight": "rate", "bounded g": "max_speedup"}
 METHOD_SLUGS = {"MPPI": "mppi", "HOLO-MPPI": "holo"}

@@ -31,7 +31,8 @@ straight / merge / roundabout / intersection).
 
 Planner-facing access (not in the observation): ``planning_state()`` (all of the following in
 one ``holo_env.PlanningState``), ``lane_graph``, ``ego_state()``, ``neighbour_states()``,
-``neighbour_paths(times)``, ``goal`` (world), ``scenario``.
+``goal`` (world), ``scenario``; and, privileged (the simulator's routes, the ablation's oracle
+only), ``privileged_route_paths(times)``.
 """
 
 from __future__ import annotations
@@ -217,24 +218,22 @@ class HoloDrivingEnv(gym.Env):
         sizes = np.array([[o.LENGTH, o.WIDTH] for o in others])
         return states, sizes
 
-    def neighbour_paths(self, times, braking: float = 0.0, reach: float | None = None) -> np.ndarray:
-        """``(T, M, G, 3)`` ``[px, py, psi]`` of the vehicles and obstacles of ``neighbour_states()``
-        (same order) at ``times`` ``(T,)`` [s] from now, each vehicle along its lanes and route at
-        constant speed and, with ``braking`` [m/s^2] > 0, braking to a stop (G = 2;
-        ``holo_env.prediction.predict_paths``). With ``reach`` [m], the vehicles that cannot come
-        within it of the ego at constant velocity (``predict_paths(near=)``)."""
+    def privileged_route_paths(self, times, braking: float = 0.0, reach: float | None = None) -> np.ndarray:
+        """**Privileged**: reads every vehicle's planned route and target lane from the simulator
+        (the ablation's oracle; no planner preset asks for it). ``(T, M, G, 3)`` ``[px, py, psi]`` of
+        the vehicles and obstacles of ``neighbour_states()`` (same order) at ``times`` ``(T,)`` [s]
+        from now, each vehicle along its route at constant speed and, with ``braking`` [m/s^2] > 0,
+        braking to a stop (G = 2; ``holo_env.prediction.predict_paths``). With ``reach`` [m], the
+        vehicles that cannot come within it of the ego at constant velocity (``predict_paths(near=)``)."""
         near = None if reach is None else (self.ego.position.copy(), float(reach))
         return predict_paths(self._others(), times, braking=braking, near=near)
 
-    def planning_state(self, prediction_times=None, braking: float = 0.0, reach: float | None = None) -> PlanningState:
-        """What a planner needs now, in one value: ego, neighbours and sizes, goal, lane graph;
-        with ``prediction_times`` ``(T,)`` [s] also the neighbours' paths along their routes
-        (``neighbour_paths(prediction_times, braking, reach)``)."""
+    def planning_state(self) -> PlanningState:
+        """What a planner needs now, in one value, observed only: ego, the other vehicles' poses,
+        speeds and sizes, goal, lane graph."""
         neighbours, sizes = self.neighbour_states()
-        paths = None if prediction_times is None else self.neighbour_paths(prediction_times, braking, reach)
         return PlanningState(self.ego_state(), neighbours, sizes, self.goal.copy(), self.lane_graph,
-                             self.config.meta_action, neighbour_paths=paths,
-                             goal_lane=self._require().goal_region[0])
+                             self.config.meta_action, goal_lane=self._require().goal_region[0])
 
     def _require(self) -> Scenario:
         if self._scenario is None:

@@ -17,7 +17,8 @@ from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConf
 
 @dataclass(frozen=True)
 class PlanningState:
-    """One planning moment (world frame, highway-env's: x right, y down).
+    """One planning moment (world frame, highway-env's: x right, y down): what a car observes
+    (poses, speeds and sizes, the lane graph, its own goal), no simulator internals.
 
     :param ego: ``(4,)`` ``[px, py, psi, v]`` [m, m, rad, m/s].
     :param neighbours: ``(M, 4)`` the other vehicles and obstacles, same layout (obstacles: v = 0).
@@ -25,9 +26,9 @@ class PlanningState:
     :param goal: ``(2,)`` [m].
     :param lane_graph: the episode's lane graph (``holo_env.lane_graph.LaneGraph``).
     :param meta_action: the gains of ``g`` (to roll meta-actions out).
-    :param neighbour_paths: ``(T, M, G, 3)`` ``[px, py, psi]`` of the neighbours predicted along their
-        routes at ``dt, 2 dt, ... T dt``, G hypotheses each (``holo_env.prediction``), or ``None``:
-        the planner's ``neighbour_prediction="route"`` needs them, constant velocity does not.
+    :param neighbour_paths: ``(T, M, G, 3)`` ``[px, py, psi]`` of the neighbours predicted at
+        ``dt, 2 dt, ... T dt``, G hypotheses each (``holo_env.prediction``), or ``None`` (the env
+        gives none: a planner predicts them from the fields above, ``MPPIRefiner.neighbour_paths``).
     :param goal_lane: the lane number of the goal (the env's own; ``None``: the lane closest to
         ``goal``), what a cost with ``w_goal_lane > 0`` measures the way to.
     """

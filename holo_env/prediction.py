@@ -1,24 +1,26 @@
 """Where the other vehicles will be over a plan's horizon: the planner's neighbour prediction.
 
-Two models (``agents.planning.driving_cost.NEIGHBOUR_PREDICTIONS``):
+Three models (``agents.planning.driving_cost.NEIGHBOUR_PREDICTIONS``):
 
 - ``"constant_velocity"`` (the paper's "Online rollout"): each vehicle keeps its world heading and
   speed (``holo_env.geometry.constant_velocity``);
-- ``"route"`` (ours, ``route_paths``): a lane-following vehicle keeps its speed *along the lanes it
-  follows*: its target lane, then the rest of its planned route, with its lateral offset from the
-  target lane's centre decaying at the vehicle's own lateral time constant (highway-env's
-  ``ControlledVehicle.TAU_LATERAL``, the gain its steering applies). Anything without lanes (an
-  obstacle) falls back to constant velocity. With ``braking > 0`` each vehicle has a second
-  hypothesis, braking along its route to a stop, and a plan must avoid both.
+- ``"lanes"`` (ours, ``lane_paths``): from what a car observes only, each vehicle's pose, speed
+  and the lane graph. Each vehicle is matched to every lane its pose fits (its centre on the lane's
+  surface, its heading along it: several near a lane border or where the branches of a fork still
+  overlap), plus the side lane it heads to when its lateral speed says it is changing lanes, and
+  is predicted at its observed speed along **every continuation the lane graph allows within the
+  horizon** (one hypothesis per branch at a fork), its lateral offset decaying to the lane's centre
+  (``LATERAL_TIME_CONSTANT``). With ``braking > 0`` each hypothesis also brakes to a stop. A plan
+  must avoid every hypothesis;
+- ``"privileged_route"`` (``route_paths``, for the ablation only): each vehicle along its planned
+  route and target lane **read from the simulator** (``vehicle.route``, ``target_lane_index``),
+  which no car can observe. It is what ``"lanes"`` would be with a perfect intent model: the
+  prediction's upper bound, and every report row that uses it says privileged.
 
-Why a second model: on curved lanes a straight-line prediction leaves the lane within the
-horizon (``benchmarks/neighbour_prediction.py`` measures both against the simulator:
-``benchmarks/results/neighbour_prediction.md``). The speed stays constant in both, so IDM's
-braking and yielding remain unpredicted; the braking hypothesis makes the planner keep a gap to a
-leader that may slow down. The paper names learned neighbour behaviour "a natural extension";
-this one needs no learning because the simulator's vehicles follow their lanes.
-
-Privileged, like the rest of ``PlanningState``: the routes come from the simulator.
+Why lanes at all: on curved lanes a straight-line prediction leaves the lane within the horizon
+(``benchmarks/neighbour_prediction.py`` measures the models against the simulator). The speed stays
+constant in all of them, so IDM's braking and yielding remain unpredicted; the braking hypothesis
+makes the planner keep a gap to a leader that may slow down.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import math
 
 import numpy as np
 
-from holo_env.geometry import constant_velocity
+from holo_env.geometry import constant_velocity, wrap_to_pi
+from holo_env.lane_graph import LaneGraph
 
 # [m] how far a route path may stray beyond the vehicle's speed x time from where it is: its
 # lateral offset decaying to the lane's centre (under a lane's width) and the fallback to an edge's
@@ -36,7 +39,8 @@ ROUTE_SLACK = 15.0
 
 
 def route_paths(vehicle, times: np.ndarray, decelerations=(0.0,)) -> np.ndarray:
-    """``(T, G, 3)`` ``[px, py, psi]`` of a highway-env ``ControlledVehicle`` at ``times`` ``(T,)`` [s]
+    """**Privileged** (reads the simulator's route and target lane). ``(T, G, 3)`` ``[px, py, psi]``
+    of a highway-env ``ControlledVehicle`` at ``times`` ``(T,)`` [s]
     from now, one column per hypothesis of ``decelerations`` ``(G,)`` [m/s^2]: 0 keeps its speed, a
     positive one brakes at that rate until it stops.
 
@@ -74,7 +78,8 @@ def route_paths(vehicle, times: np.ndarray, decelerations=(0.0,)) -> np.ndarray:
 
 def predict_paths(others: list, times: np.ndarray, model: str = "route", braking: float = 0.0,
                   near: tuple | None = None) -> np.ndarray:
-    """``(T, M, G, 3)`` ``[px, py, psi]`` of the highway-env vehicles and objects ``others`` at
+    """**Privileged** with ``model="route"`` (``route_paths``). ``(T, M, G, 3)`` ``[px, py, psi]`` of
+    the highway-env vehicles and objects ``others`` at
     ``times`` ``(T,)``: G hypotheses per vehicle, each of which a plan must avoid.
 
     :param model: ``"route"`` (``route_paths`` for every vehicle that follows lanes) or
@@ -106,4 +111,139 @@ def predict_paths(others: list, times: np.ndarray, model: str = "route", braking
         else:
             state = np.array([other.position[0], other.position[1], other.heading, getattr(other, "speed", 0.0)])
             paths[:, i] = constant_velocity(state, times[:, None])[:, None, :3]
+    return paths
+
+
+# ---------------------------------------------------------------- from observations: "lanes"
+# [m] a vehicle fits a lane when its centre lies within half the lane's width plus this of the
+# centre-line (on the lane's surface, with room for a vehicle straddling a border) ...
+MATCH_MARGIN = 0.5
+# [rad] ... and its heading is within this of the lane's (a crossing or opposite lane is ~pi/2 or pi
+# off; a highway-env lane change steers at most ~0.3 rad off the lane)
+MATCH_HEADING = 0.5
+# [m/s] a lateral speed toward a side lane above this is a lane change in progress: the side lane is
+# a hypothesis too (a lane-keeping highway-env vehicle settles its heading within ~0.01 rad, 0.1 m/s)
+LANE_CHANGE_SPEED = 0.3
+# [s] a lane-following vehicle's lateral offset decays at this time constant: the steering gain of
+# highway-env's ControlledVehicle (TAU_LATERAL = 0.6 s), taken as the traffic model's, not read per vehicle
+LATERAL_TIME_CONSTANT = 0.6
+MAX_HYPOTHESES = 6  # per vehicle, before braking: the Intersection's approach has 3 branches
+SAME_PATH = 0.1  # [m] two hypotheses this close at every time are one
+VEHICLE_REACH = 5.0  # [m] ``near``: how far a vehicle's box may reach from its centre (a 5 x 2 m car, with room)
+
+
+def lane_matches(graph: LaneGraph, states: np.ndarray) -> list[list[tuple[int, float, float]]]:
+    """Per vehicle of ``states`` ``(M, 4)`` ``[px, py, psi, v]``, the lanes its pose fits as
+    ``(lane, s, d)`` (best fit first; ``MATCH_MARGIN``, ``MATCH_HEADING``), plus the side lane it
+    heads to during a lane change (``LANE_CHANGE_SPEED``); ``[]`` for a vehicle off every lane."""
+    states = np.asarray(states, dtype=float).reshape(-1, 4)
+    if len(states) == 0:
+        return []
+    arr = graph._arrays(states[:, :2])
+    t, lateral, distance = graph._segment_coordinates(states[:, :2], arr, None, arcs=graph.has_arcs)  # (M, S)
+    heading = graph.seg_heading[None] + graph.seg_heading_change[None] * t / graph.seg_len[None]
+    mismatch = np.abs(wrap_to_pi(states[:, 2:3] - heading))
+    fits = (distance <= 0.5 * graph.seg_width[None] + MATCH_MARGIN) & (mismatch <= MATCH_HEADING)
+    score = distance + mismatch  # LaneGraph.project's rule (HEADING_WEIGHT = 1 m/rad)
+    matches = []
+    for i in range(len(states)):
+        found: dict[int, tuple[float, float, float]] = {}
+        for seg in np.flatnonzero(fits[i])[np.argsort(score[i, fits[i]])]:
+            lane = int(graph.seg_lane[seg])
+            if lane not in found:
+                found[lane] = (float(graph.seg_s0[seg] + t[i, seg]), float(lateral[i, seg]), float(mismatch[i, seg]))
+        lanes = [(lane, s, d) for lane, (s, d, _) in found.items()]
+        if lanes:
+            lane, s, d = lanes[0]
+            rate = states[i, 3] * math.sin(float(wrap_to_pi(states[i, 2] - graph.lane_heading(np.array([lane]),
+                                                                                             np.array([s]))[0])))
+            side = graph.right_neighbour[lane] if rate > LANE_CHANGE_SPEED and graph.crossable[lane, 1] else \
+                graph.left_neighbour[lane] if rate < -LANE_CHANGE_SPEED and graph.crossable[lane, 0] else -1
+            if side >= 0 and side not in found:
+                on_side = graph.project_on_lane(states[i:i + 1, :2], int(side))
+                lanes.append((int(side), float(on_side.s[0]), float(on_side.d[0])))
+        matches.append(lanes)
+    return matches
+
+
+def continuations(graph: LaneGraph, lane: int, s: float, distance: float, limit: int = MAX_HYPOTHESES) -> list[tuple[int, ...]]:
+    """The lane sequences from ``lane`` (at arc length ``s``) that the lane graph's successors allow
+    over ``distance`` [m] ahead, breadth first: one per branch of every fork on the way, at most
+    ``limit`` (a branch past the limit is not followed further). A sequence ends early at a lane
+    with no successor (a map exit)."""
+    done, frontier = [], [((int(lane),), graph.lengths[lane] - s)]
+    while frontier:
+        grown = []
+        for sequence, ahead in frontier:
+            following = graph.successors[sequence[-1]]
+            if ahead >= distance or not following or len(done) + len(frontier) + len(grown) >= limit:
+                done.append(sequence)
+                continue
+            grown += [(sequence + (j,), ahead + graph.lengths[j]) for j in following]
+        frontier = grown
+    return done[:limit]
+
+
+def lane_paths(graph: LaneGraph, states: np.ndarray, times: np.ndarray, braking: float = 0.0,
+               near: tuple | None = None) -> np.ndarray:
+    """``(T, M, G, 3)`` ``[px, py, psi]`` of the vehicles ``states`` ``(M, 4)`` ``[px, py, psi, v]``
+    at ``times`` ``(T,)`` [s] from now, G hypotheses each (the module docstring's ``"lanes"``):
+    every lane the pose fits (``lane_matches``) times every continuation of it
+    (``continuations``), at the observed speed and, with ``braking`` [m/s^2] > 0, braking at that
+    rate to a stop. A vehicle with fewer hypotheses repeats its first; one off every lane, and with
+    ``near`` ``(xy (2,), radius [m])`` one that cannot come within ``radius`` of ``xy`` (plus ``VEHICLE_REACH``)
+    by ``times[-1]``, keeps constant velocity. Observed inputs only: no route, target lane or
+    driver parameter."""
+    if not braking >= 0:
+        raise ValueError(f"lane_paths: braking must be >= 0 [m/s^2], got {braking!r}")
+    states = np.asarray(states, dtype=float).reshape(-1, 4)
+    times = np.asarray(times, dtype=float).reshape(-1)
+    decelerations = (0.0, braking) if braking > 0 else (0.0,)
+    cv = constant_velocity(states, times[:, None, None])[..., :3]  # (T, M, 3)
+    horizon = float(times.max(initial=0.0))
+    speed = np.maximum(states[:, 3], 0.0)
+    todo = np.ones(len(states), dtype=bool)
+    if near is not None:
+        centre, radius = near
+        gap = np.hypot(*(states[:, :2] - np.asarray(centre, dtype=float)).T)
+        todo = gap <= radius + VEHICLE_REACH + speed * horizon + ROUTE_SLACK
+    matches = lane_matches(graph, states[todo]) if todo.any() else []
+    # every hypothesis of every vehicle as one batch of lane-coordinate queries
+    owners, lanes, along, offset = [], [], [], []
+    decay = np.exp(-times / LATERAL_TIME_CONSTANT)
+    for i, fits in zip(np.flatnonzero(todo), matches):
+        hypotheses = []
+        for lane, s, d in fits:
+            for sequence in continuations(graph, lane, s, speed[i] * horizon + SAME_PATH, MAX_HYPOTHESES):
+                hypotheses.append((sequence, s, d))
+        for sequence, s, d in hypotheses[:MAX_HYPOTHESES]:
+            ends = np.cumsum(graph.lengths[list(sequence)])
+            for deceleration in decelerations:
+                moving = np.minimum(times, speed[i] / deceleration) if deceleration > 0 else times
+                a = s + speed[i] * moving - 0.5 * deceleration * moving**2
+                k = np.minimum(np.searchsorted(ends, a, side="right"), len(sequence) - 1)
+                owners.append(i)
+                lanes.append(np.asarray(sequence)[k])
+                along.append(a - (ends[k] - graph.lengths[lanes[-1]]))
+                offset.append(d * decay)
+    paths_of: dict[int, list[np.ndarray]] = {}
+    if owners:
+        lane_all, s_all, d_all = (np.concatenate(x) for x in (lanes, along, offset))
+        length = graph.lengths[lane_all]
+        inside = np.clip(s_all, 0.0, length)
+        xy = graph.position(lane_all, inside, d_all)
+        psi = graph.lane_heading(lane_all, inside)
+        beyond = s_all - inside  # past a map exit: straight on along the lane's last heading
+        xy = xy + beyond[:, None] * np.stack([np.cos(psi), np.sin(psi)], -1)
+        poses = np.concatenate([xy, psi[:, None]], -1).reshape(len(owners), len(times), 3)
+        for i, pose in zip(owners, poses):
+            kept = paths_of.setdefault(i, [])
+            if not any(np.abs(pose[:, :2] - other[:, :2]).max() <= SAME_PATH for other in kept):
+                kept.append(pose)
+    g = max([len(p) for p in paths_of.values()], default=1)
+    paths = np.repeat(cv[:, :, None, :], g, axis=2)  # (T, M, G, 3)
+    for i, kept in paths_of.items():
+        stacked = np.stack(kept, axis=1)  # (T, G_i, 3)
+        paths[:, i, :len(kept)] = stacked
+        paths[:, i, len(kept):] = stacked[:, :1]
     return paths

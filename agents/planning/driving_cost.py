@@ -8,8 +8,10 @@ last control is judged too; the paper's Algorithm 1 writes ``l(x_t, o_t, u_t)``)
 ``d_lat`` is the lateral offset to the closest valid lane centre-line of the lane graph (with the
 heading, ``LaneGraph.project``), off-road is ``LaneGraph.on_road`` of the ego centre (the env's own
 rule), collision the SAT test of ``holo_env.geometry.rectangles_overlap`` against every neighbour
-predicted at constant velocity in the world frame (the paper), or along its lanes and route
-(``neighbour_prediction="route"``, ``holo_env.prediction``: the paths come with the planning state).
+predicted at constant velocity in the world frame (the paper), or along the lane graph's
+continuations of its observed pose (``neighbour_prediction="lanes"``, ``holo_env.prediction``: the
+planner passes the paths; ``"privileged_route"``, along its route read from the simulator, is the
+ablation's oracle).
 
 Early termination: a roll-out ends at the first step that reaches the goal (the 1.5 m swept check
 of the env), collides or leaves the road. After that it is frozen: a roll-out that ended by
@@ -60,7 +62,7 @@ from holo_env.limits import LIMITS
 from holo_env.validation import check_choice, check_real
 
 TERMINAL_COSTS = ("linear", "saturated")
-NEIGHBOUR_PREDICTIONS = ("constant_velocity", "route")  # holo_env.prediction says what each is
+NEIGHBOUR_PREDICTIONS = ("constant_velocity", "lanes", "privileged_route")  # holo_env.prediction says what each is
 GOAL_DISTANCES = ("euclidean", "road", "road_forks")  # what the terminal cost measures (DrivingCostConfig.goal_distance)
 UNREACHABLE_DISTANCE = 1000.0  # [m] "road": added to the straight line on a lane that does not lead to the goal
 
@@ -80,13 +82,17 @@ class DrivingCostConfig:
     w_terminal: float = 1.0  # the paper sweeps {1, 5, 10}
     arrival_radius: float = LIMITS.arrival_radius  # [m]
     dt: float = LIMITS.control_period  # [s] the step of the neighbours' prediction
-    neighbour_prediction: str = "constant_velocity"  # the paper's; "route" (ours) along their lanes
-    neighbour_braking: float = 5.0  # [m/s^2] with "route": also avoid each vehicle braking to a stop (0: not)
+    neighbour_prediction: str = "constant_velocity"  # the paper's; "lanes" (ours) along the lane graph
+    neighbour_braking: float = 5.0  # [m/s^2] along lanes: also avoid each vehicle braking to a stop (0: not)
     w_goal_lane: float = 0.0  # [1/m] terminal: the lateral way left to the goal's lane (ours; paper: 0)
     goal_distance: str = "euclidean"  # the paper's ||g_H||; "road" (ours): along the road, >= the straight line;
     # "road_forks" (ours): "road", and a point on another branch of its fork that leads to the goal has its way
 
     def __post_init__(self):
+        if self.neighbour_prediction == "route":
+            raise ValueError("DrivingCostConfig.neighbour_prediction: 'route' read every other vehicle's route from "
+                             "the simulator, which no car observes; it is 'privileged_route' now (the ablation's "
+                             "oracle), and 'lanes' predicts from observations along the lane graph")
         for name, choices in (("terminal", TERMINAL_COSTS), ("neighbour_prediction", NEIGHBOUR_PREDICTIONS),
                               ("goal_distance", GOAL_DISTANCES)):
             check_choice("DrivingCostConfig", name, getattr(self, name), choices)
@@ -236,11 +242,11 @@ def checked_paths(paths, sizes, config: DrivingCostConfig):
     (the cost predicts it), else every hypothesis as a neighbour of its own, ``(T, N G, 3)`` poses
     and their ``(N G, 2)`` sizes, from ``paths`` ``(T, N, G, 3)`` (required then) and ``sizes`` ``(N, 2)``."""
     sizes = np.asarray(sizes, dtype=float).reshape(-1, 2)
-    if config.neighbour_prediction != "route":
+    if config.neighbour_prediction == "constant_velocity":
         return None, sizes
     if paths is None:
-        raise ValueError("neighbour_prediction='route' needs the neighbours' paths: plan on "
-                         "env.planning_state(prediction_times=...) (MPPIRefiner.observe does)")
+        raise ValueError(f"neighbour_prediction={config.neighbour_prediction!r} needs the neighbours' paths "
+                         "(holo_env.prediction.lane_paths; MPPIRefiner.neighbour_paths gives them)")
     paths = np.asarray(paths, dtype=float)
     if paths.ndim != 4 or paths.shape[1] != len(sizes) or paths.shape[3] != 3:
         raise ValueError(f"neighbour paths must be (T, {len(sizes)}, G, 3), got {paths.shape}")
@@ -256,8 +262,8 @@ class DrivingCost:
     :param neighbours: ``(N, 4)`` neighbour states ``[px, py, psi, v]`` now; ``sizes``: ``(N, 2)``.
     :param ego_size: ``[length, width]`` [m].
     :param neighbour_paths: ``(T, N, G, 3)`` ``[px, py, psi]`` at steps 1..T, T >= H, G hypotheses
-        (``PlanningState.neighbour_paths``): what ``config.neighbour_prediction="route"`` checks
-        collisions against; unused otherwise.
+        (``PlanningState.neighbour_paths``): what a ``config.neighbour_prediction`` other than
+        constant velocity checks collisions against; unused otherwise.
     :param goal_lane: the lane number of the goal (``PlanningState.goal_lane``): what
         ``config.w_goal_lane > 0`` measures the lateral way left to; unused otherwise.
     """

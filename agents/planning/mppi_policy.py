@@ -34,6 +34,7 @@ from holo_env.limits import LIMITS
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
 from holo_env.planning_state import PlanningState
+from holo_env.prediction import lane_paths
 
 PRIOR_TYPES = ("none", "high", "low")
 
@@ -147,16 +148,24 @@ class MPPIRefiner:
 
     def observe(self) -> PlanningState:
         """The env's current ``PlanningState`` (one call per control step), with the neighbours'
-        paths over the horizon when the cost predicts them along their routes."""
-        u = self.env.unwrapped
-        if self.cost_config.neighbour_prediction != "route":
-            return u.planning_state()
+        paths over the horizon when the cost predicts them (``neighbour_paths``)."""
+        state = self.env.unwrapped.planning_state()
+        if self.cost_config.neighbour_prediction == "constant_velocity":
+            return state
+        return replace(state, neighbour_paths=self.neighbour_paths(state))
+
+    def neighbour_paths(self, state: PlanningState) -> np.ndarray:
+        """``(H, M, G, 3)`` the paths the cost checks ``state``'s neighbours against: along the lane
+        graph from their observed poses (``"lanes"``, ``holo_env.prediction.lane_paths``), or along
+        the routes the simulator holds (``"privileged_route"``, the ablation's oracle: read from the
+        env, whose episode must be at ``state``). The vehicles no plan can reach are predicted at
+        constant velocity (cheaper, the same costs: ``touchable_neighbours`` leaves them out either way)."""
         horizon, dt = self.mppi_config.horizon, self.cost_config.dt
-        # the vehicles no plan can reach are predicted at constant velocity (cheaper, the same costs:
-        # touchable_neighbours leaves them out of the cost either way)
-        reach = ego_reach(u.ego_state()[3], horizon, dt, self._max_accel)[-1] + 0.5 * math.hypot(VEHICLE_LENGTH, VEHICLE_WIDTH)
-        return u.planning_state(prediction_times=dt * np.arange(1, horizon + 1),
-                                braking=self.cost_config.neighbour_braking, reach=reach)
+        times, braking = dt * np.arange(1, horizon + 1), self.cost_config.neighbour_braking
+        reach = ego_reach(state.ego[3], horizon, dt, self._max_accel)[-1] + 0.5 * math.hypot(VEHICLE_LENGTH, VEHICLE_WIDTH)
+        if self.cost_config.neighbour_prediction == "privileged_route":
+            return self.env.unwrapped.privileged_route_paths(times, braking, reach)
+        return lane_paths(state.lane_graph, state.neighbours, times, braking, near=(state.ego[:2], reach))
 
     def prior(self, agent_action=None, state: PlanningState | None = None) -> np.ndarray:
         """``(H, 2)`` prior for the agent's action (ignored for vanilla MPPI) from ``state``
@@ -189,7 +198,9 @@ class MPPIRefiner:
         """``state``'s neighbours, sizes and paths without those no plan can reach over the horizon
         (``driving_cost.touchable_neighbours``): fewer to check, the same costs."""
         horizon, dt = self.mppi_config.horizon, self.cost_config.dt
-        paths = state.neighbour_paths if self.cost_config.neighbour_prediction == "route" else None
+        paths = None
+        if self.cost_config.neighbour_prediction != "constant_velocity":
+            paths = state.neighbour_paths if state.neighbour_paths is not None else self.neighbour_paths(state)
         if paths is not None:
             poses = np.asarray(paths)[:horizon]
         else:

@@ -230,7 +230,7 @@ def _parse(hint, text: str, name: str):
 # The extensions, each a field of the paper's setup set to our value: the ablation (benchmarks.ablation)
 # removes each alone from all of them and adds each alone to "paper".
 EXTENSIONS: dict[str, tuple[str, ...]] = {
-    "route prediction": ("cost.neighbour_prediction=route",),
+    "lane prediction": ("cost.neighbour_prediction=lanes",),
     "goal-lane term": ("cost.w_goal_lane=1.0",),
     "road distance": ("cost.goal_distance=road_forks",),
     "brake samples": ("mppi.brake_levels=1.0,0.5,0.25",),
