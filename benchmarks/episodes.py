@@ -35,7 +35,7 @@ WORLD_MODEL_METHODS = ("HOLO-MPPI", "SAC+MPPI")  # the methods whose prior is ro
 
 def parse_cost(setting: str, base: DrivingCostConfig = DrivingCostConfig()) -> DrivingCostConfig:
     """``"saturated:5"`` -> ``base`` (the setup's cost) with that terminal form and weight. More
-    fields, in any order, set more of it: the neighbours' prediction by name (``"linear:1:route"``),
+    fields, in any order, set more of it: the neighbours' prediction by name (``"linear:1:lanes"``),
     ``goal_lane=W`` (the weight of the lateral way left to the goal's lane) and ``distance=road`` /
     ``road_forks`` (the terminal distance along the road)."""
     try:

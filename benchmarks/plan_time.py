@@ -22,7 +22,7 @@ Second table, the paper's Table III: one whole control step (observation in, con
 every method on the same problems, interleaved: SAC and Prior (the network, plus ``g`` for the
 prior), MPPI, SAC + MPPI and HOLO-MPPI (``agents.holo_mppi.HoloMPPI``: the prior rolled out H
 steps through the world model, then MPPI) with the default planner setup, ``"ours"`` (its extra
-samples and route predictions included), again with the paper's setup (", paper setup"), and each
+samples and lane-graph predictions included), again with the paper's setup (", paper setup"), and each
 on its reference path (torch cost, TorchScript networks, batched ``g``, "ours": "(reference)").
 The first table's MPPI call stays the paper's. Median +- std over all scenarios' calls, and
 the median per scenario. A method whose model file is missing is left out.
@@ -54,7 +54,6 @@ from agents.planning.setup import PAPER
 from benchmarks.episodes import load_models, make_policy
 from agents.provenance import REPO_ROOT, command_line, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
-from holo_env.prediction import predict_paths
 
 NEIGHBOURS = 10
 REQUIRED_MS, GOAL_MS, GOAL_RATIO = 20.0, 3.0, 3.0
@@ -95,20 +94,9 @@ class Problem:
         self.name = name
         self.env = gym.make(holo_env.scenario_env_id(name))
         self.obs, _ = self.env.reset(seed=seed)
-        self.neighbours, self.sizes, picked = ten_neighbours(self.env, np.random.default_rng(seed))
+        self.neighbours, self.sizes, _ = ten_neighbours(self.env, np.random.default_rng(seed))
         u = self.env.unwrapped
-        others = [u._others()[i] for i in picked]
-
-        def neighbour_paths(times, braking: float = 0.0, reach: float | None = None) -> np.ndarray:
-            """The route predictions of these 10 (``holo_env.prediction``), the parked ones standing."""
-            near = None if reach is None else (u.ego.position.copy(), float(reach))
-            real = predict_paths(others, times, braking=braking, near=near)
-            parked = np.broadcast_to(self.neighbours[len(others):, :3][None, :, None],
-                                     (len(real), len(self.neighbours) - len(others), real.shape[2], 3))
-            return np.concatenate([real, parked], axis=1)
-
         u.neighbour_states = lambda: (self.neighbours, self.sizes)  # the planner sees exactly these 10
-        u.neighbour_paths = neighbour_paths
         self.state = u.ego_state()
         self.config = MPPIConfig(device=device)
         self.cost_config = DrivingCostConfig()

@@ -5,6 +5,8 @@ float64); a whole planning step's control to 1e-3 (the same samples; the weights
 exp(-cost / 0.01), so a cost difference of 1e-5 moves the plan by ~1e-3 of a sample's spread).
 """
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from agents.planning.mppi import MPPI, MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, meta_action_plans, planning_reach
 from holo_env.geometry import bicycle_step
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig, meta_action_control
+from holo_env.prediction import lane_paths
 
 
 def _near_lane_states(graph, rng, n):
@@ -35,14 +38,18 @@ def _near_lane_states(graph, rng, n):
 
 def _recorded_states(scenario, steps=25, seed=0, prediction_times=None):
     """Planning states of an MPPI-driven episode (the reference planner), every 5th step (with the
-    neighbours' paths along their routes at ``prediction_times``, if given)."""
+    neighbours' paths along the lane graph at ``prediction_times``, if given)."""
     env = gym.make(f"holo/{scenario.capitalize()}-v0")
     env.reset(seed=seed)
     planner = MPPIRefiner(env, "none", compiled=False)
     states = []
     for step in range(steps):
         if step % 5 == 0:
-            states.append(env.unwrapped.planning_state(prediction_times, braking=5.0))
+            state = env.unwrapped.planning_state()
+            if prediction_times is not None:
+                state = replace(state, neighbour_paths=lane_paths(state.lane_graph, state.neighbours,
+                                                                  prediction_times, braking=5.0))
+            states.append(state)
         _, _, terminated, truncated, _ = env.step(planner())
         if terminated or truncated:
             break
@@ -111,8 +118,8 @@ def test_compiled_held_plans_equal_the_reference(scenario):
 @pytest.mark.parametrize("terminal, prediction, w_goal_lane, goal_distance", [
     ("linear", "constant_velocity", 0.0, "euclidean"),
     ("saturated", "constant_velocity", 0.0, "euclidean"),
-    ("linear", "route", 0.0, "euclidean"), ("linear", "route", 2.0, "euclidean"),
-    ("saturated", "route", 1.0, "road")])
+    ("linear", "lanes", 0.0, "euclidean"), ("linear", "lanes", 2.0, "euclidean"),
+    ("saturated", "lanes", 1.0, "road")])
 @pytest.mark.parametrize("scenario", holo_env.SCENARIOS)
 def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, terminal, prediction, w_goal_lane,
                                                                    goal_distance):
@@ -121,7 +128,7 @@ def test_compiled_cost_equals_the_driving_cost_on_recorded_states(scenario, term
     mppi = MPPIConfig()
     solver = MPPI(lambda x, u: bicycle_step(x, u, config.dt), None, mppi, seed=0)
     events = 0
-    times = config.dt * np.arange(1, mppi.horizon + 1) if prediction == "route" else None
+    times = config.dt * np.arange(1, mppi.horizon + 1) if prediction == "lanes" else None
     for state in _recorded_states(scenario, prediction_times=times):
         graph = state.lane_graph.local(state.ego[:2], planning_reach(state.ego[3], mppi, config.dt))
         reference = DrivingCost(graph, state.goal, state.neighbours, state.sizes, config,

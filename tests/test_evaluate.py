@@ -337,7 +337,7 @@ def test_a_log_from_before_the_named_setups_still_renders(tmp_path, monkeypatch)
     """Records without ``settings`` / ``setup`` and a session that names its settings by the flags of
     then: the report renders them as before (rows without a setup), and a new run into the same
     --out is kept apart from them."""
-    old = record("MPPI", "", True, 0, "linear:1:route:goal_lane=1:distance=road_forks", scenario="straight")
+    old = record("MPPI", "", True, 0, "linear:1:lanes:goal_lane=1:distance=road_forks", scenario="straight")
     (tmp_path / "episodes.jsonl").write_text(json.dumps(old) + "\n")
     (tmp_path / "sessions.jsonl").write_text(json.dumps({
         "command": "python -m benchmarks.evaluate --methods MPPI --brake-levels 1.0 --rate-weight 0.5", "commit": "0abde55",

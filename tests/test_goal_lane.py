@@ -104,7 +104,7 @@ def test_a_goal_lane_cost_without_the_goal_lane_fails_with_a_message():
     # without a goal lane, a hand-made state takes the lane the goal lies on (the env's own)
     assert PlanningState(state.ego, state.neighbours, state.sizes, state.goal, state.lane_graph).goal_lane \
         == state.goal_lane
-    assert parse_cost("linear:1:route:goal_lane=2").w_goal_lane == 2.0
+    assert parse_cost("linear:1:lanes:goal_lane=2").w_goal_lane == 2.0
     assert parse_cost("linear:1:goal_lane=0.5").neighbour_prediction == "constant_velocity"
     with pytest.raises(ValueError, match="goal_lane=W"):
         parse_cost("linear:1:lane=2")

@@ -1,9 +1,11 @@
 """The planner leaves out the neighbours no plan can reach, and nothing it plans changes.
 
 ``driving_cost.ego_reach`` bounds how far the ego gets over the horizon, ``touchable_neighbours``
-drops the neighbours that stay out of that reach, and ``predict_paths(near=)`` predicts those far
-ones at constant velocity instead of along their routes (``MPPIRefiner.observe`` and ``cost``).
+drops the neighbours that stay out of that reach, and ``lane_paths(near=)`` predicts those far
+ones at constant velocity instead of along the lane graph (``MPPIRefiner.neighbour_paths`` and ``cost``).
 """
+
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -13,9 +15,9 @@ import holo_env
 from agents.planning.driving_cost import ego_reach, touchable_neighbours
 from agents.planning.mppi_policy import MPPIRefiner
 from agents.planning.setup import resolve_setup
-from holo_env.geometry import bicycle_step
+from holo_env.geometry import bicycle_step, constant_velocity
 from holo_env.limits import LIMITS
-from holo_env.prediction import ROUTE_SLACK, predict_paths
+from holo_env.prediction import lane_paths
 
 
 def test_the_ego_reach_bounds_every_bicycle_roll_out():
@@ -53,37 +55,37 @@ def _episode_states(env_id, seed, steps, **env_kwargs):
 
 
 @pytest.mark.parametrize("profile", ["default", "paper"])
-def test_the_far_vehicles_route_paths_stay_out_of_reach(profile):
-    """``ROUTE_SLACK`` holds: a vehicle predicted at constant velocity because it is far would,
-    along its route, also stay out of the circle (so the route model could not have made it touchable)."""
+def test_the_far_vehicles_lane_paths_stay_out_of_reach(profile):
+    """``lane_paths(near=)``'s slack holds: a vehicle predicted at constant velocity because it is far
+    would, along the lane graph, also stay out of the circle (so the lanes could not have made it touchable)."""
     times = 0.2 * np.arange(1, 9)
     checked = 0
     for scenario in holo_env.SCENARIOS:
         for env in _episode_states(f"holo/{scenario.capitalize()}-v0", 3, 40, traffic_profile=profile):
-            u = env.unwrapped
-            others, centre, radius = u._others(), u.ego.position.copy(), 25.0
-            route = predict_paths(others, times, braking=5.0)
-            near = predict_paths(others, times, braking=5.0, near=(centre, radius))
-            for i, other in enumerate(others):
-                if np.array_equal(route[:, i], near[:, i]):
-                    continue  # predicted along its route either way
+            state = env.unwrapped.planning_state()
+            centre, radius = state.ego[:2], 25.0
+            lanes = lane_paths(state.lane_graph, state.neighbours, times, braking=5.0)
+            near = lane_paths(state.lane_graph, state.neighbours, times, braking=5.0, near=(centre, radius))
+            constant = constant_velocity(state.neighbours, times[:, None, None])[..., None, :3]  # (T, M, 1, 3)
+            for i, size in enumerate(0.5 * np.hypot(*state.sizes.T)):
+                if not np.array_equal(near[:, i], np.broadcast_to(constant[:, i], near[:, i].shape)):
+                    continue  # not left out: predicted along the lanes
                 checked += 1
-                size = 0.5 * np.hypot(other.LENGTH, other.WIDTH)
-                assert np.linalg.norm(route[:, i, :, :2] - centre, axis=-1).min() > radius + size
+                assert np.linalg.norm(lanes[:, i, :, :2] - centre, axis=-1).min() > radius + size
                 assert np.linalg.norm(near[:, i, :, :2] - centre, axis=-1).min() > radius + size
-                assert ROUTE_SLACK > 0
     assert checked > 20  # far vehicles were met
 
 
 class _EveryNeighbour(MPPIRefiner):
-    """The planner without the pruning: every neighbour in the cost, all along their routes."""
+    """The planner without the pruning: every neighbour in the cost, all along the lane graph."""
 
     def observe(self):
-        u = self.env.unwrapped
-        if self.cost_config.neighbour_prediction != "route":
-            return u.planning_state()
+        state = self.env.unwrapped.planning_state()
+        if self.cost_config.neighbour_prediction == "constant_velocity":
+            return state
         times = self.cost_config.dt * np.arange(1, self.mppi_config.horizon + 1)
-        return u.planning_state(prediction_times=times, braking=self.cost_config.neighbour_braking)
+        return replace(state, neighbour_paths=lane_paths(state.lane_graph, state.neighbours, times,
+                                                         self.cost_config.neighbour_braking))
 
     def touchable(self, state):
         return state.neighbours, state.sizes, state.neighbour_paths

@@ -168,7 +168,7 @@ def test_bad_settings_fail_with_a_message():
             cost(state.lane_graph, state.goal, state.neighbours, state.sizes, DrivingCostConfig(goal_distance="road"))
     with pytest.raises(ValueError, match="not one of the"):
         state.lane_graph.road_distance_table(state.lane_graph.num_lanes, 0.0)
-    assert parse_cost("linear:1:route:goal_lane=1:distance=road").goal_distance == "road"
+    assert parse_cost("linear:1:lanes:goal_lane=1:distance=road").goal_distance == "road"
     with pytest.raises(ValueError, match="distance=D"):
         parse_cost("linear:1:distance")
     env.close()

@@ -66,7 +66,7 @@ def test_the_digest_names_the_settings_not_the_name():
     assert ALL.digest == PAPER.with_overrides([f"{k}={v}" for k, v in [
         ("mppi.brake_levels", "1,0.5,0.25"), ("mppi.meta_action_samples", "LANE_LEFT,2,4"),
         ("mppi.meta_action_sites", "junctions"), ("mppi.goal_branch_at_forks", "yes"), ("mppi.rate_weight", "0.5"),
-        ("cost.neighbour_prediction", "route"), ("cost.w_goal_lane", "1"), ("cost.goal_distance", "road_forks"),
+        ("cost.neighbour_prediction", "lanes"), ("cost.w_goal_lane", "1"), ("cost.goal_distance", "road_forks"),
         ("g_max_speedup", "2")]]).digest
     assert len({s.digest for s in (PAPER, OURS, without("bounded g"), with_extension("bounded g"))}) == 4
 
