@@ -52,7 +52,7 @@ policies are the library ``benchmarks.episodes``; ``benchmarks.tables`` renders 
 ``benchmarks.records`` holds the record keys, reads a log and writes the sessions; none imports
 this module.
 
-What a run can trust (issue 38, ``benchmarks/results/reliability.md``): every count, seed, ratio and
+What a run can trust (``benchmarks/results/reliability.md``): every count, seed, ratio and
 planner number is checked before any work (a usage error naming the option and the value); one
 invocation at a time holds ``--out`` (``agents.training.state_files.claim_folder``: a second is
 refused at once); a log line a kill tore is cut off with a warning naming the file and the line,

@@ -1,4 +1,4 @@
-"""Which observation inputs the prior sees out of its training range on the held-out types (issue 37).
+"""Which observation inputs the prior sees out of its training range on the held-out types.
 
 ``python -m benchmarks.input_ranges --prior models/prior_dagger.zip --episodes 30`` drives the greedy
 prior on the four scenarios (the states it was trained on: DAgger labels the prior's own roll-outs)

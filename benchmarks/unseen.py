@@ -1,4 +1,4 @@
-"""Methods on the held-out scenario types (issue 37): success per type on episodes no benchmark uses.
+"""Methods on the held-out scenario types: success per type on episodes no benchmark uses.
 
 ``python -m benchmarks.unseen --methods Expert --episodes 50`` drives each method on every held-out
 type (``holo_env.UNSEEN_ENV_IDS``) and prints its success per type; ``--out`` writes one JSON line per

@@ -35,7 +35,7 @@ PAPER_TRAFFIC_IDS = {
     "holo/Roundabout-PaperTraffic-v0": "roundabout",
     "holo/Intersection-PaperTraffic-v0": "intersection",
 }
-# Held-out scenario types (``UNSEEN_SCENARIOS``, issue 37): never in ``holo/MultiScenario-v0``'s draw;
+# Held-out scenario types (``UNSEEN_SCENARIOS``): never in ``holo/MultiScenario-v0``'s draw;
 # ``holo/Unseen-v0`` draws one of them per episode. ``traffic_profile="paper"`` works on each.
 UNSEEN_ENV_IDS = {
     "holo/Unseen-v0": UNSEEN_SCENARIOS,

@@ -12,7 +12,7 @@ from holo_env.traffic import BehaviourRanges, PaperTraffic
 from holo_env.validation import check_int, check_real, is_real
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
-# Held-out scenario types (issue 37): registered IDs of their own and ``holo/Unseen-v0``, never in
+# Held-out scenario types: registered IDs of their own and ``holo/Unseen-v0``, never in
 # ``SCENARIOS``, so the default draw (``holo/MultiScenario-v0``), training and the benchmarks never see them.
 UNSEEN_SCENARIOS = ("tjunction", "exit", "lane_drop")
 # [s] their time limits on both profiles (the same layouts and ego speeds on each): the T-junction

@@ -1,4 +1,4 @@
-"""``train_prior --init PRIOR --keep-prior margin|bc --demo-data RUN_DIR`` (issue 39): the keep-prior
+"""``train_prior --init PRIOR --keep-prior margin|bc --demo-data RUN_DIR``: the keep-prior
 term keeps the init's greedy actions where plain fine-tuning forgets them, and a resumed run goes on
 with the same steps, schedule, buffer and demonstrations."""
 

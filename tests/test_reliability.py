@@ -1,4 +1,4 @@
-"""No silent wrong results, every kill resumable, no NaN model used (issue 38): the bad-inputs table
+"""No silent wrong results, every kill resumable, no NaN model used: the bad-inputs table
 of ``benchmarks.fault_injection``, torn logs, atomic state files, the claim on an ``--out``,
 non-finite models and training, and a kill and resume of a small trainer."""
 

@@ -1,4 +1,4 @@
-"""The held-out scenario types (issue 37): contract, determinism, solvability and their isolation from the four."""
+"""The held-out scenario types: contract, determinism, solvability and their isolation from the four."""
 
 from __future__ import annotations
 

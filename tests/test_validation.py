@@ -71,8 +71,10 @@ def test_bad_config_values_raise_at_make(kwargs, match):
 ])
 def test_good_edge_values_still_work(kwargs):
     env = gym.make("holo/Straight-v0", **kwargs)
-    env.reset(seed=0)
-    env.step(np.zeros(2, dtype=np.float32))
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    obs, reward, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
+    assert env.observation_space.contains(obs) and np.isfinite(reward)
     env.close()
 
 

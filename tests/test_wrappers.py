@@ -50,8 +50,10 @@ def test_low_level_scaling_and_high_level_conversion(make_env):
 def test_make_vec_env_with_env_kwargs():
     venv = make_vec_env("holo/MultiScenario-v0", n_envs=2, env_kwargs={"action_type": "high"})
     assert venv.action_space == gym.spaces.Discrete(5)
-    venv.reset()
-    venv.step(np.array([1, 3]))
+    obs = venv.reset()
+    assert obs["image"].shape[0] == 2
+    obs, rewards, dones, infos = venv.step(np.array([1, 3]))
+    assert obs["image"].shape[0] == 2 and rewards.shape == (2,) and [i["meta_action"] for i in infos] == ["IDLE", "FASTER"]
     venv.close()
 
 

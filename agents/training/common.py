@@ -86,7 +86,7 @@ class TrainConfig:
     keep_prior: str = ""
     """DQN with --init: keep the init's greedy actions while fine-tuning (agents.training.keep_prior): "margin"
     (DQfD's large-margin loss on the expert labels of --demo-data), "bc" (cross-entropy to the init's greedy actions
-    on those states); "": plain DQN, which forgets a DAgger init within a few thousand updates (issue 39)"""
+    on those states); "": plain DQN, which forgets a DAgger init within a few thousand updates"""
     demo_data: tuple[str, ...] = ()
     """DAgger data sets (RUN_DIR or RUN_DIR:A-B, as train_dagger --extra-data) that --keep-prior is taken on; with
     --init, also where agreement.csv measures the agreement with the init (and the init is evaluated at step 0)"""
