@@ -8,7 +8,7 @@ seed in, one record per episode out (the zero-shot table builds on it).
 
 Episode ``i`` of the ``k``-th ID is reset with seed ``seed + 1000 * k + i`` (``episode_seed``), the
 benchmark's scheme on a base, ``UNSEEN_SEED``, that no other run uses: the benchmark's episodes start
-at 200000, the held-out checks at 100000, 400000 and 500000 (``benchmarks/results/heldout.md``).
+at 200000, the held-out checks at 100000, 400000 and 500000 (``docs/experiments.md``).
 """
 
 from __future__ import annotations
