@@ -1,5 +1,5 @@
 """DQN fine-tuning of a meta-action prior that keeps what the prior knows (``train_prior --init
-PRIOR --keep-prior margin|bc --demo-data RUN_DIR ...``; docs/training.md#keeping-the-prior).
+PRIOR --keep-prior margin|bc --demo-data RUN_DIR ...``; docs/training.md#keeping-the-prior---keep-prior-marginbc).
 
 Why: a DAgger prior's Q-values are cross-entropy logits (a spread of ~28 between the best and the
 worst meta-action), DQN's TD targets are returns of O(1-10), and plain ``--init`` fine-tuning
