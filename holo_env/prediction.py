@@ -147,22 +147,24 @@ def lane_matches(graph: LaneGraph, states: np.ndarray) -> list[list[tuple[int, f
     score = distance + mismatch  # LaneGraph.project's rule (HEADING_WEIGHT = 1 m/rad)
     matches = []
     for i in range(len(states)):
-        found: dict[int, tuple[float, float, float]] = {}
+        found: dict[int, tuple[float, float]] = {}
         for seg in np.flatnonzero(fits[i])[np.argsort(score[i, fits[i]])]:
             lane = int(graph.seg_lane[seg])
             if lane not in found:
-                found[lane] = (float(graph.seg_s0[seg] + t[i, seg]), float(lateral[i, seg]), float(mismatch[i, seg]))
-        lanes = [(lane, s, d) for lane, (s, d, _) in found.items()]
-        if lanes:
-            lane, s, d = lanes[0]
-            rate = states[i, 3] * math.sin(float(wrap_to_pi(states[i, 2] - graph.lane_heading(np.array([lane]),
-                                                                                             np.array([s]))[0])))
-            side = graph.right_neighbour[lane] if rate > LANE_CHANGE_SPEED and graph.crossable[lane, 1] else \
-                graph.left_neighbour[lane] if rate < -LANE_CHANGE_SPEED and graph.crossable[lane, 0] else -1
-            if side >= 0 and side not in found:
+                found[lane] = (float(graph.seg_s0[seg] + t[i, seg]), float(lateral[i, seg]))
+        matches.append([(lane, s, d) for lane, (s, d) in found.items()])
+    # a lane change in progress: the lateral speed on the best-fitting lane, for every vehicle at once
+    matched = [i for i, lanes in enumerate(matches) if lanes]
+    if matched:
+        best = np.array([matches[i][0][0] for i in matched])
+        along = np.array([matches[i][0][1] for i in matched])
+        rate = states[matched, 3] * np.sin(wrap_to_pi(states[matched, 2] - graph.lane_heading(best, along)))
+        for i, lane, r in zip(matched, best, rate):
+            side = graph.right_neighbour[lane] if r > LANE_CHANGE_SPEED and graph.crossable[lane, 1] else \
+                graph.left_neighbour[lane] if r < -LANE_CHANGE_SPEED and graph.crossable[lane, 0] else -1
+            if side >= 0 and all(side != lane_ for lane_, _, _ in matches[i]):
                 on_side = graph.project_on_lane(states[i:i + 1, :2], int(side))
-                lanes.append((int(side), float(on_side.s[0]), float(on_side.d[0])))
-        matches.append(lanes)
+                matches[i].append((int(side), float(on_side.s[0]), float(on_side.d[0])))
     return matches
 
 
@@ -208,42 +210,57 @@ def lane_paths(graph: LaneGraph, states: np.ndarray, times: np.ndarray, braking:
         gap = np.hypot(*(states[:, :2] - np.asarray(centre, dtype=float)).T)
         todo = gap <= radius + VEHICLE_REACH + speed * horizon + ROUTE_SLACK
     matches = lane_matches(graph, states[todo]) if todo.any() else []
-    # every hypothesis of every vehicle as one batch of lane-coordinate queries
-    owners, lanes, along, offset = [], [], [], []
-    decay = np.exp(-times / LATERAL_TIME_CONSTANT)
+    # every (vehicle, lane sequence, deceleration) hypothesis as one row of batched lane queries
+    owners, sequences, starts, offsets, rates = [], [], [], [], []
     for i, fits in zip(np.flatnonzero(todo), matches):
-        hypotheses = []
-        for lane, s, d in fits:
-            for sequence in continuations(graph, lane, s, speed[i] * horizon + SAME_PATH, MAX_HYPOTHESES):
-                hypotheses.append((sequence, s, d))
+        hypotheses = [(sequence, s, d) for lane, s, d in fits
+                      for sequence in continuations(graph, lane, s, speed[i] * horizon + SAME_PATH, MAX_HYPOTHESES)]
         for sequence, s, d in hypotheses[:MAX_HYPOTHESES]:
-            ends = np.cumsum(graph.lengths[list(sequence)])
             for deceleration in decelerations:
-                moving = np.minimum(times, speed[i] / deceleration) if deceleration > 0 else times
-                a = s + speed[i] * moving - 0.5 * deceleration * moving**2
-                k = np.minimum(np.searchsorted(ends, a, side="right"), len(sequence) - 1)
                 owners.append(i)
-                lanes.append(np.asarray(sequence)[k])
-                along.append(a - (ends[k] - graph.lengths[lanes[-1]]))
-                offset.append(d * decay)
-    paths_of: dict[int, list[np.ndarray]] = {}
-    if owners:
-        lane_all, s_all, d_all = (np.concatenate(x) for x in (lanes, along, offset))
-        length = graph.lengths[lane_all]
-        inside = np.clip(s_all, 0.0, length)
-        xy = graph.position(lane_all, inside, d_all)
-        psi = graph.lane_heading(lane_all, inside)
-        beyond = s_all - inside  # past a map exit: straight on along the lane's last heading
-        xy = xy + beyond[:, None] * np.stack([np.cos(psi), np.sin(psi)], -1)
-        poses = np.concatenate([xy, psi[:, None]], -1).reshape(len(owners), len(times), 3)
-        for i, pose in zip(owners, poses):
-            kept = paths_of.setdefault(i, [])
-            if not any(np.abs(pose[:, :2] - other[:, :2]).max() <= SAME_PATH for other in kept):
-                kept.append(pose)
-    g = max([len(p) for p in paths_of.values()], default=1)
+                sequences.append(sequence)
+                starts.append(s)
+                offsets.append(d)
+                rates.append(deceleration)
+    paths = np.repeat(cv[:, :, None, :], 1, axis=2)  # (T, M, 1, 3): constant velocity where nothing else
+    if not owners:
+        return paths
+    owners, starts, offsets, rates = (np.asarray(x) for x in (owners, starts, offsets, rates))
+    width = max(len(sequence) for sequence in sequences)
+    lanes = np.array([sequence + (sequence[-1],) * (width - len(sequence)) for sequence in sequences])  # (R, L)
+    ends = np.cumsum(graph.lengths[lanes], axis=1)
+    ends[np.arange(width)[None] >= np.array([len(q) for q in sequences])[:, None]] = np.inf
+    v = speed[owners][:, None]
+    braking_rows = rates > 0
+    moving = np.where(braking_rows[:, None], np.minimum(times[None], v / np.where(braking_rows, rates, 1.0)[:, None]),
+                      times[None])  # (R, T)
+    a = starts[:, None] + v * moving - 0.5 * rates[:, None] * moving**2
+    k = np.minimum((a[:, :, None] >= ends[:, None, :]).sum(-1), np.array([len(q) for q in sequences])[:, None] - 1)
+    lane_all = np.take_along_axis(lanes, k, axis=1)
+    start_of = np.take_along_axis(ends, k, axis=1) - graph.lengths[lane_all]
+    s_all = (a - start_of).ravel()
+    lane_all = lane_all.ravel()
+    d_all = (offsets[:, None] * np.exp(-times / LATERAL_TIME_CONSTANT)[None]).ravel()
+    length = graph.lengths[lane_all]
+    inside = np.clip(s_all, 0.0, length)
+    xy = graph.position(lane_all, inside, d_all)
+    psi = graph.lane_heading(lane_all, inside)
+    beyond = s_all - inside  # past a map exit: straight on along the lane's last heading
+    xy = xy + beyond[:, None] * np.stack([np.cos(psi), np.sin(psi)], -1)
+    poses = np.concatenate([xy, psi[:, None]], -1).reshape(len(owners), len(times), 3)
+    kept_of: dict[int, list[int]] = {}
+    for i in np.unique(owners):
+        rows = np.flatnonzero(owners == i)
+        gaps = np.abs(poses[rows, None, :, :2] - poses[None, rows, :, :2]).max(axis=(2, 3))  # (n, n)
+        kept = []
+        for j in range(len(rows)):  # in order: a hypothesis stays unless one already kept follows the same path
+            if not any(gaps[j, m] <= SAME_PATH for m in kept):
+                kept.append(j)
+        kept_of[int(i)] = list(rows[kept])
+    g = max(len(rows) for rows in kept_of.values())
     paths = np.repeat(cv[:, :, None, :], g, axis=2)  # (T, M, G, 3)
-    for i, kept in paths_of.items():
-        stacked = np.stack(kept, axis=1)  # (T, G_i, 3)
-        paths[:, i, :len(kept)] = stacked
-        paths[:, i, len(kept):] = stacked[:, :1]
+    for i, rows in kept_of.items():
+        stacked = poses[rows].transpose(1, 0, 2)  # (T, G_i, 3)
+        paths[:, i, :len(rows)] = stacked
+        paths[:, i, len(rows):] = stacked[:, :1]
     return paths
