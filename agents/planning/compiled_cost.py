@@ -212,7 +212,7 @@ class CompiledDrivingCost:
         self.goal = np.asarray(goal, dtype=np.float64).reshape(2)
         self.neighbours = np.ascontiguousarray(np.asarray(neighbours, dtype=np.float64).reshape(-1, 4))
         paths, sizes = checked_paths(neighbour_paths, sizes, config)
-        self.paths = paths  # (T, N G, 3) or None (constant velocity)
+        self.paths = paths  # (T, P, 3), every distinct hypothesis, or None (constant velocity)
         self.sizes = np.ascontiguousarray(sizes)  # one row per predicted pose of a step
         self.ego_size = np.asarray(ego_size, dtype=np.float64)
         self.half_wheelbase = float(half_wheelbase)

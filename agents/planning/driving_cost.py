@@ -239,8 +239,9 @@ def touchable_neighbours(ego, poses, sizes, reach, ego_size=(VEHICLE_LENGTH, VEH
 
 def checked_paths(paths, sizes, config: DrivingCostConfig):
     """What a cost of ``config`` checks collisions against: ``(None, sizes)`` for constant velocity
-    (the cost predicts it), else every hypothesis as a neighbour of its own, ``(T, N G, 3)`` poses
-    and their ``(N G, 2)`` sizes, from ``paths`` ``(T, N, G, 3)`` (required then) and ``sizes`` ``(N, 2)``."""
+    (the cost predicts it), else every distinct hypothesis as a neighbour of its own, ``(T, P, 3)``
+    poses and their ``(P, 2)`` sizes (P <= N G), from ``paths`` ``(T, N, G, 3)`` (required then) and
+    ``sizes`` ``(N, 2)``."""
     sizes = np.asarray(sizes, dtype=float).reshape(-1, 2)
     if config.neighbour_prediction == "constant_velocity":
         return None, sizes
@@ -250,8 +251,12 @@ def checked_paths(paths, sizes, config: DrivingCostConfig):
     paths = np.asarray(paths, dtype=float)
     if paths.ndim != 4 or paths.shape[1] != len(sizes) or paths.shape[3] != 3:
         raise ValueError(f"neighbour paths must be (T, {len(sizes)}, G, 3), got {paths.shape}")
-    t, n, g, _ = paths.shape
-    return paths.reshape(t, n * g, 3), np.repeat(sizes, g, axis=0)
+    # a vehicle with fewer hypotheses than G repeats its first (lane_paths): the repeats are left
+    # out, since a plan collides if it meets any hypothesis and checking one twice finds nothing new
+    distinct = ~np.all(paths == paths[:, :, :1], axis=(0, 3))  # (N, G)
+    distinct[:, 0] = True
+    return np.ascontiguousarray(paths.transpose(1, 2, 0, 3)[distinct].transpose(1, 0, 2)), \
+        np.repeat(sizes, distinct.sum(axis=1), axis=0)
 
 
 class DrivingCost:
