@@ -128,6 +128,8 @@ def method_difference(records: list[dict], method_a: str, method_b: str, cost: s
         if not any(key[0] == method for key in runs):
             raise ValueError(f"no {method} records at cost {cost}")
     common = sorted(set.intersection(*(set(episodes) for episodes in runs.values())))
+    if not common:
+        raise ValueError(f"{method_a} and {method_b} share no episode at cost {cost}: nothing to compare")
     rng = np.random.default_rng(seed)
     result = {}
     scenarios = [s for s in SCENARIO_ORDER if any(k[0] == s for k in common)]
@@ -222,6 +224,9 @@ def main(argv=None) -> None:
                 _one_setting_each(records)
         except ValueError as error:
             parser.error(str(error))
+        if not paired(*runs_ab, args.cost):
+            parser.error(f"{args.runs[0]} and {args.runs[1]} share no episode of one method and model at cost "
+                         f"{args.cost}: nothing to compare")
         table = comparison_table(*runs_ab, labels, args.cost)
         title = args.title or "Two runs on paired episodes"
         runs = [(f"{label} (`{relative_path(run)}`)", run) for label, run in zip(labels, args.runs)]

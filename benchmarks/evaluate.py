@@ -226,8 +226,12 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
     if len(set(args.sampler_seeds)) < len(args.sampler_seeds):
         parser.error(f"--sampler-seeds names an offset twice: {args.sampler_seeds}")
     args.run_methods = [m for m in args.methods if m not in MODEL_KIND or getattr(args, MODEL_KIND[m])]
-    for skipped in sorted(set(args.methods) - set(args.run_methods)):
-        print(f"skipping {skipped}: no --{MODEL_KIND[skipped]} model given", file=sys.stderr)
+    if skipped := sorted(set(args.methods) - set(args.run_methods)):
+        if not args.run_methods:  # nothing would run: an error, not an empty table
+            parser.error(f"{', '.join(skipped)} need{'s' if len(skipped) == 1 else ''} a model: pass "
+                         + " and ".join(sorted({f'--{MODEL_KIND[m]}' for m in skipped})))
+        for method in skipped:
+            print(f"skipping {method}: no --{MODEL_KIND[method]} model given", file=sys.stderr)
     args.validate = len(args.prior) > 1 and bool({"Prior", "HOLO-MPPI"} & set(args.run_methods))
     gap = 1000 * len(holo_env.SCENARIOS)
     if args.validate and abs(args.validation_seed - args.seed) < gap:

@@ -150,7 +150,8 @@ def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
     assert status["timesteps"] > 0 and len(status["history"]) == 2
     from agents.training.common import TrainConfig, make_envs, make_model
 
-    config = TrainConfig(n_envs=1, buffer_size=100, init=str(tmp_path / "final_model.zip"), out_dir=str(tmp_path / "dqn"))
+    config = TrainConfig(n_envs=1, buffer_size=100, batch_size=32, init=str(tmp_path / "final_model.zip"),
+                         out_dir=str(tmp_path / "dqn"))
     dqn = make_model(config, make_envs(config))
     for key, value in model.policy.state_dict().items():
         torch.testing.assert_close(dqn.policy.state_dict()[key], value)

@@ -90,3 +90,17 @@ def test_models_keeps_one_priors_records_of_a_folder_that_several_wrote_into(tmp
           "--report", str(tmp_path / "out.md")])
     # p1.zip alone solves 0-31 of 40: 80.0, against MPPI's two sampler seeds (kept: no model) 55.0
     assert "| intersection | 40 | 2 / 1 | 55.0 | 80.0 | +25.0 |" in (tmp_path / "out.md").read_text()
+
+
+def test_runs_that_share_no_episode_are_an_error_not_an_empty_table(tmp_path, capsys):
+    def write(run, records):
+        (tmp_path / run).mkdir()
+        (tmp_path / run / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in records))
+    write("a", [_record("MPPI", "merge", i, True) for i in range(5)])
+    write("b", [_record("MPPI", "merge", i, True) for i in range(5, 10)])
+    write("both", [_record("MPPI", "merge", i, True) for i in range(5)]
+          + [_record("HOLO-MPPI", "merge", i, True) for i in range(5, 10)])
+    for argv in ([str(tmp_path / "a"), str(tmp_path / "b")], [str(tmp_path / "both"), "--methods", "MPPI", "HOLO-MPPI"]):
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert stop.value.code == 2 and "share no episode" in capsys.readouterr().err

@@ -183,7 +183,7 @@ def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
     path = {"missing": tmp_path / "nothing.zip", "corrupt": tmp_path / "corrupt.zip", "not a prior": sac_zip}[case]
     if case == "corrupt":
         path.write_bytes(b"PK\x03\x04 truncated")
-    config = TrainConfig(n_envs=1, buffer_size=100, init=str(path), out_dir=str(tmp_path / "dqn"))
+    config = TrainConfig(n_envs=1, buffer_size=100, batch_size=32, init=str(path), out_dir=str(tmp_path / "dqn"))
     with pytest.raises(ModelError, match=f"--init {path}"):
         train(config, progress_bar=False)
     assert not (tmp_path / "dqn").exists()  # failed before building anything

@@ -191,6 +191,13 @@ def test_bad_model_and_seed_options_are_refused(tmp_path):
         main(["--methods", "MPPI", "--episodes", "1001", "--out", str(tmp_path)])
 
 
+def test_methods_that_would_all_be_skipped_are_an_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:  # no --prior: nothing would run
+        main(["--methods", "HOLO-MPPI", "Prior", "--episodes", "1", "--out", str(tmp_path)])
+    assert stop.value.code == 2 and "need a model: pass --prior" in capsys.readouterr().err
+    assert not (tmp_path / "episodes.jsonl").exists()
+
+
 def _mppi(tmp_path, *flags, scenario="straight", episodes="1"):
     main(["--methods", "MPPI", "--scenarios", scenario, "--episodes", episodes, "--workers", "1", *flags,
           "--out", str(tmp_path)])

@@ -8,8 +8,8 @@ from agents.training.common import TrainConfig, default_config, make_envs, make_
 
 
 def build(tmp_path, **kwargs):
-    # tiny buffer and batch: the models are built, never trained
-    config = TrainConfig(n_envs=2, buffer_size=8, batch_size=64, out_dir=str(tmp_path), **kwargs)
+    # small buffer and batch: the models are built, never trained
+    config = TrainConfig(n_envs=2, buffer_size=64, batch_size=64, out_dir=str(tmp_path), **kwargs)
     env = make_envs(config)
     try:
         return config, make_model(config, env)
@@ -76,7 +76,7 @@ def test_sac_entropy_options_reach_sb3(tmp_path):
 
 
 def test_sac_defaults_take_a_quarter_gradient_step_per_env_step(tmp_path):
-    config = replace(default_config("sac"), n_envs=8, buffer_size=8, out_dir=str(tmp_path))
+    config = replace(default_config("sac"), n_envs=8, buffer_size=64, out_dir=str(tmp_path))
     env = make_envs(config)
     try:
         model = make_model(config, env)
@@ -101,3 +101,8 @@ def test_the_training_evaluation_drives_the_training_env_s_traffic_profile(monke
     evaluate(None, TrainConfig(), 1)
     assert [k for _, k in seen] == [{"traffic_profile": "paper"}] * 4 + [{}] * 4
     assert [n for n, _ in seen[:4]] == ["straight", "merge", "roundabout", "intersection"]
+
+
+def test_a_batch_larger_than_the_replay_buffer_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="batch_size .* must be at most buffer_size"):
+        TrainConfig(buffer_size=500, batch_size=1_000_000, out_dir=str(tmp_path))

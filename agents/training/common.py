@@ -104,6 +104,9 @@ class TrainConfig:
                      "target_update_interval", "torch_threads"):
             check_int("TrainConfig", name, getattr(self, name), 1, 10**12)
         check_int("TrainConfig", "n_envs", self.n_envs, 1, 1024)
+        if self.batch_size > self.buffer_size:
+            raise ValueError(f"TrainConfig.batch_size ({self.batch_size}) must be at most buffer_size "
+                             f"({self.buffer_size}): a batch is drawn from the replay buffer")
         check_int("TrainConfig", "torch_threads", self.torch_threads, 1, 1024)
         check_int("TrainConfig", "seed", self.seed, 0, 2**32 - 1 - self.n_envs)  # env i gets seed + i
         check_int("TrainConfig", "learning_starts", self.learning_starts, 0, 10**12)
