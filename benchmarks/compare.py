@@ -28,7 +28,7 @@ import numpy as np
 
 import holo_env
 from agents.provenance import command_line, relative_path
-from benchmarks.records import DEFAULT_COST, at_cost, read_log, report_header, run_id
+from benchmarks.records import DEFAULT_COST, at_cost, check_report, read_log, report_header, run_id
 
 SCENARIO_ORDER = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the four, then the held-out types
 
@@ -192,6 +192,7 @@ def main(argv=None) -> None:
     parser.add_argument("--title", default=None, help="heading of the report")
     parser.add_argument("--report", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
+    check_report(parser, args.report)
     logs = [run / "episodes.jsonl" for run in args.runs]
     for log in logs:
         if not log.exists():

@@ -78,6 +78,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import torch
 from tqdm import tqdm
 
 import holo_env
@@ -91,7 +92,7 @@ from benchmarks.episodes import (Job, env_differences, episode_seed, load_models
 from benchmarks.figures import plot_success
 from benchmarks.ray_backend import run_on_ray  # imports Ray only when it runs (an optional extra)
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS, SWEEP,
-                                done_jobs, read_log, record_session, repair_logs, report_header)
+                                check_report, done_jobs, read_log, record_session, repair_logs, report_header)
 from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_table, summarise, sweep_table,
                                timing_table, validation_success)
 
@@ -185,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
         help='local: worker processes here; ray: one Ray task per episode (pip install -e ".[ray]")')
     add("--address", default=None, help="--backend ray: the cluster to join (auto: the one on this machine)")
     add("--out", type=Path, default=Path("runs/evaluate"))
-    add("--report", type=Path, default=None, help="also write the tables here (e.g. benchmarks/results/)")
+    add("--report", type=Path, default=None, help="also write the tables to this file (e.g. benchmarks/results/table1.md)")
     return parser
 
 
@@ -218,6 +219,14 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
     except (TypeError, ValueError) as error:
         parser.error(" ".join(str(error).split()))
     check_out(parser, args.out)
+    check_report(parser, args.report)
+    try:
+        device = torch.device(args.device)
+    except (RuntimeError, ValueError) as error:
+        parser.error(f"--device {args.device!r} is not a torch device ({error})")
+    if device.type not in ("cpu", "cuda") or (device.type == "cuda" and not torch.cuda.is_available()):
+        parser.error(f"--device {args.device}: the planners run on cpu or cuda"
+                     + (", and this machine has no CUDA device" if device.type == "cuda" else ""))
     args.prior, args.sac = ([relative_path(p) for p in model_paths(getattr(args, k))] for k in ("prior", "sac"))
     args.world_model, args.out = relative_path(args.world_model) if args.world_model else "", Path(relative_path(args.out))
     for kind in ("prior", "sac"):

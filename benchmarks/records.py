@@ -138,3 +138,16 @@ def report_header(out: Path) -> str:
     if (out / "NOTES.md").exists():
         lines += ["", (out / "NOTES.md").read_text().strip()]
     return "\n".join(lines) + "\n\n"
+
+
+def check_report(parser, path: Path | None) -> None:
+    """A usage error now, before any episode runs, unless ``--report`` ``path`` is a file that can be
+    written (its folder is made if missing)."""
+    if path is None:
+        return
+    if path.is_dir() or str(path).endswith(("/", "\\")):
+        parser.error(f"--report {path} is a folder: name the report's file (e.g. {Path(path) / 'report.md'})")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        parser.error(f"--report {path}: its folder cannot be made ({type(error).__name__}: {error.strerror or error})")

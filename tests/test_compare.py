@@ -34,6 +34,8 @@ def test_pairs_only_the_common_episodes_and_counts_won_and_lost(tmp_path):
     assert "McNemar" in (tmp_path / "out.md").read_text()
     with pytest.raises(SystemExit):
         main([str(tmp_path / "a"), str(tmp_path / "missing")])
+    with pytest.raises(SystemExit):  # a folder for the report's file
+        main([str(tmp_path / "a"), str(tmp_path / "b"), "--report", str(tmp_path)])
 
 
 def _two_methods(episodes=40):

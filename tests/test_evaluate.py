@@ -191,6 +191,15 @@ def test_bad_model_and_seed_options_are_refused(tmp_path):
         main(["--methods", "MPPI", "--episodes", "1001", "--out", str(tmp_path)])
 
 
+def test_a_bad_device_or_a_folder_for_the_report_is_refused_before_any_episode(tmp_path, capsys):
+    for extra, message in ((["--device", "tpu"], "not a torch device"), (["--device", "meta"], "run on cpu or cuda"),
+                           (["--report", str(tmp_path)], "is a folder")):
+        with pytest.raises(SystemExit) as stop:
+            main(["--methods", "MPPI", "--episodes", "1", "--out", str(tmp_path / "run"), *extra])
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+        assert not (tmp_path / "run" / "episodes.jsonl").exists()
+
+
 def test_methods_that_would_all_be_skipped_are_an_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:  # no --prior: nothing would run
         main(["--methods", "HOLO-MPPI", "Prior", "--episodes", "1", "--out", str(tmp_path)])

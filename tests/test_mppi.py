@@ -373,3 +373,8 @@ def test_the_control_term_is_the_paper_s_by_hand():
     inv_sigma = torch.tensor([4.0, 0.0])
     # sample 0: 4 * (1 * 0.5 + 2 * 1) = 10; sample 1: 4 * (1 * 0 + 2 * -1) = -8; times lambda = 0.5
     torch.testing.assert_close(control_cost(samples, prior, inv_sigma, 0.5), torch.tensor([5.0, -4.0]))
+
+
+def test_a_device_torch_does_not_know_is_refused_by_the_config():
+    with pytest.raises(ValueError, match="MPPIConfig.device: 'tpu' is not a torch device"):
+        MPPIConfig(device="tpu")

@@ -86,6 +86,10 @@ class MPPIConfig:
         if self.horizon < 1 or self.samples < 1:
             raise ValueError(f"MPPIConfig: horizon and samples must be >= 1, got {self.horizon}, {self.samples}")
         check_real("MPPIConfig", "temperature", self.temperature, 0.0, low_open=True)
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError, ValueError) as error:
+            raise ValueError(f"MPPIConfig.device: {self.device!r} is not a torch device ({error})") from None
         if not (len(self.noise_std) == len(self.control_low) == len(self.control_high)):
             raise ValueError("MPPIConfig: noise_std, control_low and control_high need one entry per "
                              f"control dimension, got {self.noise_std}, {self.control_low}, {self.control_high}")
