@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from agents.model_files import check_finite_weights
 from agents.networks.inference import compiled_policy
 from agents.planning.compiled_meta_action import meta_action_control_one
 from agents.planning.mppi_policy import MPPIPolicy
@@ -46,6 +47,10 @@ class HoloMPPI(MPPIPolicy):
 
     def __init__(self, policy: Any, env: gym.Env, world_model: ImageResidualNet | None = None,
                  inference_backend: str = "onnx", **refiner_kwargs: Any):
+        if world_model is not None and not isinstance(world_model, torch.nn.Module):
+            raise TypeError(f"HoloMPPI: world_model takes the residual network, got {type(world_model).__name__} "
+                            f"{world_model!r}: load a file with agents.model_files.load_world_model(path)")
+        check_finite_weights("world_model", world_model)
         super().__init__(policy, env, **refiner_kwargs)
         self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend,
                                       compiled=self.refiner.compiled)

@@ -61,6 +61,17 @@ def check_finite(option: str, path: str, state: dict) -> None:
                          "retrain it, or take an earlier checkpoint")
 
 
+def check_finite_weights(name: str, module) -> None:
+    """``ValueError`` naming ``name`` unless every weight of ``module`` (a ``torch.nn.Module``; anything
+    else, a plain callable or ``None``, has none to check) is finite: the Python API's counterpart of
+    ``check_finite``, for models built or loaded in memory."""
+    state = module.state_dict() if callable(getattr(module, "state_dict", None)) else {}
+    if bad := non_finite_tensors(state):
+        raise ValueError(f"{name}: {len(bad)} of its {len(state)} tensors hold NaN or infinite values "
+                         f"({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}): a diverged model would plan "
+                         "without a word")
+
+
 def load_sb3_model(kind: str, path: str, option: str = ""):
     """The ``--prior`` (DQN, Discrete(5) actions) or ``--sac`` (SAC, Box actions) model at ``path``,
     checked (every weight finite too): ``ModelError`` naming ``option`` (default ``--<kind>``), the

@@ -117,6 +117,28 @@ def test_holo_prior_is_the_policy_rollout_and_zero_noise_keeps_it(make_env):
     np.testing.assert_allclose(action, prior[0], atol=1e-5)  # no noise: MPPI returns the prior
 
 
+def test_holo_mppi_refuses_a_path_or_a_broken_model_in_place_of_a_network(make_env):
+    from stable_baselines3 import DQN
+
+    from agents.holo_mppi import HoloMPPI
+    from agents.networks.policy import policy_kwargs
+
+    env = make_env("holo/Straight-v0", traffic_density=0.0)
+    with pytest.raises(TypeError, match="load_world_model"):
+        HoloMPPI(lambda o: 1, env, world_model="models/world_model.pt", prior_type="high")
+    net = ImageResidualNet()
+    with torch.no_grad():
+        next(net.parameters()).fill_(float("nan"))
+    with pytest.raises(ValueError, match="world_model: 1 of its"):
+        HoloMPPI(lambda o: 1, env, world_model=net, prior_type="high")
+    prior = DQN("MultiInputPolicy", make_env("holo/Straight-v0", action_type="high"), buffer_size=10,
+                policy_kwargs=policy_kwargs(), device="cpu")
+    with torch.no_grad():
+        next(prior.policy.parameters()).fill_(float("inf"))
+    with pytest.raises(ValueError, match="policy: 1 of its"):
+        HoloMPPI(prior, env)
+
+
 @pytest.mark.parametrize("name", ["straight", "merge", "roundabout", "intersection"])
 def test_holo_policy_drives_a_full_episode(make_env, name):
     from agents.holo_mppi import HoloMPPI

@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from agents.model_files import check_finite_weights
 from agents.planning.compiled_cost import CompiledDrivingCost
 from agents.planning.compiled_meta_action import meta_action_plans_compiled
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, ego_reach, touchable_neighbours
@@ -272,6 +273,7 @@ class MPPIPolicy:
     """
 
     def __init__(self, policy: Any, env: gym.Env, prior_type: str | None = None, **refiner_kwargs: Any):
+        check_finite_weights("policy", getattr(policy, "policy", policy))
         self.policy = policy
         if prior_type is None:
             prior_type = "none" if policy is None else _prior_type_of(policy)
