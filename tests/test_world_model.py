@@ -1,5 +1,7 @@
 import json
 
+import gymnasium as gym
+
 import numpy as np
 import pytest
 import torch
@@ -178,6 +180,24 @@ def test_world_model_cli_trains_and_resumes(tmp_path):
     record = json.loads((tmp_path / "models" / "wm.json").read_text())
     assert record["updates"] == 5 and record["command"].startswith("python -m agents.training.train_world_model --out-dir")
     net.load_state_dict(torch.load(tmp_path / "models" / "wm.pt"))
+
+
+def test_world_model_cli_refuses_a_prior_that_is_not_a_finite_dqn(tmp_path):
+    from stable_baselines3 import DQN, SAC
+
+    from agents.networks.policy import policy_kwargs
+    from agents.training.train_world_model import main
+
+    prior = DQN("MultiInputPolicy", gym.make("holo/Straight-v0", action_type="high"), buffer_size=10,
+                policy_kwargs=policy_kwargs(), device="cpu")
+    with torch.no_grad():
+        next(prior.policy.parameters()).fill_(float("inf"))
+    prior.save(tmp_path / "inf.zip")
+    SAC("MlpPolicy", gym.make("Pendulum-v1"), buffer_size=10, device="cpu").save(tmp_path / "sac.zip")
+    for name, message in (("inf.zip", "NaN or infinite"), ("sac.zip", "an SB3 SAC model"), ("missing.zip", "missing.zip: no such file")):
+        with pytest.raises(SystemExit, match=message):
+            main(["--out-dir", str(tmp_path / name[:-4]), "--prior", str(tmp_path / name), "--episodes", "1",
+                  "--updates", "1", "--batch-size", "2"])
 
 
 def test_world_model_evaluation_baselines(tmp_path):

@@ -74,9 +74,9 @@ def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0"
     env = gym.make(env_id, action_type="high", **(env_kwargs or {}))
     rng = np.random.default_rng(config.seed)
     if config.prior:
-        from stable_baselines3 import DQN
+        from agents.model_files import load_sb3_model
 
-        model = DQN.load(config.prior, device="cpu")
+        model = load_sb3_model("prior", config.prior)  # a DQN with finite weights, or a ModelError naming the file
         choose = lambda obs: int(model.predict(obs, deterministic=True)[0])  # noqa: E731
     else:
         oracle = GoalSearchPolicy(env, depth=2)
@@ -274,7 +274,9 @@ def main(argv=None) -> None:
     args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
     resume = args.pop("resume")
     config = config_or_usage_error(parser, WorldModelTrainConfig, args)
-    with run_errors_exit():
+    from agents.model_files import model_errors_exit
+
+    with model_errors_exit(), run_errors_exit():  # a bad --prior: one line naming it, not a traceback
         train(config, resume=resume)
 
 
