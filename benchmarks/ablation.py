@@ -24,7 +24,7 @@ from agents.provenance import command_line, relative_path
 from agents.planning.setup import ALL, EXTENSIONS, LEFT_OUT, PAPER, with_extension, without
 from benchmarks import evaluate
 from benchmarks.compare import method_difference
-from benchmarks.records import DEFAULT_COST, read_log, report_header
+from benchmarks.records import DEFAULT_COST, read_log, read_sessions
 
 # the row folder of each extension (short, stable: folders of earlier runs keep their names)
 SLUGS = {"lane prediction": "lanes", "goal-lane term": "goal_lane", "road distance": "road_distance",
@@ -159,13 +159,22 @@ def render(out: Path, methods: list[str], negligible: float, worse: float, comma
                      for m in methods if (d := found[m].get(prefix + SLUGS[extension], {}).get("overall"))]
             cells.append("; ".join(texts) or "not run")
         lines.append(f"| {extension} | {cells[0]} | {cells[1]} | {verdict} |")
-    lines += ["", "## The runs", ""]
+    lines += ["", "## The runs", "", "One `benchmarks.evaluate` run per row (`python -m benchmarks.ablation` starts them; each "
+              "folder's `sessions.jsonl` holds its command lines):", "",
+              "| method | row | folder | episodes | wall time (min) | commit | CPU |", "|---|---|---|---:|---:|---|---|"]
+    notes = []
     for method in methods:
         for suffix in labels:
             folder = out / f"{METHOD_SLUGS[method]}_{suffix}"
-            header = report_header(folder).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
-            if header:
-                lines += [f"### {method}, {labels[suffix][0]} (`{relative_path(folder)}`)", "", header, ""]
+            if sessions := read_sessions(folder):
+                commits = ", ".join(dict.fromkeys(f"`{s['commit']}`" for s in sessions))
+                cpus = ", ".join(dict.fromkeys(s["cpu"] for s in sessions))
+                lines.append(f"| {method} | {labels[suffix][0]} | `{relative_path(folder)}` | "
+                             f"{sum(s['episodes_run'] for s in sessions)} | "
+                             f"{sum(s['wall_time_s'] for s in sessions) / 60:.1f} | {commits} | {cpus} |")
+            if (folder / "NOTES.md").exists():
+                notes.append(f"- `{relative_path(folder)}`: {(folder / 'NOTES.md').read_text().strip()}")
+    lines += ["", *notes] if notes else []
     return "\n".join(lines) + "\n"
 
 

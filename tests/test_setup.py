@@ -91,3 +91,23 @@ def test_an_unknown_preset_names_the_presets():
         resolve_setup("fast")
     with pytest.raises(TypeError):
         resolve_setup(3)
+
+
+def test_the_ablation_report_lists_each_run_in_one_row(tmp_path):
+    import json
+
+    from benchmarks.ablation import render
+
+    for suffix in ("all", "paper"):
+        folder = tmp_path / f"mppi_{suffix}"
+        folder.mkdir()
+        records = [{"method": "MPPI", "scenario": s, "episode": i, "seed": i, "cost": "linear:1", "model": "",
+                    "success": i % 2 == 0, "effort": 1.0, "comfort": 0.5, "sampler_seed": 0, "settings": suffix}
+                   for s in ("straight", "merge", "roundabout", "intersection") for i in range(4)]
+        (folder / "episodes.jsonl").write_text("\n".join(map(json.dumps, records)))
+        sessions = [{"command": "c", "episodes_run": 8, "wall_time_s": 45, "commit": "abc", "cpu": "CPU", "workers": 1,
+                     "finished": "t", "models": {}}] * 2
+        (folder / "sessions.jsonl").write_text("\n".join(map(json.dumps, sessions)))
+    report = render(tmp_path, ["MPPI"], 0.5, 0.1, "cmd")
+    assert "| MPPI | all extensions |" in report and "| 16 | 1.5 | `abc` | CPU |" in report
+    assert report.count("| MPPI | paper |") == 1 and "## The runs" in report  # one row per run
