@@ -66,9 +66,8 @@ PAPER_STEP_MS = {"SAC": "1.96 ± 0.29", "Prior": "1.64 ± 0.18", "MPPI": "130 ±
 REFERENCE = " (reference)"
 
 
-def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """The episode's 10 nearest neighbours, topped up with cars parked on lanes within 40 m; and the
-    indices (in ``neighbour_states()``) of the episode's vehicles among them, first."""
+def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The episode's 10 nearest neighbours, topped up with cars parked on lanes within 40 m."""
     u = env.unwrapped
     states, sizes = u.neighbour_states()
     ego = u.ego_state()
@@ -84,7 +83,7 @@ def ten_neighbours(env: gym.Env, rng: np.random.Generator) -> tuple[np.ndarray, 
         heading = graph.lane_heading(np.array([lane]), np.array([s]))[0]
         states = np.vstack([states, [xy[0], xy[1], heading, 0.0]])
         sizes = np.vstack([sizes, [5.0, 2.0]])
-    return states, sizes, [int(i) for i in order]
+    return states, sizes
 
 
 class Problem:
@@ -94,7 +93,7 @@ class Problem:
         self.name = name
         self.env = gym.make(holo_env.scenario_env_id(name))
         self.obs, _ = self.env.reset(seed=seed)
-        self.neighbours, self.sizes, _ = ten_neighbours(self.env, np.random.default_rng(seed))
+        self.neighbours, self.sizes = ten_neighbours(self.env, np.random.default_rng(seed))
         u = self.env.unwrapped
         u.neighbour_states = lambda: (self.neighbours, self.sizes)  # the planner sees exactly these 10
         self.state = u.ego_state()

@@ -32,9 +32,9 @@ import numpy as np
 from holo_env.geometry import constant_velocity, wrap_to_pi
 from holo_env.lane_graph import LaneGraph
 
-# [m] how far a route path may stray beyond the vehicle's speed x time from where it is: its
-# lateral offset decaying to the lane's centre (under a lane's width) and the fallback to an edge's
-# last lane where the next edge has fewer lanes (route_paths; two lane widths at most)
+# [m] how far a route or lane path may stray beyond the vehicle's speed x time from where it is: its
+# lateral offset decaying to the lane's centre (a side lane's hypothesis starts up to 1.5 widths off)
+# and the fallback to an edge's last lane where the next edge has fewer lanes (route_paths)
 ROUTE_SLACK = 15.0
 
 
@@ -193,8 +193,8 @@ def lane_paths(graph: LaneGraph, states: np.ndarray, times: np.ndarray, braking:
     every lane the pose fits (``lane_matches``) times every continuation of it
     (``continuations``), at the observed speed and, with ``braking`` [m/s^2] > 0, braking at that
     rate to a stop. A vehicle with fewer hypotheses repeats its first; one off every lane, and with
-    ``near`` ``(xy (2,), radius [m])`` one that cannot come within ``radius`` of ``xy`` (plus ``VEHICLE_REACH``)
-    by ``times[-1]``, keeps constant velocity. Observed inputs only: no route, target lane or
+    ``near`` ``(xy (2,), radius [m])`` one that cannot come within ``radius`` of ``xy`` (plus ``VEHICLE_REACH``
+    and ``ROUTE_SLACK``) by ``times[-1]``, keeps constant velocity. Observed inputs only: no route, target lane or
     driver parameter."""
     if not braking >= 0:
         raise ValueError(f"lane_paths: braking must be >= 0 [m/s^2], got {braking!r}")
@@ -222,20 +222,20 @@ def lane_paths(graph: LaneGraph, states: np.ndarray, times: np.ndarray, braking:
                 starts.append(s)
                 offsets.append(d)
                 rates.append(deceleration)
-    paths = np.repeat(cv[:, :, None, :], 1, axis=2)  # (T, M, 1, 3): constant velocity where nothing else
     if not owners:
-        return paths
+        return cv[:, :, None, :]  # (T, M, 1, 3): constant velocity for every vehicle
     owners, starts, offsets, rates = (np.asarray(x) for x in (owners, starts, offsets, rates))
-    width = max(len(sequence) for sequence in sequences)
+    counts = np.array([len(sequence) for sequence in sequences])
+    width = int(counts.max())
     lanes = np.array([sequence + (sequence[-1],) * (width - len(sequence)) for sequence in sequences])  # (R, L)
     ends = np.cumsum(graph.lengths[lanes], axis=1)
-    ends[np.arange(width)[None] >= np.array([len(q) for q in sequences])[:, None]] = np.inf
+    ends[np.arange(width)[None] >= counts[:, None]] = np.inf  # padding: never reached
     v = speed[owners][:, None]
     braking_rows = rates > 0
     moving = np.where(braking_rows[:, None], np.minimum(times[None], v / np.where(braking_rows, rates, 1.0)[:, None]),
                       times[None])  # (R, T)
     a = starts[:, None] + v * moving - 0.5 * rates[:, None] * moving**2
-    k = np.minimum((a[:, :, None] >= ends[:, None, :]).sum(-1), np.array([len(q) for q in sequences])[:, None] - 1)
+    k = np.minimum((a[:, :, None] >= ends[:, None, :]).sum(-1), counts[:, None] - 1)  # the lane of each time
     lane_all = np.take_along_axis(lanes, k, axis=1)
     start_of = np.take_along_axis(ends, k, axis=1) - graph.lengths[lane_all]
     s_all = (a - start_of).ravel()
