@@ -1,0 +1,216 @@
+"""Our planner on highway-env's own envs: an SB3 DQN alone, the DQN refined by ``MPPIWrapper``, MPPI alone.
+
+``python -m benchmarks.stock_envs --out runs/stock_bench --episodes 100 --workers 2`` plays, on each of
+``agents.training.train_highway_dqn.STOCK_ENVS`` (with its ``STOCK_OVERRIDES``), episodes of seeds
+``0..N-1`` for every method (paired: the same seeds, so the same initial traffic):
+
+- ``dqn``: ``models/dqn_<env>.zip`` (highway-env's documented SB3 recipe, ``train_highway_dqn``) on the
+  stock env, untouched;
+- ``dqn+mppi``: the same DQN's actions as the prior of ``wrappers.MPPIWrapper(env, action="high")``;
+- ``mppi``: vanilla MPPI, ``MPPIWrapper(env, action="none")``.
+
+Each episode is one line of ``<out>/episodes.jsonl`` (a killed run resumes where it stopped); ``--report
+PATH`` writes the tables: crash rate, mean speed, the env's own return and (intersection) arrival, the
+paired difference of the crash rate with its 95% CI, and the planner's time per control step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from agents.provenance import command_line, cpu_model, git_commit, package_version
+from agents.training.state_files import append_line, claim_folder, read_lines
+from agents.training.train_highway_dqn import STOCK_ENVS, STOCK_OVERRIDES, make_stock_env
+
+METHODS = ("dqn", "dqn+mppi", "mppi")
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def model_path(env_id: str) -> Path:
+    return MODELS / f"dqn_{env_id}.zip"
+
+
+def play(env_id: str, method: str, seeds: list[int], sets: tuple[str, ...] = ()) -> list[dict]:
+    """One record per episode of ``seeds``; ``sets``: planner overrides after ``STOCK_PLANNER``."""
+    import torch
+    from stable_baselines3 import DQN
+
+    from wrappers.stock import STOCK_PLANNER, MPPIWrapper
+
+    warnings.filterwarnings("ignore", module="highway_env")
+    torch.set_num_threads(1)
+    env = make_stock_env(env_id)
+    if method != "dqn":
+        env = MPPIWrapper(env, action="high" if method == "dqn+mppi" else "none", planner_overrides=STOCK_PLANNER + sets)
+    model = DQN.load(model_path(env_id), device="cpu") if method != "mppi" else None
+    records = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        done, total, speeds, plans, plan_time, arrived = False, 0.0, [], 0, 0.0, False
+        start = time.perf_counter()
+        while not done:
+            action = int(model.predict(obs, deterministic=True)[0]) if model is not None else 0
+            obs, reward, terminated, truncated, info = env.step(action)
+            total += float(reward)
+            speeds.append(float(info["speed"]))
+            arrived = arrived or bool(info.get("rewards", {}).get("arrived_reward", False))
+            if "mppi" in info:
+                plans += info["mppi"]["plans"]
+                plan_time += info["mppi"]["plan_time_s"]
+            done = terminated or truncated
+        records.append({"env": env_id, "method": method, "setting": setting_label(method, sets), "seed": seed, "crashed": bool(info["crashed"]),
+                        "arrived": arrived if env_id.startswith("intersection") else None, "return": total,
+                        "mean_speed": float(np.mean(speeds)), "steps": len(speeds),
+                        "plan_ms": 1000 * plan_time / plans if plans else None,
+                        "wall_s": time.perf_counter() - start})
+    env.close()
+    return records
+
+
+def setting_label(method: str, sets) -> str:
+    return "" if method == "dqn" or not sets else " ".join(sets)
+
+
+def _play(job):
+    return play(*job)
+
+
+def run(args) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "episodes.jsonl"
+    sets = tuple(args.set)
+    done = {(r["env"], r["method"], r["setting"], r["seed"]) for r in read_lines(log)} if log.exists() else set()
+    for env_id in args.envs:
+        if any(m != "mppi" for m in args.methods) and not model_path(env_id).exists():
+            raise SystemExit(f"no DQN for {env_id}: {model_path(env_id)} is missing (train it with "
+                             f"python -m agents.training.train_highway_dqn --env {env_id} --ship dqn_{env_id})")
+    jobs = []
+    for env_id in args.envs:
+        for method in args.methods:
+            label = setting_label(method, sets)
+            seeds = range(args.first_seed, args.first_seed + args.episodes)
+            todo = [s for s in seeds if (env_id, method, label, s) not in done]
+            jobs += [(env_id, method, todo[i:i + args.chunk], sets) for i in range(0, len(todo), args.chunk)]
+    if not jobs:
+        print("every episode is played already", flush=True)
+        return
+    meta = {"command": command_line("benchmarks.stock_envs", None), "commit": git_commit(), "cpu": cpu_model(),
+            "highway_env": package_version("highway-env"), "started": time.strftime("%Y-%m-%d %H:%M")}
+    append_line(out / "sessions.jsonl", json.dumps(meta))
+    from tqdm import tqdm
+
+    total = sum(len(job[2]) for job in jobs)
+    with multiprocessing.get_context("spawn").Pool(args.workers) as pool, tqdm(total=total, unit="episode") as bar:
+        for records in pool.imap_unordered(_play, jobs):
+            for record in records:
+                append_line(log, json.dumps(record))
+            bar.update(len(records))
+
+
+def wilson(successes: int, n: int) -> tuple[float, float]:
+    """95% Wilson interval of a rate, in percent."""
+    if n == 0:
+        return math.nan, math.nan
+    z, p = 1.96, successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return 100 * (centre - half), 100 * (centre + half)
+
+
+def paired_difference(a: list[float], b: list[float]) -> tuple[float, float, float]:
+    """Mean of ``b - a`` over pairs and its 95% normal interval."""
+    d = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+    half = 1.96 * d.std(ddof=1) / math.sqrt(len(d)) if len(d) > 1 else math.nan
+    return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
+
+
+def report(out: Path) -> str:
+    records = list(read_lines(out / "episodes.jsonl"))
+    sessions = list(read_lines(out / "sessions.jsonl"))
+    by = {}
+    for r in records:
+        by.setdefault((r["env"], r["method"], r["setting"]), {})[r["seed"]] = r
+    envs = [e for e in STOCK_ENVS if any(k[0] == e for k in by)]
+    lines = ["# Our planner on highway-env's own envs", "",
+             f"Made by `python -m benchmarks.stock_envs --out {out} --report <this file>` from the runs of "
+             + ", ".join(f"`{s['command']}` (`{s['commit']}`, {s['started']})" for s in sessions[-3:])
+             + f"; CPU: {sessions[-1]['cpu'] if sessions else 'unknown'}, highway-env "
+             + f"{sessions[-1]['highway_env'] if sessions else '?'}.", "",
+             "Episodes of seeds 0..N-1 on each env, the same seeds for every method (paired). `dqn`: "
+             "`models/dqn_<env>.zip` alone; `dqn+mppi`: its actions as the prior of "
+             "`wrappers.MPPIWrapper(env, action=\"high\")`; `mppi`: `MPPIWrapper(env, action=\"none\")`. "
+             "Rates in %, with 95% Wilson intervals; speed in m/s (the env's `info[\"speed\"]` per agent step); "
+             "return: the env's own reward summed; plan: the planner's median time per control step (5 Hz) "
+             "on one core.", "",
+             "| env | method | episodes | crashes % | mean speed | return | arrived % | plan ms |",
+             "|---|---|---:|---|---:|---:|---:|---:|"]
+    for env_id in envs:
+        for env_, method, setting in sorted(k for k in by if k[0] == env_id):
+            rows = list(by[(env_, method, setting)].values())
+            name = f"{method} ({setting})" if setting else method
+            n, crashes = len(rows), sum(r["crashed"] for r in rows)
+            low, high = wilson(crashes, n)
+            arrived = [r["arrived"] for r in rows if r["arrived"] is not None]
+            plan = [r["plan_ms"] for r in rows if r["plan_ms"] is not None]
+            arrival = f"{100 * statistics.fmean(arrived):.0f}" if arrived else "-"
+            plan_ms = f"{statistics.median(plan):.1f}" if plan else "-"
+            lines.append(f"| {env_id} | {name} | {n} | {100 * crashes / n:.0f} [{low:.0f}, {high:.0f}] | "
+                         f"{statistics.fmean(r['mean_speed'] for r in rows):.1f} | "
+                         f"{statistics.fmean(r['return'] for r in rows):.2f} | {arrival} | {plan_ms} |")
+    lines += ["", "Paired differences against the DQN alone (same seeds; 95% normal interval of the mean "
+              "difference): crash rate in points, mean speed in m/s.", "",
+              "| env | method | pairs | crashes, points | mean speed |", "|---|---|---:|---|---|"]
+    for env_id in envs:
+        base = by.get((env_id, "dqn", ""), {})
+        for env_, method, setting in sorted(k for k in by if k[0] == env_id and k[1] != "dqn"):
+            other = by[(env_, method, setting)]
+            seeds = sorted(set(base) & set(other))
+            if len(seeds) < 2:
+                continue
+            crash = paired_difference([100 * base[s]["crashed"] for s in seeds], [100 * other[s]["crashed"] for s in seeds])
+            speed = paired_difference([base[s]["mean_speed"] for s in seeds], [other[s]["mean_speed"] for s in seeds])
+            name = f"{method} ({setting})" if setting else method
+            lines.append(f"| {env_id} | {name} | {len(seeds)} | {crash[0]:+.0f} [{crash[1]:+.0f}, {crash[2]:+.0f}] | "
+                         f"{speed[0]:+.1f} [{speed[1]:+.1f}, {speed[2]:+.1f}] |")
+    overrides = "; ".join(f"`{k}`: `{json.dumps(v)}`" for k, v in STOCK_OVERRIDES.items())
+    lines += ["", f"Env configs: the stock ones, except {overrides} (`agents.training.train_highway_dqn.STOCK_OVERRIDES` says why)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True, help="folder of episodes.jsonl (resumed when it exists)")
+    parser.add_argument("--envs", nargs="+", default=list(STOCK_ENVS), choices=STOCK_ENVS)
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per env and method")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first..first+N-1 (tuning: not the benchmark's)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (one core each)")
+    parser.add_argument("--chunk", type=int, default=10, help="episodes per job")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="planner overrides after wrappers.stock.STOCK_PLANNER (an ablation: its own rows)")
+    parser.add_argument("--report", help="write the report here (from every episode in --out) and play nothing")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.workers < 1 or args.chunk < 1:
+        parser.error("--episodes, --workers and --chunk must be >= 1")
+    if args.report:
+        text = report(Path(args.out))
+        Path(args.report).write_text(text)
+        print(text)
+        return
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    with claim_folder(Path(args.out)):
+        run(args)
+
+
+if __name__ == "__main__":
+    main()
