@@ -12,6 +12,8 @@ any highway-env env (``highway_env.envs.common.abstract.AbstractEnv``: ``highway
 - the ego's own goal: the end of its planned route where it has one (the roundabout's and the
   intersection's destinations), otherwise a point ``GOAL_AHEAD`` beyond the reach of the plans along
   the lane the ego is on, moved at every call ("keep going along the road");
+- the control box: ours, without acceleration where the env's own action steers only (a
+  lateral-only ``ContinuousAction`` / ``DiscreteAction``: ``racetrack-v0`` holds the ego's speed);
 - ``g``'s speed grid: the target speeds of the env's ``DiscreteMetaAction`` (highway-env's meaning of
   FASTER / SLOWER), else ours.
 """
@@ -66,7 +68,10 @@ class StockEnvView:
         speeds = getattr(self.env.action_type, "target_speeds", None)
         meta = DEFAULT_META if speeds is None else replace(DEFAULT_META, speed_grid=tuple(float(v) for v in speeds))
         self.config = StockPlanConfig(dt=self.frames_per_plan / sim, meta_action=meta)
-        self.action_space = spaces.Box(np.array(LIMITS.control_low, np.float32), np.array(LIMITS.control_high, np.float32))
+        low, high = np.array(LIMITS.control_low, np.float32), np.array(LIMITS.control_high, np.float32)
+        if getattr(self.env.action_type, "longitudinal", True) is False:
+            low[0] = high[0] = 0.0  # a steering-only env (racetrack-v0): the speed is the env's, not the planner's
+        self.action_space = spaces.Box(low, high)
         self.episode = 0
         self.reset_seed: int | None = None
         self._graph: LaneGraph | None = None

@@ -47,14 +47,18 @@ ACTIONS = ("high", "low", "none")
 PAPER_SPEED = 9.0  # [m/s] the paper's v* (DrivingCostConfig.target_speed), which its noise and speed weight suit
 # What the stock envs' speeds (up to 30 m/s) and 1 Hz agents need of the setup beyond the speed
 # scaling (speed_scaled): a 2.4 s horizon, as at 1.6 s a leader 12 m/s slower is seen too late to
-# stop behind it. Vanilla MPPI also plans at a temperature at which the weights average: at the
-# paper's 0.01 the effective sample size is 1 and the best of 1000 noisy samples steers a zig-zag.
+# stop behind it; the planner's g unbounded in acceleration (g_max_speedup=none): a stock agent's
+# FASTER means highway-env's MDPVehicle controller, which has no such bound (the roundabout's
+# entry at 8 m/s to its 16 m/s takes 4 s at "ours"' 2 m/s^2 of an 11 s episode). Vanilla MPPI
+# also plans at a temperature at which the weights average: at the paper's 0.01 the effective
+# sample size is 1 and the best of 1000 noisy samples steers a zig-zag.
 # Under an agent's prior the paper's 0.01 stays: the weights exp(-S / lambda - U_prior' Sigma^-1 eps)
 # let a large lambda pull the plan away from the prior towards zero control, which overrules the
-# agent (a DQN's FASTER became a full brake at lambda = 3); vanilla MPPI's prior is only its last plan.
+# agent (a DQN's FASTER became a full brake at lambda = 3); vanilla MPPI's prior is only its last plan,
+# and at 3 it kept the roundabout's ring at 2 m/s (flat costs: zero control wins), at 1 not.
 # Measured on episodes 1000-1019 (not the benchmark's): benchmarks/results/highway_env.md.
-STOCK_PLANNER = ("mppi.horizon=12",)
-VANILLA_PLANNER = ("mppi.temperature=3",)  # action="none" only, before planner_overrides (which may replace it)
+STOCK_PLANNER = ("mppi.horizon=12", "g_max_speedup=none")
+VANILLA_PLANNER = ("mppi.temperature=1",)  # action="none" only, before planner_overrides (which may replace it)
 
 
 @functools.cache
