@@ -124,7 +124,7 @@ def wilson(successes: int, n: int) -> tuple[float, float]:
     z, p = 1.96, successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return 100 * (centre - half), 100 * (centre + half)
+    return max(0.0, 100 * (centre - half)), min(100.0, 100 * (centre + half))
 
 
 def paired_difference(a: list[float], b: list[float]) -> tuple[float, float, float]:
@@ -150,8 +150,8 @@ def report(out: Path) -> str:
              "`models/dqn_<env>.zip` alone; `dqn+mppi`: its actions as the prior of "
              "`wrappers.MPPIWrapper(env, action=\"high\")`; `mppi`: `MPPIWrapper(env, action=\"none\")`. "
              "Rates in %, with 95% Wilson intervals; speed in m/s (the env's `info[\"speed\"]` per agent step); "
-             "return: the env's own reward summed; plan: the planner's median time per control step (5 Hz) "
-             "on one core.", "",
+             "return: the env's own reward summed; plan: the median over episodes of the planner's mean time per "
+             "control step (5 Hz, one core each; the workers share the machine, so these times are loaded).", "",
              "| env | method | episodes | crashes % | mean speed | return | arrived % | plan ms |",
              "|---|---|---:|---|---:|---:|---:|---:|"]
     for env_id in envs:
@@ -182,9 +182,47 @@ def report(out: Path) -> str:
             name = f"{method} ({setting})" if setting else method
             lines.append(f"| {env_id} | {name} | {len(seeds)} | {crash[0]:+.0f} [{crash[1]:+.0f}, {crash[2]:+.0f}] | "
                          f"{speed[0]:+.1f} [{speed[1]:+.1f}, {speed[2]:+.1f}] |")
+    lines += ["", "## Against the goals", "",
+              "With the wrapper the DQN should crash at most half as often as alone at a mean speed no lower "
+              "(the paired interval of the crash difference excluding zero where the DQN crashes in more than "
+              "10%); vanilla MPPI should crash in at most 5% of `highway-fast-v0` episodes at >= 90% of the "
+              "DQN's mean speed; a control step (the planner's call) should take <= 5 ms.", "",
+              "| env | DQN crashes % | with the wrapper | at most half | speed no lower | interval excludes 0 | plan ms |",
+              "|---|---:|---:|---|---|---|---:|"]
+    for env_id in envs:
+        base, refined = by.get((env_id, "dqn", ""), {}), by.get((env_id, "dqn+mppi", ""), {})
+        seeds = sorted(set(base) & set(refined))
+        if len(seeds) < 2:
+            continue
+        a = [100 * base[s]["crashed"] for s in seeds]
+        b = [100 * refined[s]["crashed"] for s in seeds]
+        crash = paired_difference(a, b)
+        speed = paired_difference([base[s]["mean_speed"] for s in seeds], [refined[s]["mean_speed"] for s in seeds])
+        plan = statistics.median(refined[s]["plan_ms"] for s in seeds)
+        needs_ci = statistics.fmean(a) > 10
+        lines.append(f"| {env_id} | {statistics.fmean(a):.0f} | {statistics.fmean(b):.0f} | "
+                     f"{_yes(statistics.fmean(b) <= 0.5 * statistics.fmean(a))} | {_yes(speed[0] >= 0)} ({speed[0]:+.1f}) | "
+                     f"{_yes(crash[2] < 0) if needs_ci else 'not needed'} | {plan:.1f} |")
+    vanilla, base = by.get(("highway-fast-v0", "mppi", ""), {}), by.get(("highway-fast-v0", "dqn", ""), {})
+    if vanilla and base:
+        crashes = 100 * statistics.fmean(r["crashed"] for r in vanilla.values())
+        ratio = statistics.fmean(r["mean_speed"] for r in vanilla.values()) / statistics.fmean(
+            r["mean_speed"] for r in base.values())
+        lines += ["", f"Vanilla MPPI on `highway-fast-v0`: {crashes:.0f}% crashes ({_yes(crashes <= 5)}), "
+                      f"{100 * ratio:.0f}% of the DQN's mean speed ({_yes(ratio >= 0.9)})."]
+    lines += ["", "Our HOLO-MPPI prior is not in these rows: it reads our observation (the 10 x 7 ego-frame "
+              "kinematics, the 80 x 80 bird's-eye image, the goal) and was trained at up to 9 m/s in our four "
+              "scenarios; the stock envs give their own observation (highway-env's `Kinematics`, `OccupancyGrid`). "
+              "Our observation could be drawn from the stock state (the lane graph and the vehicles are all it "
+              "needs), and at `intersection-v0`'s speeds (0 / 4.5 / 9 m/s, our grid) the prior would see what it "
+              "knows; on highway speeds its speed features clip at 20 m/s. Not measured yet."]
     overrides = "; ".join(f"`{k}`: `{json.dumps(v)}`" for k, v in STOCK_OVERRIDES.items())
     lines += ["", f"Env configs: the stock ones, except {overrides} (`agents.training.train_highway_dqn.STOCK_OVERRIDES` says why)."]
     return "\n".join(lines) + "\n"
+
+
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "**no**"
 
 
 def main(argv=None) -> None:
