@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from agents.training import common as training, train_bc, train_dagger, train_prior, train_sac, train_world_model
+from agents.training import (common as training, train_bc, train_dagger, train_highway_dqn, train_prior, train_sac,
+                             train_world_model)
 from agents.training.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
 from agents.networks.policy import NetworkConfig
 from agents.training.ship import reconstructed_command
@@ -22,6 +23,7 @@ PARSERS = {
     "agents.training.train_bc": train_bc.make_parser,
     "agents.training.train_dagger": train_dagger.make_parser,
     "agents.training.train_world_model": train_world_model.make_parser,
+    "agents.training.train_highway_dqn": train_highway_dqn.make_parser,
 }
 MAINS = {
     "agents.training.train_prior": lambda argv: training.main("dqn", train_prior.__doc__, argv),
@@ -29,6 +31,7 @@ MAINS = {
     "agents.training.train_bc": train_bc.main,
     "agents.training.train_dagger": train_dagger.main,
     "agents.training.train_world_model": train_world_model.main,
+    "agents.training.train_highway_dqn": train_highway_dqn.main,
 }
 
 

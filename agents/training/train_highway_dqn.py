@@ -109,16 +109,21 @@ def train(args) -> Path:
     return final
 
 
-def main(argv=None) -> None:
+def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", required=True, help=f"a highway-env ID, e.g. {', '.join(STOCK_ENVS)}")
     parser.add_argument("--out-dir", required=True, help="checkpoints, final_model.zip and record.json")
     parser.add_argument("--steps", type=int, default=20_000, help="env steps (highway-env's README: 2e4)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the DQN (exploration, initial weights)")
     parser.add_argument("--checkpoint-every", type=int, default=5_000, help="env steps between checkpoints")
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --out-dir")
     parser.add_argument("--ship", metavar="NAME", help="copy the final model to models/NAME.zip, the record beside it")
     parser.add_argument("--progress", action="store_true", help="a progress bar (tqdm)")
+    return parser
+
+
+def main(argv=None) -> None:
+    parser = make_parser()
     args = parser.parse_args(argv)
     if args.steps <= 0 or args.checkpoint_every <= 0:
         parser.error("--steps and --checkpoint-every must be positive")
