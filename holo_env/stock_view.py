@@ -87,6 +87,7 @@ class StockEnvView:
         self.reset_seed = seed
         if self.env.road is None or not self.env.road.network.graph:
             raise ValueError(f"{type(self.env).__name__} has no road network after reset: nothing to plan on")
+        self.lane_graph  # built now, once per road, not inside the first control step
 
     @property
     def lane_graph(self) -> LaneGraph:

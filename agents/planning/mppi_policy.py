@@ -41,9 +41,10 @@ PRIOR_TYPES = ("none", "high", "low")
 
 
 def meta_action_prior(graph: LaneGraph, state: np.ndarray, action: int, horizon: int, dt: float = LIMITS.control_period,
-                      config: MetaActionConfig = DEFAULT_META, goal_branch=None) -> np.ndarray:
-    """``(H, 2)`` controls of meta-action ``action`` held for H steps from ``state`` ``(4,)``."""
-    return meta_action_plans(graph, state, [action], horizon, dt, config, goal_branch=goal_branch)[0]
+                      config: MetaActionConfig = DEFAULT_META, goal_branch=None, compiled: bool = False) -> np.ndarray:
+    """``(H, 2)`` controls of meta-action ``action`` held for H steps from ``state`` ``(4,)``
+    (``compiled``: as ``meta_action_plans``)."""
+    return meta_action_plans(graph, state, [action], horizon, dt, config, compiled=compiled, goal_branch=goal_branch)[0]
 
 
 def meta_action_plans(graph: LaneGraph, state: np.ndarray, actions, horizon: int, dt: float = LIMITS.control_period,
@@ -175,7 +176,8 @@ class MPPIRefiner:
         if self.prior_type == "high":
             state = state or self.observe()
             return meta_action_prior(state.lane_graph, state.ego, int(np.asarray(agent_action).reshape(())),
-                                     horizon, self.cost_config.dt, self.meta_action(state), self.goal_branch(state))
+                                     horizon, self.cost_config.dt, self.meta_action(state), self.goal_branch(state),
+                                     compiled=self.compiled)
         if self.prior_type == "low":
             return held_prior(agent_action, horizon)
         if self._plan is None:
