@@ -259,3 +259,14 @@ def test_training_inputs_are_what_the_planner_feeds_the_net():
             model.advance(action)
     # the traffic moved: later steps are predictions, not the recorded observations
     assert not np.allclose(inputs["kinematics"][:, 2], data["kinematics"][starts + 2])
+
+
+def test_the_world_models_starting_weights_come_from_the_seed():
+    from agents.training.train_world_model import initial_network
+
+    before = torch.random.get_rng_state()
+    a, b, c = initial_network(3), initial_network(3), initial_network(4)
+    assert torch.equal(torch.random.get_rng_state(), before)  # the global generator untouched
+    for x, y, z in zip(a.parameters(), b.parameters(), c.parameters()):
+        torch.testing.assert_close(x, y)
+    assert any(not torch.allclose(x, z) for x, z in zip(a.parameters(), c.parameters()))

@@ -44,7 +44,7 @@ class WorldModelTrainConfig:
     prior: str = ""  # path of a trained prior (SB3 DQN); empty: scripted goal search
     epsilon: float = 0.3  # share of random meta-actions in the data roll-outs
     episodes: int = 200  # data roll-outs
-    seed: int = 0  # random seed of the data roll-outs (episode i is seeded seed + i) and the batch sampling
+    seed: int = 0  # random seed of the data roll-outs (episode i is seeded seed + i), the initial weights and the batch sampling
     rollout: int = 4  # steps per training roll-out (paper)
     batch_size: int = 64  # roll-outs per update (paper 512: one CPU thread)
     learning_rate: float = 3e-4  # Adam's step size (paper)
@@ -182,6 +182,14 @@ def rollout_loss(net: ImageResidualNet, data: dict[str, torch.Tensor], inputs: d
     return weighted_l1(torch.stack(predictions, 1), torch.stack(targets, 1))
 
 
+def initial_network(seed: int) -> ImageResidualNet:
+    """The image residual's starting weights, drawn from ``seed`` (two runs of one config start alike);
+    torch's global random state is left as it was."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return ImageResidualNet()
+
+
 def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualNet:
     """Collect (or, resumed, reuse) the data and train to ``config.updates``; one run at a time per
     ``out_dir`` (``claim_folder``). ``NonFiniteTraining`` if a loss or weight becomes NaN: the last
@@ -214,7 +222,7 @@ def _train(config: WorldModelTrainConfig, resume: bool, out: Path) -> ImageResid
     starts_np = start_indices(raw["episode"], config.rollout)
     inputs = {k: torch.as_tensor(v) for k, v in planner_inputs(raw, starts_np, config.rollout).items()}
     starts_all = torch.as_tensor(starts_np)
-    net = ImageResidualNet()
+    net = initial_network(config.seed)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     done = 0
     checkpoint = out / "checkpoint.pt"
