@@ -158,6 +158,17 @@ def test_history_rows_after_the_checkpoint_go_on_resume(tmp_path):
     assert [line.split(",")[0] for line in history.read_text().splitlines()[1:]] == ["100", "100", "200", "200"]
 
 
+def test_the_learning_curves_plot_a_history_whose_last_step_lacks_a_scenario(tmp_path):
+    from agents.training.curves import plot_learning_curves
+
+    rows = [f"{steps},{name},0.5,1.0,1,2.0" for steps in (100, 200) for name in ("straight", "merge")]
+    rows.append("300,straight,0.75,1.0,1,2.0")  # the run stopped before the step's merge row
+    (tmp_path / "eval.csv").write_text("timesteps,scenario,success_rate,mean_return,episodes,wall_time_s\n"
+                                       + "\n".join(rows) + "\n")
+    plot_learning_curves(tmp_path, tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").stat().st_size > 0
+
+
 def test_training_that_diverges_stops_and_keeps_its_last_good_checkpoint(tmp_path):
     from agents.training.common import NonFiniteTraining, TrainConfig, latest_checkpoint, train
 

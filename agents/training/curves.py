@@ -118,10 +118,10 @@ def plot_learning_curves(run_dir: Path, out: Path) -> None:
         ax.axis("off")
     evals = evaluations(run_dir)
     ax = axes[0, 1]
-    if evals:
-        t = next(iter(evals.values()))[0]
-        overall = np.mean([evals[k][1] for k in evals], axis=0)
-        ax.plot(t, 100 * overall, marker="o")
+    if evals:  # over the steps every scenario was evaluated at (a torn last row leaves one short)
+        common = sorted(set.intersection(*(set(t.tolist()) for t, _ in evals.values())))
+        at = [dict(zip(t.tolist(), rate.tolist())) for t, rate in evals.values()]
+        ax.plot(common, [100 * np.mean([rates[step] for rates in at]) for step in common], marker="o")
     ax.set(title="success rate, all scenarios (evaluation)", xlabel="env steps", ylabel="%", ylim=(-5, 105))
     ax = axes[1, 0]
     for name in holo_env.SCENARIOS:
