@@ -48,7 +48,7 @@ from holo_env.config import EnvConfig
 from holo_env.geometry import point_segment_distance
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import meta_action_control
-from holo_env.planning_state import PlanningState
+from holo_env.planning_state import PlanningState, kinematic_states, road_users, vehicle_state
 from holo_env.prediction import predict_paths
 from holo_env.observation import GOAL_BOUND, KINEMATICS_FEATURES, goal_observation, kinematics_observation
 from holo_env.reward import REWARD_TERMS, reward_terms
@@ -205,18 +205,12 @@ class HoloDrivingEnv(gym.Env):
 
     def ego_state(self) -> np.ndarray:
         """``(4,)`` ``[px, py, psi, v]`` in [m, m, rad, m/s]."""
-        ego = self.ego
-        return np.array([ego.position[0], ego.position[1], ego.heading, ego.speed])
+        return vehicle_state(self.ego)
 
     def neighbour_states(self) -> tuple[np.ndarray, np.ndarray]:
         """Every other vehicle and obstacle: states ``(M, 4)`` ``[px, py, psi, v]`` and sizes
         ``(M, 2)`` ``[length, width]`` [m]. Obstacles have speed 0."""
-        others = self._others()
-        if not others:
-            return np.zeros((0, 4)), np.zeros((0, 2))
-        states = np.array([[o.position[0], o.position[1], o.heading, o.speed] for o in others])
-        sizes = np.array([[o.LENGTH, o.WIDTH] for o in others])
-        return states, sizes
+        return kinematic_states(self._others())
 
     def privileged_route_paths(self, times, braking: float = 0.0, reach: float | None = None) -> np.ndarray:
         """**Privileged**: reads every vehicle's planned route and target lane from the simulator
@@ -241,9 +235,7 @@ class HoloDrivingEnv(gym.Env):
         return self._scenario
 
     def _others(self):
-        road = self._scenario.road
-        ego = self._scenario.ego
-        return [v for v in road.vehicles if v is not ego] + [o for o in road.objects if o.solid]
+        return road_users(self._scenario.road, self._scenario.ego)
 
     # ------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:

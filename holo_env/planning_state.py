@@ -62,3 +62,22 @@ class PlanningState:
         elif not 0 <= int(self.goal_lane) < self.lane_graph.num_lanes:
             raise ValueError(f"PlanningState.goal_lane: {self.goal_lane} is not one of the "
                              f"{self.lane_graph.num_lanes} lanes")
+
+
+def vehicle_state(vehicle) -> np.ndarray:
+    """``(4,)`` ``[px, py, psi, v]`` [m, m, rad, m/s] of a highway-env vehicle or object."""
+    return np.array([vehicle.position[0], vehicle.position[1], vehicle.heading, vehicle.speed], dtype=float)
+
+
+def road_users(road, ego) -> list:
+    """Every vehicle of a highway-env ``road`` but ``ego``, then its solid objects (obstacles): the
+    order of ``PlanningState.neighbours``."""
+    return [v for v in road.vehicles if v is not ego] + [o for o in road.objects if o.solid]
+
+
+def kinematic_states(users: list) -> tuple[np.ndarray, np.ndarray]:
+    """``(M, 4)`` ``[px, py, psi, v]`` and ``(M, 2)`` ``[length, width]`` [m] of ``users``
+    (obstacles have speed 0): what a car observes of them."""
+    if not users:
+        return np.zeros((0, 4)), np.zeros((0, 2))
+    return np.stack([vehicle_state(u) for u in users]), np.array([[u.LENGTH, u.WIDTH] for u in users], dtype=float)

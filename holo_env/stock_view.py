@@ -28,7 +28,7 @@ from gymnasium import spaces
 from holo_env.lane_graph import LaneGraph
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig
-from holo_env.planning_state import PlanningState
+from holo_env.planning_state import PlanningState, kinematic_states, road_users, vehicle_state
 
 PLAN_PERIOD = LIMITS.control_period  # [s] the planner's step: the paper's 5 Hz
 GOAL_AHEAD = 150.0  # [m] a moving goal this far ahead, beyond the reach of any plan (30 m/s x 1.6 s = 48 m)
@@ -44,8 +44,8 @@ class StockPlanConfig:
 
 
 def require_highway_env(env) -> object:
-    """``env.unwrapped`` if it is a highway-env env with a road network (after a reset), else
-    ``TypeError`` / ``ValueError`` naming what is missing."""
+    """``env.unwrapped`` if it is a highway-env env, else ``TypeError`` naming what it is (the road
+    network, built at reset, is checked by ``StockEnvView.new_episode``)."""
     from highway_env.envs.common.abstract import AbstractEnv
 
     inner = getattr(env, "unwrapped", env)
@@ -128,24 +128,10 @@ class StockEnvView:
             lane, s, _ = next((end for end in ends if end[2]), ends[0])
         return graph.position(np.array([lane]), np.array([s]))[0], int(lane)
 
-    def ego_state(self) -> np.ndarray:
-        ego = self.env.vehicle
-        return np.array([ego.position[0], ego.position[1], ego.heading, ego.speed], dtype=float)
-
-    def neighbour_states(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(M, 4)`` ``[px, py, psi, v]`` and ``(M, 2)`` ``[length, width]`` of the other vehicles and
-        the solid objects (speed 0)."""
-        road, ego = self.env.road, self.env.vehicle
-        others = [v for v in road.vehicles if v is not ego] + [o for o in road.objects if o.solid]
-        if not others:
-            return np.zeros((0, 4)), np.zeros((0, 2))
-        states = np.array([[o.position[0], o.position[1], o.heading, o.speed] for o in others], dtype=float)
-        return states, np.array([[o.LENGTH, o.WIDTH] for o in others], dtype=float)
-
     def planning_state(self) -> PlanningState:
         graph = self.lane_graph
-        ego = self.ego_state()
-        neighbours, sizes = self.neighbour_states()
+        ego = vehicle_state(self.env.vehicle)
+        neighbours, sizes = kinematic_states(road_users(self.env.road, self.env.vehicle))
         goal, goal_lane = self.goal(graph, ego)
         return PlanningState(ego, neighbours, sizes, goal, graph, self.config.meta_action, goal_lane=goal_lane)
 

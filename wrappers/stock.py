@@ -139,6 +139,7 @@ class MPPIWrapper(gym.Wrapper):
         self.action_space = {"high": env.action_space, "low": spaces.Box(-1.0, 1.0, (2,), np.float32),
                              "none": spaces.Discrete(1)}[action]
         self._scale = np.asarray(LIMITS.control_high, dtype=np.float32)
+        self._idle = self._idle_action()
         self.refiner = None
         self._key = None
         self._prior = None
@@ -170,12 +171,16 @@ class MPPIWrapper(gym.Wrapper):
 
     def _env_action(self, action):
         """What the env's own action type is given (not executed: ``planned_class``)."""
-        if self.mode == "high":
-            return action
+        return action if self.mode == "high" else self._idle
+
+    def _idle_action(self):
+        """The env's own action that means "no change": its IDLE meta-action, the control of its
+        discrete grid nearest to none, or zeros (the env rebuilds its action type at each reset,
+        from the same config)."""
         space, action_type = self.env.action_space, self.view.env.action_type
         if isinstance(getattr(action_type, "actions_indexes", None), dict) and "IDLE" in action_type.actions_indexes:
             return action_type.actions_indexes["IDLE"]
-        if isinstance(space, spaces.Discrete):  # a DiscreteAction grid: the control nearest to none
+        if isinstance(space, spaces.Discrete):  # a DiscreteAction grid
             return int(np.argmin(np.abs(discrete_controls(action_type)).sum(-1)))
         return np.zeros(space.shape, dtype=space.dtype)
 
