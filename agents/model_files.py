@@ -43,6 +43,18 @@ def existing_file(option: str, path: str) -> Path:
     raise ModelError(f"{option} {path}: {problem}{hint}; {SHIPPED_MODELS}")
 
 
+def file_digest(path: str | Path) -> str:
+    """12 hex digits of the SHA-256 of a model file's bytes: its identity in the resume keys of
+    ``benchmarks.evaluate``, where a path alone would take another file copied over it for the old one."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:12]
+
+
 def non_finite_tensors(state: dict) -> list[str]:
     """The names of the tensors of a state dict that hold a NaN or an infinity."""
     import torch

@@ -28,7 +28,8 @@ import numpy as np
 
 import holo_env
 from agents.provenance import command_line, relative_path
-from benchmarks.records import DEFAULT_COST, at_cost, check_report, read_log, report_header, run_id
+from benchmarks.records import (DEFAULT_COST, at_cost, check_report, distinct_models, read_log, report_header,
+                               run_id)
 
 SCENARIO_ORDER = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the four, then the held-out types
 
@@ -204,7 +205,7 @@ def main(argv=None) -> None:
                 and (models is None or not r.get("model") or Path(r["model"]).as_posix() in models)]
 
     if args.methods:
-        records = selected([r for log in logs for r in read_log(log)])
+        records = distinct_models(selected([r for log in logs for r in read_log(log)]))
         try:
             table = method_table(records, *args.methods, args.cost)
         except ValueError as error:
@@ -219,7 +220,7 @@ def main(argv=None) -> None:
         if len(args.runs) != 2:
             parser.error("pass two runs (A and B), or --methods A B to compare two methods")
         labels = tuple(args.labels or (args.runs[0].name, args.runs[1].name))
-        runs_ab = [selected(read_log(log)) for log in logs]
+        runs_ab = [distinct_models(selected(read_log(log)), log) for log in logs]
         try:
             for records in runs_ab:
                 _one_setting_each(records)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 import holo_env
-from agents.model_files import load_sb3_model, load_world_model, model_family
+from agents.model_files import file_digest, load_sb3_model, load_world_model, model_family
 from agents.provenance import relative_path  # noqa: F401 (its home for the benchmarks: paths as records write them)
 from agents.planning.driving_cost import GOAL_DISTANCES, NEIGHBOUR_PREDICTIONS, TERMINAL_COSTS, DrivingCostConfig
 from agents.planning.setup import DEFAULT_SETUP, PlannerSetup, resolve_setup
@@ -104,11 +104,24 @@ class Job:
     sampler_seed: int = 0  # added to the episode's seed to seed the MPPI sampler (--sampler-seeds)
     settings: str = ""  # settings_digest of the run's settings for this method
     seed_base: int | None = None  # the base of its log's episode seeds where not the default (in the digest)
+    model_sha: str = ""  # the content digest of its models (model_sha), so another file at one path is a new job
 
     @property
     def key(self) -> tuple:
         """The resume key (``benchmarks.records.job_key`` of its record)."""
-        return (self.method, self.scenario, self.episode, self.cost, self.model, self.sampler_seed, self.settings)
+        return (self.method, self.scenario, self.episode, self.cost, self.model, self.sampler_seed, self.settings,
+                self.model_sha)
+
+
+def model_sha(method: str, model: str, models: dict) -> str:
+    """The content digest of what a job of ``method`` with ``model`` (a path, ``""``: none) runs:
+    the file's (``models["sha"]``), and for the methods that plan with the world model ``+`` its
+    file's; ``""`` for a method without a learned model."""
+    if not model:
+        return ""
+    sha = models.get("sha", {}).get(model, "")
+    world = models.get("world_model_sha", "") if method in WORLD_MODEL_METHODS else ""
+    return sha + (f"+{world}" if world else "")
 
 
 def model_paths(value) -> list[str]:
@@ -140,10 +153,12 @@ def load_models(args) -> dict:
         if paths:
             models.setdefault("by_path", {}).update({path: load_sb3_model(kind, path) for path in paths})
             models.setdefault("family", {}).update({path: model_family(path) for path in paths})
+            models.setdefault("sha", {}).update({path: file_digest(path) for path in paths})
             models[kind] = models["by_path"][paths[0]]
     if getattr(args, "world_model", ""):
         models["world_model"] = load_world_model(args.world_model)
         models["world_model_path"] = args.world_model
+        models["world_model_sha"] = file_digest(args.world_model)
     return models
 
 
@@ -218,6 +233,12 @@ def run_job(job: Job, models: dict) -> dict:
     if job.settings and job.settings != settings:
         raise ValueError(f"run_job: the job's settings {job.settings} are not the models' {settings}")
     record["settings"] = settings
+    sha = model_sha(job.method, job.model, models)
+    if job.model_sha and sha and job.model_sha != sha:  # the file changed between planning and running
+        raise ValueError(f"run_job: {job.model} holds other contents ({sha}) than when the job was planned "
+                         f"({job.model_sha})")
+    if sha or job.model_sha:
+        record["model_sha"] = sha or job.model_sha
     record.update({"family": models.get("family", {}).get(job.model, ""),
                    "success": bool(info["is_success"]), "crashed": bool(info["crashed"]),
                    "offroad": bool(info["offroad"]), "steps": len(controls), "return": total, "effort": effort,

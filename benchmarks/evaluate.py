@@ -59,8 +59,10 @@ refused at once); a log line a kill tore is cut off with a warning naming the fi
 and its episode runs again; the seeds' base is in the settings digest, so another ``--seed`` is
 other episodes, never skipped as done; ``--workers`` is capped by the episodes to run and the cores;
 an invocation that is killed leaves ``<out>/.session.json``, which the next one records in
-``sessions.jsonl`` as interrupted, with the episodes it added; a model with a NaN weight is refused
-(``agents.model_files``).
+``sessions.jsonl`` as interrupted, with the episodes it added, and its workers end with it; a worker
+that dies hands its episodes to a new pool (never a wait); a model is keyed by its file's contents
+(``model_sha``), so another file copied over an evaluated path runs again and is tabled as a model of
+its own; a model with a NaN weight is refused (``agents.model_files``).
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ import multiprocessing as mp
 import os
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -87,12 +90,13 @@ from agents.planning.setup import DEFAULT_SETUP, SETUPS, resolve_setup
 from agents.provenance import command_line, cpu_model, git_commit
 from agents.planning.setup import PlannerSetup
 from agents.training.state_files import FolderBusy, claim_folder, write_json_atomically
-from benchmarks.episodes import (Job, env_differences, episode_seed, load_models, model_paths, parse_cost, relative_path,
-                                 run_job, settings_digest)
+from benchmarks.episodes import (Job, env_differences, episode_seed, load_models, model_paths, model_sha, parse_cost,
+                                 relative_path, run_job, settings_digest)
 from benchmarks.figures import plot_success
 from benchmarks.ray_backend import run_on_ray  # imports Ray only when it runs (an optional extra)
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS, SWEEP,
-                                check_report, done_jobs, read_log, record_session, repair_logs, report_header)
+                                check_report, distinct_models, done_jobs, read_log, record_session, repair_logs,
+                                report_header)
 from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_table, summarise, sweep_table,
                                timing_table, validation_success)
 
@@ -102,14 +106,28 @@ _MODELS: dict = {}
 _INIT_ERROR: str = ""  # why this worker could not load the models ("" once it did)
 
 
+class WorkersDied(RuntimeError):
+    """The worker pool broke twice in a row before any episode finished: an episode that kills its
+    worker (out of memory, a crash in native code), not a kill from outside."""
+
+
 def _init_worker(args) -> None:
-    # An initializer that raises kills its worker, and the pool starts another in its place, for
-    # ever: catch it here and let every job fail instead, so that the parent sees the error.
+    # An initializer that raises breaks the pool without a word on why: catch it here and let every
+    # job fail with it instead, so that the parent sees the error.
     global _MODELS, _INIT_ERROR
+    if (parent := mp.parent_process()) is not None:  # the evaluation itself, not the forkserver
+        threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
     try:
         _MODELS, _INIT_ERROR = load_models(args), ""
     except Exception as error:  # noqa: BLE001
         _MODELS, _INIT_ERROR = {}, f"{type(error).__name__}: {error}"
+
+
+def _exit_with(parent) -> None:
+    """Wait for the evaluation that started this worker to end, then end this worker: a killed
+    evaluation must not leave workers behind that hold cores and memory for ever."""
+    parent.join()
+    os._exit(1)
 
 
 def _worker_job(job: Job) -> dict:
@@ -125,12 +143,49 @@ def job_records(jobs: list[Job], args, models: dict | None = None):
     if getattr(args, "backend", "local") == "ray":
         yield from run_on_ray(jobs, args)
     elif args.workers > 1 and len(jobs) > 1:
-        with mp.get_context("forkserver").Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
-            yield from pool.imap_unordered(_worker_job, jobs)
+        yield from pool_records(jobs, args)
     else:
         models = load_models(args) if models is None else models
         for job in jobs:
             yield run_job(job, models)
+
+
+def pool_records(jobs: list[Job], args):
+    """The record of every job as it finishes, from ``args.workers`` processes. A worker that dies
+    (killed, out of memory) breaks the pool: the jobs it had not finished go to a new pool, with a
+    warning, so a run never waits for a dead worker; ``WorkersDied`` if a new pool breaks before it
+    finishes one (the episode itself kills its worker)."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    left, fruitless = list(jobs), 0
+    while left:
+        pool = ProcessPoolExecutor(min(args.workers, len(left)), mp_context=mp.get_context("forkserver"),
+                                   initializer=_init_worker, initargs=(args,))
+        finished, broken = set(), None
+        try:
+            futures = {pool.submit(_worker_job, job): i for i, job in enumerate(left)}
+            for future in as_completed(futures):
+                try:
+                    record = future.result()
+                except BrokenProcessPool as error:
+                    broken = error
+                    continue
+                finished.add(futures[future])
+                yield record
+        finally:  # a caller that stops early does not wait for the running episodes; no queued one starts
+            pool.shutdown(wait=broken is not None or len(finished) == len(left), cancel_futures=True)
+        left = [job for i, job in enumerate(left) if i not in finished]
+        if not left:
+            return
+        fruitless = 0 if finished else fruitless + 1
+        first = left[0]
+        if fruitless >= 2:
+            raise WorkersDied(f"evaluation workers died twice in a row before finishing an episode ({len(left)} left, "
+                              f"first {first.method} {first.scenario} episode {first.episode}): an episode that kills "
+                              "its worker (memory?); the episodes logged so far are kept, the same command resumes")
+        print(f"warning: an evaluation worker died ({broken}); its {len(left)} unfinished episode(s) go to a new "
+              "pool of workers", file=sys.stderr, flush=True)
 
 
 def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = None, done=None) -> None:
@@ -301,16 +356,35 @@ def planned_jobs(args, models: dict) -> tuple[list[Job], list[Job]]:
     digest = {m: settings_digest(m, setup, env, world_model, base) for m in args.run_methods}
     validation_digest = settings_digest("Prior", setup, env, world_model, validation_base)
     validation = [Job("Prior", s, i, episode_seed(args.validation_seed, s, i), NO_COST, p, 0, validation_digest,
-                      validation_base)
+                      validation_base, model_sha("Prior", p, models))
                   for s in args.scenarios for i in range(args.validation_episodes) for p in args.prior] \
         if args.validate else []
-    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p, k, digest[m], base)
+    jobs = [Job(m, s, i, episode_seed(args.seed, s, i), c, p, k, digest[m], base, model_sha(m, p, models))
             for s in args.scenarios for i in range(args.episodes) for m in args.run_methods
             for c in (args.costs if m in PLANNING_METHODS else [NO_COST])
             for p in (getattr(args, MODEL_KIND[m]) if m in MODEL_KIND else [""])
             for k in (args.sampler_seeds if m == "MPPI" else [0])]
-    done, done_validation = done_jobs(args.out / "episodes.jsonl"), done_jobs(args.out / "validation.jsonl")
-    return [j for j in validation if j.key not in done_validation], [j for j in jobs if j.key not in done]
+    return (not_done(validation, args.out / "validation.jsonl"), not_done(jobs, args.out / "episodes.jsonl"))
+
+
+def not_done(jobs: list[Job], log: Path) -> list[Job]:
+    """The jobs ``log`` holds no record of: one of the same key, the same model contents included
+    (a model replaced at its path runs again). A record from before contents were logged stands for
+    its path's file as it is now, with a warning: nothing can tell what file it ran."""
+    done = done_jobs(log)
+    todo, assumed = [], 0
+    for job in jobs:
+        if job.key in done:
+            continue
+        if job.model_sha and job.key[:-1] + ("",) in done:
+            assumed += 1
+            continue
+        todo.append(job)
+    if assumed:
+        print(f"warning: {log}: {assumed} episode record(s) name their model by path only (logged before records "
+              "kept its contents): taken as the file now at that path; give another --out to be sure",
+              file=sys.stderr)
+    return todo
 
 
 def session_record(args, models: dict, jobs: int, validation_jobs: int, wall_time_s: float, argv, commit: str) -> dict:
@@ -340,7 +414,8 @@ def session_record(args, models: dict, jobs: int, validation_jobs: int, wall_tim
 
 def render_report(out: Path, costs: list[str], collapse_ratio: float, validation_seed: int) -> str:
     """The tables of the run in ``out`` (Table I, II if swept, outcomes, step times, every model)."""
-    records, validation = read_log(out / "episodes.jsonl"), read_log(out / "validation.jsonl")
+    records = distinct_models(read_log(out / "episodes.jsonl"), out / "episodes.jsonl")
+    validation = distinct_models(read_log(out / "validation.jsonl"), out / "validation.jsonl")
     unnamed = sorted({r["method"] for r in records if r["method"] in MODEL_KIND and not r.get("model")})
     if unnamed:
         print(f"warning: {out / 'episodes.jsonl'} has {', '.join(unnamed)} episodes that name no model "
@@ -378,6 +453,8 @@ def main(argv=None) -> None:
             run(parser, args, argv)
     except FolderBusy as error:
         parser.error(str(error))
+    except WorkersDied as error:
+        raise SystemExit(f"error: {error}") from None
 
 
 def close_open_session(out: Path) -> None:

@@ -3,9 +3,10 @@
 Three parts, each a check that a run can be trusted whatever happens to it:
 
 1. **Random kills.** Small runs of every trainer (DQN prior, SAC, DAgger, world model) and of
-   ``benchmarks.evaluate`` are killed with SIGKILL (their whole process group, workers included)
-   at a random moment, resumed, killed again, until ``--kills`` kills per target; then left to
-   finish. After every kill the run's state files must parse; at the end the invariants must hold
+   ``benchmarks.evaluate`` are killed with SIGKILL (their whole process group, workers included;
+   every other kill of the evaluator its main process alone, whose workers must then end by
+   themselves) at a random moment, resumed, killed again, until ``--kills`` kills per target; then
+   left to finish. After every kill the run's state files must parse; at the end the invariants must hold
    against an uninterrupted reference run of the same command (``check_*``): it finished, nothing
    is lost or duplicated (the evaluator's records: one per job, the same jobs as the reference;
    ``sessions.jsonl`` accounts for every episode once), history rows are unique (``eval.csv``),
@@ -13,10 +14,13 @@ Three parts, each a check that a run can be trusted whatever happens to it:
 2. **Silent wrong results** (``scenario_checks``): a finished ``--out`` rerun with other settings
    or another ``--seed`` runs them (never the old table alone), a torn log line is repaired with a
    warning naming it, a second evaluation on a busy ``--out`` is refused, ``--workers`` is capped,
-   a 0-byte ``status.json`` still resumes, a diverging run stops with its last good checkpoint.
+   a 0-byte ``status.json`` still resumes, a diverging run stops with its last good checkpoint, a
+   killed evaluation worker is replaced (no hang), another model file at an evaluated path runs
+   again, a fresh training run into a finished run's folder is refused.
 3. **Bad inputs** (``BAD_INPUTS``): each refused before any work, with a one-line error naming the
    input (the option or field, and the value). Run in-process with the work itself stubbed out,
-   so an input wrongly accepted is reported, not run.
+   so an input wrongly accepted is reported, not run. Then every numeric and path option of every
+   CLI given wrong values (``generated_inputs``): refused in one line or accepted, never a traceback.
 
 The results replace the section between ``SECTION_BEGIN`` and ``SECTION_END`` of ``--report``
 (``benchmarks/results/reliability.md``), with the command, commit and machine.
@@ -67,6 +71,7 @@ class Target:
     out_option: str = "--out-dir"
     resume: list[str] = field(default_factory=lambda: ["--resume"])
     check: Callable[[Path, Path], list[str]] | None = None  # (killed and resumed run, reference) -> problems
+    workers: bool = False  # it runs worker processes (half its kills are of the main process alone)
 
     def command(self, out: Path) -> list[str]:
         return [sys.executable, "-m", self.module, *self.options, self.out_option, str(out), *self.resume]
@@ -222,7 +227,7 @@ TARGETS = [
            check=check_world_model),
     Target("evaluator (benchmarks.evaluate, 2 workers)", "benchmarks.evaluate",
            ["--methods", "MPPI", "Prior", "--prior", PRIOR, "--scenarios", "straight", "merge", "--episodes", "3",
-            "--workers", "2"], out_option="--out", resume=[], check=check_evaluate),
+            "--workers", "2"], out_option="--out", resume=[], check=check_evaluate, workers=True),
 ]
 
 
@@ -244,9 +249,19 @@ def _has_state(out: Path) -> bool:
     return any((out / name).exists() for name in ("status.json", "episodes.jsonl", "checkpoint.pt"))
 
 
-def _run(command: list[str], log: Path, timeout: float | None = None) -> tuple[int | None, float]:
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+
+
+def _run(command: list[str], log: Path, timeout: float | None = None,
+         orphans: list[str] | None = None) -> tuple[int | None, float]:
     """Run ``command`` in its own process group; SIGKILL the group after ``timeout`` s. ``(rc or None
-    if killed, seconds)``."""
+    if killed, seconds)``. With ``orphans`` (a list) only the main process is killed: what is left
+    of its group 15 s later (workers that outlive it) is noted in ``orphans``, then killed."""
     start = time.time()
     with log.open("a") as f:
         f.write(f"$ {' '.join(command)}\n")
@@ -255,9 +270,20 @@ def _run(command: list[str], log: Path, timeout: float | None = None) -> tuple[i
         try:
             return process.wait(timeout=timeout), time.time() - start
         except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
+            if orphans is None:
+                os.killpg(process.pid, signal.SIGKILL)
+            else:
+                process.kill()
             process.wait()
-            f.write(f"--- killed after {time.time() - start:.1f} s\n")
+            f.write(f"--- killed{' (the main process alone)' if orphans is not None else ''} after "
+                    f"{time.time() - start:.1f} s\n")
+            if orphans is not None:
+                deadline = time.time() + 15
+                while time.time() < deadline and _group_alive(process.pid):
+                    time.sleep(0.2)
+                if _group_alive(process.pid):
+                    orphans.append(f"processes of a run outlived its killed main process by 15 s ({log.name})")
+                    os.killpg(process.pid, signal.SIGKILL)
             return None, time.time() - start
 
 
@@ -276,7 +302,10 @@ def kill_target(target: Target, work: Path, kills: int, rng: random.Random) -> K
         out, chain_kills = work / f"{slug}_chain{result.chains}", 0
         while True:
             wanted = result.kills < kills
-            rc, _ = _run(target.command(out), log, rng.uniform(0.5, result.reference_s) if wanted else 600)
+            # every other kill of a run with workers is of its main process alone: they must end with it
+            main_only = target.workers and result.kills % 2 == 1
+            rc, _ = _run(target.command(out), log, rng.uniform(0.5, result.reference_s) if wanted else 600,
+                         result.problems if main_only else None)
             result.sessions += 1
             if rc is None:
                 result.kills += 1
@@ -354,6 +383,7 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("train_prior", ["--replay-ratio", "0"], ("--replay-ratio", "0")),
     ("train_prior", ["--replay-ratio", "nan"], ("--replay-ratio", "nan")),
     ("train_prior", ["--replay-ratio", "-1"], ("--replay-ratio", "-1")),
+    ("train_prior", ["--replay-ratio", "1e308"], ("--replay-ratio", "1e+308")),
     ("train_prior", ["--learning-rate", "nan"], ("--learning-rate", "nan")),
     ("train_prior", ["--learning-rate", "inf"], ("--learning-rate", "inf")),
     ("train_prior", ["--learning-rate", "0"], ("--learning-rate", "0")),
@@ -375,6 +405,14 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("train_prior", ["--network.goal-input-scale", "nan"], ("--network.goal-input-scale", "nan")),
     ("train_prior", ["--init", "{nan_prior}"], ("--init", "{nan_prior}", "NaN")),
     ("train_prior", ["--out-dir", "{busy}"], ("--out-dir", "{busy}", "in use")),
+    ("train_prior", ["--out-dir", "{dqn_run}"], ("--out-dir", "{dqn_run}", "--resume", "--overwrite")),
+    ("train_prior", ["--out-dir", "{file}"], ("--out-dir", "{file}", "file")),
+    ("train_prior", ["--out-dir", "{dqn_run}", "--resume", "--overwrite"], ("--resume", "--overwrite")),
+    ("train_prior", ["--env-id", "holo/Nope-v0"], ("--env-id", "holo/Nope-v0")),
+    ("train_prior", ["--env-id", "CartPole-v1"], ("--env-id", "CartPole-v1")),
+    ("train_prior", ["--buffer-size", "1000000000000"], ("--buffer-size", "1000000000000", "memory")),
+    ("train_sac", ["--init", SAC_MODEL], ("--init", SAC_MODEL, "DQN")),
+    ("train_sac", ["--out-dir", "{dqn_run}", "--resume"], ("--out-dir", "{dqn_run}", "dqn", "sac")),
     ("train_sac", ["--ent-coef", "nan"], ("--ent-coef", "nan")),
     ("train_sac", ["--ent-coef", "-1"], ("--ent-coef", "-1")),
     ("train_sac", ["--ent-coef", "auto_inf"], ("--ent-coef", "auto_inf")),
@@ -391,6 +429,9 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("train_dagger", ["--scenarios", "highway"], ("scenarios", "highway")),
     ("train_dagger", ["--network.head", "128", "0"], ("--network.head", "0")),
     ("train_dagger", ["--init", "{nan_prior}"], ("--init", "{nan_prior}", "NaN")),
+    ("train_dagger", ["--out-dir", "{file}"], ("--out-dir", "{file}", "file")),
+    ("train_dagger", ["--out-dir", "{dqn_run}", "--resume"], ("--out-dir", "{dqn_run}", "dqn", "dagger")),
+    ("train_dagger", ["--out-dir", "{dqn_run}"], ("--out-dir", "{dqn_run}", "--resume", "--overwrite")),
     ("train_world_model", ["--updates", "0"], ("--updates", "0")),
     ("train_world_model", ["--learning-rate", "nan"], ("--learning-rate", "nan")),
     ("train_world_model", ["--epsilon", "2"], ("--epsilon", "2")),
@@ -398,9 +439,15 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("train_world_model", ["--batch-size", "0"], ("--batch-size", "0")),
     ("train_world_model", ["--rollout", "0"], ("--rollout", "0")),
     ("train_world_model", ["--checkpoint-every", "0"], ("--checkpoint-every", "0")),
+    ("train_world_model", ["--out-dir", "{file}"], ("--out-dir", "{file}", "file")),
+    ("train_world_model", ["--rollout", "100000"], ("--rollout", "100000")),
+    ("train_world_model", ["--prior", SAC_MODEL], ("--prior", SAC_MODEL, "SAC")),
+    ("train_world_model", ["--prior", "{nan_prior}"], ("--prior", "{nan_prior}", "NaN")),
+    ("train_world_model", ["--out-dir", "{dqn_run}", "--resume"], ("--out-dir", "{dqn_run}", "dqn", "world_model")),
     ("train_bc", ["--epochs", "0"], ("--epochs", "0")),
     ("train_bc", ["--learning-rate", "nan"], ("--learning-rate", "nan")),
     ("train_bc", ["--noise", "1.5"], ("--noise", "1.5")),
+    ("train_bc", ["--out-dir", "{file}"], ("--out-dir", "{file}", "file")),
     ("ship", ["{nan_run}", "--name", "diverged", "--models-dir", "{out}"], ("{nan_run}", "NaN")),
 ]
 
@@ -438,7 +485,8 @@ def bad_input_files(folder: Path) -> dict[str, str]:
 
     folder.mkdir(parents=True, exist_ok=True)
     files = {"file": folder / "a_file.txt", "nan_prior": folder / "nan_prior.zip", "nan_sac": folder / "nan_sac.zip",
-             "nan_world_model": folder / "nan_world_model.pt", "nan_run": folder / "nan_run", "busy": folder / "busy"}
+             "nan_world_model": folder / "nan_world_model.pt", "nan_run": folder / "nan_run", "busy": folder / "busy",
+             "dqn_run": folder / "dqn_run"}
     files["file"].write_text("not a folder\n")
     for key, cls, source in (("nan_prior", DQN, PRIOR), ("nan_sac", SAC, SAC_MODEL)):
         model = cls.load(source, device="cpu")
@@ -452,6 +500,11 @@ def bad_input_files(folder: Path) -> dict[str, str]:
     (files["nan_run"] / "checkpoints").mkdir(parents=True, exist_ok=True)
     shutil.copyfile(files["nan_prior"], files["nan_run"] / "checkpoints" / "checkpoint_64_steps.zip")
     (files["nan_run"] / "config.json").write_text(json.dumps({"algorithm": "dqn", "command": "python -m x"}))
+    (files["dqn_run"] / "checkpoints").mkdir(parents=True, exist_ok=True)  # a finished DQN run's folder
+    shutil.copyfile(PRIOR, files["dqn_run"] / "checkpoints" / "checkpoint_64_steps.zip")
+    shutil.copyfile(PRIOR, files["dqn_run"] / "final_model.zip")
+    (files["dqn_run"] / "config.json").write_text(json.dumps({"algorithm": "dqn",
+                                                              "command": "python -m agents.training.train_prior"}))
     files["busy"].mkdir(exist_ok=True)
     return {key: str(path) for key, path in files.items()}
 
@@ -483,7 +536,8 @@ def run_bad_input(module: str, arguments: list[str], names: tuple[str, ...], fil
     for key, path in sorted(fill.items(), key=lambda item: -len(item[1])):  # no machine's paths in the report
         message = message.replace(path, f"<{key}>")
     shown = " ".join(a.replace("{", "<").replace("}", ">") for a in arguments)
-    return {"input": f"{module} {shown}", "refused": refused, "message": message.strip(), "ok": ok}
+    return {"input": f"{module} {shown}", "refused": refused, "message": message.strip(), "ok": ok,
+            "one_line": one_line}
 
 
 def run_bad_inputs(folder: Path) -> list[dict]:
@@ -502,13 +556,108 @@ def run_bad_inputs(folder: Path) -> list[dict]:
     return rows
 
 
+# every numeric and path option of every CLI, each given the values a user gets wrong: refused with a
+# one-line error or accepted (a legal value, e.g. --seed 0), never a traceback
+PARSERS = {"evaluate": ("benchmarks.evaluate", "build_parser", ()),
+           "train_prior": ("agents.training.common", "make_parser", ("dqn", "train_prior")),
+           "train_sac": ("agents.training.common", "make_parser", ("sac", "train_sac")),
+           "train_dagger": ("agents.training.train_dagger", "make_parser", ()),
+           "train_world_model": ("agents.training.train_world_model", "make_parser", ()),
+           "train_bc": ("agents.training.train_bc", "make_parser", ())}
+WRONG_VALUES = {int: ("0", "-1", "10000000000000", "1.5", "abc"), float: ("nan", "inf", "-inf", "-1", "1e308", "abc")}
+WRONG_PATHS = ("{missing}", "{file}", "{folder}")  # no such path, a file where a folder goes, a folder for a file
+PATH_OPTIONS = {"out", "out_dir", "report", "init", "prior", "sac", "world_model", "extra_data", "demo_data"}
+
+
+def generated_inputs() -> list[tuple[str, list[str]]]:
+    """``(module, arguments)`` for every numeric option (``WRONG_VALUES``) and path option
+    (``PATH_OPTIONS``, given ``WRONG_PATHS``) of every CLI of ``PARSERS``."""
+    import importlib
+
+    inputs = []
+    for module, (where, factory, args) in PARSERS.items():
+        parser = getattr(importlib.import_module(where), factory)(*args)
+        for action in parser._actions:  # (argparse has no public list of its options)
+            if not action.option_strings or action.nargs == 0 or action.choices:
+                continue
+            option = action.option_strings[-1]
+            values = WRONG_VALUES.get(action.type) or (WRONG_PATHS if action.dest in PATH_OPTIONS else ())
+            inputs += [(module, [option, value]) for value in values]
+    return inputs
+
+
+def run_generated_inputs(folder: Path) -> list[dict]:
+    """``run_bad_input`` of every ``generated_inputs`` row, each with its ``outcome``: ``refused``
+    (a one-line error), ``accepted`` (the work started: a legal value) or ``traceback``."""
+    import warnings
+
+    from agents.training.state_files import claim_folder
+
+    files = {**bad_input_files(folder), "missing": str(folder / "no_such_path"), "folder": str(folder / "a_folder")}
+    Path(files["folder"]).mkdir(exist_ok=True)
+    rows = []
+    with claim_folder(Path(files["busy"]), "--out"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for i, (module, arguments) in enumerate(generated_inputs()):
+            row = run_bad_input(module, arguments, (), files, folder / f"generated_{i}")
+            row["outcome"] = "traceback" if row["message"].startswith("traceback") or not row["one_line"] else \
+                "refused" if row["refused"] else "accepted"
+            rows.append(row)
+    return rows
+
+
 # ---------------------------------------------------------------------------------------------- scenarios
+
+def _children(pid: int) -> list[int]:
+    """The pids of ``pid``'s child processes (from ``/proc``)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        if parent == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def kill_one_worker(out: Path, episodes: int = 24, after_s: float = 3.0) -> tuple[str, bool, str]:
+    """An evaluation on 2 workers, one worker SIGKILLed once both run: the run must go on (a new pool
+    takes the dead worker's episodes), end by itself and log each episode once."""
+    shutil.rmtree(out, ignore_errors=True)
+    command = [sys.executable, "-m", "benchmarks.evaluate", "--methods", "MPPI", "--scenarios", "straight",
+               "--episodes", str(episodes), "--workers", "2", "--out", str(out)]
+    run = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    workers, deadline = [], time.time() + 120
+    while time.time() < deadline and len(workers) < 2 and run.poll() is None:
+        workers = [w for child in _children(run.pid) for w in _children(child)]  # the forkserver's children
+        time.sleep(0.2)
+    time.sleep(after_s)
+    check = "SIGKILL of one of an evaluation's 2 workers: the run goes on, ends by itself, logs each episode once"
+    if len(workers) < 2 or run.poll() is not None:
+        run.kill()
+        return check, False, f"found {len(workers)} worker(s) to kill"
+    os.kill(workers[0], signal.SIGKILL)
+    try:
+        _, stderr = run.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(run.pid, signal.SIGKILL)
+        run.communicate()
+        return check, False, "still running 600 s after the kill: a hang"
+    episodes_logged = [r["episode"] for r in _records(out)]
+    warned = re.search(r"warning: an evaluation worker died[^\n]*", stderr)
+    ok = run.returncode == 0 and sorted(episodes_logged) == list(range(episodes)) and bool(warned)
+    seen = f"exit {run.returncode}, {len(episodes_logged)} records of {episodes} episodes; " + \
+        (warned.group(0)[:120] if warned else stderr.strip()[-160:])
+    return check, ok, seen
+
 
 def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
     """``(check, held, what was seen)`` for the silent-wrong-result cases of the issue, on real runs."""
     results = []
     log = work / "scenarios.log"
-    for name in ("settings", "busy", "zero_status", "diverged"):  # a rerun into the same --work starts afresh
+    for name in ("settings", "busy", "worker", "replaced", "zero_status", "diverged"):  # a rerun into the same --work starts afresh
         shutil.rmtree(work / name, ignore_errors=True)
     evaluate = [sys.executable, "-m", "benchmarks.evaluate", "--methods", "MPPI", "--scenarios", "straight",
                 "--episodes", "1", "--workers", "1", "--out", str(work / "settings")]
@@ -553,6 +702,21 @@ def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
     ok = second.returncode == 2 and "in use" in line and first.returncode == 0 and len(keys) == len(set(keys)) == 8
     results.append(("a second evaluation on a busy --out is refused at once; the first logs each episode once", ok,
                     line))
+    results.append(kill_one_worker(work / "worker"))
+    # another model copied over the path of one already evaluated into this --out
+    replaced = work / "replaced"
+    (replaced / "w").mkdir(parents=True)
+    shutil.copyfile(PRIOR, replaced / "w" / "p.zip")
+    prior_run = [*evaluate[:4], "Prior", *evaluate[5:-1], str(replaced / "out"), "--prior", str(replaced / "w" / "p.zip")]
+    run(prior_run)
+    shutil.copyfile(PRIOR.replace(".zip", "_seed1.zip"), replaced / "w" / "p.zip")
+    done = run(prior_run)
+    sessions = _records(replaced / "out", "sessions.jsonl")
+    warned = re.search(r"p\.zip was logged as 2 different files[^\n]*", done.stderr)
+    ok = done.returncode == 0 and sessions[-1]["episodes_run"] == 1 and bool(warned)
+    results.append(("another model file copied over an evaluated --prior path runs its episodes again and is tabled "
+                    "as a model of its own", ok, f"the rerun ran {sessions[-1]['episodes_run']} episode(s); "
+                    + (warned.group(0)[:120] if warned else done.stderr[-160:])))
     # a 0-byte status.json (as written in place by a kill before state files were atomic) still resumes
     dqn = work / "train_prior_reference"
     if dqn.exists():
@@ -564,6 +728,15 @@ def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
         warned = re.search(r"status\.json is unreadable[^\n]*", done.stderr)
         results.append(("a 0-byte status.json (a kill before atomic writes) still resumes, with a warning",
                         done.returncode == 0 and bool(warned), warned.group(0)[:160] if warned else done.stderr[-160:]))
+    # a fresh run (no --resume) into a finished run's folder: refused, the old run untouched
+    if dqn.exists():
+        before = (dqn / "final_model.zip").read_bytes()
+        done = run([sys.executable, "-m", "agents.training.train_prior", *SB3_TRAINING, "--seed", "2",
+                    "--out-dir", str(dqn)])
+        line = (done.stderr.strip().splitlines() or [""])[-1]
+        ok = done.returncode == 2 and "--resume" in line and (dqn / "final_model.zip").read_bytes() == before
+        results.append(("a fresh training run into a finished run's --out-dir is refused (--resume or --overwrite), "
+                        "the old run untouched", ok, line[:240]))
     # a diverging run: Adam at a step size of 1e30 overflows the Q-network in a few steps
     diverged = work / "diverged"
     done = run([sys.executable, "-m", "agents.training.train_prior", *SB3_TRAINING, "--learning-rate", "1e30",
@@ -577,16 +750,30 @@ def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
 
 # ---------------------------------------------------------------------------------------------- report
 
+def generated_table(rows: list[dict]) -> list[str]:
+    """The lines of the per-CLI counts of ``run_generated_inputs``, then what was accepted and any traceback."""
+    lines = ["| CLI | inputs | refused (one line) | accepted (a legal value) | tracebacks |", "|---|---:|---:|---:|---:|"]
+    for module in PARSERS:
+        mine = [r["outcome"] for r in rows if r["input"].split()[0] == module]
+        lines.append(f"| {module} | {len(mine)} | {mine.count('refused')} | {mine.count('accepted')} | "
+                     f"{mine.count('traceback')} |")
+    accepted = [r["input"] for r in rows if r["outcome"] == "accepted"]
+    traced = [f"`{r['input']}`: {r['message'][:160]}" for r in rows if r["outcome"] == "traceback"]
+    lines += ["", "Accepted: " + ", ".join(f"`{a.replace('<', '{').replace('>', '}')}`" for a in accepted) + "."]
+    return lines + (["", "Tracebacks:", ""] + [f"- {t}" for t in traced] if traced else [])
+
+
 def render(kills: list[KillResult], bad: list[dict], scenarios: list[tuple[str, bool, str]], argv,
-           seconds: float, peak_rss_mb: float, episodes: int) -> str:
+           seconds: float, peak_rss_mb: float, episodes: int, generated: list[dict] = ()) -> str:
     tried, survived = sum(k.kills for k in kills), sum(k.survived for k in kills)
     refused = sum(row["ok"] for row in bad)
     lines = [SECTION_BEGIN, "", "## Fault injection: random kills, silent wrong results, bad inputs", "",
              f"- Command: `{command_line('benchmarks.fault_injection', argv)}`",
              f"- Commit `{git_commit()}`, {cpu_model()} ({os.cpu_count()} cores), "
              f"{datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, {seconds / 60:.1f} min",
-             "", f"**{survived} of {tried} random kills survived** (SIGKILL of the run's process group at a random "
-             "moment, resumed, every invariant held against an uninterrupted run of the same command); "
+             "", f"**{survived} of {tried} random kills survived** (SIGKILL of the run's process group, or every "
+             "other evaluator kill of its main process alone, at a random moment, resumed, every invariant held "
+             "against an uninterrupted run of the same command); "
              f"**{refused} of {len(bad)} bad inputs refused** with a one-line error naming the input; "
              f"{sum(ok for _, ok, _ in scenarios)} of {len(scenarios)} silent-wrong-result checks held. "
              f"The evaluator's sessions ran {episodes} episodes; peak RSS of one run {peak_rss_mb:.0f} MB.", "",
@@ -612,6 +799,11 @@ def render(kills: list[KillResult], bad: list[dict], scenarios: list[tuple[str, 
     for row in bad:
         message = row["message"].replace("|", "/").replace("`", "'")
         lines.append(f"| `{row['input']}` | {'yes' if row['ok'] else '**no**'} | {message[:220]} |")
+    if generated:
+        lines += ["", f"Every numeric and path option of every CLI ({len(generated)} inputs, `generated_inputs`: "
+                  f"numbers {', '.join(WRONG_VALUES[float])} or {', '.join(WRONG_VALUES[int])} by type, paths that do "
+                  "not exist, a file for a folder, a folder for a file), each refused in one line or accepted "
+                  "as a legal value, never a traceback:", ""] + generated_table(generated)
     return "\n".join(lines + ["", SECTION_END]) + "\n"
 
 
@@ -659,10 +851,14 @@ def main(argv=None) -> None:
     for row in bad:
         if not row["ok"]:
             print(f"NOT REFUSED: {row['input']}: {row['message']}", file=sys.stderr)
+    generated = run_generated_inputs(work / "generated_inputs")
+    for row in generated:
+        if row["outcome"] == "traceback":
+            print(f"TRACEBACK: {row['input']}: {row['message']}", file=sys.stderr)
     episodes = sum(len(_records(p)) for p in work.glob("evaluate_*"))
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     section = render(results, bad, scenarios, argv if argv is not None else sys.argv[1:], time.time() - start, peak,
-                     episodes).replace(str(work.resolve()), "<work>").replace(str(work), "<work>")
+                     episodes, generated).replace(str(work.resolve()), "<work>").replace(str(work), "<work>")
     write_report(args.report, section)
     print(section)
 

@@ -19,7 +19,7 @@ import numpy as np
 import holo_env
 from agents.planning.setup import DEFAULT_SETUP, SETUPS
 from benchmarks.episodes import load_models
-from benchmarks.records import DEFAULT_COST, at_cost, read_log, run_id
+from benchmarks.records import DEFAULT_COST, at_cost, distinct_models, read_log, run_id
 from benchmarks.tables import collapsed_priors, labelled, over_models, present_rows, row_base, row_order
 
 METHOD_COLOURS = {"MPPI": "tab:blue", "SAC": "tab:orange", "Prior": "tab:purple", "FHP": "tab:pink",
@@ -55,7 +55,8 @@ def read_records(run: Path) -> list[dict]:
     sessions = run / "sessions.jsonl"
     ratios = [s["collapse_ratio"] for s in map(json.loads, sessions.read_text().splitlines() if sessions.exists() else [])
               if "collapse_ratio" in s]
-    return labelled(read_log(log), collapsed_priors(read_log(run / "validation.jsonl"), *ratios[-1:]))
+    return labelled(distinct_models(read_log(log), log),
+                    collapsed_priors(distinct_models(read_log(run / "validation.jsonl")), *ratios[-1:]))
 
 
 def plot_success(records: list[dict], path: Path, cost: str) -> None:

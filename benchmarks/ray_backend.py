@@ -75,7 +75,7 @@ def worker_models(args: argparse.Namespace, payload: dict[str, dict[str, bytes]]
                     (local[paths[0]] if paths else value))
         models = load_models(shipped)
         given = {copy: path for path, copy in local.items()}
-        for table in ("by_path", "family"):
+        for table in ("by_path", "family", "sha"):
             if table in models:
                 models[table] = {given[copy]: value for copy, value in models[table].items()}
         if "world_model_path" in models:  # the path as the driver gave it: the records' settings name that

@@ -11,8 +11,10 @@ otherwise; absent in records older than the sweep), ``model`` (the path of the l
 ``""`` for MPPI; absent in records older than several models), ``sampler_seed`` (what the MPPI
 sampler's seed adds to the episode's, ``benchmarks.evaluate --sampler-seeds``; absent before it
 existed: 0), ``settings`` (the digest of the run's settings) and, for the MPPI methods, ``setup``
-(the planner setup's name, e.g. ``"ours"``; both absent before named setups), ``success``, ``effort``,
-``comfort``, ``step_ms`` (time of every control step) and ``path``.
+(the planner setup's name, e.g. ``"ours"``; both absent before named setups), ``model_sha`` (the
+content digest of the learned model's file, ``agents.model_files.file_digest``, with the world
+model's after a ``+`` for the methods that plan with it; absent before it was logged and for MPPI),
+``success``, ``effort``, ``comfort``, ``step_ms`` (time of every control step) and ``path``.
 """
 
 from __future__ import annotations
@@ -63,13 +65,14 @@ def run_id(record: dict) -> str:
     return record.get("model", "") + (f"@sampler-seed {offset}" if offset else "")
 
 
-def job_key(record: dict) -> tuple[str, str, int, str, str, int, str]:
-    """``(method, scenario, episode, cost, model, sampler seed, settings)``: what identifies one job of a
-    log; ``settings`` is the digest of the run's settings (``benchmarks.episodes.settings_digest``),
-    ``""`` in records from before the named planner setups (their settings are in the command line
-    that ``sessions.jsonl`` keeps)."""
+def job_key(record: dict) -> tuple[str, str, int, str, str, int, str, str]:
+    """``(method, scenario, episode, cost, model, sampler seed, settings, model sha)``: what identifies
+    one job of a log; ``settings`` is the digest of the run's settings
+    (``benchmarks.episodes.settings_digest``), ``""`` in records from before the named planner setups
+    (their settings are in the command line that ``sessions.jsonl`` keeps); ``model sha`` the content
+    digest of its models (``""`` without one, or in records from before it was logged)."""
     return (record["method"], record["scenario"], record["episode"], cost_setting(record), record.get("model", ""),
-            record.get("sampler_seed", 0), record.get("settings", ""))
+            record.get("sampler_seed", 0), record.get("settings", ""), record.get("model_sha", ""))
 
 
 def _record(line: str) -> dict:
@@ -92,6 +95,26 @@ def read_log(path: Path) -> list[dict]:
             seen.add(job_key(record))
             records.append(record)
     return records
+
+
+def distinct_models(records: list[dict], log: Path | str = "the log") -> list[dict]:
+    """The records, where one model path was logged with files of different contents (a model
+    replaced at its path between runs into one ``--out``), each content its own model:
+    ``model`` becomes ``path@sha`` (with a warning naming the path), so no table pools two
+    models' episodes under one name. Records from before contents were logged keep the path."""
+    import warnings
+
+    shas: dict[str, set[str]] = {}
+    for r in records:
+        if r.get("model") and r.get("model_sha"):
+            shas.setdefault(r["model"], set()).add(r["model_sha"])
+    replaced = {path for path, found in shas.items() if len(found) > 1}
+    for path in sorted(replaced):
+        warnings.warn(f"{log}: {path} was logged as {len(shas[path])} different files (contents "
+                      f"{', '.join(sorted(shas[path]))}): the tables count each as a model of its own, named "
+                      "path@contents; give a new model its own path or --out", stacklevel=2)
+    return [{**r, "model": f"{r['model']}@{r['model_sha']}"} if r.get("model") in replaced and r.get("model_sha")
+            else r for r in records]
 
 
 def repair_logs(out: Path) -> None:

@@ -158,7 +158,7 @@ def test_cli_command_line_round_trip(module, config):
     else:  # what agents.training.ship records for a run whose config.json has no command
         command = reconstructed_command(asdict(config))
     args = vars(PARSERS[module]().parse_args(shlex.split(command)[3:]))
-    for extra in ("resume", "no_progress_bar"):
+    for extra in ("resume", "overwrite", "no_progress_bar"):
         args.pop(extra, None)
     if module in ("agents.training.train_prior", "agents.training.train_sac"):
         args["algorithm"] = config.algorithm
@@ -210,5 +210,7 @@ def test_resume_takes_the_runs_own_options(module, tmp_path):
     name, dest = ("--eval-every", "eval_every") if module.endswith("sac") else ("--updates", "updates")
     overridden = parse_resumable(parser(), ["--out-dir", run, "--resume", name, str(default[dest])])
     assert overridden[dest] == default[dest] != options[dest]
-    fresh = parse_resumable(parser(), ["--out-dir", run])  # not resuming: the defaults as ever
-    assert fresh[dest] == default[dest]
+    with pytest.raises(SystemExit):  # not resuming: a folder that holds a run is refused...
+        parse_resumable(parser(), ["--out-dir", run])
+    fresh = parse_resumable(parser(), ["--out-dir", run, "--overwrite"])  # ...or emptied: the defaults as ever
+    assert fresh[dest] == default[dest] and not Path(run, "config.json").exists()

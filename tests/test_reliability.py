@@ -43,6 +43,14 @@ def test_a_bad_input_is_refused_at_once_naming_it(bad_input_files, module, argum
     assert row["ok"], row
 
 
+def test_no_wrong_number_or_path_given_to_any_cli_ends_in_a_traceback(tmp_path):
+    rows = fault_injection.run_generated_inputs(tmp_path)
+    assert len(rows) > 400 and {r["input"].split()[0] for r in rows} == set(fault_injection.PARSERS)
+    assert [r["input"] for r in rows if r["outcome"] == "traceback"] == []
+    refused = {r["input"] for r in rows if r["outcome"] == "refused"}
+    assert {"train_prior --replay-ratio nan", "evaluate --episodes -1", "train_bc --out-dir <file>"} <= refused
+
+
 def test_a_torn_last_line_is_cut_off_with_a_warning_naming_file_and_line(tmp_path):
     log = tmp_path / "episodes.jsonl"
     records = [{"method": "MPPI", "scenario": "straight", "episode": i, "seed": i, "success": True} for i in range(3)]
@@ -132,6 +140,79 @@ def test_a_killed_evaluation_is_recorded_by_the_next_and_a_new_seed_is_new_episo
     assert not (tmp_path / evaluate.OPEN_SESSION).exists()
     _, left = evaluate.planned_jobs(args, models)
     assert [j.episode for j in left] == [1]
+
+
+def test_a_model_replaced_at_its_path_runs_again_and_is_tabled_apart(tmp_path):
+    """The resume key names a model by its contents: another file copied over ``--prior``'s path runs
+    every episode again, and the tables count the two files as two models, never one."""
+    import shutil
+    import warnings
+
+    from benchmarks import evaluate
+    from benchmarks.records import distinct_models, read_log
+
+    prior = tmp_path / "w" / "p.zip"
+    prior.parent.mkdir()
+    shutil.copyfile(ROOT / "models" / "prior_dagger.zip", prior)
+    out = tmp_path / "out"
+    out.mkdir()
+    argv = ["--methods", "Prior", "--scenarios", "straight", "--episodes", "2", "--prior", str(prior), "--out", str(out)]
+    args = evaluate.checked_args(evaluate.build_parser(), argv)
+    _, jobs = evaluate.planned_jobs(args, evaluate.load_models(args))
+    assert len(jobs) == 2 and all(j.model_sha for j in jobs)
+    (out / "episodes.jsonl").write_text("".join(json.dumps({**vars_of(j), "success": True}) + "\n" for j in jobs))
+    assert evaluate.planned_jobs(args, evaluate.load_models(args))[1] == []  # the same file: done
+    shutil.copyfile(ROOT / "models" / "prior_dagger_seed1.zip", prior)
+    _, again = evaluate.planned_jobs(args, evaluate.load_models(args))
+    assert [j.episode for j in again] == [0, 1] and {j.model_sha for j in again}.isdisjoint(j.model_sha for j in jobs)
+    with (out / "episodes.jsonl").open("a") as f:
+        f.write("".join(json.dumps({**vars_of(j), "success": False}) + "\n" for j in again))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tabled = distinct_models(read_log(out / "episodes.jsonl"))
+    assert len({r["model"] for r in tabled}) == 2 and any("2 different files" in str(w.message) for w in caught)
+    # a record from before contents were logged stands for the file now at its path, with a warning
+    (out / "episodes.jsonl").write_text("".join(json.dumps({**vars_of(j), "model_sha": "", "success": True}) + "\n"
+                                                for j in jobs))
+    assert evaluate.planned_jobs(args, evaluate.load_models(args))[1] == []
+
+
+def vars_of(job) -> dict:
+    """A record of ``job``'s key fields, as ``run_job`` logs them."""
+    return {"method": job.method, "scenario": job.scenario, "episode": job.episode, "seed": job.seed, "cost": job.cost,
+            "model": job.model, "sampler_seed": job.sampler_seed, "settings": job.settings, "model_sha": job.model_sha}
+
+
+@pytest.mark.slow
+def test_a_killed_evaluation_worker_is_replaced_and_the_run_ends(tmp_path):
+    check, held, seen = fault_injection.kill_one_worker(tmp_path / "out")
+    assert held, seen
+
+
+def test_a_pool_that_breaks_twice_before_an_episode_ends_is_an_error(monkeypatch):
+    """An episode that kills every worker it runs on: a one-line error naming it, not retries for ever."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from benchmarks import evaluate
+
+    class Broken:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def submit(self, fn, job):
+            from concurrent.futures import Future
+
+            future = Future()
+            future.set_exception(BrokenProcessPool("a worker died"))
+            return future
+
+        def shutdown(self, **kwargs):
+            pass
+
+    monkeypatch.setattr("concurrent.futures.ProcessPoolExecutor", Broken)
+    jobs = [evaluate.Job("MPPI", "straight", i, i, evaluate.DEFAULT_COST) for i in range(3)]
+    with pytest.raises(evaluate.WorkersDied, match="straight episode 0"):
+        list(evaluate.pool_records(jobs, Namespace(workers=2)))
 
 
 def replace_namespace(args: Namespace, **changes) -> Namespace:

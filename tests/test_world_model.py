@@ -195,9 +195,11 @@ def test_world_model_cli_refuses_a_prior_that_is_not_a_finite_dqn(tmp_path):
     prior.save(tmp_path / "inf.zip")
     SAC("MlpPolicy", gym.make("Pendulum-v1"), buffer_size=10, device="cpu").save(tmp_path / "sac.zip")
     for name, message in (("inf.zip", "NaN or infinite"), ("sac.zip", "an SB3 SAC model"), ("missing.zip", "missing.zip: no such file")):
-        with pytest.raises(SystemExit, match=message):
+        with pytest.raises(SystemExit, match=message) as stop:
             main(["--out-dir", str(tmp_path / name[:-4]), "--prior", str(tmp_path / name), "--episodes", "1",
                   "--updates", "1", "--batch-size", "2"])
+        # one line naming --prior and the path as given (SB3's own load would name missing.zip.zip)
+        assert str(stop.value).startswith(f"error: --prior {tmp_path / name}: ") and "\n" not in str(stop.value)
 
 
 def test_world_model_evaluation_baselines(tmp_path):

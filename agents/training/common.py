@@ -20,6 +20,7 @@ import argparse
 import copy
 import csv
 import json
+import os
 import pickle
 import re
 import shlex
@@ -31,6 +32,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -38,7 +40,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.training.cli import add_config_options, command_line, config_or_usage_error, parse_resumable  # noqa: F401 (command_line: its former home)
+from agents.training.cli import add_config_options, add_resume_options, command_line, config_or_usage_error, parse_resumable  # noqa: F401 (command_line: its former home)
 from agents.networks.policy import NetworkConfig, policy_kwargs
 from agents.training.state_files import (append_line, claim_folder, remove_stale_temporaries, repair_log,
                                          write_atomically, write_json_atomically, write_text_atomically)
@@ -113,7 +115,8 @@ class TrainConfig:
         check_int("TrainConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
         check_real("TrainConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
         check_real("TrainConfig", "gamma", self.gamma, 0.0, 1.0)
-        check_real("TrainConfig", "replay_ratio", self.replay_ratio, 0.0, low_open=True,
+        # (above 1e4 each vec step would take billions of gradient steps: a run that never ends, silently)
+        check_real("TrainConfig", "replay_ratio", self.replay_ratio, 0.0, 1e4, low_open=True,
                    hint="sampled per collected transition")
         check_real("TrainConfig", "max_wall_time_s", self.max_wall_time_s, 0.0, unit="[s] (0: no limit)")
         for name in ("exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
@@ -128,6 +131,12 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.target_entropy must be 'auto' or a finite number, got {self.target_entropy!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"TrainConfig.device is {self.device!r} but CUDA is not available; use 'cpu'")
+        holo_ids = sorted(env_id for env_id in gymnasium.registry if env_id.startswith("holo/"))
+        if self.env_id not in holo_ids:  # the trainers drive holo's observation and action interfaces
+            raise ValueError(f"TrainConfig.env_id must be one of holo's registered envs ({', '.join(holo_ids)}), "
+                             f"got {self.env_id!r}")
+        if self.init and self.algorithm != "dqn":
+            raise ValueError(f"TrainConfig.init is for DQN priors only (SAC starts from scratch), got {self.init!r}")
         check_network("TrainConfig", self.network)
         self._check_keep_prior()
 
@@ -198,8 +207,6 @@ def make_model(config: TrainConfig, env):
         if config.init:
             model.policy.load_state_dict(initial_prior(config).policy.state_dict())
         return model
-    if config.init:
-        raise ValueError("TrainConfig.init is for DQN priors only")
     return SAC("MultiInputPolicy", env, ent_coef=sb3_number(config.ent_coef),
                target_entropy=sb3_number(config.target_entropy), **common)
 
@@ -605,6 +612,7 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, 
 
     :param argv: the command-line words that gave ``config`` (recorded; default ``sys.argv[1:]``)."""
     torch.set_num_threads(config.torch_threads)
+    check_buffer_memory(config)
     if config.init and config.algorithm == "dqn" and not resume:
         # a bad --init fails now, not after the envs are built; its network is the run's (the goal
         # scale is no parameter: weights loaded into another NetworkConfig would act otherwise)
@@ -613,6 +621,31 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, 
     out.mkdir(parents=True, exist_ok=True)
     with claim_folder(out, "--out-dir"):
         return _train(config, resume, progress_bar, argv, out)
+
+
+class BufferTooLarge(ValueError):
+    """``--buffer-size`` asks for a replay buffer larger than the machine's memory."""
+
+
+def physical_memory_bytes() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_buffer_memory(config: TrainConfig) -> None:
+    """``BufferTooLarge`` before any work if the replay buffer SB3 preallocates (``buffer_size`` rows of
+    an observation, the next observation and the action) exceeds the physical memory: numpy's
+    lazily zeroed pages would let the run start, and the kernel would kill it once the buffer fills."""
+    env = gymnasium.make(config.env_id, action_type=config.action_type)
+    spaces = env.observation_space.spaces.values() if isinstance(env.observation_space, gymnasium.spaces.Dict) \
+        else [env.observation_space]
+    row = 2 * sum(int(np.prod(space.shape)) * np.dtype(space.dtype).itemsize for space in spaces) \
+        + int(np.prod(env.action_space.shape or (1,))) * 4 + 16  # + reward, done, timeout
+    env.close()
+    needed, have = config.buffer_size * row, physical_memory_bytes()
+    if needed > have:
+        raise BufferTooLarge(f"--buffer-size {config.buffer_size}: the replay buffer would take "
+                             f"{needed / 2**30:,.1f} GiB ({row / 1024:.1f} KiB a transition), more than this "
+                             f"machine's {have / 2**30:.1f} GiB of memory; at most {have // row:,} transitions fit")
 
 
 def _train(config: TrainConfig, resume: bool, progress_bar: bool, argv, out: Path):
@@ -679,7 +712,7 @@ def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
     """CLI: every ``TrainConfig`` field is an option (``--total-steps``, ``--n-envs``...)."""
     parser = argparse.ArgumentParser(description=description)
     add_config_options(parser, default_config(algorithm), skip=("algorithm",))
-    parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out-dir")
+    add_resume_options(parser, "continue from the last checkpoint in --out-dir")
     parser.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar (e.g. when logging to a file)")
     return parser
 
@@ -687,8 +720,8 @@ def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
     """``(config, resume, progress_bar)`` from the command line (``make_parser``)."""
     parser = make_parser(algorithm, description)
-    args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
-    resume, no_bar = args.pop("resume"), args.pop("no_progress_bar")
+    args = parse_resumable(parser, argv, kind=algorithm)  # --resume: the run's own options unless given
+    resume, no_bar, _ = args.pop("resume"), args.pop("no_progress_bar"), args.pop("overwrite")
     return config_or_usage_error(parser, TrainConfig, {"algorithm": algorithm, **args}), resume, not no_bar
 
 
@@ -708,7 +741,7 @@ def run_errors_exit():
 
     try:
         yield
-    except (FolderBusy, NonFiniteTraining) as error:
+    except (FolderBusy, NonFiniteTraining, BufferTooLarge) as error:
         raise SystemExit(f"error: {error}") from None
 
 

@@ -21,6 +21,8 @@ import os
 import tempfile
 import time
 import warnings
+import zipfile
+import zlib
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
@@ -117,6 +119,17 @@ def append_line(path: Path, line: str) -> None:
     with Path(path).open("a") as f:
         f.write(line.rstrip("\n") + "\n")
         f.flush()
+
+
+# what np.load raises on a missing, cut or garbled .npz (a zip: its directory or a member's CRC)
+NPZ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
+
+
+def first_line(error: BaseException) -> str:
+    """``Type: message`` cut to its first sentence, for the one-line error naming a state file that
+    cannot be read (torch's errors run to a paragraph)."""
+    message = str(error).splitlines()[0].split(". ")[0] if str(error).strip() else ""
+    return f"{type(error).__name__}: {message}" if message else type(error).__name__
 
 
 class FolderBusy(RuntimeError):

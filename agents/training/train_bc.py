@@ -152,6 +152,8 @@ def main(argv=None) -> None:
 
     parser = make_parser()
     config = config_or_usage_error(parser, BCConfig, vars(parser.parse_args(argv)))
+    if Path(config.out_dir).exists() and not Path(config.out_dir).is_dir():
+        parser.error(f"--out-dir {config.out_dir} is a file, not a folder: give a folder for the model and its records")
     with run_errors_exit():
         _, history = train(config)
     print(json.dumps(history[-1]))

@@ -21,12 +21,20 @@ After each iteration the learner drives ``--eval-episodes`` held-out episodes pe
 every profile of the mix: ``eval.csv`` (one row per iteration and scenario, ``name/paper`` on the paper
 profile; ``timesteps`` is the number of labelled states) and ``learning_curves.png``.
 
+A ``--batch-size`` larger than the aggregated data set is all of it: each pass is then one
+full-batch step (``--updates`` passes), so small first data sets and short test runs need no
+batch size of their own.
+
 Files in ``--out-dir``: ``data/iteration_<i>.npz`` (the states labelled in iteration i),
-``iterations/model_<i>.zip`` (the learner after it), ``final_model.zip`` (the latest learner: an
-SB3 DQN zip that ``DQN.load``, ``benchmarks.evaluate --prior`` and ``train_prior --init`` read),
-``status.json`` (iterations done, labelled states, wall time, per-iteration history) and
-``config.json`` (with the command). ``--resume`` continues after the last finished iteration: a kill
-loses at most the iteration it interrupted (its data is kept when its collection had finished).
+``iterations/model_<i>.zip`` (the learner after it), ``iterations/state_<i>.pt`` (what else the
+fit goes on from: Adam's moments, the batch order's generator, and a copy of ``status.json``),
+``final_model.zip`` (the latest learner: an SB3 DQN zip that ``DQN.load``, ``benchmarks.evaluate
+--prior`` and ``train_prior --init`` read), ``status.json`` (iterations done, labelled states, wall
+time, per-iteration history) and ``config.json`` (with the command). ``--resume`` continues after the
+last finished iteration with the weights, optimiser and generator it ended with, so a resumed run
+gives the weights an uninterrupted one does: a kill loses at most the iteration it interrupted (its
+data is kept when its collection had finished). A run from before the state files resumes with a
+fresh optimiser (warned); an unreadable ``status.json`` is taken from the newest state file (warned).
 """
 
 from __future__ import annotations
@@ -34,9 +42,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import pickle
 import shlex
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -47,9 +57,10 @@ from tqdm import tqdm
 
 import holo_env
 from agents.networks.policy import NetworkConfig
-from agents.training.cli import add_config_options, config_or_usage_error, parse_resumable
+from agents.training.cli import add_config_options, add_resume_options, config_or_usage_error, parse_resumable
 from agents.training.common import NonFiniteTraining, run_errors_exit, zip_problem
-from agents.training.state_files import claim_folder, remove_stale_temporaries, write_atomically, write_json_atomically
+from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, remove_stale_temporaries, write_atomically,
+                                         write_json_atomically)
 from agents.training.expert import TrafficAwareExpert
 from agents.training.train_bc import fit_labels, new_prior
 from holo_env.validation import check_int, check_real
@@ -74,7 +85,7 @@ class DaggerConfig:
     scenarios: tuple[str, ...] = holo_env.SCENARIOS  # roll-outs cycle through these (one named twice: 2x the episodes)
     traffic_profiles: tuple[str, ...] = ("default",)  # each cycle through --scenarios drives the next of these
     updates: int = 1000  # gradient steps after each iteration, as whole passes over the aggregated data (at least one)
-    batch_size: int = 256  # labelled states per gradient step
+    batch_size: int = 256  # labelled states per gradient step (more than the data set holds: all of it)
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
     extra_data: tuple[str, ...] = ()  # other runs' labelled states to fit too: RUN_DIR (all its iterations) or RUN_DIR:A-B
@@ -193,12 +204,29 @@ def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     write_atomically(path, lambda f: np.savez(f, **arrays))
 
 
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of ``path``, read now (``NPZ_ERRORS`` if it is not a whole file)."""
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
 def _load_npz(path: Path) -> dict[str, np.ndarray] | None:
     try:
-        with np.load(path) as data:
-            return {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError):  # a file a kill truncated
+        return _read_npz(path)
+    except NPZ_ERRORS:  # a file a kill truncated
         return None
+
+
+def finished_data(run: "DaggerRun", iteration: int) -> dict[str, np.ndarray]:
+    """The labelled states of a finished iteration, which a resumed run fits again; a missing or
+    cut file is a ``SystemExit`` naming it (the models after it were fitted on it: no resume without it)."""
+    path = run.data_path(iteration)
+    try:
+        return _read_npz(path)
+    except NPZ_ERRORS as error:
+        raise SystemExit(f"error: cannot resume: {path}, the labelled states of finished iteration {iteration}, "
+                         f"is not a whole data file ({first_line(error)}): restore it, or start afresh "
+                         "with --overwrite") from None
 
 
 def data_files(spec: str) -> list[Path]:
@@ -262,9 +290,57 @@ class DaggerRun:
     def model_path(self, i: int) -> Path:
         return self.out / "iterations" / f"model_{i}.zip"
 
+    def state_path(self, i: int) -> Path:
+        return self.out / "iterations" / f"state_{i}.pt"
+
+    def write_state(self, i: int, optimiser: torch.optim.Optimizer, generator: torch.Generator,
+                    status: dict) -> None:
+        """What the fit after iteration ``i`` goes on from besides the weights (Adam's moments and step
+        counts, the batch order's generator), and the status it ends with (``status`` recovers an
+        unreadable ``status.json``)."""
+        state = {"optimiser": optimiser.state_dict(), "generator": generator.get_state(), "status": status}
+        write_atomically(self.state_path(i), lambda f: torch.save(state, f))
+
+    def training_state(self, i: int) -> dict | None:
+        """``write_state``'s dict of iteration ``i``; None if there is no file (a run from before they
+        were written), ``SystemExit`` naming it if it is not a whole one."""
+        path = self.state_path(i)
+        if not path.exists():
+            return None
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+            if not isinstance(state, dict) or not {"optimiser", "generator", "status"} <= set(state):
+                raise ValueError(f"holds a {type(state).__name__} without optimiser, generator and status")
+        except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError) as error:
+            raise SystemExit(f"error: cannot resume: {path} is not a whole training state ({first_line(error)}): "
+                             "delete it to resume with a fresh optimiser (the weights then differ from an "
+                             "uninterrupted run's), or start afresh with --overwrite") from None
+        return state
+
     def status(self) -> dict:
+        """``status.json`` (a new run's if there is none). One that does not parse (cut by a disk fault
+        or a copy, or written in place by an older version) is taken, with a warning naming it, from
+        the newest iteration whose model and state file are whole; ``SystemExit`` naming it if none is."""
         path = self.out / "status.json"
-        return json.loads(path.read_text()) if path.exists() else dict(NEW_STATUS, history=[])
+        if not path.exists():
+            return dict(NEW_STATUS, history=[])
+        try:
+            status = json.loads(path.read_text())
+            if not isinstance(status, dict) or not {"iterations_done", "history"} <= set(status):
+                raise ValueError(f"holds a {type(status).__name__} without iterations_done and history")
+            return status
+        except (OSError, ValueError) as error:
+            problem = f"{type(error).__name__}: {error}"
+        found = sorted((int(p.stem.rpartition("_")[2]) for p in (self.out / "iterations").glob("state_*.pt")
+                        if p.stem.rpartition("_")[2].isdigit()), reverse=True)
+        for i in found:
+            state = self.training_state(i)
+            if not zip_problem(self.model_path(i)) and state["status"].get("iterations_done") == i + 1:
+                warnings.warn(f"{path} is unreadable ({problem}): resuming after iteration {i}, as "
+                              f"{self.state_path(i)} records it", stacklevel=2)
+                return state["status"]
+        raise SystemExit(f"error: cannot resume: {path} is unreadable ({problem}) and no iteration's state file "
+                         f"({self.out / 'iterations'}/state_<i>.pt) holds a copy: start afresh with --overwrite")
 
     def write_status(self, status: dict) -> None:
         write_json_atomically(self.out / "status.json", status)
@@ -309,25 +385,36 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
         initial = load_sb3_model("prior", config.init, option="--init")
         config = replace(config, network=prior_network(initial))
     if resume and done and zip_problem(run.model_path(done - 1)):
-        raise SystemExit(f"cannot resume: {run.model_path(done - 1)} is not a whole model zip "
+        raise SystemExit(f"error: cannot resume: {run.model_path(done - 1)} is not a whole model zip "
                          f"({zip_problem(run.model_path(done - 1))})")
+    # every file the continuation reads, checked before anything is written
+    state = run.training_state(done - 1) if done else None
+    data = [finished_data(run, i) for i in range(done)]
     record = {**asdict(config), "algorithm": "dagger",
               "command": shlex.join(["python", "-m", "agents.training.train_dagger",
                                      *(sys.argv[1:] if argv is None else argv)])}
     write_json_atomically(run.out / "config.json", record)
+    if done:  # (a status.json recovered from a state file is whole again before any iteration runs)
+        run.write_status(status)
     env = gym.make("holo/MultiScenario-v0", action_type="high")
     model = new_prior(env, config.seed, config.learning_rate, config.network)
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(config.seed)
     if initial is not None:
         model.policy.load_state_dict(initial.policy.state_dict())
         print(f"learner starts from {config.init}", file=sys.stderr)
     if done:
         model.policy.load_state_dict(DQN.load(run.model_path(done - 1), device="cpu").policy.state_dict())
+        if state is None:
+            warnings.warn(f"{run.state_path(done - 1)} is missing (a run from before it was saved): Adam starts "
+                          "afresh and the batch order anew, so the weights differ from an uninterrupted run's",
+                          stacklevel=2)
+        else:
+            optimiser.load_state_dict(state["optimiser"])
+            for group in optimiser.param_groups:  # a --learning-rate given with --resume is the one used
+                group["lr"] = config.learning_rate
+            generator.set_state(state["generator"])
         print(f"resumed after iteration {done - 1} ({status['timesteps']} labelled states)", file=sys.stderr)
-    generator = torch.Generator().manual_seed(config.seed)
-    data = [_load_npz(run.data_path(i)) for i in range(done)]
-    if any(d is None for d in data):
-        raise SystemExit(f"cannot resume: a data file of {run.out / 'data'} is unreadable")
     extra = load_extra_data(config.extra_data, run.out)
     for i in tqdm(range(done, config.iterations), desc="DAgger iterations", file=sys.stderr,
                   initial=done, total=config.iterations):
@@ -356,6 +443,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
             "wall_time_s": round(time.time() - start, 1)})
         status.update(iterations_done=i + 1, timesteps=int(len(labels)),
                       wall_time_s=round(status["wall_time_s"] + time.time() - start, 1))
+        run.write_state(i, optimiser, generator, status)  # before status.json counts iteration i done
         write_atomically(run.out / "final_model.zip", model.save)
         run.write_eval(status["history"])
         run.write_status(status)
@@ -383,7 +471,7 @@ def check_fit(model, fit: list[dict], iteration: int, run: DaggerRun) -> None:
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_config_options(parser, DaggerConfig())
-    parser.add_argument("--resume", action="store_true", help="continue after the last finished iteration")
+    add_resume_options(parser, "continue after the last finished iteration")
     return parser
 
 
@@ -391,8 +479,8 @@ def main(argv=None) -> None:
     from agents.model_files import model_errors_exit
 
     parser = make_parser()
-    args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
-    resume = args.pop("resume")
+    args = parse_resumable(parser, argv, kind="dagger")  # --resume: the run's own options unless given
+    resume, _ = args.pop("resume"), args.pop("overwrite")
     config = config_or_usage_error(parser, DaggerConfig, args)
     with model_errors_exit(), run_errors_exit():  # a bad --init: a usage error naming it, not a traceback
         train(config, resume=resume, argv=argv)

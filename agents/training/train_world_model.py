@@ -16,12 +16,16 @@ Loss: the paper's weighted pixelwise L1 (``agents.networks.world_model.weighted_
 over all steps and pixels of the roll-outs (``sum_{t,p} w |.| / sum_{t,p} w``), teacher forcing
 decayed linearly from 1.0 to 0.25 (the probability that a step's input image is the true one
 rather than the model's own prediction), Adam 3e-4. Batch 64 instead of the paper's 512 (one CPU
-thread). Checkpoints, progress bar, ``--resume``.
+thread). Checkpoints, progress bar, ``--resume``: a checkpoint holds the net, Adam's state, the
+update count and the batch sampling's generator, so a run killed and resumed to the same
+``--updates`` gives the weights an uninterrupted one does (a checkpoint from before the generator was
+saved resumes with the generator seeded ``seed + updates``).
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from agents.training.state_files import NPZ_ERRORS, first_line
 from agents.networks.world_model import ImageResidualNet, pixel_shift, predicted_step, weighted_l1
 from holo_env.config import EnvConfig
 from holo_env.observation import goal_observation, kinematics_observation
@@ -45,7 +50,7 @@ class WorldModelTrainConfig:
     epsilon: float = 0.3  # share of random meta-actions in the data roll-outs
     episodes: int = 200  # data roll-outs
     seed: int = 0  # random seed of the data roll-outs (episode i is seeded seed + i), the initial weights and the batch sampling
-    rollout: int = 4  # steps per training roll-out (paper)
+    rollout: int = 4  # steps per training roll-out (paper); at most the longest episode's control steps
     batch_size: int = 64  # roll-outs per update (paper 512: one CPU thread)
     learning_rate: float = 3e-4  # Adam's step size (paper)
     updates: int = 20_000  # gradient updates in all (a resumed run continues to this count)
@@ -63,6 +68,18 @@ class WorldModelTrainConfig:
         for name in ("epsilon", "teacher_forcing_start", "teacher_forcing_end"):
             check_real("WorldModelTrainConfig", name, getattr(self, name), 0.0, 1.0)
         check_real("WorldModelTrainConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
+        longest, why = longest_episode()
+        if self.rollout > longest:  # no episode of the data could hold one roll-out
+            raise ValueError(f"WorldModelTrainConfig.rollout must be at most {longest}, the control steps of the "
+                             f"longest episode ({why}), got {self.rollout}")
+
+
+def longest_episode(config: EnvConfig = EnvConfig()) -> tuple[int, str]:
+    """The control steps of the longest episode ``collect``'s env can drive (its time limit), and
+    which it is (``"roundabout: 35 s at 5 Hz"``)."""
+    steps, name = max((int(round(config.time_limit[name] * config.policy_frequency)), name)
+                      for name in config.scenarios)
+    return steps, f"{name}: {config.time_limit[name]:g} s at {config.policy_frequency:g} Hz"
 
 
 def collect(config: WorldModelTrainConfig, env_id: str = "holo/MultiScenario-v0",
@@ -151,8 +168,8 @@ def planner_inputs(data: dict[str, np.ndarray], starts: np.ndarray, rollout: int
 
 
 def start_indices(episode: np.ndarray, rollout: int) -> np.ndarray:
-    """Indices i such that i..i+rollout are one episode's consecutive frames."""
-    ok = np.ones(len(episode) - rollout, dtype=bool)
+    """Indices i such that i..i+rollout are one episode's consecutive frames (none if no episode is that long)."""
+    ok = np.ones(max(0, len(episode) - rollout), dtype=bool)
     for k in range(rollout):
         ok &= (episode[k:len(episode) - rollout + k] >= 0)
         ok &= episode[k:len(episode) - rollout + k] == episode[:len(episode) - rollout]
@@ -194,8 +211,11 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
     """Collect (or, resumed, reuse) the data and train to ``config.updates``; one run at a time per
     ``out_dir`` (``claim_folder``). ``NonFiniteTraining`` if a loss or weight becomes NaN: the last
     checkpoint is kept, no ``world_model.pt`` written."""
+    from agents.model_files import load_sb3_model
     from agents.training.state_files import claim_folder
 
+    if config.prior and not (resume and (Path(config.out_dir) / "data.npz").exists()):
+        load_sb3_model("prior", config.prior)  # a bad --prior fails now, before the folder is made
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with claim_folder(out, "--out-dir"):
@@ -211,28 +231,24 @@ def _train(config: WorldModelTrainConfig, resume: bool, out: Path) -> ImageResid
     remove_stale_temporaries(out)
     data_path = out / "data.npz"
     if resume and data_path.exists():
-        raw = dict(np.load(data_path))
+        raw = read_data(data_path)
     else:
         raw = collect(config)
         write_atomically(data_path, lambda f: np.savez_compressed(f, **raw))
-    if "ego" not in raw:
-        raise ValueError(f"{data_path} has no ego / neighbour states (collected before the world model was "
-                         "trained on planner inputs): delete it to collect again")
-    data = {"image": torch.as_tensor(raw["image"]), "action": torch.as_tensor(raw["action"]).float()}
+    # recorded before the checks below: a run refused once its data is known resumes with its options
+    write_json_atomically(out / "config.json", {**asdict(config), "command": command_line(config)})
     starts_np = start_indices(raw["episode"], config.rollout)
+    check_batches(config, raw, starts_np, data_path)
+    data = {"image": torch.as_tensor(raw["image"]), "action": torch.as_tensor(raw["action"]).float()}
     inputs = {k: torch.as_tensor(v) for k, v in planner_inputs(raw, starts_np, config.rollout).items()}
     starts_all = torch.as_tensor(starts_np)
     net = initial_network(config.seed)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(config.seed)
     done = 0
     checkpoint = out / "checkpoint.pt"
     if resume and checkpoint.exists():
-        state = torch.load(checkpoint)
-        net.load_state_dict(state["net"])
-        optimiser.load_state_dict(state["optimiser"])
-        done = state["updates"]
-    generator = torch.Generator().manual_seed(config.seed + done)
-    write_json_atomically(out / "config.json", {**asdict(config), "command": command_line(config)})
+        done = load_checkpoint(checkpoint, net, optimiser, generator, config)
     bar = tqdm(range(done, config.updates), desc="training", initial=done, total=config.updates)
     for update in bar:
         progress = update / max(1, config.updates - 1)
@@ -248,12 +264,66 @@ def _train(config: WorldModelTrainConfig, resume: bool, out: Path) -> ImageResid
                                     f"or weights are not finite; {kept}. Lower --learning-rate")
         bar.set_postfix(loss=f"{loss.item():.4f}", tf=f"{teacher_forcing:.2f}")
         if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.updates:
-            state = {"net": net.state_dict(), "optimiser": optimiser.state_dict(), "updates": update + 1}
+            state = {"net": net.state_dict(), "optimiser": optimiser.state_dict(), "updates": update + 1,
+                     "generator": generator.get_state()}
             write_atomically(checkpoint, lambda f: torch.save(state, f))
             done = update + 1
     write_atomically(out / "world_model.pt", lambda f: torch.save(net.state_dict(), f))
     append_session(out, config.updates, time.time() - start)
     return net
+
+
+def read_data(path: Path) -> dict[str, np.ndarray]:
+    """The collected data a resumed run reuses; ``SystemExit`` naming the file if it is not a whole one
+    of this version (``collect``'s arrays)."""
+    try:
+        with np.load(path) as data:
+            raw = {k: data[k] for k in data.files}
+    except NPZ_ERRORS as error:
+        raise SystemExit(f"error: cannot resume: {path} is not a whole data file ({first_line(error)}): "
+                         "delete it to collect the data again (the same --seed drives the same episodes)") from None
+    if "ego" not in raw or "episode" not in raw:
+        raise SystemExit(f"error: {path} has no ego / neighbour states (collected before the world model was trained "
+                         "on planner inputs): delete it to collect again")
+    return raw
+
+
+def check_batches(config: WorldModelTrainConfig, raw: dict[str, np.ndarray], starts: np.ndarray,
+                  data_path: Path) -> None:
+    """``SystemExit`` naming the option unless the data holds a roll-out of ``--rollout`` steps and at
+    least ``--batch-size`` of them: batches are drawn with replacement, so a larger one would repeat
+    roll-outs (and a huge one exhaust memory) instead of failing. The data is kept for a ``--resume``."""
+    if not len(starts):
+        longest = int(np.bincount(raw["episode"][raw["episode"] >= 0]).max(initial=0))
+        raise SystemExit(f"error: --rollout {config.rollout}: no episode of the data ({data_path}) has that many "
+                         f"steps (the longest has {longest}): give --resume --rollout {longest} or less to use it, "
+                         "or collect more --episodes with --overwrite")
+    if config.batch_size > len(starts):
+        raise SystemExit(f"error: --batch-size {config.batch_size} is more than the {len(starts)} roll-outs of "
+                         f"{config.rollout} steps in the data ({data_path}): give --resume --batch-size "
+                         f"{len(starts)} or less to use it, or collect more --episodes with --overwrite")
+
+
+def load_checkpoint(path: Path, net: ImageResidualNet, optimiser: torch.optim.Optimizer,
+                    generator: torch.Generator, config: WorldModelTrainConfig) -> int:
+    """The state of ``path`` loaded into ``net``, ``optimiser`` and ``generator``; the updates it had
+    done. ``SystemExit`` naming the file if it is not a whole checkpoint of this net."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        net.load_state_dict(state["net"])
+        optimiser.load_state_dict(state["optimiser"])
+        done = int(state["updates"])
+    except (RuntimeError, OSError, EOFError, ValueError, KeyError, TypeError, pickle.UnpicklingError) as error:
+        raise SystemExit(f"error: cannot resume: {path} is not a whole checkpoint ({first_line(error)}): "
+                         "delete it to train from update 0 on the collected data, or start afresh with "
+                         "--overwrite") from None
+    for group in optimiser.param_groups:  # a --learning-rate given with --resume is the one used
+        group["lr"] = config.learning_rate
+    if "generator" in state:
+        generator.set_state(state["generator"])
+    else:  # saved before the generator was: a sampling stream of its own (not an uninterrupted run's)
+        generator.manual_seed(config.seed + done)
+    return done
 
 
 def command_line(config: WorldModelTrainConfig) -> str:
@@ -264,26 +334,23 @@ def command_line(config: WorldModelTrainConfig) -> str:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    from agents.training.cli import add_config_options
+    from agents.training.cli import add_config_options, add_resume_options
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_config_options(parser, WorldModelTrainConfig())
-    parser.add_argument("--resume", action="store_true", help="reuse the collected data and the last checkpoint")
+    add_resume_options(parser, "reuse the collected data and the last checkpoint")
     return parser
 
 
 def main(argv=None) -> None:
-    from agents.training.cli import parse_resumable
-
-    from agents.training.cli import config_or_usage_error
+    from agents.model_files import model_errors_exit
+    from agents.training.cli import config_or_usage_error, parse_resumable
     from agents.training.common import run_errors_exit
 
     parser = make_parser()
-    args = parse_resumable(parser, argv)  # --resume: the run's own options unless given
-    resume = args.pop("resume")
+    args = parse_resumable(parser, argv, kind="world_model")  # --resume: the run's own options unless given
+    resume, _ = args.pop("resume"), args.pop("overwrite")
     config = config_or_usage_error(parser, WorldModelTrainConfig, args)
-    from agents.model_files import model_errors_exit
-
     with model_errors_exit(), run_errors_exit():  # a bad --prior: one line naming it, not a traceback
         train(config, resume=resume)
 
