@@ -1,4 +1,4 @@
-"""Our planner on highway-env's own envs: an SB3 DQN alone, the DQN refined by ``MPPIWrapper``, MPPI alone.
+"""Our planner on highway-env's own envs: an SB3 DQN alone, refined by ``MPPIWrapper``, MPPI alone, our prior.
 
 ``python -m benchmarks.stock_envs --out runs/stock_bench --episodes 100 --workers 2`` plays, on each of
 ``agents.training.train_highway_dqn.STOCK_ENVS`` (with its ``STOCK_OVERRIDES``), episodes of seeds
@@ -7,7 +7,9 @@
 - ``dqn``: ``models/dqn_<env>.zip`` (highway-env's documented SB3 recipe, ``train_highway_dqn``) on the
   stock env, untouched;
 - ``dqn+mppi``: the same DQN's actions as the prior of ``wrappers.MPPIWrapper(env, action="high")``;
-- ``mppi``: vanilla MPPI, ``MPPIWrapper(env, action="none")``.
+- ``mppi``: vanilla MPPI, ``MPPIWrapper(env, action="none")``;
+- ``prior+mppi``: our DAgger prior (``models/prior_dagger.zip``, trained on our envs only) zero-shot, on
+  our observation drawn from the stock state, its meta-actions refined: ``MPPIWrapper(env, action="meta")``.
 
 Each episode is one line of ``<out>/episodes.jsonl`` (a killed run resumes where it stopped); ``--report
 PATH`` writes the tables: crash rate, mean speed, the env's own return and (intersection) arrival, the
@@ -31,12 +33,15 @@ from agents.provenance import command_line, cpu_model, git_commit, package_versi
 from agents.training.state_files import append_line, claim_folder, read_lines
 from agents.training.train_highway_dqn import STOCK_ENVS, STOCK_OVERRIDES, make_stock_env
 
-METHODS = ("dqn", "dqn+mppi", "mppi")
+METHODS = ("dqn", "dqn+mppi", "mppi", "prior+mppi")
+WRAPPER_ACTION = {"dqn+mppi": "high", "mppi": "none", "prior+mppi": "meta"}  # MPPIWrapper(action=) of each
 MODELS = Path(__file__).resolve().parents[1] / "models"
+PRIOR = MODELS / "prior_dagger.zip"
 
 
-def model_path(env_id: str) -> Path:
-    return MODELS / f"dqn_{env_id}.zip"
+def model_path(env_id: str, method: str = "dqn") -> Path | None:
+    """The model a method's agent is: the env's DQN, our prior, or none (vanilla MPPI)."""
+    return {"mppi": None, "prior+mppi": PRIOR}.get(method, MODELS / f"dqn_{env_id}.zip")
 
 
 def play(env_id: str, method: str, seeds: list[int], sets: tuple[str, ...] = ()) -> list[dict]:
@@ -50,8 +55,9 @@ def play(env_id: str, method: str, seeds: list[int], sets: tuple[str, ...] = ())
     torch.set_num_threads(1)
     env = make_stock_env(env_id)
     if method != "dqn":
-        env = MPPIWrapper(env, action="high" if method == "dqn+mppi" else "none", planner_overrides=STOCK_PLANNER + sets)
-    model = DQN.load(model_path(env_id), device="cpu") if method != "mppi" else None
+        env = MPPIWrapper(env, action=WRAPPER_ACTION[method], planner_overrides=STOCK_PLANNER + sets)
+    path = model_path(env_id, method)
+    model = DQN.load(path, device="cpu") if path is not None else None
     records = []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
@@ -91,9 +97,12 @@ def run(args) -> None:
     sets = tuple(args.set)
     done = {(r["env"], r["method"], r["setting"], r["seed"]) for r in read_lines(log)} if log.exists() else set()
     for env_id in args.envs:
-        if any(m != "mppi" for m in args.methods) and not model_path(env_id).exists():
-            raise SystemExit(f"no DQN for {env_id}: {model_path(env_id)} is missing (train it with "
-                             f"python -m agents.training.train_highway_dqn --env {env_id} --ship dqn_{env_id})")
+        for method in args.methods:
+            path = model_path(env_id, method)
+            if path is not None and not path.exists():
+                hint = f"python -m agents.training.train_highway_dqn --env {env_id} --ship dqn_{env_id}" \
+                    if method != "prior+mppi" else "a source checkout has it"
+                raise SystemExit(f"error: no model for {method} on {env_id}: {path} is missing ({hint})")
     jobs = []
     for env_id in args.envs:
         for method in args.methods:
@@ -148,7 +157,9 @@ def report(out: Path) -> str:
              + f"{sessions[-1]['highway_env'] if sessions else '?'}.", "",
              "Episodes of seeds 0..N-1 on each env, the same seeds for every method (paired). `dqn`: "
              "`models/dqn_<env>.zip` alone; `dqn+mppi`: its actions as the prior of "
-             "`wrappers.MPPIWrapper(env, action=\"high\")`; `mppi`: `MPPIWrapper(env, action=\"none\")`. "
+             "`wrappers.MPPIWrapper(env, action=\"high\")`; `mppi`: `MPPIWrapper(env, action=\"none\")`; "
+             "`prior+mppi`: our DAgger prior `models/prior_dagger.zip` zero-shot, its meta-actions refined by "
+             "`MPPIWrapper(env, action=\"meta\")` (the section at the end). "
              "Rates in %, with 95% Wilson intervals; speed in m/s (the env's `info[\"speed\"]` per agent step); "
              "return: the env's own reward summed; plan: the median over episodes of the planner's mean time per "
              "control step (5 Hz, one core each; the workers share the machine, so these times are loaded).", "",
@@ -210,12 +221,17 @@ def report(out: Path) -> str:
             r["mean_speed"] for r in base.values())
         lines += ["", f"Vanilla MPPI on `highway-fast-v0`: {crashes:.0f}% crashes ({_yes(crashes <= 5)}), "
                       f"{100 * ratio:.0f}% of the DQN's mean speed ({_yes(ratio >= 0.9)})."]
-    lines += ["", "Our HOLO-MPPI prior is not in these rows: it reads our observation (the 10 x 7 ego-frame "
-              "kinematics, the 80 x 80 bird's-eye image, the goal) and was trained at up to 9 m/s in our four "
-              "scenarios; the stock envs give their own observation (highway-env's `Kinematics`, `OccupancyGrid`). "
-              "Our observation could be drawn from the stock state (the lane graph and the vehicles are all it "
-              "needs), and at `intersection-v0`'s speeds (0 / 4.5 / 9 m/s, our grid) the prior would see what it "
-              "knows; on highway speeds its speed features clip at 20 m/s. Not measured yet."]
+    lines += ["", "## Our prior, zero-shot", "",
+              "`prior+mppi` is the prior of HOLO-MPPI, trained by DAgger on our four scenarios at up to 9 m/s, "
+              "never on a stock env: the wrapper draws our observation from the stock state "
+              "(`StockEnvView.holo_observation`: the 10 x 7 ego-frame kinematics, the 80 x 80 bird's-eye view of "
+              "the env's lanes, the goal: the intersection's and roundabout's destinations, else a point 150 m ahead "
+              "along the lane) and its meta-actions go through `g` with the env's target speeds, refined by MPPI as "
+              "the DQN's are. It is not HOLO-MPPI: the prior is asked once per agent step, not rolled out through "
+              "the world model over the horizon, and once per agent step (1 Hz on four of the envs; ours ask it at "
+              "5 Hz). Our speeds are scaled by 20 m/s: at highway speeds the ego's own reads 1-1.5, where the prior "
+              "saw at most 0.45, and every relative speed clips at 20 m/s; at `intersection-v0`'s speeds (0 / 4.5 / "
+              "9 m/s, our grid) it sees what it was trained on."]
     overrides = "; ".join(f"`{k}`: `{json.dumps(v)}`" for k, v in STOCK_OVERRIDES.items())
     lines += ["", f"Env configs: the stock ones, except {overrides} (`agents.training.train_highway_dqn.STOCK_OVERRIDES` says why)."]
     return "\n".join(lines) + "\n"

@@ -43,14 +43,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from holo_env.bev import EGO, OTHER, BirdsEyeView
+from holo_env.bev import BirdsEyeView
 from holo_env.config import EnvConfig
 from holo_env.geometry import point_segment_distance
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import meta_action_control
 from holo_env.planning_state import PlanningState, kinematic_states, road_users, vehicle_state
 from holo_env.prediction import predict_paths
-from holo_env.observation import GOAL_BOUND, KINEMATICS_FEATURES, goal_observation, kinematics_observation
+from holo_env.observation import observation_space, observe
 from holo_env.reward import REWARD_TERMS, reward_terms
 from holo_env.scenarios import BUILDERS, Scenario
 
@@ -73,12 +73,7 @@ class HoloDrivingEnv(gym.Env):
                              f"got {render_mode!r}")
         self.render_mode = render_mode
         cfg = self.config
-        n = cfg.image_size
-        self.observation_space = spaces.Dict({
-            "kinematics": spaces.Box(-1.0, 1.0, (cfg.max_vehicles, len(KINEMATICS_FEATURES)), np.float32),
-            "image": spaces.Box(0, 255, (1, n, n), np.uint8),
-            "goal": spaces.Box(-GOAL_BOUND, GOAL_BOUND, (2,), np.float32),
-        })
+        self.observation_space = observation_space(cfg)
         self.action_space = spaces.Box(np.array([-cfg.max_accel, -cfg.max_steer], np.float32),
                                        np.array([cfg.max_accel, cfg.max_steer], np.float32))
         weights = np.asarray(cfg.scenario_weights or [1.0] * len(cfg.scenarios), dtype=float)
@@ -239,18 +234,9 @@ class HoloDrivingEnv(gym.Env):
 
     # ------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:
-        cfg = self.config
-        ego = self.ego
-        state = self.ego_state()
         others, sizes = self.neighbour_states()
-        # Draw others first and the ego last, so the ego stays visible where they overlap.
-        positions = np.vstack([others[:, :2], ego.position[None]])
-        headings = np.r_[others[:, 2], ego.heading]
-        draw_sizes = np.vstack([sizes, [[ego.LENGTH, ego.WIDTH]]])
-        values = np.r_[np.full(len(others), OTHER), EGO].astype(np.uint8)
-        return {"kinematics": kinematics_observation(state, others, cfg),
-                "image": self._bev.render(ego.position, positions, headings, draw_sizes, values),
-                "goal": goal_observation(state, self.goal, cfg)}
+        return observe(self.ego_state(), (self.ego.LENGTH, self.ego.WIDTH), others, sizes, self.goal, self._bev,
+                       self.config)
 
     def _info(self, arrived: bool, crashed: bool, offroad: bool, terms: dict | None) -> dict:
         sc = self._scenario

@@ -1,4 +1,4 @@
-"""The kinematics and goal observations as pure functions of world states (env and world model).
+"""The observation as pure functions of world states (env, world model and the stock-env wrapper).
 
 Frames and normalisation are documented in ``holo_env.env``: row 0 the ego with its speed and
 world heading, then up to ``max_vehicles - 1`` others within ``perception_range``, nearest first,
@@ -8,6 +8,7 @@ relative to the ego and rotated into its frame (x forward, y to its right); the 
 from __future__ import annotations
 
 import numpy as np
+from gymnasium import spaces
 
 from holo_env.config import EnvConfig
 from holo_env.geometry import world_velocity
@@ -53,3 +54,34 @@ def goal_observation(ego: np.ndarray, goal: np.ndarray, config: EnvConfig) -> np
     """``(2,)`` float32: the goal in the ego frame / ``position_scale``, clipped to +-``GOAL_BOUND``."""
     vector = to_ego_frame(np.asarray(goal) - ego[:2], ego[2]) / config.position_scale
     return np.clip(vector, -GOAL_BOUND, GOAL_BOUND).astype(np.float32)
+
+
+def observation_space(config: EnvConfig) -> spaces.Dict:
+    """The ``Dict`` observation space of ``observe`` (``holo_env.env`` documents each key)."""
+    n = config.image_size
+    return spaces.Dict({
+        "kinematics": spaces.Box(-1.0, 1.0, (config.max_vehicles, len(KINEMATICS_FEATURES)), np.float32),
+        "image": spaces.Box(0, 255, (1, n, n), np.uint8),
+        "goal": spaces.Box(-GOAL_BOUND, GOAL_BOUND, (2,), np.float32),
+    })
+
+
+def observe(ego: np.ndarray, ego_size, others: np.ndarray, sizes: np.ndarray, goal: np.ndarray, bev,
+            config: EnvConfig) -> dict[str, np.ndarray]:
+    """The observation of ``observation_space``: kinematics, the bird's-eye view (``bev``, a
+    ``holo_env.bev.BirdsEyeView`` of the road's lane graph) and the goal.
+
+    :param ego: ``(4,)`` ``[px, py, psi, v]``; ``ego_size``: its ``[length, width]`` [m].
+    :param others: ``(M, 4)`` the other vehicles and obstacles; ``sizes``: ``(M, 2)`` theirs.
+    :param goal: ``(2,)`` [m].
+    """
+    from holo_env.bev import EGO, OTHER
+
+    # the others drawn first and the ego last, so the ego stays visible where they overlap
+    positions = np.vstack([others[:, :2], np.asarray(ego[:2])[None]])
+    headings = np.r_[others[:, 2], ego[2]]
+    draw_sizes = np.vstack([sizes, np.asarray(ego_size, dtype=float)[None]])
+    values = np.r_[np.full(len(others), OTHER), EGO].astype(np.uint8)
+    return {"kinematics": kinematics_observation(ego, others, config),
+            "image": bev.render(np.asarray(ego[:2]), positions, headings, draw_sizes, values),
+            "goal": goal_observation(ego, goal, config)}

@@ -15,7 +15,9 @@ any highway-env env (``highway_env.envs.common.abstract.AbstractEnv``: ``highway
 - the control box: ours, without acceleration where the env's own action steers only (a
   lateral-only ``ContinuousAction`` / ``DiscreteAction``: ``racetrack-v0`` holds the ego's speed);
 - ``g``'s speed grid: the target speeds of the env's ``DiscreteMetaAction`` (highway-env's meaning of
-  FASTER / SLOWER), else ours.
+  FASTER / SLOWER), else ours;
+- ``holo_observation()``: our own ``Dict`` observation (``holo_env.observation.observe``) drawn from
+  the same fields and the env's lane graph, for a prior trained on our envs.
 """
 
 from __future__ import annotations
@@ -25,9 +27,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 from gymnasium import spaces
 
+from holo_env.bev import BirdsEyeView
+from holo_env.config import EnvConfig
 from holo_env.lane_graph import LaneGraph
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import DEFAULT_CONFIG as DEFAULT_META, MetaActionConfig
+from holo_env.observation import observe
 from holo_env.planning_state import PlanningState, kinematic_states, road_users, vehicle_state
 
 PLAN_PERIOD = LIMITS.control_period  # [s] the planner's step: the paper's 5 Hz
@@ -76,6 +81,7 @@ class StockEnvView:
         self.reset_seed: int | None = None
         self._graph: LaneGraph | None = None
         self._network = None
+        self._bev = None  # (the lane graph it was drawn for, its BirdsEyeView)
 
     @property
     def unwrapped(self) -> StockEnvView:
@@ -127,6 +133,18 @@ class StockEnvView:
                     for side in [lane, *graph.side_lanes(lane)]]
             lane, s, _ = next((end for end in ends if end[2]), ends[0])
         return graph.position(np.array([lane]), np.array([s]))[0], int(lane)
+
+    def holo_observation(self, config: EnvConfig = EnvConfig()) -> dict[str, np.ndarray]:
+        """Our observation of the env now (``holo_env.observation.observation_space(config)``): what a
+        prior trained on holo's envs reads, its goal ``goal()``'s, its image drawn on the env's lanes."""
+        graph = self.lane_graph
+        if self._bev is None or self._bev[0] is not graph:
+            self._bev = (graph, BirdsEyeView(graph, config.image_size, config.image_scale))
+        vehicle = self.env.vehicle
+        ego = vehicle_state(vehicle)
+        others, sizes = kinematic_states(road_users(self.env.road, vehicle))
+        goal, _ = self.goal(graph, ego)
+        return observe(ego, (vehicle.LENGTH, vehicle.WIDTH), others, sizes, goal, self._bev[1], config)
 
     def planning_state(self) -> PlanningState:
         graph = self.lane_graph

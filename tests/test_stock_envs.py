@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import highway_env  # noqa: F401 (registers the stock IDs)
@@ -93,7 +94,7 @@ def test_the_wrapper_refuses_an_env_that_is_not_highway_envs():
     with pytest.raises(TypeError, match="expected a highway-env env"):
         MPPIWrapper(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="action must be one of"):
-        MPPIWrapper(make_stock_env("highway-fast-v0"), action="meta")
+        MPPIWrapper(make_stock_env("highway-fast-v0"), action="mpc")
     racetrack = gym.make("racetrack-v0")  # its stock action is a continuous steering angle
     with pytest.raises(ValueError, match="takes the env's own discrete action"):
         MPPIWrapper(racetrack, action="high")
@@ -133,6 +134,33 @@ def test_an_intersection_meta_action_is_read_by_its_name():
     assert env.action_space == gym.spaces.Discrete(3)  # 0 SLOWER, 1 IDLE, 2 FASTER
     assert env._agent_prior(0) == 4 and env._agent_prior(1) == 1 and env._agent_prior(2) == 3
     assert env.view.config.meta_action.speed_grid == (0.0, 4.5, 9.0)
+
+
+def test_the_meta_mode_gives_our_prior_our_observation_and_the_env_its_action_of_the_same_name():
+    from stable_baselines3 import DQN
+
+    from holo_env.bev import EGO
+    from holo_env.meta_actions import MetaAction
+
+    env = MPPIWrapper(make_stock_env("intersection-v0"), action="meta")
+    obs, info = env.reset(seed=2)
+    assert env.action_space == gym.spaces.Discrete(5) and env.observation_space.contains(obs)
+    assert info["env_observation"].shape == env.env.observation_space.shape  # the env's own, kept
+    ego = env.unwrapped.vehicle
+    assert obs["kinematics"][0, 3] == pytest.approx(ego.speed / 20.0)  # row 0: the ego, v / speed_scale
+    goal, _ = env.view.goal(env.view.lane_graph, np.r_[ego.position, ego.heading, ego.speed])
+    heading = np.array([np.cos(ego.heading), np.sin(ego.heading)])
+    assert obs["goal"][0] == pytest.approx(heading @ (goal - ego.position) / 100.0, abs=1e-5)  # the route's end
+    assert obs["image"][0, 40, 40] == EGO  # the ego at the centre of its bird's-eye view
+    names = env.view.env.action_type.actions_indexes  # intersection-v0: SLOWER, IDLE, FASTER
+    assert env._env_action(int(MetaAction.FASTER)) == names["FASTER"]
+    assert env._env_action(int(MetaAction.LANE_LEFT)) == names["IDLE"]  # no lane change here: IDLE
+    assert env._agent_prior(int(MetaAction.SLOWER)) == MetaAction.SLOWER
+    with pytest.raises(ValueError, match="meta-action"):
+        env.step(5)
+    prior = DQN.load(Path(__file__).resolve().parents[1] / "models" / "prior_dagger.zip", device="cpu")
+    obs, reward, terminated, truncated, info = env.step(int(prior.predict(obs, deterministic=True)[0]))
+    assert env.observation_space.contains(obs) and info["mppi"]["plans"] == 5 and np.isfinite(reward)
 
 
 def test_a_discrete_steering_action_is_the_control_it_stands_for():

@@ -13,7 +13,12 @@ the planner sees of the env: observations only, and the ego's own destination).
   planner's ``g`` with the env's target speeds, or a ``DiscreteAction`` index as the control it
   stands for, held over the horizon;
 - ``"low"``: ``Box(-1, 1, (2,))``, a normalised ``[a, delta]`` held over the horizon;
-- ``"none"``: vanilla MPPI, ``Discrete(1)``: the planner drives alone.
+- ``"none"``: vanilla MPPI, ``Discrete(1)``: the planner drives alone;
+- ``"meta"``: a prior trained on our envs (``models/prior_dagger.zip``) drives the stock env zero-shot:
+  the observation becomes ours (``StockEnvView.holo_observation``: kinematics, the bird's-eye view of
+  the env's lanes, the ego's goal; the env's own in ``info["env_observation"]``) and the action our
+  ``Discrete(5)`` meta-action, through ``g`` with the env's target speeds; the env is given its own
+  action of the same name (``IDLE`` where it has none).
 
 How it drives the stock env: at each reset the ego's class becomes ``planned_class`` of its own (a
 (its highway-env class stays in the hierarchy, so every ``isinstance`` of the env holds). The action
@@ -38,12 +43,14 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.action import ContinuousAction
 
+from holo_env.config import EnvConfig
 from holo_env.limits import LIMITS
 from holo_env.meta_actions import MetaAction
+from holo_env.observation import observation_space
 from holo_env.stock_view import StockEnvView
 from wrappers.actions import discrete_action, normalised_control
 
-ACTIONS = ("high", "low", "none")
+ACTIONS = ("high", "low", "none", "meta")
 PAPER_SPEED = 9.0  # [m/s] the paper's v* (DrivingCostConfig.target_speed), which its noise and speed weight suit
 # What the stock envs' speeds (up to 30 m/s) and 1 Hz agents need of the setup beyond the speed
 # scaling (speed_scaled): a 2.4 s horizon, as at 1.6 s a leader 12 m/s slower is seen too late to
@@ -58,6 +65,7 @@ PAPER_SPEED = 9.0  # [m/s] the paper's v* (DrivingCostConfig.target_speed), whic
 # and at 3 it kept the roundabout's ring at 2 m/s (flat costs: zero control wins), at 1 not.
 # Measured on episodes 1000-1019 (not the benchmark's): benchmarks/results/highway_env.md.
 STOCK_PLANNER = ("mppi.horizon=12", "g_max_speedup=none")
+HOLO_OBSERVATION = EnvConfig()  # action="meta": the observation our priors were trained on (the default env's)
 VANILLA_PLANNER = ("mppi.temperature=1",)  # action="none" only, before planner_overrides (which may replace it)
 
 
@@ -110,7 +118,7 @@ class MPPIWrapper(gym.Wrapper):
 
     :param env: a highway-env env (``gym.make("highway-fast-v0")``, any wrapper of one); anything else
         raises ``TypeError``.
-    :param action: ``"high"``, ``"low"`` or ``"none"``: the agent-side action and how it becomes the prior.
+    :param action: ``"high"``, ``"low"``, ``"none"`` or ``"meta"``: the agent-side action and how it becomes the prior.
     :param setup: the planner's setup (``agents.planning.setup``: ``"ours"``, ``"paper"`` or a
         ``PlannerSetup``), with ``planner_overrides``, the cost's target speed set to ``target_speed`` and, for an ego
         without a destination (highway, merge, racetrack), no goal-lane term (its "goal" only moves
@@ -137,7 +145,9 @@ class MPPIWrapper(gym.Wrapper):
                              f"{inner.spec.id if inner.spec else type(inner).__name__} has {env.action_space}: "
                              f"use action='low' or configure a DiscreteMetaAction")
         self.action_space = {"high": env.action_space, "low": spaces.Box(-1.0, 1.0, (2,), np.float32),
-                             "none": spaces.Discrete(1)}[action]
+                             "none": spaces.Discrete(1), "meta": spaces.Discrete(len(MetaAction))}[action]
+        if action == "meta":
+            self.observation_space = observation_space(HOLO_OBSERVATION)
         self._scale = np.asarray(LIMITS.control_high, dtype=np.float32)
         self._idle = self._idle_action()
         self.refiner = None
@@ -149,6 +159,8 @@ class MPPIWrapper(gym.Wrapper):
 
     # ------------------------------------------------------------------ the agent's action
     def _prior_type(self) -> str:
+        if self.mode == "meta":
+            return "high"
         if self.mode != "high":
             return self.mode
         return "high" if isinstance(getattr(self.view.env.action_type, "actions", None), dict) else "low"
@@ -161,6 +173,9 @@ class MPPIWrapper(gym.Wrapper):
             return None
         if self.mode == "low":  # finite values outside [-1, 1] are clipped, as the planner clips its prior
             return normalised_control(action, "MPPIWrapper", self._scale)
+        if self.mode == "meta":
+            return int(MetaAction(discrete_action(action, len(MetaAction), "MPPIWrapper", "a meta-action of "
+                                                  f"{', '.join(f'{m.value} {m.name}' for m in MetaAction)}")))
         index = discrete_action(action, self.action_space.n, "MPPIWrapper", f"an action of {self.action_space}")
         action_type = self.view.env.action_type
         names = getattr(action_type, "actions", None)
@@ -171,6 +186,9 @@ class MPPIWrapper(gym.Wrapper):
 
     def _env_action(self, action):
         """What the env's own action type is given (not executed: ``planned_class``)."""
+        if self.mode == "meta":
+            names = getattr(self.view.env.action_type, "actions_indexes", None)
+            return names.get(MetaAction(int(action)).name, self._idle) if isinstance(names, dict) else self._idle
         return action if self.mode == "high" else self._idle
 
     def _idle_action(self):
@@ -219,7 +237,14 @@ class MPPIWrapper(gym.Wrapper):
         ego.planned_control = self.planned_control  # () -> {"acceleration": a, "steering": delta}
         self._refiner_for_episode().reset()
         self._frames, self._prior = 0, None
-        return obs, info
+        return self._observation(obs, info), info
+
+    def _observation(self, obs, info: dict):
+        """The agent's observation: the env's own, or with ``"meta"`` ours (the env's kept in ``info``)."""
+        if self.mode != "meta":
+            return obs
+        info["env_observation"] = obs
+        return self.view.holo_observation(HOLO_OBSERVATION)
 
     def step(self, action):
         if self.refiner is None:
@@ -230,4 +255,4 @@ class MPPIWrapper(gym.Wrapper):
         result = self.refiner.last_result
         info["mppi"] = {"plans": self._plans, "plan_time_s": self._plan_time,
                         "effective_sample_size": None if result is None else result.effective_sample_size}
-        return obs, reward, terminated, truncated, info
+        return self._observation(obs, info), reward, terminated, truncated, info
