@@ -253,7 +253,7 @@ def episodes_text(result: Result) -> str:
 def render_report(ours: list[Result], stock: list[Result], header: list[str]) -> str:
     lines = ["# Env speed: holo_env vs. stock highway-env (one core, random actions)", ""]
     lines += [f"- {item}" for item in header]
-    lines += ["", "Targets (issue): **required** >= 300 steps/s in every scenario on one core; "
+    lines += ["", "Targets: **required** >= 300 steps/s in every scenario on one core; "
               "**goal** 1,000 steps/s averaged over the four scenarios.", ""]
 
     lines += ["## Per env", "",
@@ -290,8 +290,8 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str]) ->
               "those resets, and the mean cost of one). Median over repeats after an untimed warm-up; one env instance per row.",
               "- Stock config: `TupleObservation(Kinematics (its defaults: 5 vehicles x 5 features), GrayscaleObservation 80x80, stack 1)`, "
               "`ContinuousAction`, `policy_frequency` 5, `offscreen_rendering` True, `simulation_frequency` "
-              "left at the env default (15 Hz; `highway-fast-v0` defaults to 5 Hz). Env ids as given in the "
-              "issue; gymnasium notes newer versions of `merge`, `roundabout` (v1) and `intersection` (v1/v2).",
+              "left at the env default (15 Hz; `highway-fast-v0` defaults to 5 Hz). Env ids the v0 ones "
+              "our users train on; gymnasium notes newer versions of `merge`, `roundabout` (v1) and `intersection` (v1/v2).",
               "- `merge-v0` and `roundabout-v0` crash under `ContinuousAction` (`action in [0, 2]` in "
               "`_rewards`); the benchmark patches `_rewards` in-process to set `lane_change_reward` to 0.",
               "- \"image non-zero\": every image checked (after reset, after warm-up, after each repeat) has a "

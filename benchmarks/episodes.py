@@ -54,8 +54,11 @@ def parse_cost(setting: str, base: DrivingCostConfig = DrivingCostConfig()) -> D
                          f"and D in {GOAL_DISTANCES}, got {setting!r} ({error})") from error
 
 
-def episode_seed(base: int, scenario: str, episode: int) -> int:
-    return base + 1000 * holo_env.SCENARIOS.index(scenario) + episode
+def episode_seed(base: int, scenario: str | int, episode: int) -> int:
+    """The reset seed of episode ``episode`` of ``scenario`` (a name of ``holo_env.SCENARIOS``, or the
+    index of a run's env ID, ``benchmarks.unseen``): ``base + 1000 * index + episode``."""
+    index = scenario if isinstance(scenario, int) else holo_env.SCENARIOS.index(scenario)
+    return base + 1000 * index + episode
 
 
 def control_metrics(controls: np.ndarray) -> tuple[float, float]:

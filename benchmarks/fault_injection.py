@@ -654,7 +654,7 @@ def kill_one_worker(out: Path, episodes: int = 24, after_s: float = 3.0) -> tupl
 
 
 def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
-    """``(check, held, what was seen)`` for the silent-wrong-result cases of the issue, on real runs."""
+    """``(check, held, what was seen)`` for each silent-wrong-result case (module docstring), on real runs."""
     results = []
     log = work / "scenarios.log"
     for name in ("settings", "busy", "worker", "replaced", "zero_status", "diverged"):  # a rerun into the same --work starts afresh

@@ -159,7 +159,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     from agents.model_files import load_sb3_model, model_errors_exit
     from agents.provenance import command_line, cpu_model, git_commit
-    from benchmarks.unseen import UNSEEN_SEED, episode_seed
+    from benchmarks.episodes import episode_seed
+    from benchmarks.unseen import UNSEEN_SEED
 
     with model_errors_exit():
         model = load_sb3_model("prior", args.prior, option="--prior")

@@ -37,16 +37,12 @@ import numpy as np
 
 import holo_env
 from agents.provenance import cpu_model, git_commit
+from benchmarks.episodes import episode_seed
 from benchmarks.failures import collision_kind, timeout_kind
 
 METHODS = ("MPPI", "Expert", "Stop")
 PAPER_MPPI = {"straight": 85.0, "merge": 59.0, "roundabout": 56.0, "intersection": 31.0}  # Table I
 REPORT = Path(__file__).resolve().parent / "results" / "paper_traffic.md"
-
-
-def episode_seed(base: int, scenario: str, episode: int) -> int:
-    """The benchmark's seed layout (``benchmarks.evaluate``), kept here so the two can change apart."""
-    return base + 1000 * holo_env.SCENARIOS.index(scenario) + episode
 
 
 def make_driver(method: str, env: gym.Env):

@@ -227,9 +227,9 @@ def report(out: Path) -> str:
               "(`StockEnvView.holo_observation`: the 10 x 7 ego-frame kinematics, the 80 x 80 bird's-eye view of "
               "the env's lanes, the goal: the intersection's and roundabout's destinations, else a point 150 m ahead "
               "along the lane) and its meta-actions go through `g` with the env's target speeds, refined by MPPI as "
-              "the DQN's are. It is not HOLO-MPPI: the prior is asked once per agent step, not rolled out through "
-              "the world model over the horizon, and once per agent step (1 Hz on four of the envs; ours ask it at "
-              "5 Hz). Our speeds are scaled by 20 m/s: at highway speeds the ego's own reads 1-1.5, where the prior "
+              "the DQN's are. It is not HOLO-MPPI: the prior is asked once per agent step (1 Hz on four of the envs; "
+              "ours ask it at 5 Hz), not rolled out through the world model over the horizon. Our speeds are scaled "
+              "by 20 m/s: at highway speeds the ego's own reads 1-1.5, where the prior "
               "saw at most 0.45, and every relative speed clips at 20 m/s; at `intersection-v0`'s speeds (0 / 4.5 / "
               "9 m/s, our grid) it sees what it was trained on."]
     overrides = "; ".join(f"`{k}`: `{json.dumps(v)}`" for k, v in STOCK_OVERRIDES.items())

@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import holo_env
+from benchmarks.episodes import episode_seed
 from benchmarks.failures import collision_kind, timeout_kind
 
 UNSEEN_SEED = 700000
@@ -31,11 +32,6 @@ TYPE_IDS = tuple(env_id for env_id, scenarios in holo_env.UNSEEN_ENV_IDS.items()
 """The single-type IDs (``holo/TJunction-v0``, ``holo/Exit-v0``, ``holo/LaneDrop-v0``)."""
 
 Policy = Callable[[dict], np.ndarray]  # observation -> physical [a, delta]
-
-
-def episode_seed(base: int, index: int, episode: int) -> int:
-    """The reset seed of episode ``episode`` of the ``index``-th env ID of a run."""
-    return base + 1000 * index + episode
 
 
 def run_episode(env: gym.Env, policy_factory: Callable[[gym.Env], Policy], seed: int) -> dict:

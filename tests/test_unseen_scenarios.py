@@ -176,7 +176,8 @@ def test_time_limits_join_only_the_configs_that_draw_a_new_type():
 
 
 def test_run_episodes_returns_one_record_per_episode_on_the_seed_scheme():
-    from benchmarks.unseen import UNSEEN_SEED, episode_seed, markdown_table, run_episodes
+    from benchmarks.episodes import episode_seed
+    from benchmarks.unseen import UNSEEN_SEED, markdown_table, run_episodes
 
     brake = lambda env: (lambda obs: np.array([-5.0, 0.0]))  # noqa: E731  (stops: the episode times out)
     records = run_episodes(brake, ["holo/LaneDrop-v0", "holo/Exit-v0"], episodes=2, seed=UNSEEN_SEED,

@@ -58,7 +58,7 @@ def test_make_vec_env_with_env_kwargs():
 
 
 def _small_policy():
-    # A small CNN keeps the 2,000-step smoke runs quick; the paper's network comes with the agents issue.
+    # A small CNN keeps the 2,000-step smoke runs quick (the paper's network: agents.networks.policy).
     from stable_baselines3.common.torch_layers import CombinedExtractor
 
     return dict(features_extractor_class=CombinedExtractor, features_extractor_kwargs={"cnn_output_dim": 32},

@@ -97,9 +97,9 @@ class DaggerConfig:
         """Every number checked (finite, in range) before a run starts: ``ValueError`` naming the field."""
         for name in ("iterations", "episodes", "updates", "batch_size"):
             check_int("DaggerConfig", name, getattr(self, name), 1, 10**9)
-        check_int("DaggerConfig", "iterations", self.iterations, 1, 999)  # episode_seed: 1000 seeds per iteration
+        check_int("DaggerConfig", "iterations", self.iterations, 1, 999)  # training_seed: 1000 seeds per iteration
         check_int("DaggerConfig", "episodes", self.episodes, 1, 1000)
-        check_int("DaggerConfig", "seed", self.seed, 0, 4000)  # episode_seed below 2**32
+        check_int("DaggerConfig", "seed", self.seed, 0, 4000)  # training_seed below 2**32
         check_int("DaggerConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
         for name in ("beta_decay", "beta_start"):
             check_real("DaggerConfig", name, getattr(self, name), 0.0, 1.0)
@@ -135,7 +135,7 @@ def eval_key(scenario: str, profile: str) -> str:
     return scenario if profile == "default" else f"{scenario}/{profile}"
 
 
-def episode_seed(config: DaggerConfig, iteration: int, episode: int) -> int:
+def training_seed(config: DaggerConfig, iteration: int, episode: int) -> int:
     """Seeds of the training episodes: apart from the evaluation (10_000+), validation (100_000+)
     and benchmark (200_000+) seeds of ``benchmarks.evaluate``."""
     return 1_000_000 * (config.seed + 1) + 1_000 * iteration + episode
@@ -166,7 +166,7 @@ def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarr
                         file=sys.stderr, leave=False):
         name, profile = config.episode_env(episode)
         env, expert = envs[name, profile], experts[name, profile]
-        obs, _ = env.reset(seed=episode_seed(config, iteration, episode))
+        obs, _ = env.reset(seed=training_seed(config, iteration, episode))
         done = False
         while not done:
             label = expert()
