@@ -452,8 +452,8 @@ BAD_INPUTS: list[tuple[str, list[str], tuple[str, ...]]] = [
 ]
 
 # where each module's work starts: stubbed out, so that an input wrongly accepted is reported, not run
-WORK = {"evaluate": "benchmarks.evaluate.planned_jobs", "train_prior": "agents.training.common._train",
-        "train_sac": "agents.training.common._train", "train_dagger": "agents.training.train_dagger.new_prior",
+WORK = {"evaluate": "benchmarks.evaluate.planned_jobs", "train_prior": "agents.training.sb3_trainer._train",
+        "train_sac": "agents.training.sb3_trainer._train", "train_dagger": "agents.training.train_dagger.new_prior",
         "train_world_model": "agents.training.train_world_model._train", "train_bc": "agents.training.train_bc.train",
         "ship": "shutil.copyfile"}
 BASE = {"evaluate": EVALUATE, "ship": [], "train_prior": TRAIN, "train_sac": TRAIN}
@@ -471,7 +471,7 @@ def _main(module: str):
     if module == "ship":
         return importlib.import_module("agents.training.ship").main
     if module in ("train_prior", "train_sac"):
-        common = importlib.import_module("agents.training.common")
+        common = importlib.import_module("agents.training.sb3_trainer")
         algorithm = "dqn" if module == "train_prior" else "sac"
         return lambda argv: common.main(algorithm, module, argv)
     return importlib.import_module(f"agents.training.{module}").main
@@ -559,8 +559,8 @@ def run_bad_inputs(folder: Path) -> list[dict]:
 # every numeric and path option of every CLI, each given the values a user gets wrong: refused with a
 # one-line error or accepted (a legal value, e.g. --seed 0), never a traceback
 PARSERS = {"evaluate": ("benchmarks.evaluate", "build_parser", ()),
-           "train_prior": ("agents.training.common", "make_parser", ("dqn", "train_prior")),
-           "train_sac": ("agents.training.common", "make_parser", ("sac", "train_sac")),
+           "train_prior": ("agents.training.sb3_trainer", "make_parser", ("dqn", "train_prior")),
+           "train_sac": ("agents.training.sb3_trainer", "make_parser", ("sac", "train_sac")),
            "train_dagger": ("agents.training.train_dagger", "make_parser", ()),
            "train_world_model": ("agents.training.train_world_model", "make_parser", ()),
            "train_bc": ("agents.training.train_bc", "make_parser", ())}
@@ -690,7 +690,8 @@ def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
     ok = done.returncode == 0 and bool(note) and _records(work / "settings", "sessions.jsonl")[-1]["workers"] == 1
     results.append(("--workers 1000 for one episode is capped, with a note", ok, note.group(0) if note else ""))
     # two evaluations on one --out at once: the second refused while the first runs
-    busy = [*evaluate[:-1], str(work / "busy"), "--episodes", "8"]  # the first runs long enough for the second
+    # the first runs long enough for the second, which takes seconds to start (8 episodes did not on a quiet machine)
+    busy = [*evaluate[:-1], str(work / "busy"), "--episodes", "40"]
     first = subprocess.Popen(busy, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 60
     while time.time() < deadline and not (work / "busy" / ".session.json").exists():
@@ -699,7 +700,7 @@ def scenario_checks(work: Path) -> list[tuple[str, bool, str]]:
     first.wait(timeout=300)
     line = (second.stderr.strip().splitlines() or [""])[-1]
     keys = [(r["episode"], r["settings"]) for r in _records(work / "busy")]
-    ok = second.returncode == 2 and "in use" in line and first.returncode == 0 and len(keys) == len(set(keys)) == 8
+    ok = second.returncode == 2 and "in use" in line and first.returncode == 0 and len(keys) == len(set(keys)) == 40
     results.append(("a second evaluation on a busy --out is refused at once; the first logs each episode once", ok,
                     line))
     results.append(kill_one_worker(work / "worker"))

@@ -84,7 +84,7 @@ def main(argv=None) -> None:
     initial = None
     if fixed["init"]:
         from agents.model_files import load_sb3_model
-        from agents.training.common import prior_network
+        from agents.training.runs import prior_network
 
         initial = load_sb3_model("prior", fixed["init"], option="--init")
         network = prior_network(initial)

@@ -9,7 +9,7 @@ Configurations:
 - ``sb3-default``: SB3's ``MultiInputPolicy`` defaults for the Dict observation (``CombinedExtractor``:
   NatureCNN 32/64/64 on the image), batch 256, 1 env, ``train_freq`` 4 (SB3's default; replay
   ratio 64), torch's default threads: the baseline;
-- ``ours``: ``agents.training.common.TrainConfig`` defaults (the paper's network with a lean CNN,
+- ``ours``: ``agents.training.sb3_trainer.TrainConfig`` defaults (the paper's network with a lean CNN,
   8 envs, batch 1024, the paper's replay ratio 6.4, one torch thread), DQN and SAC.
 """
 
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from agents.training.common import TrainConfig, make_envs, make_model
+from agents.training.sb3_trainer import TrainConfig, make_envs, make_model
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version
 
 REQUIRED, GOAL = 150, 300  # DQN env steps/s on 2 cores

@@ -13,7 +13,7 @@ cut at the same budget.
 Update ratio: sampled per collected transition (``TrainConfig.replay_ratio``); gradient steps per
 env step are that over the batch size. DQN runs decay epsilon over their first 50k steps (the
 CLI's schedule spans 7M steps, which no budget here reaches); every run keeps its
-algorithm's other defaults (``agents.training.common.default_config``).
+algorithm's other defaults (``agents.training.sb3_trainer.default_config``).
 """
 
 from __future__ import annotations

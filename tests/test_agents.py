@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from agents.networks.policy import HoloFeaturesExtractor, NetworkConfig, policy_kwargs
-from agents.training.common import TrainConfig, latest_checkpoint, main
+from agents.training.sb3_trainer import TrainConfig, latest_checkpoint, main
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +148,7 @@ def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
     assert env.action_space.contains(int(model.predict(obs, deterministic=True)[0]))
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["timesteps"] > 0 and len(status["history"]) == 2
-    from agents.training.common import TrainConfig, make_envs, make_model
+    from agents.training.sb3_trainer import TrainConfig, make_envs, make_model
 
     config = TrainConfig(n_envs=1, buffer_size=100, batch_size=32, init=str(tmp_path / "final_model.zip"),
                          out_dir=str(tmp_path / "dqn"))
@@ -160,7 +160,8 @@ def test_behaviour_cloning_cli_saves_a_dqn_model(tmp_path):
 def test_init_runs_take_the_init_priors_network(tmp_path):
     from stable_baselines3 import DQN
 
-    from agents.training.common import prior_network, train
+    from agents.training.runs import prior_network
+    from agents.training.sb3_trainer import train
 
     shipped = Path(__file__).parents[1] / "models" / "prior_dagger.zip"
     assert prior_network(DQN.load(shipped, device="cpu")).goal_input_scale == 20.0  # trained so

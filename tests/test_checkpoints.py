@@ -12,7 +12,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer
 
 from agents.training.curves import monitor_sessions, training_episodes
-from agents.training.common import (TrainConfig, latest_checkpoint, load_replay_buffer, resume_checkpoint, save_replay_buffer,
+from agents.training.sb3_trainer import (TrainConfig, latest_checkpoint, load_replay_buffer, resume_checkpoint, save_replay_buffer,
                              train)
 
 
@@ -115,7 +115,7 @@ def test_a_kill_during_a_checkpoint_resumes_from_the_last_whole_one(run, tmp_pat
 
 def resume(out):
     """``resume_checkpoint`` of the run in ``out``, on envs closed after it (nothing is trained)."""
-    from agents.training.common import make_envs
+    from agents.training.sb3_trainer import make_envs
 
     env = make_envs(config(out, 1), out / "monitor" / "scratch")  # not a session: not in the curves
     try:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.training import (common as training, train_bc, train_dagger, train_highway_dqn, train_prior, train_sac,
+from agents.training import (sb3_trainer as training, train_bc, train_dagger, train_highway_dqn, train_prior, train_sac,
                              train_world_model)
 from agents.training.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
 from agents.networks.policy import NetworkConfig

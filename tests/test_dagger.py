@@ -9,7 +9,7 @@ import gymnasium as gym
 import pytest
 
 from agents.training import train_dagger
-from agents.training.common import TrainConfig, train
+from agents.training.sb3_trainer import TrainConfig, train
 
 TINY = ["--episodes", "4", "--updates", "2", "--batch-size", "64", "--eval-episodes", "1"]
 

@@ -13,7 +13,7 @@ import torch
 from stable_baselines3 import DQN
 
 import holo_env  # noqa: F401 (registers the envs)
-from agents.training.common import TrainConfig, train
+from agents.training.sb3_trainer import TrainConfig, train
 from agents.training.keep_prior import KeepPriorDQN, PriorKeeper, large_margin_loss, prepare_demonstrations
 from agents.training.train_dagger import OBSERVATION_KEYS
 

@@ -229,7 +229,7 @@ def test_workers_are_capped_by_the_jobs_and_the_cores(capsys):
 
 
 def test_history_rows_after_the_checkpoint_go_on_resume(tmp_path):
-    from agents.training.common import trim_history
+    from agents.training.runs import trim_history
 
     history = tmp_path / "eval.csv"
     rows = [f"{steps},{name},0.5,1.0,1,2.0" for steps in (100, 200, 300) for name in ("straight", "merge")]
@@ -251,7 +251,8 @@ def test_the_learning_curves_plot_a_history_whose_last_step_lacks_a_scenario(tmp
 
 
 def test_training_that_diverges_stops_and_keeps_its_last_good_checkpoint(tmp_path):
-    from agents.training.common import NonFiniteTraining, TrainConfig, latest_checkpoint, train
+    from agents.training.runs import NonFiniteTraining
+    from agents.training.sb3_trainer import TrainConfig, latest_checkpoint, train
 
     config = TrainConfig(out_dir=str(tmp_path / "run"), total_steps=96, n_envs=2, buffer_size=500, batch_size=16,
                          learning_starts=32, checkpoint_every=32, eval_every=1000, eval_episodes=0,

@@ -4,7 +4,7 @@ import pytest
 
 from dataclasses import replace
 
-from agents.training.common import TrainConfig, default_config, make_envs, make_model
+from agents.training.sb3_trainer import TrainConfig, default_config, make_envs, make_model
 
 
 def build(tmp_path, **kwargs):
@@ -92,7 +92,7 @@ def test_sac_defaults_take_a_quarter_gradient_step_per_env_step(tmp_path):
 
 def test_the_training_evaluation_drives_the_training_env_s_traffic_profile(monkeypatch):
     import agents.training.evaluate as evaluate_module
-    from agents.training.common import TrainConfig, evaluate
+    from agents.training.sb3_trainer import TrainConfig, evaluate
 
     seen = []
     monkeypatch.setattr(evaluate_module, "run_episodes", lambda policy, name, episodes, seed, action_type, kwargs:

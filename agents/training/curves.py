@@ -7,7 +7,7 @@ Top: training episode return (rolling mean over 100 episodes, from SB3's monitor
 overall evaluation success. Bottom: evaluation success per scenario (``eval.csv``).
 
 Each training session (the first run and every ``--resume``) has its monitor files in
-``monitor/session_<n>/`` (``agents.training.common``); a run from before that has them in ``monitor/``
+``monitor/session_<n>/`` (``agents.training.sb3_trainer``); a run from before that has them in ``monitor/``
 itself, read as the first session. The sessions are merged in order into one step axis.
 """
 
@@ -84,7 +84,7 @@ def training_episodes(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 def evaluations(run_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per scenario: ``(timesteps, success_rate)`` from ``eval.csv``, one point per step: where a
     run from before resumes trimmed its history has a step twice, the last row written counts."""
-    from agents.training.common import history_row
+    from agents.training.runs import history_row
     from agents.training.state_files import read_lines
 
     path = Path(run_dir) / "eval.csv"

@@ -92,7 +92,7 @@ class Demonstrations:
 
 
 def _data_files(specs) -> list[Path]:
-    from agents.training.train_dagger import data_files
+    from agents.training.dagger_data import data_files
 
     return [file for spec in specs for file in data_files(spec)]
 
@@ -100,7 +100,7 @@ def _data_files(specs) -> list[Path]:
 def _read(files: list[dict]) -> tuple[dict[str, np.ndarray], np.ndarray, list[int]]:
     """The concatenated observations and labels of the data files ``files`` (``path`` each), and
     each file's number of states."""
-    from agents.training.train_dagger import OBSERVATION_KEYS, labelled_states
+    from agents.training.dagger_data import OBSERVATION_KEYS, labelled_states
 
     parts = []
     for entry in files:
@@ -160,7 +160,7 @@ def attach(config, model, out: Path, resumed: bool) -> Demonstrations | None:
     ``KeepPriorDQN``) on them; its batches seeded by the seed and the step it resumes at."""
     if not config.demo_data:
         return None
-    from agents.training.common import initial_prior
+    from agents.training.runs import initial_prior
 
     # a new run's model holds the init's weights still; a resumed one's record has the init's actions
     init = (lambda: initial_prior(config).policy.q_net) if resumed else (lambda: model.policy.q_net)

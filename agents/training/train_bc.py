@@ -123,7 +123,7 @@ def train(config: BCConfig):
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=config.learning_rate)
     history = fit_labels(model, observations, labels, config.epochs, config.batch_size, optimiser,
                          torch.Generator().manual_seed(config.seed))
-    from agents.training.common import NonFiniteTraining, non_finite
+    from agents.training.runs import NonFiniteTraining, non_finite
     from agents.training.state_files import write_atomically, write_json_atomically
 
     if problem := (f"its loss is {history[-1]['loss']}" if not np.isfinite(history[-1]["loss"]) else non_finite(model)):
@@ -148,7 +148,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> None:
     from agents.training.cli import config_or_usage_error
-    from agents.training.common import run_errors_exit
+    from agents.training.runs import run_errors_exit
 
     parser = make_parser()
     config = config_or_usage_error(parser, BCConfig, vars(parser.parse_args(argv)))

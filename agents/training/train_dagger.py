@@ -58,17 +58,17 @@ from tqdm import tqdm
 import holo_env
 from agents.networks.policy import NetworkConfig
 from agents.training.cli import add_config_options, add_resume_options, config_or_usage_error, parse_resumable
-from agents.training.common import NonFiniteTraining, run_errors_exit, zip_problem
+from agents.training.runs import NonFiniteTraining, run_errors_exit, zip_problem
 from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, remove_stale_temporaries, write_atomically,
                                          write_json_atomically)
 from agents.training.expert import TrafficAwareExpert
+from agents.training.dagger_data import OBSERVATION_KEYS, load_extra_data, load_npz, read_npz, save_npz
 from agents.training.train_bc import fit_labels, new_prior
 from holo_env.validation import check_int, check_real
 
-OBSERVATION_KEYS = ("kinematics", "image", "goal")
 NEW_STATUS = {"iterations_done": 0, "timesteps": 0, "wall_time_s": 0.0}  # status.json of a run not started
 ROLLOUT_SCENARIOS = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the data's scenario indices
-EVAL_SEED = 10_000  # the held-out evaluation episodes of every training CLI (agents.training.common.evaluate)
+EVAL_SEED = 10_000  # the held-out evaluation episodes of every training CLI (agents.training.sb3_trainer.evaluate)
 
 
 @dataclass
@@ -104,7 +104,7 @@ class DaggerConfig:
         for name in ("beta_decay", "beta_start"):
             check_real("DaggerConfig", name, getattr(self, name), 0.0, 1.0)
         check_real("DaggerConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
-        from agents.training.common import check_network
+        from agents.training.runs import check_network
 
         check_network("DaggerConfig", self.network)
         known = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS
@@ -200,79 +200,16 @@ def evaluate_learner(model, episodes: int, pairs=None) -> dict[str, float]:
             for name, profile in pairs}
 
 
-def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    write_atomically(path, lambda f: np.savez(f, **arrays))
-
-
-def _read_npz(path: Path) -> dict[str, np.ndarray]:
-    """Every array of ``path``, read now (``NPZ_ERRORS`` if it is not a whole file)."""
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
-
-
-def _load_npz(path: Path) -> dict[str, np.ndarray] | None:
-    try:
-        return _read_npz(path)
-    except NPZ_ERRORS:  # a file a kill truncated
-        return None
-
-
 def finished_data(run: "DaggerRun", iteration: int) -> dict[str, np.ndarray]:
     """The labelled states of a finished iteration, which a resumed run fits again; a missing or
     cut file is a ``SystemExit`` naming it (the models after it were fitted on it: no resume without it)."""
     path = run.data_path(iteration)
     try:
-        return _read_npz(path)
+        return read_npz(path)
     except NPZ_ERRORS as error:
         raise SystemExit(f"error: cannot resume: {path}, the labelled states of finished iteration {iteration}, "
                          f"is not a whole data file ({first_line(error)}): restore it, or start afresh "
                          "with --overwrite") from None
-
-
-def data_files(spec: str) -> list[Path]:
-    """A DAgger data set, ``RUN_DIR`` (all its ``data/iteration_*.npz``) or ``RUN_DIR:A-B``
-    (iterations A to B; ``RUN_DIR:A`` one), as its files in order; SystemExit naming it if none."""
-    run, _, span = spec.partition(":")
-    files = sorted((Path(run) / "data").glob("iteration_*.npz"), key=lambda p: int(p.stem.rpartition("_")[2]))
-    if span:
-        first, _, last = span.partition("-")
-        wanted = range(int(first), int(last or first) + 1)
-        files = [f for f in files if int(f.stem.rpartition("_")[2]) in wanted]
-    if not files:
-        raise SystemExit(f"{spec}: no labelled states there ({Path(run) / 'data'}/iteration_*.npz)")
-    return files
-
-
-def labelled_states(file: Path) -> dict[str, np.ndarray] | None:
-    """The observations and labels of one DAgger data file; None if it is not a whole one."""
-    arrays = _load_npz(file)
-    if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
-        return None
-    return {k: arrays[k] for k in (*OBSERVATION_KEYS, "label")}
-
-
-def load_data(specs) -> list[dict[str, np.ndarray]]:
-    """The observations and labels of the DAgger data sets ``specs`` (``data_files``), one dict per file."""
-    data = []
-    for spec in specs:
-        for file in data_files(spec):
-            arrays = labelled_states(file)
-            if arrays is None:
-                raise SystemExit(f"{file} is not a whole DAgger data file")
-            data.append(arrays)
-    return data
-
-
-def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
-    """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
-
-    Why: the prior generalises poorly from one run's ~34k states (89% training against 79% held-out
-    label accuracy); fitted to the four shipped runs' ~126k, held-out accuracy was 87%
-    (docs/training.md#more-data-the-pooled-dagger-priors)."""
-    for spec in specs:
-        if Path(spec.partition(":")[0]).resolve() == own.resolve():
-            raise SystemExit(f"--extra-data {spec}: that is this run's own out dir")
-    return load_data(specs)
 
 
 class DaggerRun:
@@ -380,7 +317,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
         # a bad --init fails now; its network is the run's (weights loaded into another
         # NetworkConfig, e.g. another goal scale, would act otherwise)
         from agents.model_files import load_sb3_model
-        from agents.training.common import prior_network
+        from agents.training.runs import prior_network
 
         initial = load_sb3_model("prior", config.init, option="--init")
         config = replace(config, network=prior_network(initial))
@@ -419,10 +356,10 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
     for i in tqdm(range(done, config.iterations), desc="DAgger iterations", file=sys.stderr,
                   initial=done, total=config.iterations):
         start = time.time()
-        collected = _load_npz(run.data_path(i)) if resume else None  # collected before a kill
+        collected = load_npz(run.data_path(i)) if resume else None  # collected before a kill
         if collected is None:
             collected = collect(config, i, model if i > 0 or config.init else None)
-            _save_npz(run.data_path(i), collected)
+            save_npz(run.data_path(i), collected)
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
         labels = np.concatenate([d["label"] for d in data + extra])
@@ -458,7 +395,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
 def check_fit(model, fit: list[dict], iteration: int, run: DaggerRun) -> None:
     """``NonFiniteTraining`` if the fit of ``iteration`` left a NaN loss or parameter (the models of
     the iterations before are kept; nothing of this one is saved)."""
-    from agents.training.common import non_finite
+    from agents.training.runs import non_finite
 
     problem = f"its loss is {fit[-1]['loss']}" if fit and not math.isfinite(fit[-1]["loss"]) else non_finite(model)
     if problem:

@@ -223,7 +223,7 @@ def train(config: WorldModelTrainConfig, resume: bool = False) -> ImageResidualN
 
 
 def _train(config: WorldModelTrainConfig, resume: bool, out: Path) -> ImageResidualNet:
-    from agents.training.common import NonFiniteTraining, append_session
+    from agents.training.runs import NonFiniteTraining, append_session
     from agents.training.state_files import remove_stale_temporaries, write_atomically, write_json_atomically
 
     torch.set_num_threads(1)
@@ -345,7 +345,7 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> None:
     from agents.model_files import model_errors_exit
     from agents.training.cli import config_or_usage_error, parse_resumable
-    from agents.training.common import run_errors_exit
+    from agents.training.runs import run_errors_exit
 
     parser = make_parser()
     args = parse_resumable(parser, argv, kind="world_model")  # --resume: the run's own options unless given

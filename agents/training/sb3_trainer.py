@@ -1,6 +1,7 @@
-"""What the training CLIs share: config, vectorised envs, callbacks (checkpoints, per-scenario
-evaluation, learning curves), resume. ``agents.training.train_prior`` (DQN) and ``agents.training.train_sac`` (SAC)
-are thin wrappers around ``train``.
+"""The SB3 trainer of the DQN prior and the SAC baseline: config, vectorised envs, callbacks
+(checkpoints, per-scenario evaluation, learning curves), resume. ``agents.training.train_prior``
+(DQN) and ``agents.training.train_sac`` (SAC) are thin wrappers around ``main``; what every
+trainer's run shares (history files, the non-finite stop) is ``agents.training.runs``.
 
 Replay ratio instead of the literal ``train_freq``: the paper trains with 40 envs, batch 1024
 and (SB3's default) one gradient step every 4 vec steps, i.e. ``1024 / (40 * 4) = 6.4`` sampled
@@ -18,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import csv
-import json
 import os
 import pickle
 import re
@@ -27,8 +26,6 @@ import shlex
 import sys
 import time
 import warnings
-import zipfile
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -40,16 +37,16 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.training.cli import add_config_options, add_resume_options, command_line, config_or_usage_error, parse_resumable  # noqa: F401 (command_line: its former home)
+from agents.training.cli import add_config_options, add_resume_options, config_or_usage_error, parse_resumable
 from agents.networks.policy import NetworkConfig, policy_kwargs
-from agents.training.state_files import (append_line, claim_folder, remove_stale_temporaries, repair_log,
-                                         write_atomically, write_json_atomically, write_text_atomically)
+from agents.training.runs import (EVAL_COLUMNS, BufferTooLarge, NonFiniteTraining, append_session, check_network, initial_prior,
+                                  non_finite, prior_network, read_status, run_errors_exit, trim_history, zip_problem)
+from agents.training.state_files import (append_line, claim_folder, remove_stale_temporaries, write_atomically, write_json_atomically)
 from holo_env.validation import check_choice, check_int, check_real
 
 CHECKPOINT_PATTERN = re.compile(r"checkpoint_(\d+)_steps\.zip$")
 SESSION_PATTERN = re.compile(r"session_(\d+)$")
 LEGACY_BUFFER = "replay_buffer.pkl"  # the single buffer of runs from before one buffer per checkpoint, rewritten in place
-EVAL_COLUMNS = ["timesteps", "scenario", "success_rate", "mean_return", "episodes", "wall_time_s"]
 # the arrays of an SB3 ReplayBuffer / DictReplayBuffer (the two observation ones are dicts in the latter)
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
@@ -220,19 +217,6 @@ def dqn_class(config: TrainConfig):
     return KeepPriorDQN if config.keep_prior else DQN
 
 
-def check_network(owner: str, network: NetworkConfig) -> None:
-    """Every size of the policy network a whole number in range and its goal scale finite (beyond
-    ``NetworkConfig``'s own checks): ``ValueError`` naming ``owner.network.<field>`` and the value."""
-    name = f"{owner}.network"
-    for field_name, low in (("kinematics_features", 1), ("attention_heads", 1), ("image_features", 0),
-                            ("goal_features", 1)):
-        check_int(name, field_name, getattr(network, field_name), low, 4096)
-    for field_name in ("image_channels", "head"):
-        for size in getattr(network, field_name):
-            check_int(name, field_name, size, 1, 4096)
-    check_real(name, "goal_input_scale", network.goal_input_scale, 0.0, 1e6, low_open=True)
-
-
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -247,34 +231,6 @@ def sb3_number(text: str) -> float | str:
         return float(text)
     except ValueError:
         return text
-
-
-def initial_prior(config: TrainConfig):
-    """The meta-action prior ``config.init`` names, checked (``agents.model_files.ModelError``
-    naming ``--init``, the file and the problem: missing, corrupt, not a DQN, not Discrete(5))."""
-    from agents.model_files import load_sb3_model
-
-    return load_sb3_model("prior", config.init, option="--init")
-
-
-def prior_network(model) -> NetworkConfig:
-    """The ``NetworkConfig`` an SB3 model with ``HoloFeaturesExtractor`` was built with."""
-    saved = model.policy_kwargs.get("features_extractor_kwargs", {}).get("config", {})
-    saved = saved if isinstance(saved, dict) else asdict(saved)
-    return NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
-
-
-def zip_problem(path: Path) -> str:
-    """Why ``path`` is not a whole SB3 model zip ("" when it is): a kill while it was written truncates it."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            names, corrupt = archive.namelist(), archive.testzip()  # testzip: every member's CRC
-    except (zipfile.BadZipFile, OSError, EOFError, RuntimeError) as error:
-        return f"{type(error).__name__}: {error}"
-    if corrupt is not None:
-        return f"its member {corrupt} is corrupt"
-    missing = {"data", "policy.pth"} - set(names)
-    return f"no {', '.join(sorted(missing))} in it: not an SB3 model" if missing else ""
 
 
 def checkpoints(out_dir: Path) -> list[tuple[Path, int]]:
@@ -396,50 +352,6 @@ def evaluate(model, config: TrainConfig, episodes: int, seed: int = 10_000) -> d
     return {name: dict(zip(("success_rate", "mean_return"),
                            run_episodes(policy, name, episodes, seed, config.action_type, profile).values()))
             for name in holo_env.SCENARIOS}
-
-
-class NonFiniteTraining(RuntimeError):
-    """A loss or a parameter of the model became NaN or infinite: the run stops, keeping its last good checkpoint."""
-
-
-# the losses SB3 logs per gradient step (DQN: loss; SAC: the other three)
-LOSS_KEYS = ("train/loss", "train/actor_loss", "train/critic_loss", "train/ent_coef_loss")
-
-
-def non_finite(model) -> str:
-    """What of an SB3 model is not finite ("" when all is): a logged loss of the last gradient step,
-    a policy parameter, SAC's entropy coefficient."""
-    logged = getattr(getattr(model, "logger", None), "name_to_value", {}) or {}
-    for key in LOSS_KEYS:
-        if key in logged and not np.isfinite(logged[key]):
-            return f"its {key.removeprefix('train/')} is {logged[key]}"
-    tensors = [(f"parameter {name}", p) for name, p in model.policy.named_parameters()]
-    if getattr(model, "log_ent_coef", None) is not None:
-        tensors.append(("entropy coefficient", model.log_ent_coef))
-    for name, tensor in tensors:
-        if not bool(torch.isfinite(tensor).all()):
-            return f"its {name} holds NaN or infinite values"
-    return ""
-
-
-def history_row(line: str) -> list[str]:
-    """One row of ``eval.csv`` (``EVAL_COLUMNS``), checked: a row a kill tore is a ``ValueError``."""
-    row = next(csv.reader([line]))
-    int(row[0]), float(row[2]), float(row[3])
-    return row
-
-
-def trim_history(path: Path, steps: int) -> None:
-    """``eval.csv`` as a run resumed at ``steps`` finds it: rows after ``steps`` (written after the
-    checkpoint it resumes from, by the session a kill ended) removed, so that they are not written
-    twice; a torn last row removed with a warning. Atomic."""
-    if not path.exists():
-        return
-    repair_log(path, history_row, skip=1, strict_tail=True)
-    header, *rows = path.read_text().splitlines()
-    kept = [row for row in rows if row.strip() and int(history_row(row)[0]) <= steps]
-    if len(kept) < len(rows):
-        write_text_atomically(path, "".join(line + "\n" for line in [header, *kept]))
 
 
 class TrainingCallback(BaseCallback):
@@ -570,40 +482,6 @@ class TrainingCallback(BaseCallback):
         write_json_atomically(self.out / "status.json", status)
 
 
-def read_status(out: Path) -> dict:
-    """``<out>/status.json`` ({} if none); one a kill left unreadable (written in place before
-    status files were atomic) is ``{}`` with a warning naming it, never a run that cannot resume."""
-    path = Path(out) / "status.json"
-    if not path.exists():
-        return {}
-    try:
-        status = json.loads(path.read_text())
-        return status if isinstance(status, dict) else {}
-    except (OSError, ValueError) as error:
-        warnings.warn(f"{path} is unreadable ({type(error).__name__}: {error}): its wall time is lost, the run "
-                      "resumes from its checkpoints", stacklevel=2)
-        return {}
-
-
-SESSION_COLUMNS = 3  # sessions.csv: finished, timesteps (or updates), wall time [s]
-
-
-def session_row(line: str) -> list[str]:
-    """One row of a training run's ``sessions.csv``, checked (a torn one is a ``ValueError``)."""
-    row = line.split(",")
-    if len(row) != SESSION_COLUMNS:
-        raise ValueError(f"{len(row)} fields, not {SESSION_COLUMNS}")
-    int(row[1]), float(row[2])
-    return row
-
-
-def append_session(out: Path, steps: int, elapsed: float) -> None:
-    """One row of ``<out>/sessions.csv`` for a session that finished (a torn row of a killed one repaired first)."""
-    path = Path(out) / "sessions.csv"
-    repair_log(path, session_row, strict_tail=True)
-    append_line(path, f"{time.strftime('%Y-%m-%dT%H:%M:%S')},{steps},{elapsed:.1f}")
-
-
 def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, argv: list[str] | None = None):
     """Train (or resume) and save ``final_model.zip`` in ``config.out_dir``. Returns the model.
 
@@ -621,10 +499,6 @@ def train(config: TrainConfig, resume: bool = False, progress_bar: bool = True, 
     out.mkdir(parents=True, exist_ok=True)
     with claim_folder(out, "--out-dir"):
         return _train(config, resume, progress_bar, argv, out)
-
-
-class BufferTooLarge(ValueError):
-    """``--buffer-size`` asks for a replay buffer larger than the machine's memory."""
 
 
 def physical_memory_bytes() -> int:
@@ -731,18 +605,6 @@ def main(algorithm: str, description: str, argv=None) -> None:
     config, resume, progress_bar = parse_config(algorithm, description, argv)
     with model_errors_exit(), run_errors_exit():  # a bad --init: a usage error naming it, not a traceback
         train(config, resume=resume, progress_bar=progress_bar, argv=argv)
-
-
-@contextmanager
-def run_errors_exit():
-    """A training command line's body: a run that cannot go on (another holds its folder, the model
-    became NaN) ends it as ``SystemExit("error: ...")``, one line, instead of a traceback."""
-    from agents.training.state_files import FolderBusy
-
-    try:
-        yield
-    except (FolderBusy, NonFiniteTraining, BufferTooLarge) as error:
-        raise SystemExit(f"error: {error}") from None
 
 
 __all__ = ["TrainConfig", "train", "evaluate", "latest_checkpoint", "resume_checkpoint", "save_replay_buffer",

@@ -1,0 +1,89 @@
+"""DAgger's data: the labelled states of one iteration (``<run>/data/iteration_<i>.npz``: the
+observation arrays of ``OBSERVATION_KEYS``, the expert's ``label`` and whether the expert drove),
+written atomically, read whole or not at all, and named on the command line as ``RUN_DIR`` (all of
+a run's iterations) or ``RUN_DIR:A-B``.
+
+Its own module so that what reads DAgger data (``train_dagger``, ``keep_prior``'s demonstrations,
+the label studies) imports no trainer.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from agents.training.state_files import NPZ_ERRORS, write_atomically
+
+
+OBSERVATION_KEYS = ("kinematics", "image", "goal")
+
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    write_atomically(path, lambda f: np.savez(f, **arrays))
+
+
+
+def read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of ``path``, read now (``NPZ_ERRORS`` if it is not a whole file)."""
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
+
+def load_npz(path: Path) -> dict[str, np.ndarray] | None:
+    try:
+        return read_npz(path)
+    except NPZ_ERRORS:  # a file a kill truncated
+        return None
+
+
+
+def data_files(spec: str) -> list[Path]:
+    """A DAgger data set, ``RUN_DIR`` (all its ``data/iteration_*.npz``) or ``RUN_DIR:A-B``
+    (iterations A to B; ``RUN_DIR:A`` one), as its files in order; SystemExit naming it if none."""
+    run, _, span = spec.partition(":")
+    files = sorted((Path(run) / "data").glob("iteration_*.npz"), key=lambda p: int(p.stem.rpartition("_")[2]))
+    if span:
+        first, _, last = span.partition("-")
+        wanted = range(int(first), int(last or first) + 1)
+        files = [f for f in files if int(f.stem.rpartition("_")[2]) in wanted]
+    if not files:
+        raise SystemExit(f"{spec}: no labelled states there ({Path(run) / 'data'}/iteration_*.npz)")
+    return files
+
+
+
+def labelled_states(file: Path) -> dict[str, np.ndarray] | None:
+    """The observations and labels of one DAgger data file; None if it is not a whole one."""
+    arrays = load_npz(file)
+    if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
+        return None
+    return {k: arrays[k] for k in (*OBSERVATION_KEYS, "label")}
+
+
+
+def load_data(specs) -> list[dict[str, np.ndarray]]:
+    """The observations and labels of the DAgger data sets ``specs`` (``data_files``), one dict per file."""
+    data = []
+    for spec in specs:
+        for file in data_files(spec):
+            arrays = labelled_states(file)
+            if arrays is None:
+                raise SystemExit(f"{file} is not a whole DAgger data file")
+            data.append(arrays)
+    return data
+
+
+
+def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
+    """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
+
+    Why: the prior generalises poorly from one run's ~34k states (89% training against 79% held-out
+    label accuracy); fitted to the four shipped runs' ~126k, held-out accuracy was 87%
+    (docs/training.md#more-data-the-pooled-dagger-priors)."""
+    for spec in specs:
+        if Path(spec.partition(":")[0]).resolve() == own.resolve():
+            raise SystemExit(f"--extra-data {spec}: that is this run's own out dir")
+    return load_data(specs)
