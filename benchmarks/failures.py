@@ -1,5 +1,5 @@
 """What went wrong in a failed episode: the collision's kind and the time-out's (shared by the
-calibration of the paper traffic, ``benchmarks.paper_traffic``, and the held-out types, ``benchmarks.unseen``).
+calibration of the paper traffic, ``studies.paper_traffic``, and the held-out types, ``benchmarks.unseen``).
 
 ``collision_kind(env)`` reads the crashed road; ``timeout_kind(speeds, distances, dt)`` reads the
 ego's speed and distance to the goal after every control step.

@@ -18,7 +18,7 @@ Three models (``agents.planning.driving_cost.NEIGHBOUR_PREDICTIONS``):
   prediction's upper bound, and every report row that uses it says privileged.
 
 Why lanes at all: on curved lanes a straight-line prediction leaves the lane within the horizon
-(``benchmarks/neighbour_prediction.py`` measures the models against the simulator). The speed stays
+(``studies/neighbour_prediction.py`` measures the models against the simulator). The speed stays
 constant in all of them, so IDM's braking and yielding remain unpredicted; the braking hypothesis
 makes the planner keep a gap to a leader that may slow down.
 """

@@ -16,7 +16,7 @@ Two traffic profiles (``EnvConfig.traffic_profile``): ``"default"``, this projec
 its start (placed once, gentle, with a "committed" right of way), and ``"paper"``
 (``PaperTraffic``): highway-env's own envs as the paper used them, continuous inflow
 (``Inflow``), priority-only yielding and highway-env's IDM / MOBIL parameters, calibrated with
-vanilla MPPI against the paper's Table I (``benchmarks/results/paper_traffic.md``).
+vanilla MPPI against the paper's Table I (``studies/results/paper_traffic.md``).
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ class PaperTraffic:
     """The "paper" traffic profile: highway-env 1.12.1's envs at the paper's ego speeds.
 
     Each value says where it comes from: a highway-env file and default, or "calibrated" with the
-    step of ``benchmarks/results/paper_traffic.md`` that set it (vanilla MPPI with the paper's
+    step of ``studies/results/paper_traffic.md`` that set it (vanilla MPPI with the paper's
     setup against the paper's Table I: Straight 85, Merge 59, Roundabout 56, Intersection 31).
     Stock highway and merge traffic drives at 20-31 m/s, which the paper's ego (v* = 9 m/s) could
     never keep up with: there the target speeds stay under the 10 m/s limit of these roads.

@@ -191,7 +191,7 @@ def test_init_with_a_bad_file_fails_at_once_naming_it(tmp_path, case, sac_zip):
 
 @pytest.mark.slow
 def test_label_accuracy_scores_a_fit_on_held_out_iterations(tmp_path):
-    from benchmarks import label_accuracy
+    from studies import label_accuracy
 
     run = tmp_path / "run"
     train_dagger.main(["--out-dir", str(run), "--iterations", "2", "--eval-episodes", "0", *TINY[:-2]])

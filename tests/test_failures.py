@@ -1,4 +1,4 @@
-"""Failure kinds (``benchmarks.failures``) and the input-range statistics (``benchmarks.input_ranges``)."""
+"""Failure kinds (``benchmarks.failures``) and the input-range statistics (``studies.input_ranges``)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from benchmarks.failures import timeout_kind
-from benchmarks.input_ranges import nearest_distance, out_of_range, pooled
+from studies.input_ranges import nearest_distance, out_of_range, pooled
 
 
 def test_a_time_out_is_stuck_missed_or_slow():

@@ -57,7 +57,7 @@ def test_lane_prediction_follows_the_roundabout_where_constant_velocity_leaves_i
                 errors["route"].append(np.linalg.norm(route - actual[vehicle]))
     assert len(errors["lanes"]) > 50
     # measured: ~2.3 m at constant velocity, ~0.3 m along the route or the closest lane hypothesis
-    # (benchmarks/results/neighbour_prediction.md)
+    # (studies/results/neighbour_prediction.md)
     assert np.median(errors["route"]) < 0.5 * np.median(errors["constant"])
     assert np.median(errors["lanes"]) < 0.5 * np.median(errors["constant"])
 

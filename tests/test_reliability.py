@@ -1,5 +1,5 @@
 """No silent wrong results, every kill resumable, no NaN model used: the bad-inputs table
-of ``benchmarks.fault_injection``, torn logs, atomic state files, the claim on an ``--out``,
+of ``studies.fault_injection``, torn logs, atomic state files, the claim on an ``--out``,
 non-finite models and training, and a kill and resume of a small trainer."""
 
 import json
@@ -19,7 +19,7 @@ import torch
 from agents.model_files import ModelError, load_sb3_model, load_world_model
 from agents.training.state_files import (FolderBusy, claim_folder, read_lines, repair_log, write_json_atomically,
                                          write_text_atomically)
-from benchmarks import fault_injection
+from studies import fault_injection
 from benchmarks.records import read_log
 
 torch.set_num_threads(1)

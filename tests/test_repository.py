@@ -117,3 +117,17 @@ def test_no_module_of_the_packages_imports_itself_through_others():
     assert "agents.training.runs" in graph and "agents.training.sb3_trainer" in graph["agents.training.train_prior"]
     assert _cycle(graph) == [], " -> ".join(_cycle(graph))
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]  # the search finds one
+
+
+def test_every_relative_link_of_a_tracked_markdown_file_resolves():
+    """A moved report or doc leaves no dangling link behind it (links to the web and anchors aside)."""
+    broken = []
+    for path in _tracked_text_files():
+        if path.suffix != ".md":
+            continue
+        for target in re.findall(r"\]\(([^)\s]+)\)", path.read_text()):
+            if re.match(r"[a-z]+:", target) or target.startswith("#"):
+                continue
+            if not (path.parent / target.partition("#")[0]).exists():
+                broken.append(f"{path.relative_to(ROOT)}: {target}")
+    assert broken == []

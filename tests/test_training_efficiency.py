@@ -1,10 +1,10 @@
-"""benchmarks.training_efficiency reads runs on the wall-clock axis and cuts them at the budget."""
+"""studies.training_efficiency reads runs on the wall-clock axis and cuts them at the budget."""
 
 import json
 
 import pytest
 
-from benchmarks import training_efficiency as te
+from studies import training_efficiency as te
 
 
 def fake_run(directory, algorithm, evaluations, wall=True, batch=64, ratio=64.0):

@@ -569,7 +569,7 @@ def _train(config: TrainConfig, resume: bool, progress_bar: bool, argv, out: Pat
 # 0.05 after 1k random steps, target entropy -6 (SB3's -2 is a steering noise of ~5 degrees), no
 # image (each update several times cheaper), the goal scaled by 20 (a lane is 0.04 of the raw goal
 # observation), and a quarter of a gradient step per env step, which beats one on a small machine's
-# wall clock (benchmarks/results/training_efficiency.md).
+# wall clock (studies/results/training_efficiency.md).
 SAC_DEFAULTS = {"batch_size": 64, "replay_ratio": 16.0, "learning_starts": 1_000, "ent_coef": "auto_0.05",
                 "target_entropy": "-6", "network": NetworkConfig(image_features=0, goal_input_scale=20.0)}
 

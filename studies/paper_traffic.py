@@ -1,6 +1,6 @@
 """Calibrate and check a traffic profile: vanilla MPPI (the paper's setup), the expert, a stopping ego.
 
-    python -m benchmarks.paper_traffic --step "step 1: ..." --out runs/paper_traffic/step1 \\
+    python -m studies.paper_traffic --step "step 1: ..." --out runs/paper_traffic/step1 \\
         --methods MPPI --episodes 40 [--env-kwargs '{"paper_traffic": {"intersection": {"inflow_rate": 0.3}}}']
 
 Methods:
@@ -130,7 +130,7 @@ def write_report(path: Path, step: str, body: str) -> None:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.paper_traffic", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m studies.paper_traffic", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--step", required=True, help="name of this calibration step (its block in the report)")
     parser.add_argument("--out", required=True, help="folder of the resumable episodes.jsonl (under runs/)")
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
     table = summarise(rows, args.methods, args.scenarios)
     print(table)
     if args.report:
-        command = "python -m benchmarks.paper_traffic " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+        command = "python -m studies.paper_traffic " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         seconds = sum(r["seconds"] for r in rows)
         body = (f"### {args.step}\n\n{args.note + chr(10) + chr(10) if args.note else ''}"
                 f"`{command}`  \ncommit {git_commit()}, {cpu_model()}, one thread; seeds {args.seed} + 1000 * "

@@ -1,4 +1,4 @@
-"""Training throughput (env steps per second of wall time, learning included): ``python -m benchmarks.train_speed``.
+"""Training throughput (env steps per second of wall time, learning included): ``python -m studies.train_speed``.
 
 Each configuration fills its buffer past ``learning_starts`` untimed, then times ``--steps``
 more steps of ``model.learn``: environment steps, replay sampling and gradient steps at the
@@ -62,7 +62,7 @@ def measure(make, steps: int, warm: int) -> float:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
-    parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks/results/training_speed.md")
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "studies/results/training_speed.md")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="holo_train_speed_") as tmp:  # the runs' folders, not kept
         results = _measure_all(args.steps, tmp)
@@ -86,7 +86,7 @@ def _measure_all(steps_arg: int, tmp: str) -> list[tuple[str, int, float]]:
 def _report(results: list[tuple[str, int, float]], out: Path, argv) -> None:
     dqn = results[1][2]
     lines = ["# Training throughput", "",
-             f"- Command: `python -m benchmarks.train_speed{' ' + ' '.join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else ''}`",
+             f"- Command: `python -m studies.train_speed{' ' + ' '.join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else ''}`",
              f"- Commit: `{git_commit()}`",
              f"- Date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
              f"- CPU: {cpu_model()}, torch {torch.__version__}, stable-baselines3 {package_version('stable-baselines3')}, "

@@ -1,4 +1,4 @@
-"""How well the planner's neighbour prediction foresees the traffic: ``python -m benchmarks.neighbour_prediction``.
+"""How well the planner's neighbour prediction foresees the traffic: ``python -m studies.neighbour_prediction``.
 
 ``--closed-loop DIR`` tabulates what each prediction is worth to the planners instead: the
 ``benchmarks.evaluate`` runs ``DIR/{profile}_{cv,lanes,route}`` (setup "ours" with
@@ -239,19 +239,19 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     dt = LIMITS.control_period
     if args.closed_loop is not None:
-        print(f"`python -m benchmarks.neighbour_prediction {shlex.join(sys.argv[1:] if argv is None else argv)}` "
+        print(f"`python -m studies.neighbour_prediction {shlex.join(sys.argv[1:] if argv is None else argv)}` "
               f"at commit `{git_commit()}`")
         closed_loop(args.closed_loop, args.traffic_profiles)
         return
     if args.branch_choice:
-        print(f"`python -m benchmarks.neighbour_prediction {shlex.join(sys.argv[1:] if argv is None else argv)}` "
+        print(f"`python -m studies.neighbour_prediction {shlex.join(sys.argv[1:] if argv is None else argv)}` "
               f"at commit `{git_commit()}` on {cpu_model()}")
         scenarios = [s for s in args.scenarios if s in ("roundabout", "intersection")] or args.scenarios
         for profile in args.traffic_profiles:
             branch_choice(scenarios, profile, range(300000, 300000 + args.train_episodes),
                           range(310000, 310000 + args.test_episodes), args.steps, dt)
         return
-    print(f"`python -m benchmarks.neighbour_prediction {shlex.join(sys.argv[1:] if argv is None else argv)}` "
+    print(f"`python -m studies.neighbour_prediction {shlex.join(sys.argv[1:] if argv is None else argv)}` "
           f"at commit `{git_commit()}` on {cpu_model()}: the error of each model's position "
           f"{args.steps * dt:.1f} s ahead [m], over every vehicle-step of {args.episodes} vanilla-MPPI episodes.\n")
     print("| profile | scenario | model | vehicle-steps | median | mean | p90 | p99 |")

@@ -1,6 +1,6 @@
 """Which observation inputs the prior sees out of its training range on the held-out types.
 
-``python -m benchmarks.input_ranges --prior models/prior_dagger.zip --episodes 30`` drives the greedy
+``python -m studies.input_ranges --prior models/prior_dagger.zip --episodes 30`` drives the greedy
 prior on the four scenarios (the states it was trained on: DAgger labels the prior's own roll-outs)
 and on each held-out type, and prints, per input feature, the four's range (0.5th to 99.5th
 percentile) and the share of each type's states outside it, for all states and for those of failed
@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
         with args.out.open("w") as f:
             for s in seen + [s for states in by_type.values() for s in states]:
                 f.write(json.dumps({k: v for k, v in s.items() if k != "pooled"}) + "\n")
-    print(f"`{command_line('benchmarks.input_ranges', argv)}`: commit {commit}, {cpu_model()}, "
+    print(f"`{command_line('studies.input_ranges', argv)}`: commit {commit}, {cpu_model()}, "
           f"{len(seen)} states of the four, " + ", ".join(f"{len(v)} of {k}" for k, v in by_type.items()))
     print(report(seen, by_type))
 

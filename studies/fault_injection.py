@@ -1,4 +1,4 @@
-"""Fault injection: ``python -m benchmarks.fault_injection`` (about 10-15 minutes on 2 cores).
+"""Fault injection: ``python -m studies.fault_injection`` (about 10-15 minutes on 2 cores).
 
 Three parts, each a check that a run can be trusted whatever happens to it:
 
@@ -51,7 +51,7 @@ from unittest import mock
 
 from agents.provenance import command_line, cpu_model, git_commit
 
-SECTION_BEGIN = "<!-- fault injection: rendered by python -m benchmarks.fault_injection -->"
+SECTION_BEGIN = "<!-- fault injection: rendered by python -m studies.fault_injection -->"
 SECTION_END = "<!-- fault injection: end -->"
 PRIOR = "models/prior_dagger.zip"
 WORLD_MODEL = "models/world_model.pt"
@@ -764,12 +764,16 @@ def generated_table(rows: list[dict]) -> list[str]:
     return lines + (["", "Tracebacks:", ""] + [f"- {t}" for t in traced] if traced else [])
 
 
+def _cell(message: str, width: int = 200) -> str:
+    return message.replace("|", "/").replace("`", "'")[:width]
+
+
 def render(kills: list[KillResult], bad: list[dict], scenarios: list[tuple[str, bool, str]], argv,
            seconds: float, peak_rss_mb: float, episodes: int, generated: list[dict] = ()) -> str:
     tried, survived = sum(k.kills for k in kills), sum(k.survived for k in kills)
     refused = sum(row["ok"] for row in bad)
     lines = [SECTION_BEGIN, "", "## Fault injection: random kills, silent wrong results, bad inputs", "",
-             f"- Command: `{command_line('benchmarks.fault_injection', argv)}`",
+             f"- Command: `{command_line('studies.fault_injection', argv)}`",
              f"- Commit `{git_commit()}`, {cpu_model()} ({os.cpu_count()} cores), "
              f"{datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}, {seconds / 60:.1f} min",
              "", f"**{survived} of {tried} random kills survived** (SIGKILL of the run's process group, or every "
@@ -795,11 +799,17 @@ def render(kills: list[KillResult], bad: list[dict], scenarios: list[tuple[str, 
     lines += ["", "Silent wrong results, on real runs:", "", "| check | held | seen |", "|---|---|---|"]
     lines += [f"| {name} | {'yes' if ok else '**no**'} | {seen.replace('|', '/')[:200]} |"
               for name, ok, seen in scenarios]
-    lines += ["", "Bad inputs (each refused before any work; the error's last line):", "",
-              "| input | refused, naming it | error |", "|---|---|---|"]
-    for row in bad:
-        message = row["message"].replace("|", "/").replace("`", "'")
-        lines.append(f"| `{row['input']}` | {'yes' if row['ok'] else '**no**'} | {message[:220]} |")
+    lines += ["", "Bad inputs (`BAD_INPUTS`: each refused before any work with a one-line error naming the option "
+              "or file and the value; one example per CLI, and every input that was not):", "",
+              "| CLI | inputs | refused, naming it | for example | its error |", "|---|---:|---:|---|---|"]
+    shown = [row for row in bad if not row["ok"]]
+    for module in dict.fromkeys(row["input"].split()[0] for row in bad):
+        mine = [row for row in bad if row["input"].split()[0] == module]
+        example = mine[len(mine) // 2]
+        lines.append(f"| {module} | {len(mine)} | {sum(row['ok'] for row in mine)} | `{example['input']}` | "
+                     f"{_cell(example['message'])} |")
+    if shown:
+        lines += ["", "Not refused as they should be:", ""] + [f"- `{row['input']}`: {_cell(row['message'])}" for row in shown]
     if generated:
         lines += ["", f"Every numeric and path option of every CLI ({len(generated)} inputs, `generated_inputs`: "
                   f"numbers {', '.join(WRONG_VALUES[float])} or {', '.join(WRONG_VALUES[int])} by type, paths that do "

@@ -1,14 +1,14 @@
-"""How well the prior network generalises from DAgger labels: ``python -m benchmarks.label_accuracy --help``.
+"""How well the prior network generalises from DAgger labels: ``python -m studies.label_accuracy --help``.
 
 Fits a fresh prior network (``agents.training.train_bc.new_prior``, cross-entropy as DAgger fits
 it) to the labelled states of some DAgger iterations and scores it, every ~1000 updates, on the
 states of others (a later learner's visits: the states it must get right). A question about the
 network and the data, asked in minutes instead of a DAgger run and a benchmark:
 
-    python -m benchmarks.label_accuracy --train runs/dagger_g20_s0:0-7 --test runs/dagger_g20_s0:8-9
-    python -m benchmarks.label_accuracy --train runs/dagger_g20_s0:0-7 runs/dagger_g20_s1 \\
+    python -m studies.label_accuracy --train runs/dagger_g20_s0:0-7 --test runs/dagger_g20_s0:8-9
+    python -m studies.label_accuracy --train runs/dagger_g20_s0:0-7 runs/dagger_g20_s1 \\
         runs/dagger_g20_s2 runs/dagger_g20_s3 --test runs/dagger_g20_s0:8-9 --updates 8000
-    python -m benchmarks.label_accuracy --init models/prior_dagger.zip --train runs/dagger_paper_s0:0 \\
+    python -m studies.label_accuracy --init models/prior_dagger.zip --train runs/dagger_paper_s0:0 \\
         --test runs/dagger_paper_s0:1 --updates 1500 --evaluate-every 150
 
 ``--init`` fine-tunes a trained prior instead (its network; the first line, at 0 updates, scores
@@ -120,7 +120,7 @@ def main(argv=None) -> None:
         updates += epochs_per_evaluation * batches
         score(round(fit[-1]["accuracy"], 4))
     if fixed["out"]:
-        record = {"command": shlex.join(["python", "-m", "benchmarks.label_accuracy", *argv]), "commit": git_commit(),
+        record = {"command": shlex.join(["python", "-m", "studies.label_accuracy", *argv]), "commit": git_commit(),
                   "train_states": int(len(train_labels)), "test_states": int(len(test_labels)),
                   "network": asdict(network), "history": history}
         fixed["out"].parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Success against wall-clock time on this machine: ``python -m benchmarks.training_efficiency``.
+"""Success against wall-clock time on this machine: ``python -m studies.training_efficiency``.
 
 The question a user with one small machine asks: which algorithm and which update ratio reach
 the highest success in a given number of hours? Each configuration of ``STUDY`` is trained from
@@ -157,7 +157,7 @@ def report(runs: dict[str, Path], budget_h: float, figure: Path, report_path: Pa
     curves = {name: success_curve(d) for name, d in runs.items()}
     plot(curves, budget_h, figure)
     lines = ["# Training efficiency: success against wall-clock time", "",
-             f"- Command: `{shlex.join(['python', '-m', 'benchmarks.training_efficiency', *argv])}`",
+             f"- Command: `{shlex.join(['python', '-m', 'studies.training_efficiency', *argv])}`",
              f"- Commit: `{git_commit()}`",
              f"- Date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
              f"- Machine: {cpu_model()}, Python {platform.python_version()}",
@@ -189,7 +189,7 @@ def main(argv=None) -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs trained at once")
     parser.add_argument("--eval-every", type=int, default=10_000, help="[env steps] between evaluations")
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "runs/efficiency")
-    parser.add_argument("--report", type=Path, default=REPO_ROOT / "benchmarks/results/training_efficiency.md")
+    parser.add_argument("--report", type=Path, default=REPO_ROOT / "studies/results/training_efficiency.md")
     parser.add_argument("--figure", type=Path, default=REPO_ROOT / "docs/images/training_efficiency.png")
     args = parser.parse_args(argv)
     budget_s = 60 * args.budget_min
