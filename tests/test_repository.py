@@ -131,3 +131,34 @@ def test_every_relative_link_of_a_tracked_markdown_file_resolves():
             if not (path.parent / target.partition("#")[0]).exists():
                 broken.append(f"{path.relative_to(ROOT)}: {target}")
     assert broken == []
+
+
+def _rows(text: str, header: str) -> list[list[str]]:
+    """The cells of the markdown table whose header row starts with ``header``."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows
+
+
+def _row_key(method: str, setup: str) -> tuple[str, str]:
+    return re.sub(r"\s*\(DAgger prior\)", "", method.replace("**", "")).strip(), setup.replace("**", "").strip()
+
+
+def test_the_readme_table_i_is_the_reports_table_i():
+    """Every cell of the README's Table I is the figure of ``table1.md`` (default traffic) or
+    ``table1_paper_traffic.md`` (the paper's), so the headline never drifts from its reports."""
+    readme = _rows((ROOT / "README.md").read_text(), "| method | setup | default traffic")
+    reports = {profile: {_row_key(r[0], r[1]): r for r in _rows((ROOT / "benchmarks" / "results" / name).read_text(),
+                                                              "| method | setup | models | success")}
+               for profile, name in (("default", "table1.md"), ("paper", "table1_paper_traffic.md"))}
+    assert len(readme) >= 9
+    for row in readme:
+        key = _row_key(row[0], row[1])
+        default, paper = reports["default"][key], reports["paper"][key]
+        assert row[2].replace("**", "") == default[3] and row[3].replace("**", "") == paper[3], key
+        assert [cell.split(" / ") for cell in row[4:8]] == [[d, p] for d, p in zip(default[6:10], paper[6:10])], key
