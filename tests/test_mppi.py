@@ -82,33 +82,6 @@ def test_mppi_converges_on_a_toy_problem_with_known_optimum():
     assert 10 < result.effective_sample_size < 2000
 
 
-@pytest.mark.parametrize("share", [0.01, 0.1, 0.5])
-def test_a_target_ess_caps_the_effective_sample_size_whatever_the_scale_of_the_costs(share):
-    """With ``target_ess`` the weights average at most ``share`` of K samples at any cost scale: where the
-    fixed temperature would average more (small costs: nearly all K) that share, where it averages
-    fewer (large costs: one sample) as few."""
-    from agents.planning.mppi import ess_temperature
-
-    target = torch.tensor([[1.0], [-2.0], [0.5], [0.0], [1.5]])
-    sizes = {}
-    for scale in (1e-3, 1.0, 1e3):
-        for ess in (0.0, share):
-            config = MPPIConfig(horizon=5, samples=1000, noise_std=(0.3,), temperature=0.05, target_ess=ess,
-                                control_low=(-3.0,), control_high=(3.0,), include_prior=False)
-            solver = MPPI(lambda x, u: x + u, lambda x, u, s=scale: s * ((u - target[None]) ** 2).sum((1, 2)),
-                          config, seed=0)
-            sizes[(scale, ess)] = solver.solve(torch.zeros(1), torch.zeros(5, 1)).effective_sample_size
-    assert sizes[(1e3, 0.0)] < 2 and sizes[(1e-3, 0.0)] > 900  # the fixed temperature: one sample, or all
-    assert sizes[(1e-3, share)] == pytest.approx(share * 1000, rel=0.35)
-    assert sizes[(1e3, share)] == pytest.approx(sizes[(1e3, 0.0)])
-    assert all(sizes[(scale, share)] <= 1.35 * max(share * 1000, sizes[(scale, 0.0)]) for scale in (1e-3, 1.0, 1e3))
-    costs = torch.linspace(0.0, 1.0, 100)
-    assert ess_temperature(costs, torch.zeros(100), 1.0) < ess_temperature(costs, torch.zeros(100), 50.0)
-    assert ess_temperature(torch.full((3,), math.inf), torch.zeros(3), 2.0) == 1.0  # nothing finite to weigh
-    with pytest.raises(ValueError, match="target_ess"):
-        MPPIConfig(target_ess=1.5)
-
-
 def test_mppi_keeps_bounds_and_is_reproducible():
     config = MPPIConfig(samples=64)
     make = lambda: MPPI(lambda x, u: bicycle_step(x, u), lambda x, u: -x[:, -1, 3], config, seed=3)  # noqa: E731

@@ -79,10 +79,6 @@ class MPPIConfig:
     # cost per squared change of the controls between steps, the first step against the control
     # executed before (solve(last_control=)); physical units, summed over the inputs (extension; paper: 0)
     rate_weight: float = 0.0
-    # a share of K in (0, 1] (extension; paper: 0): the weights average at most that share of the samples,
-    # lambda lowered at each solve where the fixed one would average more (ess_temperature): a fixed lambda
-    # averages all samples at a small cost scale and the costs' scale moves with the speed
-    target_ess: float = 0.0
     device: str = "cpu"  # "cuda" when asked for and available
     dtype: torch.dtype = torch.float32
 
@@ -90,7 +86,6 @@ class MPPIConfig:
         if self.horizon < 1 or self.samples < 1:
             raise ValueError(f"MPPIConfig: horizon and samples must be >= 1, got {self.horizon}, {self.samples}")
         check_real("MPPIConfig", "temperature", self.temperature, 0.0, low_open=True)
-        check_real("MPPIConfig", "target_ess", self.target_ess, 0.0, 1.0, hint="a share of the samples; 0: off")
         try:
             torch.device(self.device)
         except (RuntimeError, TypeError, ValueError) as error:
@@ -170,30 +165,6 @@ def importance_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
     shifted = torch.where(finite, costs - costs[finite].min(), torch.full_like(costs, math.inf))
     weights = torch.exp(-shifted / temperature)
     return weights / weights.sum()
-
-
-ESS_GRID = torch.logspace(-3.0, 2.0, 41)  # ess_temperature's temperatures, in units of the costs' spread
-
-
-def ess_temperature(costs: torch.Tensor, control: torch.Tensor, target: float) -> float:
-    """The temperature at which ``exp(-(J - min J) / lambda - c)`` (normalised) has an effective sample
-    size ``1 / sum w^2`` closest to ``target`` samples (in log), among ``ESS_GRID`` times the median
-    cost above the minimum (the costs' own scale); ``c``: ``control`` divided by lambda, the paper's
-    control term (``control_cost`` at lambda = 1). The ESS grows with lambda, so the grid brackets it.
-
-    :param costs: ``(K,)`` the samples' costs without the control term; ``control``: ``(K,)``.
-    :param target: [samples] in ``[1, K]``.
-    """
-    finite = torch.isfinite(costs)
-    if int(finite.sum()) < 2:
-        return 1.0
-    shifted = costs[finite] - costs[finite].min()
-    spread = float(shifted.median()) or float(shifted.max()) or 1.0
-    grid = ESS_GRID.to(costs) * spread
-    logits = -shifted[None] / grid[:, None] - control[finite][None]
-    weights = torch.softmax(logits, dim=1)
-    ess = 1.0 / (weights**2).sum(dim=1)
-    return float(grid[torch.argmin(torch.abs(torch.log(ess / target)))])
 
 
 class MPPI:
@@ -288,12 +259,8 @@ class MPPI:
             costs = cost(states, samples)
         if cfg.rate_weight > 0:
             costs = costs + cfg.rate_weight * control_rate_cost(samples, last_control)
-        temperature = cfg.temperature
-        if cfg.target_ess > 0:
-            control = control_cost(samples, prior, self.inv_sigma, 1.0)
-            temperature = min(temperature, ess_temperature(costs, control, max(1.0, cfg.target_ess * cfg.samples)))
-        costs = costs + control_cost(samples, prior, self.inv_sigma, temperature)
-        weights = importance_weights(costs, temperature)
+        costs = costs + control_cost(samples, prior, self.inv_sigma, cfg.temperature)
+        weights = importance_weights(costs, cfg.temperature)
         plan = torch.einsum("k,kha->ha", weights, samples)
         ess = float(1.0 / (weights**2).sum())
         return MPPIResult(plan[0], plan, samples, states, costs, weights, ess)

@@ -95,7 +95,6 @@ WEIGHT_MAX = 1e6
 NUMBER_RANGES: dict[str, tuple[float, float, bool]] = {  # dotted field: (low, high, low open)
     "mppi.horizon": (1, 200, False), "mppi.samples": (1, 100_000, False), "mppi.noise_std": (0.0, 100.0, False),
     "mppi.temperature": (0.0, WEIGHT_MAX, True), "mppi.rate_weight": (0.0, WEIGHT_MAX, False),
-    "mppi.target_ess": (0.0, 1.0, False),
     "mppi.brake_levels": (0.0, 1.0, True),
     "cost.w_speed": (0.0, WEIGHT_MAX, False), "cost.target_speed": (0.0, 50.0, False),
     "cost.w_accel": (0.0, WEIGHT_MAX, False), "cost.w_steer": (0.0, WEIGHT_MAX, False),
