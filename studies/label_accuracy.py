@@ -35,7 +35,7 @@ import numpy as np
 
 def load(specs: list[str]) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The observations ``{key: (N, ...)}`` and labels ``(N,)`` of the data sets ``specs``."""
-    from agents.training.train_dagger import OBSERVATION_KEYS, load_data
+    from agents.training.dagger_data import OBSERVATION_KEYS, load_data
 
     parts = load_data(specs)
     return ({k: np.concatenate([p[k] for p in parts]) for k in OBSERVATION_KEYS},

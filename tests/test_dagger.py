@@ -93,7 +93,7 @@ def test_dagger_fits_other_runs_labelled_states_too(tmp_path):
     (entry,) = json.loads((out / "status.json").read_text())["history"]
     assert entry["extra_states"] == extra > 0
     assert entry["timesteps"] == entry["states_this_iteration"] + extra
-    from agents.training.train_dagger import data_files
+    from agents.training.dagger_data import data_files
 
     assert [f.name for f in data_files(f"{other}:0")] == [f.name for f in data_files(str(other))] == ["iteration_0.npz"]
     with pytest.raises(SystemExit, match="no labelled states"):

@@ -15,7 +15,7 @@ from stable_baselines3 import DQN
 import holo_env  # noqa: F401 (registers the envs)
 from agents.training.sb3_trainer import TrainConfig, train
 from agents.training.keep_prior import KeepPriorDQN, PriorKeeper, large_margin_loss, prepare_demonstrations
-from agents.training.train_dagger import OBSERVATION_KEYS
+from agents.training.dagger_data import OBSERVATION_KEYS
 
 INIT = str(Path(__file__).resolve().parent.parent / "models" / "prior_dagger.zip")
 

@@ -162,3 +162,25 @@ def test_the_readme_table_i_is_the_reports_table_i():
         default, paper = reports["default"][key], reports["paper"][key]
         assert row[2].replace("**", "") == default[3] and row[3].replace("**", "") == paper[3], key
         assert [cell.split(" / ") for cell in row[4:8]] == [[d, p] for d, p in zip(default[6:10], paper[6:10])], key
+
+
+def test_every_import_of_a_name_from_the_packages_resolves():
+    """A name moved between modules leaves no import of it behind, in a function's body either
+    (those run only on the path that needs them: a slow test, a CLI option)."""
+    import ast
+    import importlib
+    import importlib.util
+
+    missing = []
+    for path in [*(ROOT / p for p in (*PACKAGES, "studies", "tests"))]:
+        for file in path.rglob("*.py"):
+            for node in ast.walk(ast.parse(file.read_text())):
+                if not (isinstance(node, ast.ImportFrom) and node.module and node.level == 0
+                        and node.module.split(".")[0] in (*PACKAGES, "studies")):
+                    continue
+                module = importlib.import_module(node.module)
+                for alias in node.names:
+                    if not hasattr(module, alias.name) and \
+                            importlib.util.find_spec(f"{node.module}.{alias.name}") is None:
+                        missing.append(f"{file.relative_to(ROOT)}: {node.module}.{alias.name}")
+    assert missing == []
