@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from holo_env.bev import EGO, OTHER
 from holo_env.config import EnvConfig
 from holo_env.geometry import world_velocity
 
@@ -75,8 +76,6 @@ def observe(ego: np.ndarray, ego_size, others: np.ndarray, sizes: np.ndarray, go
     :param others: ``(M, 4)`` the other vehicles and obstacles; ``sizes``: ``(M, 2)`` theirs.
     :param goal: ``(2,)`` [m].
     """
-    from holo_env.bev import EGO, OTHER
-
     # the others drawn first and the ego last, so the ego stays visible where they overlap
     positions = np.vstack([others[:, :2], np.asarray(ego[:2])[None]])
     headings = np.r_[others[:, 2], ego[2]]
