@@ -15,6 +15,13 @@ import holo_env
 
 FIXTURE = Path(__file__).parent / "data" / "default_traffic_episodes.npz"
 RECORD_STEPS = 40  # 8 s per episode: long enough for traffic to reach the junctions
+# Both profiles, every scenario type, 40 s each (time limits lifted): the traffic step held to the
+# per-vehicle simulation it replaced (kinematics and flags only: the images are held above).
+LONG_FIXTURE = Path(__file__).parent / "data" / "traffic_episodes.npz"
+LONG_STEPS = 200
+LONG_RECORDED = [(holo_env.scenario_env_id(scenario), seed, driver, profile)
+                 for profile in ("default", "paper") for scenario in holo_env.SCENARIO_ENV_IDS
+                 for seed, driver in ((0, "brake"), (1, "meta"), (2, "brake"))]
 # (env id, seed, driver): "brake" stops the ego at once, so the traffic runs the whole record on its
 # own; "meta" drives meta-actions drawn from the seed, so the ego also meets the traffic.
 RECORDED = [(env_id, seed, driver)
@@ -31,18 +38,20 @@ OBSERVATION_ATOL = 1e-5  # the kinematics and goal observations (float32, scaled
 PIXELS_ALLOWED = 8  # per image of 6400: an edge pixel a last-bit shift may move across a border
 
 
-def record_episode(env_id: str, seed: int, driver: str, **kwargs) -> dict[str, np.ndarray]:
+def record_episode(env_id: str, seed: int, driver: str, steps: int = RECORD_STEPS, images: bool = True,
+                   **kwargs) -> dict[str, np.ndarray]:
     """An episode's record, step by step: every vehicle's ``[x, y, heading, speed, crashed]``
-    (``vehicles``, rows of all steps one after the other, ``counts`` per step), every observation,
-    reward and flag (``terminated``, ``truncated``)."""
+    (``vehicles``, rows of all steps one after the other, ``counts`` per step), every observation
+    (the images only if ``images``), reward and flag (``terminated``, ``truncated``)."""
     env = gym.make(env_id, **kwargs)
     u = env.unwrapped
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    frames = {key: [] for key in ("kinematics", "image", "goal", "vehicles", "counts")}
+    observed = ("kinematics", "image", "goal") if images else ("kinematics", "goal")
+    frames = {key: [] for key in (*observed, "vehicles", "counts")}
 
     def add_state(obs) -> None:
-        for key in ("kinematics", "image", "goal"):
+        for key in observed:
             frames[key].append(np.array(obs[key]))
         rows = [[*v.position, v.heading, v.speed, float(v.crashed)] for v in u.road.vehicles]
         frames["vehicles"].append(np.array(rows, dtype=np.float64).reshape(-1, 5))
@@ -50,7 +59,7 @@ def record_episode(env_id: str, seed: int, driver: str, **kwargs) -> dict[str, n
 
     add_state(obs)
     rewards, flags = [], []
-    for _ in range(RECORD_STEPS):
+    for _ in range(steps):
         if driver == "brake":
             action = np.array([-min(5.0, max(u.ego.speed, 0.0) / 0.2), 0.0])  # to a stop, never reversing
         else:
@@ -62,19 +71,27 @@ def record_episode(env_id: str, seed: int, driver: str, **kwargs) -> dict[str, n
         if terminated or truncated:
             break
     env.close()
-    record = {key: np.stack(frames[key]) for key in ("kinematics", "image", "goal")}
-    record["image"] = record["image"][:, 0]
+    record = {key: np.stack(frames[key]) for key in observed}
+    if images:
+        record["image"] = record["image"][:, 0]
     record.update(vehicles=np.concatenate(frames["vehicles"]), counts=np.array(frames["counts"]),
                   rewards=np.array(rewards, dtype=np.float64), flags=np.array(flags, dtype=bool),
                   scenario=np.array(info["scenario"]))
     return record
 
 
-def load_recorded() -> list[dict[str, np.ndarray]]:
-    """The fixture's episodes, in ``RECORDED``'s order."""
-    with np.load(FIXTURE) as data:
+def load_recorded(fixture: Path = FIXTURE, count: int = len(RECORDED)) -> list[dict[str, np.ndarray]]:
+    """A fixture's episodes, in the order of its list (``RECORDED``, ``LONG_RECORDED``)."""
+    with np.load(fixture) as data:
         return [{key.split("/", 1)[1]: data[key] for key in data.files if key.startswith(f"{i}/")}
-                for i in range(len(RECORDED))]
+                for i in range(count)]
+
+
+def record_long(env_id: str, seed: int, driver: str, profile: str) -> dict[str, np.ndarray]:
+    """An episode of ``LONG_RECORDED``: ``LONG_STEPS`` steps unless it ends earlier (a crash, off-road)."""
+    scenario = holo_env.ENV_IDS.get(env_id) or holo_env.UNSEEN_ENV_IDS[env_id][0]
+    return record_episode(env_id, seed, driver, steps=LONG_STEPS, images=False, traffic_profile=profile,
+                          time_limit={scenario: LONG_STEPS * 0.2 + 1.0})
 
 
 def differences(got: dict, want: dict) -> str | None:
@@ -89,6 +106,8 @@ def differences(got: dict, want: dict) -> str | None:
         error = np.abs(got[key] - want[key]).max(initial=0.0)
         if not error <= atol:
             return f"{key}: differs by up to {error:.3g} (allowed {atol:g})"
+    if "image" not in want:
+        return None
     pixels = (got["image"] != want["image"]).reshape(len(got["image"]), -1).sum(axis=1)
     if pixels.max(initial=0) > PIXELS_ALLOWED:
         return f"image: up to {pixels.max()} pixels differ in one frame (allowed {PIXELS_ALLOWED})"
@@ -102,6 +121,18 @@ def test_default_profile_replays_the_recorded_episodes():
     for (env_id, seed, driver), want in zip(RECORDED, expected):
         problem = differences(record_episode(env_id, seed, driver), want)
         assert problem is None, f"{env_id} seed {seed}: the default profile changed ({problem})"
+
+
+@pytest.mark.parametrize("profile", ["default", "paper"])
+def test_both_profiles_replay_the_long_recorded_episodes(profile):
+    """Every scenario type, 200 steps (40 s), recorded from the per-vehicle traffic step that the
+    batched one replaced: every vehicle's pose and speed to 1e-6 at every step, the same vehicles,
+    crashes and flags."""
+    expected = load_recorded(LONG_FIXTURE, len(LONG_RECORDED))
+    for record, want in zip(LONG_RECORDED, expected):
+        if record[3] == profile:
+            problem = differences(record_long(*record), want)
+            assert problem is None, f"{record}: the traffic changed ({problem})"
 
 
 @pytest.mark.parametrize("change", ["idm", "vehicle"])
@@ -297,6 +328,10 @@ def test_main_road_traffic_gives_way_to_an_ego_against_priority_only_on_the_defa
     else:  # priority only, as highway-env: the car keeps its speed (its IDM brakes only for a vehicle in its lane)
         assert not yielded and lowest_on_approach > 7.5
 
+
+if __name__ == "__main__" and sys.argv[1:] == ["--record-long"]:
+    arrays = {f"{i}/{key}": value for i, r in enumerate(LONG_RECORDED) for key, value in record_long(*r).items()}
+    np.savez_compressed(LONG_FIXTURE, **arrays)
 
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
     # the episodes as recorded before the profiles existed (a sha256 of their bits checked them at the
