@@ -31,7 +31,10 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
+from holo_env.lane_table import LaneTable
 from holo_env.lanes import FastCircularLane, FastStraightLane
+from holo_env.neighbours import NeighbourIndex
+from holo_env.traffic_step import move, steer_and_accelerate, steering
 from holo_env.validation import is_finite_real
 
 
@@ -366,60 +369,65 @@ class TrafficVehicle(IDMVehicle):
         self.cruise_speed = self.target_speed
 
     def steering_control(self, target_lane_index) -> float:
-        """highway-env's ``ControlledVehicle.steering_control``, steps 1-4 unchanged, in scalar math
-        (its numpy calls on scalars were a tenth of the env step)."""
-        lane = self.road.network.get_lane(target_lane_index)
-        s, lateral = lane.local_coordinates(self.position)
-        heading_ahead = lane.heading_at(s + self.speed * self.TAU_PURSUIT)
-        speed = self.speed if abs(self.speed) > 1e-2 else (1e-2 if self.speed >= 0 else -1e-2)  # utils.not_zero
-        heading_command = math.asin(min(max(-self.KP_LATERAL * lateral / speed, -1.0), 1.0))
-        heading_ref = heading_ahead + min(max(heading_command, -math.pi / 4), math.pi / 4)
-        error = (heading_ref - self.heading + math.pi) % (2 * math.pi) - math.pi
-        slip = math.asin(min(max(self.LENGTH / 2 / speed * self.KP_HEADING * error, -1.0), 1.0))
-        steering = math.atan(2 * math.tan(slip))
-        return min(max(steering, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE)
-
-    def act(self, action=None) -> None:
-        """highway-env's ``IDMVehicle.act`` (MOBIL, then IDM on the current and the target lane),
-        with scalar clipping: at 15 Hz its ``np.clip`` calls on floats were a tenth of the env step."""
-        if self.crashed:
-            return
-        self.follow_road()
-        if self.enable_lane_change:
-            self.change_lane_policy()
-        steering = self.steering_control(self.target_lane_index)
-        front, rear = self.road.neighbour_vehicles(self, self.lane_index)
-        acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
-        if self.lane_index != self.target_lane_index:  # changing lane: mind both lanes
-            front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
-            acceleration = min(acceleration, self.acceleration(ego_vehicle=self, front_vehicle=front,
-                                                               rear_vehicle=rear))
-        self.action = {"steering": min(max(steering, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE),
-                       "acceleration": min(max(float(acceleration), -self.ACC_MAX), self.ACC_MAX)}
+        """highway-env's ``ControlledVehicle.steering_control``, by the road's batched controller."""
+        road = self.road
+        lanes = np.array([road.lane_graph.lane_number[target_lane_index]])
+        s, lateral = road.lane_table.coordinates(lanes, np.asarray(self.position, dtype=float)[None])
+        return float(steering([self], np.array([self.speed], dtype=float), np.array([self.heading], dtype=float),
+                              lanes, s, lateral, road.lane_table)[0])
 
     def step(self, dt: float) -> None:
-        """highway-env's ``IDMVehicle.step`` / ``Vehicle.step`` (bicycle model, impacts, crash
-        braking) in scalar math, plus no reversing."""
-        self.timer += dt
-        self.clip_actions()
-        beta = math.atan(0.5 * math.tan(self.action["steering"]))
-        self.position += (self.speed * dt) * np.array(
-            [math.cos(self.heading + beta), math.sin(self.heading + beta)])
-        if self.impact is not None:
-            self.position += self.impact
-            self.crashed = True
-            self.impact = None
-        self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
-        # IDM asked to stop (yielding, target speed 0) brakes at up to ACC_MAX and highway-env lets
-        # the speed go negative: traffic would reverse into the vehicles behind it.
-        self.speed = max(self.speed + self.action["acceleration"] * dt, 0.0)
-        self.on_state_update()
+        """highway-env's ``IDMVehicle.step`` (bicycle model, crash braking), speeds kept >= 0, by the
+        road's batched ``move``. On a ``FastRoad`` stepping all its vehicles the lane search is left
+        to the road, which runs it for all of them at once."""
+        move([self], dt)
+        if not getattr(self.road, "stepping", False):
+            self.on_state_update()
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        """highway-env's ``IDMVehicle.acceleration`` in scalar math (IDM and MOBIL ask it up to eight
+        times per vehicle and sub-step; its numpy calls on floats were most of its cost)."""
+        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+            return 0
+        target_speed = getattr(ego_vehicle, "target_speed", 0)
+        if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
+            target_speed = min(max(target_speed, 0), ego_vehicle.lane.speed_limit)
+        # numpy's power, as highway-env's: its SIMD kernel rounds otherwise than ``**``
+        acceleration = self.COMFORT_ACC_MAX * (
+            1 - np.power(max(ego_vehicle.speed, 0) / abs(_not_zero(target_speed)), self.DELTA))
+        if front_vehicle:
+            gap = ego_vehicle.lane_distance_to(front_vehicle)
+            acceleration -= self.COMFORT_ACC_MAX * (self.desired_gap(ego_vehicle, front_vehicle) / _not_zero(gap)) ** 2
+        return acceleration
+
+    def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
+        """highway-env's ``IDMVehicle.desired_gap`` in scalar math."""
+        ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        if projected:
+            cos, sin = math.cos(ego_vehicle.heading), math.sin(ego_vehicle.heading)
+            front_cos, front_sin = math.cos(front_vehicle.heading), math.sin(front_vehicle.heading)
+            dv = ((ego_vehicle.speed * cos - front_vehicle.speed * front_cos) * cos
+                  + (ego_vehicle.speed * sin - front_vehicle.speed * front_sin) * sin)
+        else:
+            dv = ego_vehicle.speed - front_vehicle.speed
+        return self.DISTANCE_WANTED + ego_vehicle.speed * self.TIME_WANTED + ego_vehicle.speed * dv / (2 * math.sqrt(ab))
+
+    def decide_lane(self, past_end: bool) -> None:
+        """The lane decisions of ``act``: highway-env's ``follow_road`` (``past_end``: the vehicle is
+        past its target lane's ``after_end``, tested for the whole road at once), then MOBIL."""
+        if past_end:
+            self.target_lane_index = self.road.network.next_lane(
+                self.target_lane_index, route=self.route, position=self.position, np_random=self.road.np_random)
+        if self.enable_lane_change:
+            self.change_lane_policy()
 
     def change_lane_policy(self) -> None:
         """MOBIL, plus one route rule highway-env lacks: move to a side lane that connects to the
         next road of the route when the current lane does not (e.g. exit a 2-lane ring from its
         outer lane instead of cutting across it)."""
-        super().change_lane_policy()
+        # highway-env's policy does nothing unless a lane change is under way or its timer is due
+        if self.lane_index != self.target_lane_index or self.LANE_CHANGE_DELAY < self.timer:
+            super().change_lane_policy()
         graph: LaneGraph = self.road.lane_graph
         next_road = self._next_road()
         if next_road is None or self.lane_index != self.target_lane_index:
@@ -486,6 +494,13 @@ class TrafficVehicle(IDMVehicle):
         self.lane = graph.lanes[lane]
 
 
+def _not_zero(x: float, eps: float = 1e-2) -> float:
+    """highway-env's ``utils.not_zero``: ``x`` kept at least ``eps`` away from 0."""
+    if abs(x) > eps:
+        return x
+    return eps if x >= 0 else -eps
+
+
 def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times: np.ndarray,
                         lanes_ahead: int = 1, accelerate: bool = False,
                         speeds: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -548,6 +563,44 @@ class FastRoad(Road):
         self.priority_only = priority_only
         self.inflow: Inflow | None = None
         self.steps = 0
+        self.lane_table = LaneTable(lane_graph.lanes)
+        self._candidates = [np.array(c, dtype=int) for c in lane_graph.local_candidates]
+        self.neighbour_index: NeighbourIndex | None = None  # set while the traffic decides
+        self.stepping = False  # set while the vehicles move: their lane search is the road's
+
+    def act(self) -> None:
+        """Every vehicle decides (highway-env's ``Road.act``); nothing moves meanwhile, so the
+        leader / follower queries of IDM and MOBIL are answered from one snapshot."""
+        index = self.neighbour_index = NeighbourIndex(self, self.lane_table, self.lane_graph.lane_number)
+        try:
+            traffic = [v for v in self.vehicles if type(v) is TrafficVehicle and not v.crashed]
+            index.prefetch([v.lane_index for v in traffic] + [v.target_lane_index for v in traffic])
+            past_end = iter(self._past_target_end(traffic, index))
+            for vehicle in self.vehicles:  # lane decisions in road order: each reads those before it
+                if type(vehicle) is TrafficVehicle and not vehicle.crashed:
+                    vehicle.decide_lane(next(past_end))
+                else:
+                    vehicle.act()
+            if traffic:
+                steer_and_accelerate(traffic, index, self.lane_table, self.lane_graph.lane_number)
+        finally:
+            self.neighbour_index = None
+
+    def _past_target_end(self, traffic, index: NeighbourIndex) -> list[bool]:
+        """highway-env's ``after_end`` of each vehicle's target lane (``follow_road``'s test)."""
+        if not traffic:
+            return []
+        end_s = self.lane_table.end_s
+        return [index.along(v.target_lane_index)[index.row[id(v)]] > end_s[self.lane_graph.lane_number[v.target_lane_index]]
+                for v in traffic]
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        """highway-env's ``Road.neighbour_vehicles``: from the snapshot while the traffic decides."""
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        found = self.neighbour_index.neighbours(vehicle, lane_index) if self.neighbour_index else None
+        return super().neighbour_vehicles(vehicle, lane_index) if found is None else found
 
     def step(self, dt: float) -> None:
         self.steps += 1
@@ -555,12 +608,50 @@ class FastRoad(Road):
         period = max(1, int(round(self.REGULATION_INTERVAL / dt)))
         if self.regulate and self.steps % period == 0:
             self.enforce_road_rules()
-        for vehicle in self.vehicles:
-            vehicle.step(dt)
+        self.stepping = True
+        try:
+            traffic = [v for v in self.vehicles if type(v) is TrafficVehicle]
+            for vehicle in self.vehicles:
+                if type(vehicle) is not TrafficVehicle:
+                    vehicle.step(dt)
+            if traffic:
+                move(traffic, dt)
+        finally:
+            self.stepping = False
+        self.update_traffic_lanes()
         self.check_collisions()
         self.remove_finished_vehicles()
         if self.inflow is not None:
             self.inflow.step(self, dt)
+
+    def update_traffic_lanes(self) -> None:
+        """``TrafficVehicle.on_state_update`` for every traffic vehicle at once: the closest of its
+        lane's local candidates by highway-env's ``distance_with_heading``, else a map-wide search."""
+        graph = self.lane_graph
+        traffic = [v for v in self.vehicles if isinstance(v, TrafficVehicle)]
+        known = [v for v in traffic if getattr(v, "lane_index", None) in graph.lane_number]
+        for v in traffic:
+            if getattr(v, "lane_index", None) not in graph.lane_number:
+                v.on_state_update()
+        if not known:
+            return
+        candidates = [self._candidates[graph.lane_number[v.lane_index]] for v in known]
+        counts = [len(c) for c in candidates]
+        owner = np.repeat(np.arange(len(known)), counts)
+        lanes = np.concatenate(candidates)
+        state = np.array([(*v.position, v.heading) for v in known], dtype=float)
+        distance = self.lane_table.distance_with_heading(lanes, state[owner, :2], state[owner, 2]).tolist()
+        start = 0
+        for v, count in zip(known, counts):
+            own = distance[start:start + count]
+            best = own.index(min(own))  # the first of equal distances, as np.argmin
+            if own[best] < LOCAL_SEARCH_LIMIT:
+                lane = int(lanes[start + best])
+                v.lane_index = graph.lane_ids[lane]
+                v.lane = graph.lanes[lane]
+            else:
+                v.on_state_update()  # lost its lane: the map-wide search
+            start += count
 
     def _poses(self, objects):
         position = np.array([o.position for o in objects]).reshape(-1, 2)
