@@ -1,7 +1,9 @@
 """A traffic-aware scripted expert: the goal search of ``scripted``, with the traffic predicted.
 
 ``TrafficAwareExpert`` is privileged (it reads the lane graph, the goal and every vehicle from the
-env) and has ``GoalSearchPolicy``'s API. Each decision it:
+env, the other drivers' routes and IDM accelerations included) and has ``GoalSearchPolicy``'s API.
+``ObservedStateExpert`` is the same search on what a car observes of the traffic (poses, speeds,
+the lane graph): the ceiling of a student that sees only its observation. Each decision it:
 
 1. rolls out every plan of ``depth`` chunks (one meta-action held for ``chunk`` steps each) with
    ``g`` and the bicycle step, as ``GoalSearchPolicy`` does;
@@ -33,6 +35,7 @@ import numpy as np
 from agents.training.scripted import ARRIVED_SCORE, OFFROAD_SCORE, GoalSearchPolicy
 from holo_env.geometry import rectangles_overlap, wrap_to_pi
 from holo_env.meta_actions import canonical_meta_action
+from holo_env.prediction import lane_paths
 from holo_env.traffic import TrafficVehicle, predict_along_route
 
 CONFLICT_SCORE = 1e5  # plans whose inflated box meets the traffic rank after every conflict-free one
@@ -137,3 +140,44 @@ class TrafficAwareExpert(GoalSearchPolicy):
         u = self.env.unwrapped
         action = int(self.plans[int(np.argmin(self.plan_scores())), 0])
         return canonical_meta_action(u.lane_graph, u.ego_state(), action, u.config.meta_action)
+
+
+class ObservedStateExpert(TrafficAwareExpert):
+    """``TrafficAwareExpert`` without the privileged traffic: the others are predicted from their
+    observed poses and speeds along every continuation the lane graph allows, at constant speed and
+    braking to a stop (``holo_env.prediction.lane_paths``, the planner's ``"lanes"`` model), and a
+    plan must avoid every hypothesis. It sees the vehicles within the observation's
+    ``perception_range``. Its success is what a student that imitates from its observation alone can
+    reach: the part of the expert's lead that no observation-only prior can learn is the rest.
+
+    :param braking: [m/s^2] the braking hypothesis (the planner's ``neighbour_braking``, 5 m/s^2).
+    """
+
+    def __init__(self, env: gym.Env, braking: float = 5.0, **kwargs):
+        super().__init__(env, **kwargs)
+        self.braking = braking
+
+    def traffic_prediction(self, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every hypothesis of every observed vehicle but followers (and the obstacles, standing):
+        positions ``(H, T, 2)``, headings ``(H, T)`` and sizes ``(H, 2)``."""
+        u = self.env.unwrapped
+        ego, reach = u.ego, u.config.perception_range
+        others = [v for v in u.road.vehicles + [o for o in u.road.objects if o.solid]
+                  if v is not ego and np.hypot(*(v.position - ego.position)) <= reach and not self._follows(ego, v)]
+        if not others:
+            return np.empty((0, steps, 2)), np.empty((0, steps)), np.empty((0, 2))
+        states = np.array([[*v.position, v.heading, getattr(v, "speed", 0.0)] for v in others], dtype=float)
+        times = u.config.dt * np.arange(1, steps + 1)
+        # beyond where the ego can get within the horizon a vehicle's lane hypotheses change no plan
+        reach = (max(ego.speed, 0.0) + u.config.max_accel * times[-1]) * times[-1] + ego.LENGTH
+        paths = lane_paths(u.lane_graph, states, times, braking=self.braking, near=(ego.position, reach))
+        # one box per (vehicle, hypothesis): a vehicle with fewer hypotheses repeats its first, and a
+        # box that stays out of the ego's reach meets no plan
+        sizes = np.repeat(np.array([[v.LENGTH, v.WIDTH] for v in others], dtype=float)[:, None], paths.shape[2], 1)
+        distinct = (paths != paths[:, :, :1]).any(axis=(0, 3))
+        distinct[:, 0] = True
+        near = (np.hypot(*(paths[..., :2] - ego.position).transpose(3, 0, 1, 2)).min(0)
+                <= reach + np.hypot(*sizes.transpose(2, 0, 1)))
+        keep = distinct & near  # (M, G)
+        paths = paths.transpose(1, 2, 0, 3)[keep]  # (H, T, 3)
+        return paths[..., :2], paths[..., 2], sizes[keep]
