@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.training.expert import TrafficAwareExpert
+from agents.training.expert import ObservedStateExpert, TrafficAwareExpert
 from agents.training.scripted import GoalSearchPolicy
 from holo_env.meta_actions import CANONICAL_ORDER, MetaAction, canonical_meta_action, meta_action_control
 from holo_env.traffic import TrafficVehicle, predict_along_route
@@ -108,3 +108,37 @@ def test_route_prediction_of_a_braking_vehicle_stops_it(make_env):
     travelled = np.linalg.norm(braking[0, -1] - vehicle.position)
     assert travelled == pytest.approx(vehicle.speed**2 / 6.0, rel=0.02)  # v^2 / (2 * 3 m/s^2)
     assert np.linalg.norm(steady[0, -1] - vehicle.position) > travelled
+
+
+@pytest.mark.parametrize("env_id", ["holo/Intersection-PaperTraffic-v0", "holo/Roundabout-PaperTraffic-v0"])
+def test_the_observed_state_expert_reads_no_driver_intention(make_env, env_id):
+    """Other routes, target lanes, IDM accelerations and parameters scrambled: the same plan scores
+    (the privileged expert's prediction changes: it reads them)."""
+    env = make_env(env_id)
+    env.reset(seed=7)
+    for _ in range(5):
+        env.step(env.unwrapped.meta_action_control(int(MetaAction.IDLE)))
+    observed, privileged = ObservedStateExpert(env), TrafficAwareExpert(env)
+    want, want_privileged = observed.plan_scores(), privileged.traffic_prediction(12)[0]
+    rng = np.random.default_rng(0)
+    graph = env.unwrapped.lane_graph
+    for v in env.unwrapped.road.vehicles:
+        if isinstance(v, TrafficVehicle):
+            v.route = [graph.lane_ids[rng.integers(len(graph.lane_ids))]]
+            v.target_lane_index = graph.lane_ids[rng.integers(len(graph.lane_ids))]
+            v.action = {"steering": float(rng.uniform(-0.5, 0.5)), "acceleration": float(rng.uniform(-5, 5))}
+            v.target_speed, v.TIME_WANTED = float(rng.uniform(0, 15)), float(rng.uniform(0.5, 3))
+    np.testing.assert_array_equal(observed.plan_scores(), want)
+    assert not np.allclose(privileged.traffic_prediction(12)[0], want_privileged)
+
+
+def test_the_observed_state_expert_predicts_every_lane_hypothesis_of_a_vehicle_at_a_fork(make_env):
+    """A vehicle approaching the Intersection has a hypothesis per branch: more boxes than vehicles."""
+    env = make_env("holo/Intersection-PaperTraffic-v0")
+    env.reset(seed=7)
+    expert = ObservedStateExpert(env)
+    xy, heading, sizes = expert.traffic_prediction(12)
+    assert xy.shape[1:] == (12, 2) and heading.shape == xy.shape[:2] and len(sizes) == len(xy)
+    near = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.ego
+            and np.hypot(*(v.position - env.unwrapped.ego.position)) < 30.0]
+    assert near and len(xy) > len(near)
