@@ -60,7 +60,7 @@ def main(argv=None) -> None:
     import holo_env  # noqa: F401 (registers the envs)
     from agents.networks.policy import NetworkConfig
     from agents.provenance import git_commit
-    from agents.training.cli import add_config_options, config_from_options
+    from agents.cli import add_config_options, config_from_options
     from agents.training.train_bc import fit_labels, new_prior
     from agents.training.train_dagger import DaggerConfig
     from holo_env.meta_actions import MetaAction

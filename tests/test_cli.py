@@ -1,4 +1,4 @@
-"""Command lines (``agents.training.cli``): every option described in ``--help``, bools and tuples parsed,
+"""Command lines (``agents.cli``): every option described in ``--help``, bools and tuples parsed,
 and ``command_line`` -> parse gives back the same config."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 
 from agents.training import (sb3_trainer as training, train_bc, train_dagger, train_highway_dqn, train_prior, train_sac,
                              train_world_model)
-from agents.training.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
+from agents.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
 from agents.networks.policy import NetworkConfig
 from agents.training.ship import reconstructed_command
 
@@ -185,7 +185,7 @@ def test_shipped_commands_still_parse(record):
 def test_resume_takes_the_runs_own_options(module, tmp_path):
     """``--resume --out-dir D`` goes on with D's config.json, not the CLI's defaults; an option given
     on the resuming command line (even one equal to its default) overrides the record."""
-    from agents.training.cli import parse_resumable
+    from agents.training.resume import parse_resumable
 
     run = str(tmp_path / "run")
     first = {"agents.training.train_sac": ["--eval-every", "1234", "--network.goal-input-scale", "3.5",

@@ -24,6 +24,7 @@ import hashlib
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
+from agents.cli import dotted_fields, to_text, value_at, with_text
 from agents.planning.driving_cost import DrivingCostConfig
 from agents.planning.mppi import MPPIConfig
 from holo_env.meta_actions import MetaAction, MetaActionConfig
@@ -57,11 +58,11 @@ class PlannerSetup:
     @staticmethod
     def field_names() -> list[str]:
         """The dotted names an override can set, in field order."""
-        return [key for key, _ in _settable(PlannerSetup(), "")]
+        return [key for key, _, f, _ in dotted_fields(PlannerSetup()) if f.compare and key not in NOT_SETTABLE]
 
     def overrides(self) -> list[str]:
         """``"field=value"`` overrides that give this setup from the paper's (``with_overrides``' inverse)."""
-        return [f"{key}={_canonical(value)}" for key, value in self.differences().items()]
+        return [f"{key}={to_text(value)}" for key, value in self.differences().items()]
 
     def differences(self) -> dict[str, object]:
         """``{dotted field: value}`` of every setting that differs from the paper's, in field order."""
@@ -75,15 +76,20 @@ class PlannerSetup:
     def with_overrides(self, overrides: typing.Iterable[str] = (), name: str | None = None) -> PlannerSetup:
         """This setup with ``"section.field=value"`` overrides (``"mppi.rate_weight=0.3"``,
         ``"mppi.meta_action_samples=LANE_LEFT,LANE_RIGHT"``, ``"g_max_speedup=none"``), named ``name``
-        (default: this name followed by the overrides). A bad key or value raises ``ValueError``
-        naming the valid choices."""
+        (default: this name followed by the overrides). Each value is read as its field's type
+        (``agents.cli.from_text``); a bad key or value raises ``ValueError`` naming the valid choices."""
         overrides = list(overrides)
         setup = self
         for text in overrides:
             key, sep, value = text.partition("=")
             if not sep:
                 raise ValueError(f"a setup override is 'field=value' (e.g. mppi.rate_weight=0.3), got {text!r}")
-            setup = _set(setup, key.strip().split("."), value.strip(), key.strip())
+            key, value = key.strip(), value.strip()
+            if key in NOT_SETTABLE:
+                raise ValueError(f"setup field {key!r} is not the planner's to set: it follows {NOT_SETTABLE[key]}")
+            if key == "mppi.meta_action_samples":  # a meta-action by name or index
+                value = _meta_action_indices(key, value)
+            setup = with_text(setup, key, value, "setup")
         label = name if name is not None else ", ".join([self.name, *overrides]) if overrides else self.name
         return replace(setup, name=label)
 
@@ -109,7 +115,7 @@ def check_numbers(setup: PlannerSetup) -> None:
     """``ValueError`` naming the field (``PlannerSetup.mppi.noise_std``), its range and the value unless
     every number of ``NUMBER_RANGES`` is finite and in its range (each element of a tuple)."""
     for key, (low, high, low_open) in NUMBER_RANGES.items():
-        value = _get(setup, key.split("."))
+        value = value_at(setup, key)
         for item in value if isinstance(value, tuple) else (value,):
             check_real("PlannerSetup", key, item, low, high, low_open=low_open)
 
@@ -137,15 +143,6 @@ def _typed(hint, value):
     return value
 
 
-def _canonical(value) -> str:
-    """A value as an override writes it (tuples comma-separated, floats as repr)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (tuple, list)):
-        return ",".join(_canonical(v) for v in value)
-    return "none" if value is None else str(value)
-
-
 # fields a setup holds but does not decide: the env sets the model's step, the arrival radius and
 # the control box (MPPIRefiner follows the env), --costs / a cost setting the terminal form and
 # weight, and the device and dtype are the machine's
@@ -156,75 +153,14 @@ NOT_SETTABLE = {"cost.dt": "the env's control period", "cost.arrival_radius": "t
                 "mppi.device": "benchmarks.evaluate --device", "mppi.dtype": "the solver's dtype"}
 
 
-def _settable(config, prefix: str):
-    """``(dotted name, field)`` of every field of ``config`` an override can set."""
-    for f in fields(config):
-        if not (f.init and f.compare):
-            continue
-        value = getattr(config, f.name)
-        if is_dataclass(value):
-            yield from _settable(value, f"{prefix}{f.name}.")
-        elif prefix + f.name not in NOT_SETTABLE:
-            yield prefix + f.name, f
-
-
-def _get(config, path: list[str]):
-    for name in path:
-        config = getattr(config, name)
-    return config
-
-
-def _set(config, path: list[str], text: str, key: str):
-    """``config`` with the field at ``path`` parsed from ``text``."""
-    if key in NOT_SETTABLE:
-        raise ValueError(f"setup field {key!r} is not the planner's to set: it follows {NOT_SETTABLE[key]}")
-    names = [f.name for f in fields(config) if f.init and f.compare]
-    if path[0] not in names:
-        raise ValueError(f"unknown setup field {key!r}: {type(config).__name__} has {', '.join(names)}")
-    current = getattr(config, path[0])
-    if is_dataclass(current):
-        if len(path) == 1:
-            raise ValueError(f"setup field {key!r} is a section: name one of its fields, e.g. {key}.<field>")
-        return replace(config, **{path[0]: _set(current, path[1:], text, key)})
-    if len(path) > 1:
-        raise ValueError(f"setup field {'.'.join(path[:1])!r} of {key!r} has no fields")
-    hint = typing.get_type_hints(type(config))[path[0]]
+def _meta_action_indices(key: str, text: str) -> str:
+    """``text``'s meta-actions, each by name (``LANE_LEFT``) or index, as indices."""
     try:
-        value = _parse(hint, text, path[0])
-        return replace(config, **{path[0]: value})
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"setup override {key}={text}: {error}") from None
-
-
-def _parse(hint, text: str, name: str):
-    """``text`` as a value of type ``hint`` (a scalar, ``X | None`` or ``tuple[X, ...]``)."""
-    args = typing.get_args(hint)
-    if type(None) in args:
-        if text.lower() == "none":
-            return None
-        hint = next(a for a in args if a is not type(None))
-        args = typing.get_args(hint)
-    if typing.get_origin(hint) is tuple:
-        element = next(a for a in args if a is not Ellipsis)
-        words = [w for w in text.replace(" ", ",").split(",") if w]
-        return tuple(_parse(element, w, name) for w in words)
-    if name == "meta_action_samples":  # a meta-action by name or index
-        try:
-            return int(MetaAction[text.upper()]) if not text.isdigit() else int(MetaAction(int(text)))
-        except (KeyError, ValueError):
-            raise ValueError(f"not a meta-action: {text!r} (one of {', '.join(a.name for a in MetaAction)})") from None
-    if hint is bool:
-        if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
-            raise ValueError(f"expected true or false, got {text!r}")
-        return text.lower() in ("true", "1", "yes")
-    if hint is int:
-        number = float(text)
-        if number != int(number):
-            raise ValueError(f"{name} takes an integer, got {text!r}")
-        return int(number)
-    if hint in (float, str):
-        return hint(text)
-    raise TypeError(f"{name} has type {hint}, which no override sets")
+        return ",".join(str(int(MetaAction[w.upper()]) if not w.isdigit() else int(MetaAction(int(w))))
+                        for w in text.replace(" ", ",").split(",") if w)
+    except (KeyError, ValueError):
+        raise ValueError(f"setup override {key}={text}: not a meta-action: {text!r} (one of "
+                         f"{', '.join(a.name for a in MetaAction)})") from None
 
 
 # The extensions, each a field of the paper's setup set to our value: the ablation (benchmarks.ablation)
@@ -255,7 +191,7 @@ DEFAULT_SETUP = "ours"
 
 def settings_digest(settings: dict[str, object]) -> str:
     """12 hex digits naming ``{dotted name: value}`` settings, in any order; ``{}`` (the paper's) included."""
-    text = ";".join(f"{key}={_canonical(value)}" for key, value in sorted(settings.items()))
+    text = ";".join(f"{key}={to_text(value)}" for key, value in sorted(settings.items()))
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -272,9 +208,8 @@ def resolve_setup(setup: str | PlannerSetup = DEFAULT_SETUP, overrides: typing.I
 
 def without(extension: str, setup: PlannerSetup = OURS) -> PlannerSetup:
     """``setup`` with one of ``EXTENSIONS`` set back to the paper's values."""
-    paper_values = [f"{o.partition('=')[0]}={_canonical(_get(PAPER, o.partition('=')[0].split('.')))}"
-                    for o in EXTENSIONS[extension]]
-    return setup.with_overrides(paper_values, name=f"{setup.name} without {extension}")
+    keys = [o.partition("=")[0] for o in EXTENSIONS[extension]]
+    return setup.with_overrides([f"{key}={to_text(value_at(PAPER, key))}" for key in keys], name=f"{setup.name} without {extension}")
 
 
 def with_extension(extension: str, setup: PlannerSetup = PAPER) -> PlannerSetup:

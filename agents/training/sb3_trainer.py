@@ -37,7 +37,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.training.cli import add_config_options, add_resume_options, config_or_usage_error, parse_resumable
+from agents.cli import add_config_options, config_or_usage_error
+from agents.training.resume import add_resume_options, parse_resumable
 from agents.networks.policy import NetworkConfig, policy_kwargs
 from agents.training.runs import (EVAL_COLUMNS, BufferTooLarge, NonFiniteTraining, append_session, check_network, initial_prior,
                                   non_finite, prior_network, read_status, run_errors_exit, trim_history, zip_problem)

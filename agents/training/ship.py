@@ -16,7 +16,7 @@ import shutil
 from pathlib import Path
 
 from agents.training.train_world_model import WorldModelTrainConfig, command_line as world_model_command
-from agents.training.cli import command_line
+from agents.cli import command_line
 from agents.training.runs import read_status, session_row
 from agents.training.sb3_trainer import default_config, latest_checkpoint
 from agents.training.state_files import read_lines

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from agents.training.cli import add_config_options
+from agents.cli import add_config_options
 from agents.networks.policy import NetworkConfig, policy_kwargs
 from agents.training.scripted import GoalSearchPolicy
 
@@ -147,7 +147,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> None:
-    from agents.training.cli import config_or_usage_error
+    from agents.cli import config_or_usage_error
     from agents.training.runs import run_errors_exit
 
     parser = make_parser()

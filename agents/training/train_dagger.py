@@ -57,7 +57,8 @@ from tqdm import tqdm
 
 import holo_env
 from agents.networks.policy import NetworkConfig
-from agents.training.cli import add_config_options, add_resume_options, config_or_usage_error, parse_resumable
+from agents.cli import add_config_options, config_or_usage_error
+from agents.training.resume import add_resume_options, parse_resumable
 from agents.training.runs import NonFiniteTraining, run_errors_exit, zip_problem
 from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, remove_stale_temporaries, write_atomically,
                                          write_json_atomically)

@@ -328,13 +328,14 @@ def load_checkpoint(path: Path, net: ImageResidualNet, optimiser: torch.optim.Op
 
 def command_line(config: WorldModelTrainConfig) -> str:
     """The CLI call that gives ``config`` (options that differ from the defaults)."""
-    from agents.training.cli import command_line as cli
+    from agents.cli import command_line as cli
 
     return cli("agents.training.train_world_model", asdict(config), WorldModelTrainConfig())
 
 
 def make_parser() -> argparse.ArgumentParser:
-    from agents.training.cli import add_config_options, add_resume_options
+    from agents.cli import add_config_options
+    from agents.training.resume import add_resume_options
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_config_options(parser, WorldModelTrainConfig())
@@ -344,7 +345,8 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> None:
     from agents.model_files import model_errors_exit
-    from agents.training.cli import config_or_usage_error, parse_resumable
+    from agents.cli import config_or_usage_error
+    from agents.training.resume import parse_resumable
     from agents.training.runs import run_errors_exit
 
     parser = make_parser()
