@@ -45,13 +45,14 @@ def parse_bool(text: str) -> bool:
 
 
 def option(default=dataclasses.MISSING, *, choices=None, low=None, high=None, positional: bool = False,
-           metavar=None, extend: bool = False, doc: str | None = None, **kwargs):
+           metavar=None, nargs=None, extend: bool = False, doc: str | None = None, **kwargs):
     """A dataclass field with what its type cannot say about its option: ``choices``; a range
     ``[low, high]`` (``check_ranges``, each element of a tuple); ``positional`` (no ``--``);
-    ``metavar``; ``extend`` (a repeated option adds to the list instead of replacing it); ``doc``
-    (help computed at import, instead of the field's docstring). No default: a required option."""
+    ``metavar``; ``nargs="+"`` (a tuple of at least one word); ``extend`` (a repeated option adds to
+    the tuple instead of replacing it); ``doc`` (help computed at import, instead of the field's
+    docstring). No default: a required option."""
     cli = {k: v for k, v in dict(choices=choices, low=low, high=high, positional=positional, metavar=metavar,
-                                 extend=extend, doc=doc).items() if v not in (None, False)}
+                                 nargs=nargs, extend=extend, doc=doc).items() if v is not None and v is not False}
     return dataclasses.field(default=default, metadata={"cli": cli}, **kwargs)
 
 
@@ -102,6 +103,7 @@ def _none_or(read):
     def none_or(text: str):
         return None if text.lower() == "none" else read(text)
     none_or.__name__ = getattr(read, "__name__", "value")  # argparse names it in "invalid <name> value"
+    none_or.__wrapped__ = read
     return none_or
 
 
@@ -130,7 +132,7 @@ def _argument_kwargs(cls: type, name: str, hint, cli: dict) -> dict:
             raise TypeError(f"add_config_options: {cls.__name__}.{name} has type {hint}, which has no option; valid "
                             f"types are int, float, str, Path, bool, tuples of one of them, X | None, or a dataclass "
                             f"(its fields); pass skip=({name!r},) to leave it out")
-        nargs = ("+" if cli.get("extend") or kwargs["choices"] else "*") if Ellipsis in args else len(args)
+        nargs = cli.get("nargs", "*") if Ellipsis in args else len(args)
         kwargs.update(type=_word_type(element), nargs=nargs, action=_StoreTuple, extend=bool(cli.get("extend")),
                       metavar=kwargs["metavar"] or (None if kwargs["choices"] else _metavar(element)))
     return {k: v for k, v in kwargs.items() if v is not None}

@@ -1,68 +1,27 @@
 """The paper's Table I on paired episodes: ``python -m benchmarks.evaluate --help``.
 
 Every method drives the same episodes: episode ``i`` of scenario ``s`` is reset with seed
-``--seed + 1000 * s + i`` (``episode_seed``), so the initial scene is identical across methods.
-Per episode: success (goal reached without collision or leaving the road), control effort (mean
-per step of ``a^2 + delta^2``, physical units) and control comfort (mean per step of the squared
-first difference of the control, the first step against zero). Each finished episode is appended
-to ``<out>/episodes.jsonl``; a rerun skips what is there (resume after an interruption). The MPPI
-methods plan with a named planner setup (``--setup ours``, the default, or ``paper``;
-``agents.planning.setup``), any field overridden with ``--set mppi.rate_weight=0.3``; the digest of
-the resolved settings (and of the env options) is part of each record's key, so runs with other
-settings into one ``--out`` are kept apart as rows of their own, never mixed. Episodes run in
-``--workers`` processes (or as Ray tasks on a cluster: ``--backend ray``,
-``benchmarks.ray_backend``) with a progress bar; the table is written to ``<out>/table.md``,
-every episode to ``<out>/episodes.csv`` and a bar chart of success to ``<out>/success.png``.
+``--seed + 1000 * s + i`` (``episode_seed``). Per episode: success (goal reached without collision
+or leaving the road), control effort (mean of ``a^2 + delta^2`` per step) and comfort (mean squared
+first difference of the control). Each finished episode is appended to ``<out>/episodes.jsonl``; a
+rerun skips what is there. The MPPI methods plan with a named setup (``--setup``, ``--set
+FIELD=VALUE``; ``agents.planning.setup``) whose digest, with the env options', is part of each
+record's key, so other settings into one ``--out`` are rows of their own. Episodes run in
+``--workers`` processes or as Ray tasks (``benchmarks.ray_backend``); the tables go to
+``<out>/table.md``, every episode to ``<out>/episodes.csv``, a bar chart to ``<out>/success.png``.
 
-Methods (``--methods``): ``MPPI`` (vanilla), ``Prior`` (the meta-action prior through ``g``), ``SAC``,
-``SAC+MPPI`` and ``HOLO-MPPI`` (``agents.holo_mppi.HoloMPPI``; with ``--world-model`` the learned
-residual, else the shift map alone), and on request ``Expert`` (the privileged
-``agents.training.expert.TrafficAwareExpert`` through ``g``: the teacher of the DAgger prior). A
-method whose model is not given is skipped; every model given is loaded and checked (kind, action
-space) once before an episode runs, a bad one is a usage error. Rows name how their prior was
-trained (``agents.model_files.model_family``, logged as each record's ``family``): ``Prior (BC)``,
-``HOLO-MPPI (DAgger prior)``...
+Several models per method (``--prior a.zip b.zip``): success is the mean ± std over models, as in the
+paper (``benchmarks.tables.summarise``); collapsed priors are the paper's FHP rows, decided before
+the benchmark on validation episodes of their own seeds (``--validation-episodes``,
+``--collapse-ratio``). ``--sampler-seeds`` gives vanilla MPPI a spread of its own (each offset counts
+as a model). ``--costs`` / ``--sweep``: the terminal costs of Table II. Each record also keeps the
+time of every control step and the ego's path (``benchmarks.figures``).
 
-Several trained models (``--prior a.zip b.zip ...``, ``--sac ...``): every method runs every
-episode with each of its models; as the paper does, Table I gives success as the mean +- std over
-models and effort and comfort as the mean +- std over episodes (``benchmarks.tables.summarise``),
-Table II the mean +- std over models. With several priors, the collapsed ones are reported apart
-as the paper's **FHP** rows (``Prior`` driven by them) and **FHP+MPPI** (``HOLO-MPPI`` with
-them). The rule is decided before the benchmark, as the paper's "identified and excluded before
-deployment" asks: each prior first drives ``--validation-episodes`` episodes per scenario on seeds
-of their own (``--validation-seed``, disjoint from the benchmark's), logged to
-``<out>/validation.jsonl``; a prior whose validation success is below ``--collapse-ratio`` (0.5)
-times the best prior's is collapsed.
-
-Several sampler seeds (``--sampler-seeds 0 1 2 3``; extension): vanilla MPPI drives every
-episode once per offset, the sampler of an episode of seed ``s`` seeded with ``s + offset``, and
-each offset counts as a model in the success ± (``benchmarks.records.run_id``). It has no learned
-model, so its row is otherwise one draw of the sampling noise beside rows averaged over four
-priors; this gives it a spread of its own (``0`` alone is the paper's single run). The methods
-with a learned model keep one run per model.
-
-Terminal costs (the paper's Table II): ``--costs linear:1 saturated:5 ...`` (form ``:`` w_term),
-or ``--sweep`` for all six; the methods with MPPI run every setting, the others once. Table I
-uses the first setting; Table II gives, per method, the overall success of every setting, their
-mean, the best and the best's expected upward bias (``benchmarks.tables.best_bias``). Each record
-also keeps the time of every control step (Table III as measured in the episodes, with both
-workers busy: ``benchmarks.plan_time`` is the controlled measurement) and the ego's path
-(``benchmarks.figures`` draws it). The episode runner, model loading and
-policies are the library ``benchmarks.episodes``; ``benchmarks.tables`` renders the tables and
-``benchmarks.records`` holds the record keys, reads a log and writes the sessions; none imports
-this module.
-
-What a run can trust (``benchmarks/results/reliability.md``): every count, seed, ratio and
-planner number is checked before any work (a usage error naming the option and the value); one
-invocation at a time holds ``--out`` (``agents.training.state_files.claim_folder``: a second is
-refused at once); a log line a kill tore is cut off with a warning naming the file and the line,
-and its episode runs again; the seeds' base is in the settings digest, so another ``--seed`` is
-other episodes, never skipped as done; ``--workers`` is capped by the episodes to run and the cores;
-an invocation that is killed leaves ``<out>/.session.json``, which the next one records in
-``sessions.jsonl`` as interrupted, with the episodes it added, and its workers end with it; a worker
-that dies hands its episodes to a new pool (never a wait); a model is keyed by its file's contents
-(``model_sha``), so another file copied over an evaluated path runs again and is tabled as a model of
-its own; a model with a NaN weight is refused (``agents.model_files``).
+What a run can trust (``benchmarks/results/reliability.md``): every option checked before any work;
+one invocation at a time holds ``--out``; a torn log line is cut off with a warning and its episode
+runs again; a killed invocation is recorded in ``sessions.jsonl`` as interrupted; a dead worker's
+episodes go to a new pool; a model is keyed by its file's contents; a model with a NaN weight is
+refused (``agents.model_files``).
 """
 
 from __future__ import annotations
@@ -71,24 +30,23 @@ import argparse
 import csv
 import datetime
 import json
-import math
 import multiprocessing as mp
 import os
 import sys
 import tempfile
 import threading
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
 import holo_env
+from agents.cli import check_ranges, make_parser, option
 from agents.model_files import ModelError
-from agents.planning.setup import DEFAULT_SETUP, SETUPS, resolve_setup
+from agents.planning.setup import DEFAULT_SETUP, SETUPS, PlannerSetup, resolve_setup
 from agents.provenance import command_line, cpu_model, git_commit
-from agents.planning.setup import PlannerSetup
 from agents.training.state_files import FolderBusy, claim_folder, write_json_atomically
 from benchmarks.episodes import (Job, env_differences, episode_seed, load_models, model_paths, model_sha, parse_cost,
                                  relative_path, run_job, settings_digest)
@@ -202,47 +160,54 @@ def run_jobs(jobs: list[Job], log: Path, args, desc: str, models: dict | None = 
                 done()
 
 
+@dataclass(frozen=True)
+class EvaluateOptions:
+    """The command line of ``benchmarks.evaluate``."""
+
+    methods: tuple[str, ...] = option(PAPER_METHODS, choices=METHODS, nargs="+")
+    """the methods to run (the paper's five by default; Expert is the privileged TrafficAwareExpert)"""
+    scenarios: tuple[str, ...] = option(tuple(holo_env.SCENARIOS), choices=holo_env.SCENARIOS, nargs="+")
+    """the scenarios to drive"""
+    episodes: int = option(100, low=1, high=1000)
+    """per scenario (at most 1000: the seeds of the next scenario start 1000 further on)"""
+    seed: int = option(DEFAULT_SEED, low=0, high=2**31)
+    """the episode seeds' base (episode i of scenario s: seed + 1000 s + i)"""
+    setup: str = option(DEFAULT_SETUP, choices=tuple(SETUPS))
+    """the MPPI methods' planner setup (agents.planning.setup): ours, our measured best, or paper, the
+    paper's algorithm and cost"""
+    set: tuple[str, ...] = option((), nargs="+", extend=True, metavar="FIELD=VALUE", doc=(
+        "override fields of the setup, e.g. mppi.rate_weight=0.3 mppi.horizon=12 g_max_speedup=none; the fields: "
+        + ", ".join(PlannerSetup.field_names())))
+    name: str | None = None  # the setup's name in records and reports (default: the preset and its overrides)
+    sampler_seeds: tuple[int, ...] = option((0,), low=0, high=2**31, metavar="OFFSET", nargs="+")
+    """vanilla MPPI drives every episode once per offset, its sampler seeded with the episode's seed plus
+    it (runs counted as models in the success ±; the methods with a learned model vary their models)"""
+    prior: tuple[str, ...] = option((), nargs="+")  # SB3 DQN model(s) of the high-level prior; several: mean ± std and FHP rows
+    sac: tuple[str, ...] = option((), nargs="+")  # SB3 SAC model(s) of the low-level baseline
+    world_model: str = ""  # ImageResidualNet state dict
+    costs: tuple[str, ...] = option((DEFAULT_COST,), nargs="+")
+    """terminal-cost settings form:w_term[:prediction][:goal_lane=W][:distance=road] over the setup's cost,
+    for the MPPI methods; Table I uses the first"""
+    sweep: bool = option(False, doc=f"all six settings of Table II: {' '.join(SWEEP)}")
+    simulation_frequency: float | None = option(None, doc=(
+        f"[Hz] the env's simulation rate (default EnvConfig's, {holo_env.EnvConfig.simulation_frequency:g})"))
+    traffic_profile: str | None = None  # the env's traffic (EnvConfig.traffic_profile; default: its default)
+    validation_episodes: int = option(25, low=1, high=1000)  # per scenario, for the FHP rule (several priors only)
+    validation_seed: int = option(DEFAULT_VALIDATION_SEED, low=0, high=2**31)  # the validation episodes' seeds' base
+    collapse_ratio: float = option(0.5, low=0.0, high=1.0)
+    """FHP rule: collapsed below this share of the best prior's validation success"""
+    device: str = "cpu"  # torch device of the MPPI samples and cost (cuda: the torch path)
+    workers: int = option(2, low=1, high=4096)
+    """local worker processes (with --backend ray and no --address: the CPUs of the Ray instance started here)"""
+    backend: str = option("local", choices=("local", "ray"))
+    """local: worker processes here; ray: one Ray task per episode (pip install -e ".[ray]")"""
+    address: str | None = None  # --backend ray: the cluster to join (auto: the one on this machine)
+    out: Path = Path("runs/evaluate")  # the run's folder: its logs, tables and figure
+    report: Path | None = None  # also write the tables to this file (e.g. benchmarks/results/table1.md)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add = parser.add_argument
-    add("--methods", nargs="+", default=list(PAPER_METHODS), choices=METHODS,
-        help="default: the paper's five; Expert is the privileged TrafficAwareExpert")
-    add("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
-    add("--episodes", type=int, default=100, help="per scenario")
-    add("--seed", type=int, default=DEFAULT_SEED, help="the episode seeds' base (episode i of scenario s: seed + 1000 s + i)")
-    add("--setup", choices=tuple(SETUPS), default=DEFAULT_SETUP,
-        help="the MPPI methods' planner setup (agents.planning.setup): ours, our measured best, or paper, the "
-             "paper's algorithm and cost")
-    add("--set", nargs="+", action="extend", default=[], metavar="FIELD=VALUE",
-        help="override fields of the setup, e.g. mppi.rate_weight=0.3 mppi.horizon=12 g_max_speedup=none; the fields: "
-             + ", ".join(PlannerSetup.field_names()))
-    add("--name", default=None, help="the setup's name in records and reports (default: the preset and its overrides)")
-    add("--sampler-seeds", type=int, nargs="+", default=[0], metavar="OFFSET",
-        help="vanilla MPPI drives every episode once per offset, its sampler seeded with the episode's seed plus it "
-             "(runs counted as models in the success ±; the methods with a learned model vary their models)")
-    add("--prior", nargs="+", default=[], help="SB3 DQN model(s) of the high-level prior; several: mean ± std and FHP rows")
-    add("--sac", nargs="+", default=[], help="SB3 SAC model(s) of the low-level baseline")
-    add("--world-model", default="", help="ImageResidualNet state dict")
-    add("--costs", nargs="+", default=[DEFAULT_COST],
-        help="terminal-cost settings form:w_term[:prediction][:goal_lane=W][:distance=road] over the "
-             "setup's cost, for the MPPI methods; Table I uses the first")
-    add("--sweep", action="store_true", help=f"all six settings of Table II: {' '.join(SWEEP)}")
-    add("--simulation-frequency", type=float, default=None,
-        help=f"[Hz] the env's simulation rate (default EnvConfig's, {holo_env.EnvConfig.simulation_frequency:g})")
-    add("--traffic-profile", default=None, help="the env's traffic (EnvConfig.traffic_profile; default: its default)")
-    add("--validation-episodes", type=int, default=25, help="per scenario, for the FHP rule (several priors only)")
-    add("--validation-seed", type=int, default=DEFAULT_VALIDATION_SEED)
-    add("--collapse-ratio", type=float, default=0.5,
-        help="FHP rule: collapsed below this share of the best prior's validation success")
-    add("--device", default="cpu", help="torch device of the MPPI samples and cost (cuda: the torch path)")
-    add("--workers", type=int, default=2,
-        help="local worker processes (with --backend ray and no --address: the CPUs of the Ray instance started here)")
-    add("--backend", choices=("local", "ray"), default="local",
-        help='local: worker processes here; ray: one Ray task per episode (pip install -e ".[ray]")')
-    add("--address", default=None, help="--backend ray: the cluster to join (auto: the one on this machine)")
-    add("--out", type=Path, default=Path("runs/evaluate"))
-    add("--report", type=Path, default=None, help="also write the tables to this file (e.g. benchmarks/results/table1.md)")
-    return parser
+    return make_parser(EvaluateOptions, __doc__)
 
 
 def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
@@ -256,8 +221,8 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
             parser.error('--backend ray needs Ray: pip install -e ".[ray]"')
     elif args.address:
         parser.error("--address is for --backend ray")
-    args.costs = list(SWEEP) if args.sweep else args.costs
-    check_counts(parser, args)
+    args.costs = list(SWEEP) if args.sweep else list(args.costs)
+    check_ranges(parser, EvaluateOptions, args)
     try:
         setup = resolve_setup(args.setup, args.set)
         if args.device != "cpu":  # a CUDA device without CUDA fails here, not in a worker
@@ -302,25 +267,6 @@ def checked_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespa
         parser.error(f"--validation-seed must be at least {gap} away from --seed: the validation episodes "
                      "have to be others than the benchmark's")
     return args
-
-
-def check_counts(parser: argparse.ArgumentParser, args) -> None:
-    """Every count, seed and ratio of the command line in range, else a usage error naming the option."""
-    def check(option: str, value, low, high, integer: bool = True) -> None:
-        ok = isinstance(value, int) if integer else isinstance(value, float) and math.isfinite(value)
-        if not (ok and low <= value <= high):
-            kind = "an integer" if integer else "a finite number"
-            parser.error(f"{option} must be {kind} in [{low}, {high}], got {value!r}")
-
-    # at most 1000 episodes per scenario: the seeds of the next scenario start 1000 further on
-    check("--episodes", args.episodes, 1, 1000)
-    check("--validation-episodes", args.validation_episodes, 1, 1000)
-    check("--workers", args.workers, 1, 4096)
-    for option in ("--seed", "--validation-seed"):  # numpy seeds are >= 0 and below 2**32
-        check(option, getattr(args, option[2:].replace("-", "_")), 0, 2**31)
-    for offset in args.sampler_seeds:
-        check("--sampler-seeds", offset, 0, 2**31)
-    check("--collapse-ratio", float(args.collapse_ratio), 0.0, 1.0, integer=False)
 
 
 def check_out(parser: argparse.ArgumentParser, out: Path) -> None:

@@ -581,7 +581,8 @@ def generated_inputs() -> list[tuple[str, list[str]]]:
             if not action.option_strings or action.nargs == 0 or action.choices:
                 continue
             option = action.option_strings[-1]
-            values = WRONG_VALUES.get(action.type) or (WRONG_PATHS if action.dest in PATH_OPTIONS else ())
+            read = getattr(action.type, "__wrapped__", action.type)  # (an `X | None` option reads X or none)
+            values = WRONG_VALUES.get(read) or (WRONG_PATHS if action.dest in PATH_OPTIONS else ())
             inputs += [(module, [option, value]) for value in values]
     return inputs
 
