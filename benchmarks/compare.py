@@ -5,10 +5,8 @@ scenario, episode index and seed, at one cost setting): success per scenario and
 run, the difference, and the paired test of it: the episodes that only run B solved (``won``)
 and only run A solved (``lost``), with the exact two-sided McNemar p-value (a binomial test of
 ``won`` against ``won + lost`` at 1/2), which is the right test for the same episodes driven
-twice. Effort and comfort are mean ± std over episodes, as in Table I.
-
-Typical use: one setting changed between two ``benchmarks.evaluate`` runs (``--simulation-frequency``,
-a new world model), everything else equal.
+twice. Effort and comfort are mean ± std over episodes, as in Table I. Typical use: one setting
+changed between two ``benchmarks.evaluate`` runs, everything else equal.
 
 With ``--methods A B`` it compares two methods instead, on the episodes every run of both drove (the
 records of all the folders given pooled): HOLO-MPPI over four priors against vanilla MPPI over four
@@ -20,13 +18,14 @@ each method's runs together (what a new set of priors or sampler seeds could giv
 
 from __future__ import annotations
 
-import argparse
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 import holo_env
+from agents.cli import make_parser, option
 from agents.provenance import command_line, relative_path
 from benchmarks.records import (DEFAULT_COST, at_cost, check_report, distinct_models, read_log, report_header,
                                run_id)
@@ -175,23 +174,29 @@ def method_table(records: list[dict], method_a: str, method_b: str, cost: str = 
     return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class CompareOptions:
+    """The command line of ``benchmarks.compare``."""
+
+    runs: tuple[Path, ...] = option(positional=True, nargs="+", metavar="RUN")
+    """--out folders of benchmarks.evaluate runs: two (run A, run B), or with --methods any number"""
+    methods: tuple[str, str] | None = option(None, metavar=("A", "B"))
+    """compare method B with method A over the pooled records of the runs"""
+    labels: tuple[str, str] | None = None  # column labels of the two runs (default: folder names)
+    cost: str = DEFAULT_COST  # terminal-cost setting of the MPPI methods
+    setup: str | None = None
+    """only the MPPI methods' records of this planner setup (e.g. ours, paper); records from before the
+    named setups have none and are kept"""
+    models: tuple[str, ...] | None = option(None, nargs="+")
+    """only the learned methods' records of these model files (as the runs name them, e.g.
+    models/prior_dagger.zip): one folder that several priors' runs wrote into; records without a model
+    (vanilla MPPI, the expert) are kept"""
+    title: str | None = None  # heading of the report
+    report: Path | None = None  # also write the report here
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, nargs="+", metavar="RUN",
-                        help="--out folders of benchmarks.evaluate runs: two (run A, run B), or with --methods any number")
-    parser.add_argument("--methods", nargs=2, default=None, metavar=("A", "B"),
-                        help="compare method B with method A over the pooled records of the runs")
-    parser.add_argument("--labels", nargs=2, default=None, help="column labels of the two runs (default: folder names)")
-    parser.add_argument("--cost", default=DEFAULT_COST, help="terminal-cost setting of the MPPI methods")
-    parser.add_argument("--setup", default=None,
-                        help="only the MPPI methods' records of this planner setup (e.g. ours, paper); records "
-                             "from before the named setups have none and are kept")
-    parser.add_argument("--models", nargs="+", default=None,
-                        help="only the learned methods' records of these model files (as the runs name them, e.g. "
-                             "models/prior_dagger.zip): one folder that several priors' runs wrote into; records "
-                             "without a model (vanilla MPPI, the expert) are kept")
-    parser.add_argument("--title", default=None, help="heading of the report")
-    parser.add_argument("--report", type=Path, default=None, help="also write the report here")
+    parser = make_parser(CompareOptions, __doc__)
     args = parser.parse_args(argv)
     check_report(parser, args.report)
     logs = [run / "episodes.jsonl" for run in args.runs]

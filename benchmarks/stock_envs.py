@@ -18,17 +18,18 @@ paired difference of the crash rate with its 95% CI, and the planner's time per 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import multiprocessing
 import statistics
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from agents.cli import option, parse_config
 from agents.provenance import command_line, cpu_model, git_commit, package_version
 from agents.training.state_files import append_line, claim_folder, read_lines
 from agents.training.train_highway_dqn import STOCK_ENVS, STOCK_OVERRIDES, make_stock_env
@@ -241,21 +242,24 @@ def _yes(ok: bool) -> str:
     return "yes" if ok else "**no**"
 
 
+@dataclass(frozen=True)
+class StockEnvsOptions:
+    """The command line of ``benchmarks.stock_envs``."""
+
+    out: str = option()  # folder of episodes.jsonl (resumed when it exists)
+    envs: tuple[str, ...] = option(tuple(STOCK_ENVS), choices=STOCK_ENVS, nargs="+")  # the highway-env IDs to play
+    methods: tuple[str, ...] = option(METHODS, choices=METHODS, nargs="+")  # the agents to play them with
+    episodes: int = option(100, low=1, high=10**6)  # episodes per env and method
+    first_seed: int = option(0, low=0, high=2**31)  # seeds first..first+N-1 (tuning: not the benchmark's)
+    workers: int = option(1, low=1, high=4096)  # processes (one core each)
+    chunk: int = option(10, low=1, high=10**6)  # episodes per job
+    set: tuple[str, ...] = option((), extend=True, metavar="FIELD=VALUE")
+    """planner overrides after wrappers.stock.STOCK_PLANNER (an ablation: its own rows)"""
+    report: str | None = None  # write the report here (from every episode in --out) and play nothing
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", required=True, help="folder of episodes.jsonl (resumed when it exists)")
-    parser.add_argument("--envs", nargs="+", default=list(STOCK_ENVS), choices=STOCK_ENVS)
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per env and method")
-    parser.add_argument("--first-seed", type=int, default=0, help="seeds first..first+N-1 (tuning: not the benchmark's)")
-    parser.add_argument("--workers", type=int, default=1, help="processes (one core each)")
-    parser.add_argument("--chunk", type=int, default=10, help="episodes per job")
-    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                        help="planner overrides after wrappers.stock.STOCK_PLANNER (an ablation: its own rows)")
-    parser.add_argument("--report", help="write the report here (from every episode in --out) and play nothing")
-    args = parser.parse_args(argv)
-    if args.episodes < 1 or args.workers < 1 or args.chunk < 1:
-        parser.error("--episodes, --workers and --chunk must be >= 1")
+    args, _ = parse_config(StockEnvsOptions, argv, __doc__)
     if args.report:
         text = report(Path(args.out))
         Path(args.report).write_text(text)
