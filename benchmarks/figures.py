@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 import holo_env
+from agents.cli import add_config_options, option
 from agents.planning.setup import DEFAULT_SETUP, SETUPS
 from benchmarks.episodes import load_models
 from benchmarks.records import DEFAULT_COST, at_cost, distinct_models, read_log, run_id
@@ -235,26 +237,45 @@ def record_animation(scenario: str, seed: int, models: dict, path: Path, size: i
     return {"scenario": scenario, "seed": seed, "frames": len(frames), "success": bool(info.get("is_success"))}
 
 
+@dataclass(frozen=True)
+class SuccessFigure:
+    """success bars of a benchmarks.evaluate run"""
+
+    run: Path = Path("runs/evaluate")  # the --out folder of the run
+    cost: str = DEFAULT_COST  # terminal-cost setting of the MPPI methods
+    out: Path | None = None  # default: <run>/success.png
+
+
+@dataclass(frozen=True)
+class TrajectoriesFigure:
+    """every method's path in one Intersection episode"""
+
+    run: Path = Path("runs/evaluate")  # the --out folder of the run
+    episode: int | None = None  # default: a telling one (telling_episode)
+    out: Path = Path("docs/images/trajectories.png")  # the figure
+
+
+@dataclass(frozen=True)
+class AnimationFigure:
+    """GIFs of HOLO-MPPI, one per scenario"""
+
+    prior: str = "models/prior_dagger.zip"  # the high-level prior
+    setup: str = option(DEFAULT_SETUP, choices=sorted(SETUPS))  # the planner setup
+    world_model: str = "models/world_model.pt"  # the world model's image residual
+    seed: int = 7  # the first episode seed to try
+    tries: int = 1  # keep the first of this many seeds from --seed whose episode reaches the goal
+    scenarios: tuple[str, ...] = option(tuple(holo_env.SCENARIOS), choices=holo_env.SCENARIOS, nargs="+")  # one GIF each
+    out_dir: Path = Path("docs/images")  # the GIFs' folder
+
+
+FIGURES = {"success": SuccessFigure, "trajectories": TrajectoriesFigure, "animation": AnimationFigure}
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="figure", required=True)
-    success = sub.add_parser("success", help="success bars of a benchmarks.evaluate run")
-    success.add_argument("--run", type=Path, default=Path("runs/evaluate"))
-    success.add_argument("--cost", default=DEFAULT_COST)
-    success.add_argument("--out", type=Path, default=None, help="default: <run>/success.png")
-    trajectories = sub.add_parser("trajectories", help="every method's path in one Intersection episode")
-    trajectories.add_argument("--run", type=Path, default=Path("runs/evaluate"))
-    trajectories.add_argument("--episode", type=int, default=None, help="default: a telling one (telling_episode)")
-    trajectories.add_argument("--out", type=Path, default=Path("docs/images/trajectories.png"))
-    animation = sub.add_parser("animation", help="GIFs of HOLO-MPPI, one per scenario")
-    animation.add_argument("--prior", default="models/prior_dagger.zip")
-    animation.add_argument("--setup", choices=sorted(SETUPS), default=DEFAULT_SETUP, help="the planner setup")
-    animation.add_argument("--world-model", default="models/world_model.pt")
-    animation.add_argument("--seed", type=int, default=7)
-    animation.add_argument("--tries", type=int, default=1,
-                           help="keep the first of this many seeds from --seed whose episode reaches the goal")
-    animation.add_argument("--scenarios", nargs="+", default=list(holo_env.SCENARIOS), choices=holo_env.SCENARIOS)
-    animation.add_argument("--out-dir", type=Path, default=Path("docs/images"))
+    for name, options in FIGURES.items():
+        add_config_options(sub.add_parser(name, help=options.__doc__, description=options.__doc__), options)
     args = parser.parse_args(argv)
     if args.figure == "success":
         plot_success(read_records(args.run), args.out or args.run / "success.png", args.cost)
