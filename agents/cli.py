@@ -258,10 +258,10 @@ def config_or_usage_error(parser: argparse.ArgumentParser, cls: type, options: d
         parser.error(message)
 
 
-def parse_config(cls: type, argv=None, description: str | None = None, parser=None):
-    """``(options, parser)``: the command line ``argv`` as an instance of ``cls``, every range
-    (``check_ranges``) and the dataclass's own checks a usage error."""
-    parser = parser or make_parser(cls, description)
+def parse_config(cls: type, argv=None, description: str | None = None, **parser_kwargs):
+    """``(options, parser)``: the command line ``argv`` as an instance of ``cls`` (``make_parser``),
+    every range (``check_ranges``) and the dataclass's own checks a usage error."""
+    parser = make_parser(cls, description, **parser_kwargs)
     args = parser.parse_args(argv)
     check_ranges(parser, cls, args)
     return config_or_usage_error(parser, cls, vars(args)), parser

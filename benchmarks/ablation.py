@@ -16,10 +16,11 @@ points (a gain is no cost), and the mean control effort and comfort rise by less
 
 from __future__ import annotations
 
-import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
+from agents.cli import option, parse_config
 from agents.provenance import command_line, relative_path
 from agents.planning.setup import ALL, EXTENSIONS, LEFT_OUT, PAPER, with_extension, without
 from benchmarks import evaluate
@@ -214,23 +215,28 @@ def plot(out: Path, methods: list[str], path: Path) -> None:
     plt.close(fig)
 
 
+@dataclass(frozen=True)
+class AblationOptions:
+    """The command line of ``benchmarks.ablation``."""
+
+    methods: tuple[str, ...] = option(("MPPI", "HOLO-MPPI"), choices=list(METHOD_SLUGS), nargs="+")  # the methods ablated
+    rows: tuple[str, ...] | None = option(None, choices=list(rows()), nargs="+")
+    """the rows to run (default: all); the report renders every row present"""
+    prior: tuple[str, ...] = option(("models/prior_dagger.zip",), nargs="+")  # HOLO-MPPI's prior(s)
+    world_model: str = "models/world_model.pt"  # HOLO-MPPI's world model
+    episodes: int = option(100, low=1, high=1000)  # per scenario
+    seed: int = option(evaluate.DEFAULT_SEED, low=0, high=2**31)  # the episode seeds' base (benchmarks.evaluate --seed)
+    workers: int = option(1, low=1, high=4096)  # worker processes of each row's evaluation
+    negligible: float = 0.5  # [points] the rule's mean loss of success
+    worse: float = 0.1  # the rule's relative rise of effort or comfort
+    report_only: bool = False  # render the rows present, run nothing
+    out: Path = Path("runs/ablation")  # the rows' evaluation folders
+    report: Path = Path("benchmarks/results/ablation.md")  # the report
+    figure: Path = Path("docs/images/ablation.png")  # the figure of the differences
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=["MPPI", "HOLO-MPPI"], choices=list(METHOD_SLUGS))
-    parser.add_argument("--rows", nargs="+", default=None, choices=list(rows()),
-                        help="the rows to run (default: all); the report renders every row present")
-    parser.add_argument("--prior", nargs="+", default=["models/prior_dagger.zip"])
-    parser.add_argument("--world-model", default="models/world_model.pt")
-    parser.add_argument("--episodes", type=int, default=100, help="per scenario")
-    parser.add_argument("--seed", type=int, default=200_000)
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--negligible", type=float, default=0.5, help="[points] the rule's mean loss of success")
-    parser.add_argument("--worse", type=float, default=0.1, help="the rule's relative rise of effort or comfort")
-    parser.add_argument("--report-only", action="store_true", help="render the rows present, run nothing")
-    parser.add_argument("--out", type=Path, default=Path("runs/ablation"))
-    parser.add_argument("--report", type=Path, default=Path("benchmarks/results/ablation.md"))
-    parser.add_argument("--figure", type=Path, default=Path("docs/images/ablation.png"))
-    args = parser.parse_args(argv)
+    args, _ = parse_config(AblationOptions, argv, __doc__)
     if not args.report_only:
         for suffix in args.rows or list(rows()):
             for method in args.methods:

@@ -38,7 +38,6 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy is imported
 
-import argparse
 import copy
 import datetime
 import platform
@@ -57,6 +56,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from agents.cli import option, parse_config
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 
 DEFAULT_OUT = REPO_ROOT / "benchmarks" / "results" / "env_speed.md"
@@ -301,21 +301,22 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str]) ->
 
 
 # ---------------------------------------------------------------------------------------- main
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.env_speed", description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=2000, help="timed steps per repeat for our envs")
-    parser.add_argument("--stock-steps", type=int, default=300, help="timed steps per repeat for stock envs")
-    parser.add_argument("--repeats", type=int, default=5, help="timed repeats per env (median reported)")
-    parser.add_argument("--warmup", type=int, default=20, help="untimed steps before the first repeat")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--cpu", type=int, default=None,
-                        help="core to pin the process to (default: the first core it may run on)")
-    parser.add_argument("--no-stock", action="store_true", help="time our envs only")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="markdown report to write (default: %(default)s)")
-    args = parser.parse_args(argv)
-    if min(args.steps, args.stock_steps, args.repeats) < 1 or args.warmup < 0:
-        parser.error("--steps, --stock-steps and --repeats must be >= 1, --warmup >= 0")
-    return args
+@dataclass(frozen=True)
+class EnvSpeedOptions:
+    """The command line of ``benchmarks.env_speed``."""
+
+    steps: int = option(2000, low=1, high=10**7)  # timed steps per repeat for our envs
+    stock_steps: int = option(300, low=1, high=10**7)  # timed steps per repeat for stock envs
+    repeats: int = option(5, low=1, high=10**4)  # timed repeats per env (median reported)
+    warmup: int = option(20, low=0, high=10**7)  # untimed steps before the first repeat
+    seed: int = 0  # the seed of every env's reset
+    cpu: int | None = None  # core to pin the process to (default: the first core it may run on)
+    no_stock: bool = False  # time our envs only
+    out: Path = DEFAULT_OUT  # markdown report to write
+
+
+def parse_args(argv: Sequence[str] | None = None) -> EnvSpeedOptions:
+    return parse_config(EnvSpeedOptions, argv, __doc__, prog="python -m benchmarks.env_speed")[0]
 
 
 def main(argv: Sequence[str] | None = None) -> None:

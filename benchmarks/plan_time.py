@@ -33,12 +33,12 @@ over the scenarios; a tool stays in the planner only for the gain measured here.
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -47,6 +47,7 @@ import torch
 from tqdm import tqdm
 
 import holo_env
+from agents.cli import option, parse_config
 from agents.planning.driving_cost import DrivingCost, DrivingCostConfig, terminal_cost
 from agents.planning.mppi import MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, planning_reach
@@ -335,20 +336,24 @@ def render(results: dict[str, dict[str, tuple[float, float]]], header: list[str]
     return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class PlanTimeOptions:
+    """The command line of ``benchmarks.plan_time``."""
+
+    calls: int = option(50, low=1, high=10**6)  # timed calls per planner and scenario
+    warmup: int = option(5, low=0, high=10**6)  # untimed calls before them
+    seed: int = option(0, low=0, high=2**31)  # the episode seed of each scenario's problem
+    cpu: int | None = None  # core to pin to (default: the lowest allowed)
+    out: Path = REPO_ROOT / "benchmarks/results/table3.md"  # the report
+    prior: str = "models/prior_dagger.zip"  # high-level prior (Prior, HOLO-MPPI)
+    sac: str = "models/sac.zip"  # low-level SAC (SAC, SAC+MPPI)
+    world_model: str = "models/world_model.pt"  # image residual (the +MPPI methods)
+    no_steps: bool = False  # skip the per-method step and tools tables
+    device: str = "cpu"  # torch device of the MPPI-call table (both planners); cuda runs our torch path
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--calls", type=int, default=50)
-    parser.add_argument("--warmup", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--cpu", type=int, default=None, help="core to pin to (default: the lowest allowed)")
-    parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks/results/table3.md")
-    parser.add_argument("--prior", default="models/prior_dagger.zip", help="high-level prior (Prior, HOLO-MPPI)")
-    parser.add_argument("--sac", default="models/sac.zip", help="low-level SAC (SAC, SAC+MPPI)")
-    parser.add_argument("--world-model", default="models/world_model.pt", help="image residual (the +MPPI methods)")
-    parser.add_argument("--no-steps", action="store_true", help="skip the per-method step and tools tables")
-    parser.add_argument("--device", default="cpu",
-                        help="torch device of the MPPI-call table (both planners); cuda runs our torch path")
-    args = parser.parse_args(argv)
+    args, _ = parse_config(PlanTimeOptions, argv, __doc__)
     core = pin_to_one_core(args.cpu)
     torch.set_num_threads(1)
     models, model_paths = ({}, {}) if args.no_steps else load_step_models(args)

@@ -13,17 +13,18 @@ at 200000, the held-out checks at 100000, 400000 and 500000 (``docs/experiments.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import holo_env
+from agents.cli import option, parse_config
 from benchmarks.episodes import episode_seed
 from benchmarks.failures import collision_kind, timeout_kind
 
@@ -215,26 +216,30 @@ def plot_types(path: Path, seed: int = 0, env_ids: Sequence[str] = TYPE_IDS, vie
     fig.savefig(path, dpi=80)
 
 
+@dataclass(frozen=True)
+class UnseenOptions:
+    """The command line of ``benchmarks.unseen``."""
+
+    methods: tuple[str, ...] = option(("Expert",), nargs="+")  # the methods to drive (benchmarks.evaluate's)
+    env_ids: tuple[str, ...] = option(TYPE_IDS, nargs="+")  # registered IDs to drive
+    episodes: int = option(50, low=1, high=1000)  # per env ID
+    seed: int = option(UNSEEN_SEED, low=0, high=2**31)  # base seed (episode_seed)
+    traffic_profile: str | None = option(None, choices=holo_env.TRAFFIC_PROFILES)  # the env's traffic (default: its default)
+    simulation_frequency: float | None = None  # [Hz] the env's simulation rate (default: EnvConfig's)
+    prior: tuple[str, ...] = ()  # prior model(s) (Prior, HOLO-MPPI)
+    sac: tuple[str, ...] = ()  # SAC model(s) (SAC, SAC+MPPI)
+    world_model: str = ""  # HOLO-MPPI's world model (default: the shift map alone)
+    setup: str | None = None  # planner setup of the MPPI methods (agents.planning.setup; default: its default)
+    out: Path | None = None  # write one JSON record per episode here
+    quiet: bool = False  # no line per episode on stderr
+    tabulate: tuple[Path, ...] | None = option(None, nargs="+", metavar="JSONL")
+    """only table the records of earlier --out files: the zero-shot table, the paired HOLO-MPPI - MPPI per
+    setup (benchmarks.compare) and each method's failure tally"""
+    figure: Path | None = None  # only draw the types (docs/images/unseen_scenarios.png), reset with --seed
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=["Expert"])
-    parser.add_argument("--env-ids", nargs="+", default=list(TYPE_IDS), help="registered IDs to drive")
-    parser.add_argument("--episodes", type=int, default=50, help="per env ID")
-    parser.add_argument("--seed", type=int, default=UNSEEN_SEED, help="base seed (episode_seed)")
-    parser.add_argument("--traffic-profile", dest="traffic_profile", choices=holo_env.TRAFFIC_PROFILES, default=None)
-    parser.add_argument("--simulation-frequency", dest="simulation_frequency", type=float, default=None)
-    parser.add_argument("--prior", nargs="*", default="", help="prior model(s) (Prior, HOLO-MPPI)")
-    parser.add_argument("--sac", nargs="*", default="", help="SAC model(s) (SAC, SAC+MPPI)")
-    parser.add_argument("--world-model", dest="world_model", default="")
-    parser.add_argument("--setup", default=None, help="planner setup of the MPPI methods (agents.planning.setup)")
-    parser.add_argument("--out", type=Path, default=None, help="write one JSON record per episode here")
-    parser.add_argument("--quiet", action="store_true", help="no line per episode on stderr")
-    parser.add_argument("--tabulate", nargs="+", type=Path, default=None, metavar="JSONL",
-                        help="only table the records of earlier --out files: the zero-shot table, the paired "
-                             "HOLO-MPPI - MPPI per setup (benchmarks.compare) and each method's failure tally")
-    parser.add_argument("--figure", type=Path, default=None,
-                        help="only draw the types (docs/images/unseen_scenarios.png), reset with --seed")
-    args = parser.parse_args(argv)
+    args, _ = parse_config(UnseenOptions, argv, __doc__)
     if args.tabulate:
         print(tabulate([json.loads(line) for path in args.tabulate for line in path.read_text().splitlines()
                         if line.strip()]))
@@ -251,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     from agents.provenance import command_line, cpu_model, git_commit
     from benchmarks.episodes import load_models
 
-    args.setup = args.setup or DEFAULT_SETUP
+    args = replace(args, setup=args.setup or DEFAULT_SETUP)
     models = load_models(args)
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     commit = git_commit()  # before the run: what it ran, even if the tree moves on meanwhile
