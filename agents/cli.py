@@ -196,6 +196,7 @@ def add_config_options(parser: argparse.ArgumentParser, defaults, skip: tuple[st
         kwargs = _argument_kwargs(cls, f.name, typing.get_type_hints(cls)[f.name], cli)
         kwargs["help"] = doc.replace("%", "%%")  # % is argparse's
         if cli.get("positional"):
+            kwargs["metavar"] = cli.get("metavar", dest.upper())
             parser.add_argument(dest, **({} if value is dataclasses.MISSING else {"default": value}), **kwargs)
         elif value is dataclasses.MISSING:
             parser.add_argument(_option_name(dest), dest=dest, required=True, **kwargs)

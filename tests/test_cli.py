@@ -13,7 +13,8 @@ import pytest
 
 from agents.training import (sb3_trainer as training, train_bc, train_dagger, train_highway_dqn, train_prior, train_sac,
                              train_world_model)
-from agents.cli import add_config_options, command_line, config_from_options, field_docs, parse_bool
+from agents.cli import (add_config_options, command_line, config_from_options, field_docs, from_text, option,
+                        parse_bool, parse_config, to_text)
 from agents.networks.policy import NetworkConfig
 from agents.training.ship import reconstructed_command
 
@@ -163,6 +164,92 @@ def test_cli_command_line_round_trip(module, config):
     if module in ("agents.training.train_prior", "agents.training.train_sac"):
         args["algorithm"] = config.algorithm
     assert config_from_options(type(config), args) == config
+
+
+# every benchmark CLI: its parser from its options dataclass (figures: one per subcommand)
+BENCHMARKS = {"evaluate": "EvaluateOptions", "compare": "CompareOptions", "plan_time": "PlanTimeOptions",
+              "ablation": "AblationOptions", "unseen": "UnseenOptions", "stock_envs": "StockEnvsOptions",
+              "env_speed": "EnvSpeedOptions", "figures": "SuccessFigure", "figures.trajectories": "TrajectoriesFigure",
+              "figures.animation": "AnimationFigure"}
+
+
+def benchmark_parser(name: str) -> argparse.ArgumentParser:
+    import importlib
+
+    from agents.cli import make_parser
+
+    module = importlib.import_module(f"benchmarks.{name.partition('.')[0]}")
+    return make_parser(getattr(module, BENCHMARKS[name]), module.__doc__)
+
+
+@pytest.mark.parametrize("name", BENCHMARKS)
+def test_every_benchmark_option_has_a_description(name):
+    parser = benchmark_parser(name)
+    parser.format_help()  # (raises on an unescaped % in a doc)
+    undocumented = [action.dest for action in parser._actions
+                    if action.dest != "help" and not (action.help or "").split("(default:")[0].strip()]
+    assert not undocumented, f"benchmarks.{name}: {undocumented} have no description"
+
+
+@pytest.mark.parametrize("module", ["evaluate", "compare", "figures", "plan_time", "ablation", "unseen", "stock_envs",
+                                    "env_speed"])
+def test_benchmark_help_exits_cleanly(module, capsys):
+    import importlib
+
+    with pytest.raises(SystemExit) as exit_:
+        importlib.import_module(f"benchmarks.{module}").main(["--help"])
+    assert exit_.value.code == 0
+    assert "usage:" in capsys.readouterr().out
+
+
+@dataclass(frozen=True)
+class Ranged:
+    """The generator's extras: a positional tuple, optional values, a range, choices, a flag, an extended list."""
+
+    runs: tuple[str, ...] = option(positional=True, nargs="+")  # positional
+    episodes: int = option(10, low=1, high=100)  # a range
+    ratios: tuple[float, ...] = option((0.5,), low=0.0, high=1.0)  # a range of each element
+    cpu: int | None = None  # optional
+    method: str = option("a", choices=("a", "b"))  # a choice
+    sweep: bool = False  # a flag
+    set: tuple[str, ...] = option((), extend=True, nargs="+")  # repeated: appended
+
+
+def test_positional_optional_range_flag_and_extend():
+    options, _ = parse_config(Ranged, ["r1", "r2", "--cpu", "3", "--sweep", "--set", "a=1", "--set", "b=2"])
+    assert options == Ranged(runs=("r1", "r2"), cpu=3, sweep=True, set=("a=1", "b=2"))
+    assert parse_config(Ranged, ["r", "--cpu", "none", "--sweep", "false"])[0] == Ranged(runs=("r",))
+
+
+@pytest.mark.parametrize("argv, message", [(["r", "--episodes", "0"], "--episodes must be an integer in [1, 100], got 0"),
+                                           (["r", "--ratios", "0.5", "nan"], "--ratios must be a finite number in [0.0, 1.0], got nan"),
+                                           (["r", "--method", "c"], "invalid choice: 'c'"),
+                                           ([], "the following arguments are required: RUNS")])
+def test_a_value_out_of_its_range_is_a_usage_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        parse_config(Ranged, argv)
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("hint, text, value", [(int, "12", 12), (int, "1e3", 1000), (float, "0.25", 0.25),
+                                               (bool, "yes", True), (tuple[float, ...], "1,0.5 0.25", (1.0, 0.5, 0.25)),
+                                               (float | None, "none", None), (float | None, "2", 2.0), (str, "lanes", "lanes")])
+def test_one_word_values_as_the_setup_overrides_read_them(hint, text, value):
+    assert from_text(hint, text) == value
+    assert from_text(hint, to_text(value)) == value
+
+
+def test_the_evaluate_set_option_is_read_by_the_setups_fields():
+    from agents.planning.setup import OURS, resolve_setup
+    from benchmarks.evaluate import build_parser
+
+    args = build_parser().parse_args(["--set", "mppi.horizon=12", "--set", "g_max_speedup=none", "cost.w_goal_lane=2"])
+    setup = resolve_setup(args.setup, args.set)
+    assert (setup.mppi.horizon, setup.g_max_speedup, setup.cost.w_goal_lane) == (12, None, 2.0)
+    assert setup.mppi.samples == OURS.mppi.samples
+    with pytest.raises(ValueError, match="mppi.horizon takes an integer|horizon"):
+        resolve_setup("ours", ["mppi.horizon=1.5"])
 
 
 RECORDS = sorted((Path(__file__).parents[1] / "models").glob("*.json"))
