@@ -1,34 +1,19 @@
 """Planning time of one MPPI call, ours vs. pytorch-mppi on the same problem: ``python -m benchmarks.plan_time``.
 
-Problem, per scenario: the state of a seeded episode, its real lane graph and goal, and exactly
-10 neighbours (the nearest ones of the episode, topped up with vehicles parked on lanes within
-40 m when the episode has fewer), K = 1000 samples, H = 8, the paper's cost and hyperparameters.
-One call of ours is what ``agents.planning.mppi_policy.MPPIRefiner`` does each step: build the driving
-cost of the state (local lane graph, neighbour predictions) and run ``MPPI.solve``; "ours" is the
-default compiled path (``agents.planning.compiled_cost``), "ours (torch)" the torch reference
-``DrivingCost`` (``compiled=False``), which is also the path of ``--device cuda``.
+Problem, per scenario: the state of a seeded episode, its lane graph and goal, exactly 10 neighbours
+(the nearest, topped up with cars parked on lanes within 40 m), K = 1000 samples, H = 8, the paper's
+cost. One call of ours is what ``MPPIRefiner`` does each step (build the driving cost, ``MPPI.solve``):
+"ours" the compiled path (``agents.planning.compiled_cost``), "ours (torch)" the torch ``DrivingCost``
+(also the path of ``--device cuda``). The reference, ``pytorch-mppi`` (a benchmark-only dependency),
+runs the same dynamics, stage and terminal terms through ``step_dependent_dynamics``; it has no
+per-sample early termination, so it does slightly less work. All on one thread pinned to one core,
+interleaved call by call; median and 90th percentile over ``--calls`` calls after a warm-up.
 
-Reference: the ``pytorch-mppi`` package (benchmark-only dependency) with the same dynamics
-(``bicycle_step``), the same stage terms per step (``DrivingCost.step_terms``: speed, controls,
-lateral offset, off-road, SAT collision) and the same terminal cost, through its
-``step_dependent_dynamics`` interface, and ``command()``. It has no per-sample early termination,
-so it does slightly less work than ours. Its timed call includes building the cost too.
-
-Both run on one thread (``torch.set_num_threads(1)``) pinned to one core, interleaved call by
-call in this process; figures are the median and 90th percentile over ``--calls`` calls after a
-warm-up.
-
-Second table, the paper's Table III: one whole control step (observation in, control out) of
-every method on the same problems, interleaved: SAC and Prior (the network, plus ``g`` for the
-prior), MPPI, SAC + MPPI and HOLO-MPPI (``agents.holo_mppi.HoloMPPI``: the prior rolled out H
-steps through the world model, then MPPI) with the default planner setup, ``"ours"`` (its extra
-samples and lane-graph predictions included), again with the paper's setup (", paper setup"), and each
-on its reference path (torch cost, TorchScript networks, batched ``g``, "ours": "(reference)").
-The first table's MPPI call stays the paper's. Median +- std over all scenarios' calls, and
-the median per scenario. A method whose model file is missing is left out.
-
-Third table, the tools: each fast path against the path it replaces, one call at a time, pooled
-over the scenarios; a tool stays in the planner only for the gain measured here.
+Second table, the paper's Table III: one whole control step of every method on the same problems,
+with the default setup "ours", again with the paper's (", paper setup") and on each reference path
+("(reference)": torch cost, TorchScript networks, batched ``g``); a method whose model file is missing
+is left out. Third table: each fast path against the path it replaces (a tool stays only for the gain
+measured here).
 """
 
 from __future__ import annotations

@@ -1,17 +1,11 @@
 """The episodes of ``benchmarks.evaluate`` as Ray tasks: ``--backend ray [--address ADDR]``.
 
-One task per episode (``benchmarks.episodes.run_job``), so a cluster of any size stays busy and
-a lost worker costs one episode. The model files (every ``--prior``, ``--sac`` and
-``--world-model``, with the records ``agents.model_files.model_family`` reads beside them) are
-read once by the driver and put in Ray's object store once: a worker on another machine needs
-the installed package (``pip install -e ".[ray]"`` on every node), not the repo's files. Each
-worker process loads them once (cached by their digest) and runs its episodes exactly as a local
-worker does, so a Ray run and a local run of one command log the same records.
-
-Fault tolerance is Ray's: a task whose worker process dies is retried (``max_retries``) on
-another worker; the driver writes each record when its task returns, once, so an episode is
-neither lost nor logged twice. A driver that dies loses only the episodes in flight: the log
-is resumed like a local one.
+One task per episode (``benchmarks.episodes.run_job``): a cluster of any size stays busy and a lost
+worker costs one episode. The model files are read once by the driver and put in Ray's object store
+once, so a worker on another machine needs only the installed package (``pip install -e ".[ray]"``);
+each worker process loads them once (by their digest) and runs its episodes as a local worker does,
+so a Ray run and a local run of one command log the same records. A task whose worker dies is
+retried (``max_retries``); the driver writes each record once, when its task returns.
 """
 
 from __future__ import annotations

@@ -1,19 +1,13 @@
 """Our planner on highway-env's own envs: an SB3 DQN alone, refined by ``MPPIWrapper``, MPPI alone, our prior.
 
 ``python -m benchmarks.stock_envs --out runs/stock_bench --episodes 100 --workers 2`` plays, on each of
-``agents.training.train_highway_dqn.STOCK_ENVS`` (with its ``STOCK_OVERRIDES``), episodes of seeds
-``0..N-1`` for every method (paired: the same seeds, so the same initial traffic):
-
-- ``dqn``: ``models/dqn_<env>.zip`` (highway-env's documented SB3 recipe, ``train_highway_dqn``) on the
-  stock env, untouched;
-- ``dqn+mppi``: the same DQN's actions as the prior of ``wrappers.MPPIWrapper(env, action="high")``;
-- ``mppi``: vanilla MPPI, ``MPPIWrapper(env, action="none")``;
-- ``prior+mppi``: our DAgger prior (``models/prior_dagger.zip``, trained on our envs only) zero-shot, on
-  our observation drawn from the stock state, its meta-actions refined: ``MPPIWrapper(env, action="meta")``.
-
-Each episode is one line of ``<out>/episodes.jsonl`` (a killed run resumes where it stopped); ``--report
-PATH`` writes the tables: crash rate, mean speed, the env's own return and (intersection) arrival, the
-paired difference of the crash rate with its 95% CI, and the planner's time per control step.
+``agents.training.train_highway_dqn.STOCK_ENVS`` (with its ``STOCK_OVERRIDES``), the episodes of seeds
+``0..N-1`` for every method (``METHODS``, paired: the same seeds): ``dqn`` (``models/dqn_<env>.zip``,
+highway-env's SB3 recipe) untouched; ``dqn+mppi`` its actions as the prior of
+``MPPIWrapper(env, action="high")``; ``mppi`` vanilla MPPI (``action="none"``); ``prior+mppi`` our
+DAgger prior zero-shot on our observation drawn from the stock state (``action="meta"``). Each
+episode is a line of ``<out>/episodes.jsonl`` (resumed); ``--report PATH`` writes the tables: crash
+rate, mean speed, return, arrival, paired differences with 95% intervals, time per control step.
 """
 
 from __future__ import annotations

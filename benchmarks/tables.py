@@ -173,20 +173,13 @@ def best_bias(success: np.ndarray, strata: np.ndarray | None = None, resamples: 
     labels (the scenario) resampled within, as the design fixes the episodes per scenario; None:
     one stratum.
 
-    Method: ``resamples`` bootstrap draws of the episodes give the rates' noise ``e*`` (``(B, k)``,
-    each draw's rates minus the observed). A plain bootstrap (``mean max(rate + e*) - max rate``)
-    takes the observed spread between the settings as real, but it is partly noise, which makes
-    the best stand out and the bias look small: with six equal settings on 100 episodes at 70 %
-    it gives 2.3 points on average where the truth is 5.7. So the noise is added instead around
-    the rates shrunk toward their mean by the share of their spread (sum of squared deviations
-    from the mean) that the noise does not explain, ``max(0, 1 - E*[noise spread] / spread)``
-    (a method-of-moments empirical-Bayes estimate of the true spread). In simulation (six
-    settings, 100 episodes, 150-200 data sets per case) that gives 4.7-4.9 points on average where
-    the truth is 5.2-5.7 (equal settings, with or without correlation between them), 0.0 for 0.0
-    (one setting 30 points above the others), and 1-2 points too many when the settings truly
-    spread over 5-10 points, which 100 episodes cannot tell from noise: it errs toward a smaller
-    "best". One data set's estimate varies by about 1.3 points (sd). Fixed ``seed``: the same
-    records give the same table."""
+    Method: ``resamples`` bootstrap draws of the episodes give the rates' noise ``e*`` (``(B, k)``),
+    added around the rates shrunk toward their mean by the share of their spread (sum of squared
+    deviations) that the noise does not explain, ``max(0, 1 - E*[noise spread] / spread)`` (a
+    method-of-moments empirical-Bayes estimate of the true spread): a plain bootstrap takes the
+    noise in the spread for real and underestimates the bias (``TABLE_II_NOTE`` gives both in
+    simulation; further: 0.0 for 0.0 with one setting 30 points above the others, about 1.3 points
+    sd of one data set's estimate). Fixed ``seed``: the same records give the same table."""
     x = np.asarray(success, dtype=bool)
     n, k = x.shape
     if n == 0 or k < 2:
