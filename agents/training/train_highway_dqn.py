@@ -21,6 +21,7 @@ import re
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -29,6 +30,8 @@ import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import CheckpointCallback
 
+from agents import cli
+from agents.cli import option
 from agents.provenance import command_line, git_commit, package_version
 from agents.training.state_files import claim_folder, write_json_atomically
 
@@ -109,24 +112,26 @@ def train(args) -> Path:
     return final
 
 
+@dataclass(frozen=True)
+class HighwayDQNOptions:
+    """The command line of ``agents.training.train_highway_dqn``."""
+
+    env: str = option(doc=f"a highway-env ID, e.g. {', '.join(STOCK_ENVS)}")
+    out_dir: str = option()  # checkpoints, final_model.zip and record.json
+    steps: int = option(20_000, low=1, high=10**9)  # env steps (highway-env's README: 2e4)
+    seed: int = option(0, low=0, high=2**31)  # seed of the DQN (exploration, initial weights)
+    checkpoint_every: int = option(5_000, low=1, high=10**9)  # env steps between checkpoints
+    resume: bool = False  # continue from the last checkpoint of --out-dir
+    ship: str | None = option(None, metavar="NAME")  # copy the final model to models/NAME.zip, the record beside it
+    progress: bool = False  # a progress bar (tqdm)
+
+
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", required=True, help=f"a highway-env ID, e.g. {', '.join(STOCK_ENVS)}")
-    parser.add_argument("--out-dir", required=True, help="checkpoints, final_model.zip and record.json")
-    parser.add_argument("--steps", type=int, default=20_000, help="env steps (highway-env's README: 2e4)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the DQN (exploration, initial weights)")
-    parser.add_argument("--checkpoint-every", type=int, default=5_000, help="env steps between checkpoints")
-    parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint of --out-dir")
-    parser.add_argument("--ship", metavar="NAME", help="copy the final model to models/NAME.zip, the record beside it")
-    parser.add_argument("--progress", action="store_true", help="a progress bar (tqdm)")
-    return parser
+    return cli.make_parser(HighwayDQNOptions, __doc__)
 
 
 def main(argv=None) -> None:
-    parser = make_parser()
-    args = parser.parse_args(argv)
-    if args.steps <= 0 or args.checkpoint_every <= 0:
-        parser.error("--steps and --checkpoint-every must be positive")
+    args, _ = cli.parse_config(HighwayDQNOptions, argv, __doc__)
     Path(args.out_dir).mkdir(parents=True, exist_ok=True)
     with claim_folder(Path(args.out_dir), "--out-dir"):
         final = train(args)
