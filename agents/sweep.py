@@ -15,17 +15,18 @@ evaluation of each seed per scenario, its steps and its wall time.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import shlex
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from agents.cli import option, parse_config
 from agents.provenance import REPO_ROOT
 from holo_env import SCENARIOS
 
@@ -118,19 +119,23 @@ def summary(runs: dict[int, Path], status: dict[int, int]) -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class SweepOptions:
+    """The command line of ``agents.sweep``."""
+
+    algorithm: str = option(choices=list(MODULES))  # the trainer of every seed
+    seeds: tuple[int, ...] = option(nargs="+")  # one run per seed
+    out_dir: Path | None = None  # default: runs/sweep_<algorithm>
+    backend: str = option("local", choices=("local", "ray"))  # local: processes here; ray: tasks on a cluster
+    address: str | None = None  # --backend ray: the cluster to join (auto: this machine's)
+    jobs: int = option(2, low=1, high=4096)  # seeds at once (local; ray without --address: its CPUs)
+
+
 def main(argv=None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     options = argv[argv.index("--") + 1:] if "--" in argv else []
     own = argv[:argv.index("--")] if "--" in argv else argv
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     epilog="Options after -- go to every seed's training CLI.")
-    parser.add_argument("--algorithm", required=True, choices=list(MODULES))
-    parser.add_argument("--seeds", type=int, nargs="+", required=True)
-    parser.add_argument("--out-dir", type=Path, default=None, help="default: runs/sweep_<algorithm>")
-    parser.add_argument("--backend", choices=("local", "ray"), default="local")
-    parser.add_argument("--address", default=None, help="--backend ray: the cluster to join (auto: this machine's)")
-    parser.add_argument("--jobs", type=int, default=2, help="seeds at once (local; ray without --address: its CPUs)")
-    args = parser.parse_args(own)
+    args, parser = parse_config(SweepOptions, own, __doc__, epilog="Options after -- go to every seed's training CLI.")
     if len(set(args.seeds)) < len(args.seeds):
         parser.error("--seeds names a seed twice")
     if args.backend == "local" and args.address:

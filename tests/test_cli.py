@@ -166,38 +166,41 @@ def test_cli_command_line_round_trip(module, config):
     assert config_from_options(type(config), args) == config
 
 
-# every benchmark CLI: its parser from its options dataclass (figures: one per subcommand)
-BENCHMARKS = {"evaluate": "EvaluateOptions", "compare": "CompareOptions", "plan_time": "PlanTimeOptions",
-              "ablation": "AblationOptions", "unseen": "UnseenOptions", "stock_envs": "StockEnvsOptions",
-              "env_speed": "EnvSpeedOptions", "figures": "SuccessFigure", "figures.trajectories": "TrajectoriesFigure",
-              "figures.animation": "AnimationFigure"}
+# every other CLI: its parser from its options dataclass (benchmarks.figures: one per subcommand)
+OPTIONS = {"benchmarks.evaluate": "EvaluateOptions", "benchmarks.compare": "CompareOptions",
+           "benchmarks.plan_time": "PlanTimeOptions", "benchmarks.ablation": "AblationOptions",
+           "benchmarks.unseen": "UnseenOptions", "benchmarks.stock_envs": "StockEnvsOptions",
+           "benchmarks.env_speed": "EnvSpeedOptions", "benchmarks.figures": "SuccessFigure",
+           "benchmarks.figures:trajectories": "TrajectoriesFigure", "benchmarks.figures:animation": "AnimationFigure",
+           "agents.training.evaluate": "EvaluateModelOptions",
+           "agents.training.evaluate_world_model": "EvaluateWorldModelOptions", "agents.training.ship": "ShipOptions",
+           "agents.training.curves": "CurvesOptions", "agents.sweep": "SweepOptions"}
 
 
-def benchmark_parser(name: str) -> argparse.ArgumentParser:
+def options_parser_of(name: str) -> argparse.ArgumentParser:
     import importlib
 
     from agents.cli import make_parser
 
-    module = importlib.import_module(f"benchmarks.{name.partition('.')[0]}")
-    return make_parser(getattr(module, BENCHMARKS[name]), module.__doc__)
+    module = importlib.import_module(name.partition(":")[0])
+    return make_parser(getattr(module, OPTIONS[name]), module.__doc__)
 
 
-@pytest.mark.parametrize("name", BENCHMARKS)
-def test_every_benchmark_option_has_a_description(name):
-    parser = benchmark_parser(name)
+@pytest.mark.parametrize("name", OPTIONS)
+def test_every_option_of_the_other_clis_has_a_description(name):
+    parser = options_parser_of(name)
     parser.format_help()  # (raises on an unescaped % in a doc)
     undocumented = [action.dest for action in parser._actions
                     if action.dest != "help" and not (action.help or "").split("(default:")[0].strip()]
-    assert not undocumented, f"benchmarks.{name}: {undocumented} have no description"
+    assert not undocumented, f"{name}: {undocumented} have no description"
 
 
-@pytest.mark.parametrize("module", ["evaluate", "compare", "figures", "plan_time", "ablation", "unseen", "stock_envs",
-                                    "env_speed"])
-def test_benchmark_help_exits_cleanly(module, capsys):
+@pytest.mark.parametrize("module", dict.fromkeys(name.partition(":")[0] for name in OPTIONS))
+def test_the_other_clis_help_exits_cleanly(module, capsys):
     import importlib
 
     with pytest.raises(SystemExit) as exit_:
-        importlib.import_module(f"benchmarks.{module}").main(["--help"])
+        importlib.import_module(module).main(["--help"])
     assert exit_.value.code == 0
     assert "usage:" in capsys.readouterr().out
 

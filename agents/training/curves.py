@@ -13,17 +13,18 @@ itself, read as the first session. The sessions are merged in order into one ste
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import re
 import warnings
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 import holo_env
+from agents.cli import option, parse_config
 
 
 def session_rows(paths) -> list[tuple[float, float, int]]:
@@ -171,11 +172,16 @@ def plot_seed_curves(run_dirs: list[Path], out: Path) -> None:
     plt.close(fig)
 
 
+@dataclass(frozen=True)
+class CurvesOptions:
+    """The command line of ``agents.training.curves``."""
+
+    run_dirs: tuple[Path, ...] = option(positional=True, nargs="+")  # one run, or several runs (seeds) to overlay
+    out: Path | None = None  # the figure (default, one run: <run>/learning_curves.png)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", type=Path, nargs="+", help="one run, or several runs (seeds) to overlay")
-    parser.add_argument("--out", type=Path, default=None)
-    args = parser.parse_args(argv)
+    args, parser = parse_config(CurvesOptions, argv, __doc__)
     if len(args.run_dirs) == 1:
         out = args.out or args.run_dirs[0] / "learning_curves.png"
         plot_learning_curves(args.run_dirs[0], out)

@@ -9,11 +9,11 @@ meets uniformly random and zero normalised controls ``[a, delta]``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shlex
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -21,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 import holo_env
+from agents.cli import option, parse_config
 from holo_env.meta_actions import MetaAction
 
 
@@ -74,17 +75,20 @@ def load_model(path: Path):
     raise SystemExit(f"{path}: expected an SB3 DQN or SAC model, its policy is from {module!r}")
 
 
+@dataclass(frozen=True)
+class EvaluateModelOptions:
+    """The command line of ``agents.training.evaluate``."""
+
+    model: Path = option()  # the trained model (an SB3 zip)
+    episodes: int = option(100, low=1, high=10**6)  # per scenario
+    seed: int = option(100_000, low=0, high=2**31)  # first episode seed (held out from training)
+    label: str = "trained prior"  # the model's row name, e.g. 'Prior (DQN)'
+    out: Path | None = None  # also write the table to this file
+    append: bool = False  # append to --out instead of replacing it
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=100_000, help="first episode seed (held out from training)")
-    parser.add_argument("--label", default="trained prior", help="the model's row name, e.g. 'Prior (DQN)'")
-    parser.add_argument("--out", type=Path, default=None, help="also write the table to this file")
-    parser.add_argument("--append", action="store_true", help="append to --out instead of replacing it")
-    args = parser.parse_args(argv)
-    if args.episodes < 1 or args.seed < 0:
-        parser.error(f"--episodes must be >= 1 and --seed >= 0, got --episodes {args.episodes} --seed {args.seed}")
+    args, _ = parse_config(EvaluateModelOptions, argv, __doc__)
     import torch
 
     torch.set_num_threads(1)

@@ -10,15 +10,15 @@ image). Reported: mean absolute pixel error (images in [0, 1]) per horizon and s
 
 from __future__ import annotations
 
-import argparse
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 import holo_env
+from agents.cli import option, parse_config
 from holo_env.config import TRAFFIC_PROFILES
 from agents.training.train_world_model import WorldModelTrainConfig, collect, planner_inputs, start_indices
 from agents.networks.world_model import ImageResidualNet, shift_image
@@ -100,6 +100,20 @@ def busiest_start(data: dict[str, np.ndarray], horizon: int = HORIZON) -> int:
     return int(starts[np.argmax(change)])
 
 
+@dataclass(frozen=True)
+class EvaluateWorldModelOptions:
+    """The command line of ``agents.training.evaluate_world_model``."""
+
+    model: Path = Path("models/world_model.pt")  # the world model's image residual
+    prior: str = "models/prior_bc.zip"  # the data policy, as in training (empty: the scripted goal search)
+    episodes: int = option(20, low=1, high=10**6)  # held-out episodes per scenario
+    seed: int = option(500_000, low=0, high=2**31)  # first data seed (training used 0..)
+    out: Path | None = None  # write the report (markdown) here
+    figure: Path | None = None  # save the roll-out figure here
+    traffic_profile: str | None = option(None, choices=TRAFFIC_PROFILES)
+    """the env's traffic (EnvConfig.traffic_profile; default: its default)"""
+
+
 def main(argv=None) -> None:
     import datetime
     import shlex
@@ -107,19 +121,7 @@ def main(argv=None) -> None:
 
     from agents.provenance import cpu_model, git_commit
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", type=Path, default=Path("models/world_model.pt"))
-    parser.add_argument("--prior", default="models/prior_bc.zip",
-                        help="the data policy, as in training (empty: the scripted goal search)")
-    parser.add_argument("--episodes", type=int, default=20, help="held-out episodes per scenario")
-    parser.add_argument("--seed", type=int, default=500_000, help="first data seed (training used 0..)")
-    parser.add_argument("--out", type=Path, default=None, help="write the report (markdown) here")
-    parser.add_argument("--figure", type=Path, default=None, help="save the roll-out figure here")
-    parser.add_argument("--traffic-profile", choices=TRAFFIC_PROFILES, default=None,
-                        help="the env's traffic (EnvConfig.traffic_profile; default: its default)")
-    args = parser.parse_args(argv)
-    if args.episodes < 1 or args.seed < 0:
-        parser.error(f"--episodes must be >= 1 and --seed >= 0, got --episodes {args.episodes} --seed {args.seed}")
+    args, parser = parse_config(EvaluateWorldModelOptions, argv, __doc__)
     torch.set_num_threads(1)
     from agents.model_files import ModelError, load_world_model
 

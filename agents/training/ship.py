@@ -9,12 +9,13 @@ its steps being gradient updates.
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import json
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
+from agents.cli import option, parse_config
 from agents.training.train_world_model import WorldModelTrainConfig, command_line as world_model_command
 from agents.cli import command_line
 from agents.training.runs import read_status, session_row
@@ -50,12 +51,17 @@ def training_sessions(run_dir: Path) -> list[dict]:
     return sessions
 
 
+@dataclass(frozen=True)
+class ShipOptions:
+    """The command line of ``agents.training.ship``."""
+
+    run_dir: Path = option(positional=True)  # the run's --out-dir
+    name: str = option()  # the shipped files' name: models/<name>.zip (or .pt) and .json
+    models_dir: Path = Path("models")  # where to ship to
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path)
-    parser.add_argument("--name", required=True)
-    parser.add_argument("--models-dir", type=Path, default=Path("models"))
-    args = parser.parse_args(argv)
+    args, _ = parse_config(ShipOptions, argv, __doc__)
     if (args.run_dir / "world_model.pt").exists():
         return ship_world_model(args)
     found = latest_checkpoint(args.run_dir)
