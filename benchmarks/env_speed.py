@@ -10,16 +10,21 @@ is the median of the repeats (the machine is noisy).
 
 Envs:
 
-1. ours: ``holo/{Straight,Merge,Roundabout,Intersection}-v0`` with the full ``Dict`` observation
-   (kinematics 10x7, 1x80x80 uint8 bird's-eye image, goal) and the ``Box(2)`` ``[a, delta]`` action.
-   One env step holds the action for 0.2 s over ``EnvConfig.simulation_frequency / policy_frequency``
-   substeps of ego and traffic (15 Hz: 3, as highway-env's own default).
+1. ours: every scenario type (the four and the held-out three) on both traffic profiles, with the
+   full ``Dict`` observation (kinematics 10x7, 1x80x80 uint8 bird's-eye image, goal) and the
+   ``Box(2)`` ``[a, delta]`` action. One env step holds the action for 0.2 s over
+   ``EnvConfig.simulation_frequency / policy_frequency`` substeps of ego and traffic (15 Hz: 3, as
+   highway-env's own default).
 2. stock highway-env ``highway-fast-v0``, ``merge-v0``, ``roundabout-v0``, ``intersection-v0``
    configured as close to ours as it allows: ``TupleObservation`` of ``Kinematics`` (its defaults) and
    an 80x80 ``GrayscaleObservation`` (stack 1, ITU-R 601 weights; it renders with pygame),
    ``ContinuousAction``, ``policy_frequency`` 5. ``simulation_frequency`` is left at each env's
    default (15 Hz, but 5 Hz for ``highway-fast-v0``), so one env step is 3 simulator sub-steps
    (1 for ``highway-fast-v0``); the table lists it.
+
+Also: the traffic sub-step alone at 10-80 vehicles on the Straight (``--vehicles``: its cost per
+vehicle, which a leader search of O(N) per vehicle would grow with N), and SB3's ``SubprocVecEnv``
+against ``DummyVecEnv`` on the multi-scenario envs (``--vector-envs`` processes, unpinned).
 
 The process is pinned to one core (``--cpu``) and BLAS/OpenMP/torch are limited to one thread
 (``torch.set_num_threads(1)`` is called if anything imported torch; neither ``holo_env`` nor this
@@ -40,6 +45,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import copy
 import datetime
+import math
 import platform
 import shlex
 import statistics
@@ -48,7 +54,7 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -60,16 +66,12 @@ from agents.cli import option, parse_config
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
 
 DEFAULT_OUT = REPO_ROOT / "benchmarks" / "results" / "env_speed.md"
-REQUIRED_STEPS_PER_S = 300.0  # in every scenario, one core
-GOAL_MEAN_STEPS_PER_S = 1000.0  # averaged over the four scenarios
-
-# (scenario, our env id, the stock highway-env env it is compared with)
-PAIRS: tuple[tuple[str, str, str], ...] = (
-    ("straight", "holo/Straight-v0", "highway-fast-v0"),
-    ("merge", "holo/Merge-v0", "merge-v0"),
-    ("roundabout", "holo/Roundabout-v0", "roundabout-v0"),
-    ("intersection", "holo/Intersection-v0", "intersection-v0"),
-)
+PROFILES = ("default", "paper")
+GOAL_PAPER_STEPS_PER_S = 600.0  # in every scenario of the paper profile, one core
+GOAL_DEFAULT_MEAN_STEPS_PER_S = 1000.0  # averaged over the scenarios of the default profile
+# the stock highway-env env each of our scenarios is compared with
+STOCK = {"straight": "highway-fast-v0", "merge": "merge-v0", "roundabout": "roundabout-v0",
+         "intersection": "intersection-v0"}
 
 STOCK_CONFIG: dict[str, Any] = {
     "observation": {
@@ -112,8 +114,8 @@ def patch_stock_lane_change_reward() -> None:
         cls._rewards = _rewards  # type: ignore[method-assign]
 
 
-def make_ours(env_id: str) -> gym.Env:
-    return gym.make(env_id)
+def make_ours(env_id: str, profile: str = "default") -> gym.Env:
+    return gym.make(env_id, traffic_profile=profile)
 
 
 def make_stock(env_id: str) -> gym.Env:
@@ -147,6 +149,7 @@ class Result:
     env_id: str
     sim: str
     steps: int
+    profile: str = "stock"
     rates: list[float] = field(default_factory=list)
     reset_seconds: float = 0.0
     total_seconds: float = 0.0
@@ -175,13 +178,13 @@ def end_reason(info: dict[str, Any], truncated: bool) -> str:
     return "truncated" if truncated else "terminated"
 
 
-def time_env(label: str, env_id: str, make: Callable[[str], gym.Env], image_of: Callable[[Any], np.ndarray],
-             steps: int, repeats: int, warmup: int, seed: int, bar: tqdm) -> Result:
+def time_env(label: str, env_id: str, make: Callable[[], gym.Env], image_of: Callable[[Any], np.ndarray],
+             steps: int, repeats: int, warmup: int, seed: int, bar: tqdm, profile: str = "stock") -> Result:
     """Warm up, then time ``repeats`` loops of ``steps`` random-action steps (resets included)."""
-    env = make(env_id)
+    env = make()
     env.action_space.seed(seed)
     obs, _ = env.reset(seed=seed)
-    result = Result(label, env_id, simulation_substeps(env), steps)
+    result = Result(label, env_id, simulation_substeps(env), steps, profile)
     images = [image_of(obs)]
     episode_length = 0
 
@@ -220,6 +223,64 @@ def time_env(label: str, env_id: str, make: Callable[[str], gym.Env], image_of: 
     return result
 
 
+def time_traffic(count: int, substeps: int, repeats: int, seed: int) -> tuple[float, float]:
+    """Traffic sub-steps per second (median of ``repeats``) of ``count`` vehicles on the 4-lane
+    Straight (paper profile, no inflow), spread evenly over its first 230 m, and their mean count
+    (vehicles leave at the road's end). The ego is taken off the road: only traffic is timed."""
+    from holo_env.traffic import add_vehicle
+
+    from holo_env.traffic import PaperTraffic
+
+    no_inflow = replace(PaperTraffic(), straight=replace(PaperTraffic().straight, inflow_rate=0.0))
+    env = gym.make("holo/Straight-PaperTraffic-v0", paper_traffic=no_inflow)
+    env.reset(seed=seed)
+    while len(env.unwrapped.road.lane_graph.lane_ids) < 4:  # the widest layout, for room
+        seed += 1
+        env.reset(seed=seed)
+    u = env.unwrapped
+    road, rng, behaviour = u.road, np.random.default_rng(seed), u.config.paper_traffic.straight.behaviour
+    road.vehicles = []
+    for i in range(count):
+        lane_index = road.lane_graph.lane_ids[i % 4]
+        lane = road.network.get_lane(lane_index)
+        s = 230.0 * (i // 4 + 0.5 * (i % 2)) / -(-count // 4)
+        add_vehicle(road, rng, lane_index, lane, lane.position(s, 0.0), lane.heading_at(s), behaviour, (0.6, 1.0))
+    start_state = copy.deepcopy(road.vehicles, memo={id(road): road})
+    rates, counts, dt = [], [], u.config.simulation_dt
+    for _ in range(repeats):
+        road.vehicles = copy.deepcopy(start_state, memo={id(road): road})
+        start = time.perf_counter()
+        for _ in range(substeps):
+            road.act()
+            road.step(dt)
+            counts.append(len(road.vehicles))
+        rates.append(substeps / (time.perf_counter() - start))
+    env.close()
+    return statistics.median(rates), float(np.mean(counts))
+
+
+def time_vector(env_id: str, n_envs: int, steps: int, seed: int) -> tuple[float, float]:
+    """Env steps per second of SB3's ``DummyVecEnv`` (1 env) and ``SubprocVecEnv`` (``n_envs``
+    processes) on ``env_id``, random actions, auto-reset: the rate a vectorised rollout collects."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    rates = []
+    for n, vec_cls in ((1, DummyVecEnv), (n_envs, SubprocVecEnv)):
+        vec = make_vec_env(env_id, n_envs=n, seed=seed, vec_env_cls=vec_cls)
+        vec.action_space.seed(seed)
+        vec.reset()
+        actions = [np.stack([vec.action_space.sample() for _ in range(n)]) for _ in range(steps)]
+        for a in actions[:20]:  # warm-up (the processes' imports)
+            vec.step(a)
+        start = time.perf_counter()
+        for a in actions:
+            vec.step(a)
+        rates.append(n * steps / (time.perf_counter() - start))
+        vec.close()
+    return rates[0], rates[1]
+
+
 # ---------------------------------------------------------------------------------------- report
 def machine_info(cpu: int | None) -> list[str]:
     import pygame
@@ -250,39 +311,54 @@ def episodes_text(result: Result) -> str:
     return f"{len(result.episode_lengths)}, mean len {np.mean(result.episode_lengths):.1f} ({reasons})"
 
 
-def render_report(ours: list[Result], stock: list[Result], header: list[str]) -> str:
+def render_report(ours: list[Result], stock: list[Result], header: list[str], traffic: list[tuple[int, float, float]],
+                  vector: list[tuple[str, float, float]], vector_envs: int) -> str:
     lines = ["# Env speed: holo_env vs. stock highway-env (one core, random actions)", ""]
     lines += [f"- {item}" for item in header]
-    lines += ["", "Targets: **required** >= 300 steps/s in every scenario on one core; "
-              "**goal** 1,000 steps/s averaged over the four scenarios.", ""]
-
+    lines += ["", f"Goals: >= {GOAL_PAPER_STEPS_PER_S:.0f} steps/s in every scenario on the paper profile, "
+              f">= {GOAL_DEFAULT_MEAN_STEPS_PER_S:,.0f} steps/s mean on the default profile, one core.", ""]
     lines += ["## Per env", "",
-              "| scenario | env | sim Hz / sub-steps | steps x repeats | steps/s (median) | min - max "
+              "| scenario | profile | env | sim Hz / sub-steps | steps x repeats | steps/s (median) | min - max "
               "| resets: share of time (ms each) | episodes ended | image non-zero (mean px) |",
-              "|---|---|---|---|---:|---:|---:|---|---|"]
+              "|---|---|---|---|---|---:|---:|---:|---|---|"]
     for r in ours + stock:
-        lines.append(f"| {r.label} | `{r.env_id}` | {r.sim} | {r.steps} x {len(r.rates)} | {r.median:.0f} "
+        lines.append(f"| {r.label} | {r.profile} | `{r.env_id}` | {r.sim} | {r.steps} x {len(r.rates)} | {r.median:.0f} "
                      f"| {min(r.rates):.0f} - {max(r.rates):.0f} | {reset_text(r)} "
                      f"| {episodes_text(r)} | {'yes' if r.image_nonzero else 'NO'} ({r.image_mean:.0f}) |")
 
-    lines += ["", "## Ours vs. stock", "",
-              "| scenario | ours steps/s | stock steps/s | ours / stock | ours >= 300 |",
-              "|---|---:|---:|---:|---|"]
     stock_by_label = {r.label: r for r in stock}
-    for r in ours:
-        s = stock_by_label.get(r.label)
-        stock_cells = f"{s.median:.0f} | {r.median / s.median:.1f}x" if s else "- | -"
-        lines.append(f"| {r.label} | {r.median:.0f} | {stock_cells} "
-                     f"| {'yes' if r.median >= REQUIRED_STEPS_PER_S else 'NO'} |")
-    mean = statistics.fmean(r.median for r in ours)
-    harmonic = statistics.harmonic_mean([r.median for r in ours])
-    lines += ["", f"Mean over the four scenarios (ours): **{mean:.0f} steps/s** (harmonic mean, i.e. equal "
-              f"steps per scenario: {harmonic:.0f})."]
-    required_met = all(r.median >= REQUIRED_STEPS_PER_S for r in ours)
-    lines += [f"- Required (>= {REQUIRED_STEPS_PER_S:.0f} steps/s in every scenario): "
-              f"**{'met' if required_met else 'NOT met'}**",
-              f"- Goal ({GOAL_MEAN_STEPS_PER_S:,.0f} steps/s mean): "
-              f"**{'met' if mean >= GOAL_MEAN_STEPS_PER_S else 'not met'}**"]
+    lines += ["", "## Ours vs. stock", "", "| scenario | " + " | ".join(f"{p} steps/s" for p in PROFILES)
+              + " | stock steps/s | " + " | ".join(f"{p} / stock" for p in PROFILES) + " |",
+              "|---|" + "---:|" * (2 * len(PROFILES) + 1)]
+    by_key = {(r.label, r.profile): r for r in ours}
+    for label in dict.fromkeys(r.label for r in ours):
+        rates = [by_key[(label, p)].median if (label, p) in by_key else math.nan for p in PROFILES]
+        s = stock_by_label.get(label)
+        ratios = [f"{rate / s.median:.1f}x" if s else "-" for rate in rates]
+        lines.append(f"| {label} | " + " | ".join(f"{rate:.0f}" for rate in rates)
+                     + f" | {f'{s.median:.0f}' if s else '-'} | " + " | ".join(ratios) + " |")
+    paper = [r.median for r in ours if r.profile == "paper"]
+    default = [r.median for r in ours if r.profile == "default"]
+    lines += [""]
+    if paper:
+        lines.append(f"- Paper profile, slowest scenario: **{min(paper):.0f} steps/s** (goal >= "
+                     f"{GOAL_PAPER_STEPS_PER_S:.0f} in every one: **{'met' if min(paper) >= GOAL_PAPER_STEPS_PER_S else 'not met'}**)")
+    if default:
+        mean = statistics.fmean(default)
+        lines.append(f"- Default profile, mean: **{mean:.0f} steps/s** (goal >= {GOAL_DEFAULT_MEAN_STEPS_PER_S:,.0f}: "
+                     f"**{'met' if mean >= GOAL_DEFAULT_MEAN_STEPS_PER_S else 'not met'}**)")
+    if traffic:
+        lines += ["", "## Traffic alone against its vehicle count", "",
+                  "The traffic sub-step (`FastRoad.act` + `FastRoad.step`, 1/15 s) of N vehicles on the 4-lane "
+                  "Straight of the paper profile (no inflow, no ego), spread evenly over its first 230 m; the "
+                  "mean count over the timed sub-steps (vehicles leave at the road's end).", "",
+                  "| vehicles | mean count | sub-steps/s (median) | µs per vehicle and sub-step |", "|---:|---:|---:|---:|"]
+        lines += [f"| {n} | {mean:.1f} | {rate:.0f} | {1e6 / rate / mean:.0f} |" for n, rate, mean in traffic]
+    if vector:
+        lines += ["", f"## Vectorised: SB3 `SubprocVecEnv` ({vector_envs} processes)", "",
+                  "Env steps per second summed over the envs (random actions, auto-reset), the process unpinned.", "",
+                  f"| env | `DummyVecEnv`, 1 env | `SubprocVecEnv`, {vector_envs} envs | ratio |", "|---|---:|---:|---:|"]
+        lines += [f"| `{env_id}` | {one:.0f} | {many:.0f} | {many / one:.2f}x |" for env_id, one, many in vector]
 
     lines += ["", "## Notes", "",
               "- Timed: N `env.step` calls with actions pre-drawn from `env.action_space.sample()`, plus an "
@@ -305,13 +381,18 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str]) ->
 class EnvSpeedOptions:
     """The command line of ``benchmarks.env_speed``."""
 
-    steps: int = option(2000, low=1, high=10**7)  # timed steps per repeat for our envs
+    steps: int = option(1000, low=1, high=10**7)  # timed steps per repeat for our envs
     stock_steps: int = option(300, low=1, high=10**7)  # timed steps per repeat for stock envs
     repeats: int = option(5, low=1, high=10**4)  # timed repeats per env (median reported)
     warmup: int = option(20, low=0, high=10**7)  # untimed steps before the first repeat
     seed: int = 0  # the seed of every env's reset
     cpu: int | None = None  # core to pin the process to (default: the first core it may run on)
     no_stock: bool = False  # time our envs only
+    profiles: tuple[str, ...] = option(PROFILES, choices=PROFILES)  # the traffic profiles of our envs
+    vehicles: tuple[int, ...] = option((10, 20, 40, 80), low=1, high=1000)  # traffic counts timed alone (none: skip)
+    traffic_substeps: int = option(45, low=1, high=10**6)  # timed traffic sub-steps per repeat (3 s at 15 Hz)
+    vector_envs: int = option(2, low=0, high=64)  # SubprocVecEnv processes (0: skip the vectorised rows)
+    vector_steps: int = option(300, low=1, high=10**7)  # timed vectorised steps
     out: Path = DEFAULT_OUT  # markdown report to write
 
 
@@ -342,19 +423,28 @@ def main(argv: Sequence[str] | None = None) -> None:
               f"Date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
               *machine_info(core)]
 
-    jobs = [(label, ours_id, True) for label, ours_id, _ in PAIRS]
+    jobs = [(label, env_id, profile) for profile in args.profiles for label, env_id in holo_env.SCENARIO_ENV_IDS.items()]
     if not args.no_stock:
-        jobs += [(label, stock_id, False) for label, _, stock_id in PAIRS]
+        jobs += [(label, stock_id, "stock") for label, stock_id in STOCK.items()]
     ours: list[Result] = []
     stock: list[Result] = []
     with tqdm(total=len(jobs) * args.repeats, desc="env speed", unit="repeat", file=sys.stderr) as bar:
-        for label, env_id, is_ours in jobs:
-            result = time_env(label, env_id, make_ours if is_ours else make_stock,
-                              image_ours if is_ours else image_stock, args.steps if is_ours else args.stock_steps,
-                              args.repeats, args.warmup, args.seed, bar)
-            (ours if is_ours else stock).append(result)
+        for label, env_id, profile in jobs:
+            if profile == "stock":
+                stock.append(time_env(label, env_id, lambda: make_stock(env_id), image_stock, args.stock_steps,
+                                      args.repeats, args.warmup, args.seed, bar))
+            else:
+                ours.append(time_env(label, env_id, lambda: make_ours(env_id, profile), image_ours, args.steps,
+                                     args.repeats, args.warmup, args.seed, bar, profile))
+    traffic = [(n, *time_traffic(n, args.traffic_substeps, args.repeats, args.seed)) for n in args.vehicles]
+    vector = []
+    if args.vector_envs:
+        if hasattr(os, "sched_setaffinity"):  # the vectorised runs use every core
+            os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        vector = [(env_id, *time_vector(env_id, args.vector_envs, args.vector_steps, args.seed))
+                  for env_id in ("holo/MultiScenario-v0", "holo/MultiScenario-PaperTraffic-v0")]
 
-    report = render_report(ours, stock, header)
+    report = render_report(ours, stock, header, traffic, vector, args.vector_envs)
     print(report)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report)
