@@ -21,6 +21,7 @@ vanilla MPPI against the paper's Table I (``studies/results/paper_traffic.md``).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 
@@ -518,7 +519,9 @@ def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times:
     width = max(len(c) for c in chains)
     lanes = np.array([c + [c[-1]] * (width - len(c)) for c in chains])  # (F, C)
     # where each lane of the chain starts along the route; inf pads chains that end early
-    offsets = np.array([np.r_[0.0, np.cumsum(graph.lengths[c[:-1]]), [np.inf] * (width - len(c))] for c in chains])
+    lengths = graph.lengths.tolist()
+    offsets = np.array([[0.0, *itertools.accumulate(lengths[j] for j in c[:-1])] + [math.inf] * (width - len(c))
+                        for c in chains])
     # highway-env's own longitudinal coordinate: equal to the polyline's for straight and circular lanes
     s0 = np.array([v.lane.local_coordinates(v.position)[0] for v in vehicles])
     speed = np.array([max(v.speed, 0.0) for v in vehicles]) if speeds is None else np.asarray(speeds, float)
