@@ -25,7 +25,7 @@ from agents.provenance import command_line, relative_path
 from agents.planning.setup import ALL, EXTENSIONS, LEFT_OUT, PAPER, with_extension, without
 from benchmarks import evaluate
 from benchmarks.compare import method_difference
-from benchmarks.records import DEFAULT_COST, read_log, read_sessions
+from benchmarks.records import DEFAULT_COST, read_log, read_sessions, write_report
 
 # the row folder of each extension (short, stable: folders of earlier runs keep their names)
 SLUGS = {"lane prediction": "lanes", "goal-lane term": "goal_lane", "road distance": "road_distance",
@@ -247,8 +247,7 @@ def main(argv=None) -> None:
     command = command_line("benchmarks.ablation", argv)
     text = render(args.out, args.methods, args.negligible, args.worse, command, args.episodes, args.seed,
                   tuple(args.prior))
-    args.report.parent.mkdir(parents=True, exist_ok=True)
-    args.report.write_text(text)
+    write_report(text, args.report, echo=False)
     plot(args.out, args.methods, args.figure)
     print(text)
 

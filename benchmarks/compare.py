@@ -28,7 +28,7 @@ import holo_env
 from agents.cli import make_parser, option
 from agents.provenance import command_line, relative_path
 from benchmarks.records import (DEFAULT_COST, at_cost, check_report, distinct_models, read_log, report_header,
-                               run_id)
+                               run_id, write_report)
 
 SCENARIO_ORDER = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the four, then the held-out types
 
@@ -246,10 +246,7 @@ def main(argv=None) -> None:
         header = report_header(run).replace("# Paired evaluation (the paper's Table I layout)", "").strip()
         report += ["", f"## Run {name}", "", header]
     text = "\n".join(report + ["", "## Comparison", "", table, footnote, ""])
-    if args.report:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(text)
-    print(text)
+    write_report(text, args.report)
 
 
 if __name__ == "__main__":

@@ -64,6 +64,7 @@ from tqdm import tqdm
 
 from agents.cli import option, parse_config
 from agents.provenance import REPO_ROOT, cpu_model, git_commit, package_version, pin_to_one_core
+from benchmarks.records import write_report
 
 DEFAULT_OUT = REPO_ROOT / "benchmarks" / "results" / "env_speed.md"
 PROFILES = ("default", "paper")
@@ -445,9 +446,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                   for env_id in ("holo/MultiScenario-v0", "holo/MultiScenario-PaperTraffic-v0")]
 
     report = render_report(ours, stock, header, traffic, vector, args.vector_envs)
-    print(report)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report)
+    write_report(report, args.out)
     print(f"wrote {args.out}", file=sys.stderr)
 
 

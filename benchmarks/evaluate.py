@@ -54,7 +54,7 @@ from benchmarks.figures import plot_success
 from benchmarks.ray_backend import run_on_ray  # imports Ray only when it runs (an optional extra)
 from benchmarks.records import (DEFAULT_COST, METHODS, MODEL_KIND, NO_COST, PAPER_METHODS, PLANNING_METHODS, SWEEP,
                                 check_report, distinct_models, done_jobs, read_log, record_session, repair_logs,
-                                report_header)
+                                report_header, write_report)
 from benchmarks.tables import (collapsed_priors, labelled, model_table, outcome_table, summarise, sweep_table,
                                timing_table, validation_success)
 
@@ -453,10 +453,7 @@ def run(parser: argparse.ArgumentParser, args, argv) -> None:
         (args.out / OPEN_SESSION).unlink(missing_ok=True)
     table = render_report(args.out, args.costs, args.collapse_ratio, args.validation_seed)
     (args.out / "table.md").write_text(table)
-    if args.report:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(table)
-    print(table)
+    write_report(table, args.report)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ from agents.planning.mppi import MPPIConfig
 from agents.planning.mppi_policy import MPPIRefiner, planning_reach
 from agents.planning.setup import PAPER
 from benchmarks.episodes import load_models, make_policy
+from benchmarks.records import write_report
 from agents.provenance import REPO_ROOT, command_line, cpu_model, git_commit, package_version, pin_to_one_core
 from holo_env.geometry import bicycle_step
 
@@ -355,9 +356,7 @@ def main(argv: Sequence[str] | None = None) -> None:
               f"pytorch-mppi {package_version('pytorch-mppi')}, Python {platform.python_version()}",
               f"{args.calls} timed calls per planner and scenario after {args.warmup} warm-up calls, interleaved"]
     report = render(results, header) + render_steps(step_times, model_paths) + render_tools(tool_times)
-    print(report)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report)
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":

@@ -163,6 +163,15 @@ def report_header(out: Path) -> str:
     return "\n".join(lines) + "\n\n"
 
 
+def write_report(text: str, path: Path | None, echo: bool = True) -> None:
+    """Print the report ``text`` (``echo``) and write it to ``path``, its folder made, when given."""
+    if echo:
+        print(text)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+
+
 def check_report(parser, path: Path | None) -> None:
     """A usage error now, before any episode runs, unless ``--report`` ``path`` is a file that can be
     written (its folder is made if missing)."""

@@ -10,7 +10,26 @@ import copy
 import json
 from pathlib import Path
 
-from agents.cli import value_at
+from agents.cli import add_config_options, config_or_usage_error, value_at
+
+
+def resumable_parser(defaults, resume_help: str, description: str = "", skip: tuple[str, ...] = ()) -> argparse.ArgumentParser:
+    """A trainer's command line: one option per field of the config ``defaults`` (``skip``: not
+    those), plus ``--resume`` (``resume_help``) and ``--overwrite``."""
+    parser = argparse.ArgumentParser(description=description)
+    add_config_options(parser, defaults, skip=skip)
+    add_resume_options(parser, resume_help)
+    return parser
+
+
+def parse_run(parser: argparse.ArgumentParser, config_cls: type, kind: str, argv=None, extra: tuple[str, ...] = (),
+              fixed: dict | None = None) -> tuple[object, bool, dict]:
+    """``(config, resume, {extra option: value})`` of a trainer's command line (``parse_resumable``;
+    ``extra``: its options that are no config field; ``fixed``: config fields the command cannot set)."""
+    options = parse_resumable(parser, argv, kind=kind)  # --resume: the run's own options unless given
+    resume, _ = options.pop("resume"), options.pop("overwrite")
+    others = {name: options.pop(name) for name in extra}
+    return config_or_usage_error(parser, config_cls, {**(fixed or {}), **options}), resume, others
 
 
 def add_resume_options(parser: argparse.ArgumentParser, resume_help: str) -> None:

@@ -37,8 +37,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import holo_env
-from agents.cli import add_config_options, config_or_usage_error
-from agents.training.resume import add_resume_options, parse_resumable
+from agents.training.resume import parse_run, resumable_parser
 from agents.networks.policy import NetworkConfig, policy_kwargs
 from agents.training.runs import (EVAL_COLUMNS, BufferTooLarge, NonFiniteTraining, append_session, check_network, initial_prior,
                                   non_finite, prior_network, read_status, run_errors_exit, trim_history, zip_problem)
@@ -585,19 +584,17 @@ def default_config(algorithm: str) -> TrainConfig:
 
 def make_parser(algorithm: str, description: str) -> argparse.ArgumentParser:
     """CLI: every ``TrainConfig`` field is an option (``--total-steps``, ``--n-envs``...)."""
-    parser = argparse.ArgumentParser(description=description)
-    add_config_options(parser, default_config(algorithm), skip=("algorithm",))
-    add_resume_options(parser, "continue from the last checkpoint in --out-dir")
+    parser = resumable_parser(default_config(algorithm), "continue from the last checkpoint in --out-dir", description,
+                              skip=("algorithm",))
     parser.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar (e.g. when logging to a file)")
     return parser
 
 
 def parse_config(algorithm: str, description: str, argv=None) -> tuple[TrainConfig, bool, bool]:
     """``(config, resume, progress_bar)`` from the command line (``make_parser``)."""
-    parser = make_parser(algorithm, description)
-    args = parse_resumable(parser, argv, kind=algorithm)  # --resume: the run's own options unless given
-    resume, no_bar, _ = args.pop("resume"), args.pop("no_progress_bar"), args.pop("overwrite")
-    return config_or_usage_error(parser, TrainConfig, {"algorithm": algorithm, **args}), resume, not no_bar
+    config, resume, others = parse_run(make_parser(algorithm, description), TrainConfig, algorithm, argv,
+                                       extra=("no_progress_bar",), fixed={"algorithm": algorithm})
+    return config, resume, not others["no_progress_bar"]
 
 
 def main(algorithm: str, description: str, argv=None) -> None:

@@ -57,8 +57,7 @@ from tqdm import tqdm
 
 import holo_env
 from agents.networks.policy import NetworkConfig
-from agents.cli import add_config_options, config_or_usage_error
-from agents.training.resume import add_resume_options, parse_resumable
+from agents.training.resume import parse_run, resumable_parser
 from agents.training.runs import NonFiniteTraining, run_errors_exit, zip_problem
 from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, remove_stale_temporaries, write_atomically,
                                          write_json_atomically)
@@ -407,19 +406,13 @@ def check_fit(model, fit: list[dict], iteration: int, run: DaggerRun) -> None:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_config_options(parser, DaggerConfig())
-    add_resume_options(parser, "continue after the last finished iteration")
-    return parser
+    return resumable_parser(DaggerConfig(), "continue after the last finished iteration", __doc__.splitlines()[0])
 
 
 def main(argv=None) -> None:
     from agents.model_files import model_errors_exit
 
-    parser = make_parser()
-    args = parse_resumable(parser, argv, kind="dagger")  # --resume: the run's own options unless given
-    resume, _ = args.pop("resume"), args.pop("overwrite")
-    config = config_or_usage_error(parser, DaggerConfig, args)
+    config, resume, _ = parse_run(make_parser(), DaggerConfig, "dagger", argv)
     with model_errors_exit(), run_errors_exit():  # a bad --init: a usage error naming it, not a traceback
         train(config, resume=resume, argv=argv)
 

@@ -334,25 +334,18 @@ def command_line(config: WorldModelTrainConfig) -> str:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    from agents.cli import add_config_options
-    from agents.training.resume import add_resume_options
+    from agents.training.resume import resumable_parser
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_config_options(parser, WorldModelTrainConfig())
-    add_resume_options(parser, "reuse the collected data and the last checkpoint")
-    return parser
+    return resumable_parser(WorldModelTrainConfig(), "reuse the collected data and the last checkpoint",
+                            __doc__.splitlines()[0])
 
 
 def main(argv=None) -> None:
     from agents.model_files import model_errors_exit
-    from agents.cli import config_or_usage_error
-    from agents.training.resume import parse_resumable
+    from agents.training.resume import parse_run
     from agents.training.runs import run_errors_exit
 
-    parser = make_parser()
-    args = parse_resumable(parser, argv, kind="world_model")  # --resume: the run's own options unless given
-    resume, _ = args.pop("resume"), args.pop("overwrite")
-    config = config_or_usage_error(parser, WorldModelTrainConfig, args)
+    config, resume, _ = parse_run(make_parser(), WorldModelTrainConfig, "world_model", argv)
     with model_errors_exit(), run_errors_exit():  # a bad --prior: one line naming it, not a traceback
         train(config, resume=resume)
 
