@@ -35,7 +35,7 @@ from holo_env.lane_graph import LaneGraph
 from holo_env.lane_table import LaneTable
 from holo_env.lanes import FastCircularLane, FastStraightLane
 from holo_env.neighbours import NeighbourIndex
-from holo_env.traffic_step import move, steer_and_accelerate, steering
+from holo_env.traffic_step import move, steer_and_accelerate
 from holo_env.validation import is_finite_real
 
 
@@ -370,18 +370,53 @@ class TrafficVehicle(IDMVehicle):
         self.cruise_speed = self.target_speed
 
     def steering_control(self, target_lane_index) -> float:
-        """highway-env's ``ControlledVehicle.steering_control``, by the road's batched controller."""
-        road = self.road
-        lanes = np.array([road.lane_graph.lane_number[target_lane_index]])
-        s, lateral = road.lane_table.coordinates(lanes, np.asarray(self.position, dtype=float)[None])
-        return float(steering([self], np.array([self.speed], dtype=float), np.array([self.heading], dtype=float),
-                              lanes, s, lateral, road.lane_table)[0])
+        """highway-env's ``ControlledVehicle.steering_control``, steps 1-4 unchanged, in scalar math
+        (its numpy calls on scalars were a tenth of the env step); ``traffic_step.steering`` is the
+        same for many vehicles at once."""
+        lane = self.road.network.get_lane(target_lane_index)
+        s, lateral = lane.local_coordinates(self.position)
+        heading_ahead = lane.heading_at(s + self.speed * self.TAU_PURSUIT)
+        speed = _not_zero(self.speed)
+        heading_command = math.asin(min(max(-self.KP_LATERAL * lateral / speed, -1.0), 1.0))
+        heading_ref = heading_ahead + min(max(heading_command, -math.pi / 4), math.pi / 4)
+        error = (heading_ref - self.heading + math.pi) % (2 * math.pi) - math.pi
+        slip = math.asin(min(max(self.LENGTH / 2 / speed * self.KP_HEADING * error, -1.0), 1.0))
+        steering = math.atan(2 * math.tan(slip))
+        return min(max(steering, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE)
+
+    def act(self, action=None) -> None:
+        """highway-env's ``IDMVehicle.act`` (MOBIL, then IDM on the current and the target lane),
+        with scalar clipping: at 15 Hz its ``np.clip`` calls on floats were a tenth of the env step."""
+        if self.crashed:
+            return
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        steering = self.steering_control(self.target_lane_index)
+        front, rear = self.road.neighbour_vehicles(self, self.lane_index)
+        acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+        if self.lane_index != self.target_lane_index:  # changing lane: mind both lanes
+            front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
+            acceleration = min(acceleration, self.acceleration(ego_vehicle=self, front_vehicle=front,
+                                                               rear_vehicle=rear))
+        self.action = {"steering": steering, "acceleration": min(max(float(acceleration), -self.ACC_MAX), self.ACC_MAX)}
 
     def step(self, dt: float) -> None:
-        """highway-env's ``IDMVehicle.step`` (bicycle model, crash braking), speeds kept >= 0, by the
-        road's batched ``move``. On a ``FastRoad`` stepping all its vehicles the lane search is left
-        to the road, which runs it for all of them at once."""
-        move([self], dt)
+        """highway-env's ``IDMVehicle.step`` / ``Vehicle.step`` (bicycle model, impacts, crash
+        braking) in scalar math, plus no reversing (``traffic_step.move`` is the same for many
+        vehicles at once). On a ``FastRoad`` stepping all its vehicles the lane search is the road's."""
+        self.timer += dt
+        self.clip_actions()
+        beta = math.atan(0.5 * math.tan(self.action["steering"]))
+        self.position += (self.speed * dt) * np.array([math.cos(self.heading + beta), math.sin(self.heading + beta)])
+        if self.impact is not None:
+            self.position += self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        # IDM asked to stop (yielding, target speed 0) brakes at up to ACC_MAX and highway-env lets
+        # the speed go negative: traffic would reverse into the vehicles behind it.
+        self.speed = max(self.speed + self.action["acceleration"] * dt, 0.0)
         if not getattr(self.road, "stepping", False):
             self.on_state_update()
 
@@ -554,6 +589,10 @@ class FastRoad(Road):
     ``inflow``: an ``Inflow`` the road steps after its vehicles (``None``: no inflow).
     """
 
+    # Below this many traffic vehicles their act and step run per vehicle in scalar math: numpy's cost
+    # per call (~1.5 us, some 100 calls a sub-step) outweighs a Python method per vehicle (measured
+    # by benchmarks.env_speed --vehicles; both give the same numbers, tests/test_traffic_step.py).
+    BATCH_MIN = 12
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
     REGULATION_INTERVAL = 0.4  # [s] between conflict checks (highway-env's 2 Hz gives 0.4 s at 5 Hz)
@@ -574,9 +613,13 @@ class FastRoad(Road):
     def act(self) -> None:
         """Every vehicle decides (highway-env's ``Road.act``); nothing moves meanwhile, so the
         leader / follower queries of IDM and MOBIL are answered from one snapshot."""
+        traffic = [v for v in self.vehicles if type(v) is TrafficVehicle and not v.crashed]
+        if len(traffic) < self.BATCH_MIN:  # a few: highway-env's scan costs less than an index
+            for vehicle in self.vehicles:
+                vehicle.act()
+            return
         index = self.neighbour_index = NeighbourIndex(self, self.lane_table, self.lane_graph.lane_number)
         try:
-            traffic = [v for v in self.vehicles if type(v) is TrafficVehicle and not v.crashed]
             index.prefetch([v.lane_index for v in traffic] + [v.target_lane_index for v in traffic])
             past_end = iter(self._past_target_end(traffic, index))
             for vehicle in self.vehicles:  # lane decisions in road order: each reads those before it
@@ -611,17 +654,20 @@ class FastRoad(Road):
         period = max(1, int(round(self.REGULATION_INTERVAL / dt)))
         if self.regulate and self.steps % period == 0:
             self.enforce_road_rules()
-        self.stepping = True
-        try:
-            traffic = [v for v in self.vehicles if type(v) is TrafficVehicle]
-            for vehicle in self.vehicles:
-                if type(vehicle) is not TrafficVehicle:
-                    vehicle.step(dt)
-            if traffic:
+        traffic = [v for v in self.vehicles if type(v) is TrafficVehicle]
+        if traffic and len(traffic) >= self.BATCH_MIN:
+            self.stepping = True
+            try:
+                for vehicle in self.vehicles:
+                    if type(vehicle) is not TrafficVehicle:
+                        vehicle.step(dt)
                 move(traffic, dt)
-        finally:
-            self.stepping = False
-        self.update_traffic_lanes()
+            finally:
+                self.stepping = False
+            self.update_traffic_lanes()
+        else:
+            for vehicle in self.vehicles:
+                vehicle.step(dt)
         self.check_collisions()
         self.remove_finished_vehicles()
         if self.inflow is not None:

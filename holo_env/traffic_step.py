@@ -9,7 +9,9 @@ over arrays of all traffic vehicles:
   lanes), the leaders from one ``NeighbourIndex`` of the road.
 - ``move``: ``Vehicle.clip_actions`` and ``Vehicle.step`` (the kinematic bicycle), speeds kept >= 0.
 
-The lane decisions (highway-env's ``follow_road``, MOBIL) stay per vehicle: they are rare (MOBIL
+``FastRoad`` runs these from ``FastRoad.BATCH_MIN`` traffic vehicles up (below, the per-vehicle
+methods of ``TrafficVehicle``: numpy's cost per call outweighs them for a few vehicles). The lane
+decisions (highway-env's ``follow_road``, MOBIL) stay per vehicle: they are rare (MOBIL
 runs once a second per vehicle) and read the decisions of the vehicles before them in the road's
 order. Results equal the per-vehicle methods' bit for bit: the functions numpy's SIMD kernels round
 otherwise than ``math`` (tan, arctan, arcsin) run through ``math`` element by element

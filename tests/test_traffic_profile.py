@@ -135,6 +135,20 @@ def test_both_profiles_replay_the_long_recorded_episodes(profile):
             assert problem is None, f"{record}: the traffic changed ({problem})"
 
 
+@pytest.mark.parametrize("batch_min", [0, 10**9], ids=["all-batched", "all-per-vehicle"])
+def test_both_traffic_paths_replay_the_long_recorded_episodes(batch_min, monkeypatch):
+    """The batched sub-step and the per-vehicle one (``FastRoad.BATCH_MIN`` picks by the vehicle
+    count) each alone give the recorded episodes: one of each scenario type, both profiles."""
+    from holo_env.traffic import FastRoad
+
+    monkeypatch.setattr(FastRoad, "BATCH_MIN", batch_min)
+    expected = load_recorded(LONG_FIXTURE, len(LONG_RECORDED))
+    for record, want in zip(LONG_RECORDED, expected):
+        if record[1] == 0:  # the braking driver of seed 0: the traffic runs all 200 steps
+            problem = differences(record_long(*record), want)
+            assert problem is None, f"{record}: the traffic changed ({problem})"
+
+
 @pytest.mark.parametrize("change", ["idm", "vehicle"])
 def test_a_real_change_of_the_traffic_fails_the_replay(change, monkeypatch):
     """The tolerances leave room for last-bit rounding only: IDM's time headway 1.5 -> 1.6 s, or one
