@@ -393,7 +393,7 @@ class EnvSpeedOptions:
     vehicles: tuple[int, ...] = option((10, 20, 40, 80), low=1, high=1000)  # traffic counts timed alone (none: skip)
     traffic_substeps: int = option(45, low=1, high=10**6)  # timed traffic sub-steps per repeat (3 s at 15 Hz)
     vector_envs: int = option(2, low=0, high=64)  # SubprocVecEnv processes (0: skip the vectorised rows)
-    vector_steps: int = option(300, low=1, high=10**7)  # timed vectorised steps
+    vector_steps: int = option(1000, low=1, high=10**7)  # timed vectorised steps
     out: Path = DEFAULT_OUT  # markdown report to write
 
 

@@ -19,10 +19,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from agents.provenance import cpu_model, git_commit
 
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 PROFILES = ("default", "paper")
@@ -60,15 +61,15 @@ def run_episode(job: tuple[str, str, str, int]) -> dict:
         steps += 1
         done = terminated or truncated
     env.close()
-    return {"method": method, "profile": profile, "scenario": scenario, "episode": i, "seed": seed,
+    return {"method": method, "profile": profile, "scenario": scenario, "episode": i, "seed": seed, "commit": git_commit(),
             "success": bool(info["is_success"]), "crashed": bool(info["crashed"]), "steps": steps,
             "seconds": round(time.perf_counter() - start, 2)}
 
 
 def report(records: list[dict], episodes: int, command: str) -> str:
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commits = ", ".join(f"`{c}`" for c in sorted({r.get("commit", "?") for r in records}))
     lines = ["# The imitation gap split: privileged expert, observed-state expert, prior", "",
-             f"Made by `{command}` at `{commit}`; {episodes} episodes per scenario and profile, the first of "
+             f"Made by `{command}` at {commits} on {cpu_model()}; {episodes} episodes per scenario and profile, the first of "
              "Table I's benchmark seeds; the prior is `models/prior_dagger.zip` (seed 0). Success % "
              "(crashes % in brackets); ± is the binomial standard error of the mean over all scenarios.", ""]
     for profile in PROFILES:
