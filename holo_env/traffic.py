@@ -11,6 +11,10 @@ highway-env is the base here, overridden only where it is slow or leaks state:
   predicts all vehicles at constant velocity at once and lets the lower-priority one yield.
 - ``IntersectionEnv`` sets IDM parameters on the *class*, for the whole process. Here every
   behaviour parameter is an instance attribute drawn per vehicle (``BehaviourRanges``).
+- ``Road.act`` / ``Road.step`` call each vehicle in turn and ``Road.neighbour_vehicles`` scans every
+  vehicle per query (O(N^2) per sub-step). From ``FastRoad.BATCH_MIN`` traffic vehicles up the sub-step
+  runs over arrays (``holo_env.traffic_step``, leaders from ``holo_env.neighbours``), with the same
+  results bit for bit; below, the per-vehicle methods in scalar math.
 
 Two traffic profiles (``EnvConfig.traffic_profile``): ``"default"``, this project's traffic since
 its start (placed once, gentle, with a "committed" right of way), and ``"paper"``
