@@ -22,16 +22,17 @@ from pathlib import Path
 from agents.provenance import cpu_model, git_commit
 
 # the pilot's budget: a short DAgger run on the paper traffic (the shipped priors had ten iterations of both)
-DAGGER_OPTIONS = ["--traffic-profiles", "paper", "--iterations", "4", "--episodes", "48", "--eval-episodes", "5"]
+DAGGER_OPTIONS = ["--traffic-profiles", "paper", "--episodes", "48", "--eval-episodes", "5"]
 SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 
 
-def train(teacher: str, out_dir: str, seed: int) -> None:
+def train(teacher: str, out_dir: str, seed: int, iterations: int, resume: bool) -> None:
     import agents.training.train_dagger as dagger
     from agents.training.expert import ObservedStateExpert, TrafficAwareExpert
 
     dagger.TrafficAwareExpert = ObservedStateExpert if teacher == "observed" else TrafficAwareExpert
-    dagger.main(["--out-dir", out_dir, "--seed", str(seed), *DAGGER_OPTIONS])
+    dagger.main(["--out-dir", out_dir, "--seed", str(seed), "--iterations", str(iterations), *DAGGER_OPTIONS]
+                + (["--resume"] if resume else []))
 
 
 def run_prior(job: tuple[str, str, int]) -> dict:
@@ -62,9 +63,9 @@ def report(runs: list[str], episodes: int, workers: int, out: Path) -> str:
         records = list(pool.map(run_prior, jobs))
     lines = ["# Which teacher: DAgger on the privileged expert or on the observed-state expert", "",
              f"`python -m studies.teacher_choice report {' '.join(runs)} --episodes {episodes}` at `{git_commit()}` "
-             f"on {cpu_model()}; each run `train_dagger {' '.join(DAGGER_OPTIONS)}` (its record: the run's "
-             f"`config.json`); the paper traffic, the first {episodes} of Table I's seeds per scenario. "
-             "Success % (crashes %).", "",
+             f"on {cpu_model()}; each run `train_dagger {' '.join(DAGGER_OPTIONS)}` from scratch, its teacher "
+             "swapped (iterations and states: the run's `config.json` and `eval.csv`); the paper traffic, "
+             f"the first {episodes} of Table I's seeds per scenario. Success % (crashes %).", "",
              "| run | teacher | mean | " + " | ".join(SCENARIOS) + " |", "|---|---|---:|" + "---:|" * len(SCENARIOS)]
     for run in runs:
         rows = [r for r in records if r["model"].startswith(str(Path(run)))]
@@ -88,6 +89,8 @@ def main(argv=None) -> None:
     run.add_argument("--teacher", choices=("privileged", "observed"), required=True)
     run.add_argument("--out-dir", required=True)
     run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--iterations", type=int, default=4)
+    run.add_argument("--resume", action="store_true", help="go on with the run in --out-dir (to more --iterations)")
     tab = commands.add_parser("report", help="drive the runs' final priors on the benchmark episodes")
     tab.add_argument("runs", nargs="+")
     tab.add_argument("--episodes", type=int, default=50)
@@ -95,7 +98,7 @@ def main(argv=None) -> None:
     tab.add_argument("--out", type=Path, default=Path("studies/results/teacher_choice.md"))
     args = parser.parse_args(argv)
     if args.command == "train":
-        train(args.teacher, args.out_dir, args.seed)
+        train(args.teacher, args.out_dir, args.seed, args.iterations, args.resume)
         (Path(args.out_dir) / "teacher.json").write_text(json.dumps({"teacher": args.teacher}))
     else:
         missing = [r for r in args.runs if not (Path(r) / "final_model.zip").exists()]
