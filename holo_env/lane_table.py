@@ -7,7 +7,9 @@ answers them for arrays of points with highway-env's own formulas, operation for
 numpy's SIMD ``arctan2`` and ``hypot`` round differently from ``math``'s in the last bit, and a
 vehicle creeping at a standstill (IDM stop-and-go, its steering gain ~1/speed) grows such a bit into
 centimetres within seconds, so those two run through ``math`` element by element (``elementwise``).
-A lane of another type is asked point by point.
+A lane of another type is asked point by point. ``holo_env.lane_graph.LaneGraph`` answers the planner's
+questions (the closest lane, on polylines, in float32 or torch); this table answers highway-env's own,
+on its lane objects, in its frames and to its last bit.
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from highway_env.road.road import Road
+from highway_env.utils import not_zero
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
@@ -380,7 +381,7 @@ class TrafficVehicle(IDMVehicle):
         lane = self.road.network.get_lane(target_lane_index)
         s, lateral = lane.local_coordinates(self.position)
         heading_ahead = lane.heading_at(s + self.speed * self.TAU_PURSUIT)
-        speed = _not_zero(self.speed)
+        speed = not_zero(self.speed)
         heading_command = math.asin(min(max(-self.KP_LATERAL * lateral / speed, -1.0), 1.0))
         heading_ref = heading_ahead + min(max(heading_command, -math.pi / 4), math.pi / 4)
         error = (heading_ref - self.heading + math.pi) % (2 * math.pi) - math.pi
@@ -434,10 +435,10 @@ class TrafficVehicle(IDMVehicle):
             target_speed = min(max(target_speed, 0), ego_vehicle.lane.speed_limit)
         # numpy's power, as highway-env's: its SIMD kernel rounds otherwise than ``**``
         acceleration = self.COMFORT_ACC_MAX * (
-            1 - np.power(max(ego_vehicle.speed, 0) / abs(_not_zero(target_speed)), self.DELTA))
+            1 - np.power(max(ego_vehicle.speed, 0) / abs(not_zero(target_speed)), self.DELTA))
         if front_vehicle:
             gap = ego_vehicle.lane_distance_to(front_vehicle)
-            acceleration -= self.COMFORT_ACC_MAX * (self.desired_gap(ego_vehicle, front_vehicle) / _not_zero(gap)) ** 2
+            acceleration -= self.COMFORT_ACC_MAX * (self.desired_gap(ego_vehicle, front_vehicle) / not_zero(gap)) ** 2
         return acceleration
 
     def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
@@ -532,13 +533,6 @@ class TrafficVehicle(IDMVehicle):
                 lane = int(graph.closest_lane(self.position[None], np.array([self.heading]))[0])
         self.lane_index = graph.lane_ids[lane]
         self.lane = graph.lanes[lane]
-
-
-def _not_zero(x: float, eps: float = 1e-2) -> float:
-    """highway-env's ``utils.not_zero``: ``x`` kept at least ``eps`` away from 0."""
-    if abs(x) > eps:
-        return x
-    return eps if x >= 0 else -eps
 
 
 def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times: np.ndarray,

@@ -29,11 +29,12 @@ from holo_env.neighbours import NeighbourIndex
 
 
 def not_zero(x: np.ndarray, eps: float = 1e-2) -> np.ndarray:
-    """highway-env's ``utils.not_zero``, element-wise: ``x`` kept at least ``eps`` away from 0."""
+    """highway-env's ``utils.not_zero`` (which takes one float), element-wise: ``x`` kept at least ``eps`` away from 0."""
     return np.where(np.abs(x) > eps, x, np.where(x >= 0, eps, -eps))
 
 
 def wrap_to_pi(angle: np.ndarray) -> np.ndarray:
+    """highway-env's ``utils.wrap_to_pi`` (by ``%``; ``holo_env.geometry``'s rounds, another last bit)."""
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
