@@ -224,13 +224,12 @@ def time_env(label: str, env_id: str, make: Callable[[], gym.Env], image_of: Cal
     return result
 
 
-def time_traffic(count: int, substeps: int, repeats: int, seed: int) -> tuple[float, float]:
+def time_traffic(count: int, substeps: int, repeats: int, seed: int) -> tuple[float, float, float]:
     """Traffic sub-steps per second (median of ``repeats``) of ``count`` vehicles on the 4-lane
-    Straight (paper profile, no inflow), spread evenly over its first 230 m, and their mean count
-    (vehicles leave at the road's end). The ego is taken off the road: only traffic is timed."""
-    from holo_env.traffic import add_vehicle
-
-    from holo_env.traffic import PaperTraffic
+    Straight (paper profile, no inflow), spread evenly over its first 230 m: batched and per vehicle
+    (``FastRoad.BATCH_MIN`` forced each way), and their mean count (vehicles leave at the road's end).
+    The ego is taken off the road: only traffic is timed."""
+    from holo_env.traffic import PaperTraffic, add_vehicle
 
     no_inflow = replace(PaperTraffic(), straight=replace(PaperTraffic().straight, inflow_rate=0.0))
     env = gym.make("holo/Straight-PaperTraffic-v0", paper_traffic=no_inflow)
@@ -247,17 +246,19 @@ def time_traffic(count: int, substeps: int, repeats: int, seed: int) -> tuple[fl
         s = 230.0 * (i // 4 + 0.5 * (i % 2)) / -(-count // 4)
         add_vehicle(road, rng, lane_index, lane, lane.position(s, 0.0), lane.heading_at(s), behaviour, (0.6, 1.0))
     start_state = copy.deepcopy(road.vehicles, memo={id(road): road})
-    rates, counts, dt = [], [], u.config.simulation_dt
+    rates, counts, dt = {0: [], math.inf: []}, [], u.config.simulation_dt
     for _ in range(repeats):
-        road.vehicles = copy.deepcopy(start_state, memo={id(road): road})
-        start = time.perf_counter()
-        for _ in range(substeps):
-            road.act()
-            road.step(dt)
-            counts.append(len(road.vehicles))
-        rates.append(substeps / (time.perf_counter() - start))
+        for batch_min in rates:  # interleaved, so that the machine's drift hits both alike
+            road.BATCH_MIN = batch_min
+            road.vehicles = copy.deepcopy(start_state, memo={id(road): road})
+            start = time.perf_counter()
+            for _ in range(substeps):
+                road.act()
+                road.step(dt)
+                counts.append(len(road.vehicles))
+            rates[batch_min].append(substeps / (time.perf_counter() - start))
     env.close()
-    return statistics.median(rates), float(np.mean(counts))
+    return statistics.median(rates[0]), statistics.median(rates[math.inf]), float(np.mean(counts))
 
 
 def time_vector(env_id: str, n_envs: int, steps: int, seed: int) -> tuple[float, float]:
@@ -312,7 +313,7 @@ def episodes_text(result: Result) -> str:
     return f"{len(result.episode_lengths)}, mean len {np.mean(result.episode_lengths):.1f} ({reasons})"
 
 
-def render_report(ours: list[Result], stock: list[Result], header: list[str], traffic: list[tuple[int, float, float]],
+def render_report(ours: list[Result], stock: list[Result], header: list[str], traffic: list[tuple[int, float, float, float]],
                   vector: list[tuple[str, float, float]], vector_envs: int) -> str:
     lines = ["# Env speed: holo_env vs. stock highway-env (one core, random actions)", ""]
     lines += [f"- {item}" for item in header]
@@ -353,8 +354,12 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str], tr
                   "The traffic sub-step (`FastRoad.act` + `FastRoad.step`, 1/15 s) of N vehicles on the 4-lane "
                   "Straight of the paper profile (no inflow, no ego), spread evenly over its first 230 m; the "
                   "mean count over the timed sub-steps (vehicles leave at the road's end).", "",
-                  "| vehicles | mean count | sub-steps/s (median) | µs per vehicle and sub-step |", "|---:|---:|---:|---:|"]
-        lines += [f"| {n} | {mean:.1f} | {rate:.0f} | {1e6 / rate / mean:.0f} |" for n, rate, mean in traffic]
+                  "Batched: the array sub-step; per vehicle: highway-env's methods, which the road runs below "
+                  "`FastRoad.BATCH_MIN` traffic vehicles.", "",
+                  "| vehicles | mean count | batched sub-steps/s (median) | µs per vehicle and sub-step | per vehicle "
+                  "sub-steps/s | batched / per vehicle |", "|---:|---:|---:|---:|---:|---:|"]
+        lines += [f"| {n} | {mean:.1f} | {rate:.0f} | {1e6 / rate / mean:.0f} | {scalar:.0f} | {rate / scalar:.2f}x |"
+                  for n, rate, scalar, mean in traffic]
     if vector:
         lines += ["", f"## Vectorised: SB3 `SubprocVecEnv` ({vector_envs} processes)", "",
                   "Env steps per second summed over the envs (random actions, auto-reset), the process unpinned.", "",
@@ -390,7 +395,7 @@ class EnvSpeedOptions:
     cpu: int | None = None  # core to pin the process to (default: the first core it may run on)
     no_stock: bool = False  # time our envs only
     profiles: tuple[str, ...] = option(PROFILES, choices=PROFILES)  # the traffic profiles of our envs
-    vehicles: tuple[int, ...] = option((10, 20, 40, 80), low=1, high=1000)  # traffic counts timed alone (none: skip)
+    vehicles: tuple[int, ...] = option((3, 6, 10, 20, 40, 80), low=1, high=1000)  # traffic counts timed alone (none: skip)
     traffic_substeps: int = option(45, low=1, high=10**6)  # timed traffic sub-steps per repeat (3 s at 15 Hz)
     vector_envs: int = option(2, low=0, high=64)  # SubprocVecEnv processes (0: skip the vectorised rows)
     vector_steps: int = option(1000, low=1, high=10**7)  # timed vectorised steps
