@@ -635,6 +635,8 @@ def kill_one_worker(out: Path, episodes: int = 24, after_s: float = 3.0) -> tupl
         workers = [w for child in _children(run.pid) for w in _children(child)]  # the forkserver's children
         time.sleep(0.2)
     time.sleep(after_s)
+    # the workers as they are now: a process seen while the pool started may have been a passing one
+    workers = [w for child in _children(run.pid) for w in _children(child)]
     check = "SIGKILL of one of an evaluation's 2 workers: the run goes on, ends by itself, logs each episode once"
     if len(workers) < 2 or run.poll() is not None:
         run.kill()
