@@ -24,30 +24,42 @@ def to_ego_frame(vectors: np.ndarray, heading: float) -> np.ndarray:
     return np.stack([c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], -1)
 
 
+def nearest_others(ego: np.ndarray, others: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """Indices into ``others`` ``(M, 4)`` of the rows 1.. of the kinematics observation: the others
+    within ``perception_range`` of ``ego``, nearest first, at most ``max_vehicles - 1``."""
+    if len(others) == 0:
+        return np.zeros(0, dtype=int)
+    rel = others[:, :2] - np.asarray(ego[:2])
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    near = np.nonzero(dist <= config.perception_range)[0]
+    return near[np.argsort(dist[near], kind="stable")][: config.max_vehicles - 1]
+
+
+def relative_rows(ego: np.ndarray, states: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``(K, 7)`` rows ``[1, x, y, vx, vy, cos, sin]`` of ``states`` ``(K, 4)`` relative to ``ego``
+    ``(4,)``, in its frame, normalised and clipped to [-1, 1] (the other vehicles' rows)."""
+    px, py, psi, _ = ego
+    rel = states[:, :2] - np.array([px, py])
+    rel_v = world_velocity(states) - world_velocity(np.asarray(ego, dtype=float))
+    rows = np.concatenate([
+        np.ones((len(states), 1)),
+        to_ego_frame(rel, psi) / config.position_scale,
+        to_ego_frame(rel_v, psi) / config.speed_scale,
+        np.stack([np.cos(states[:, 2] - psi), np.sin(states[:, 2] - psi)], -1)], -1)
+    return np.clip(rows, -1.0, 1.0)
+
+
 def kinematics_observation(ego: np.ndarray, others: np.ndarray, config: EnvConfig) -> np.ndarray:
     """``(max_vehicles, 7)`` float32 rows ``[presence, x, y, vx, vy, cos psi, sin psi]``.
 
     :param ego: ``(4,)`` ``[px, py, psi, v]``; ``others``: ``(M, 4)`` the other vehicles and obstacles.
     """
-    px, py, psi, v = ego
+    _, _, psi, v = ego
     kin = np.zeros((config.max_vehicles, len(KINEMATICS_FEATURES)), np.float32)
     kin[0] = [1.0, 0.0, 0.0, v / config.speed_scale, 0.0, np.cos(psi), np.sin(psi)]
-    if len(others) == 0:
-        return kin
-    rel = others[:, :2] - np.array([px, py])
-    dist = np.hypot(rel[:, 0], rel[:, 1])
-    near = np.nonzero(dist <= config.perception_range)[0]
-    near = near[np.argsort(dist[near], kind="stable")][: config.max_vehicles - 1]
-    if len(near) == 0:
-        return kin
-    heading = others[near, 2]
-    rel_v = world_velocity(others[near]) - world_velocity(np.asarray(ego, dtype=float))
-    rows = np.concatenate([
-        np.ones((len(near), 1)),
-        to_ego_frame(rel[near], psi) / config.position_scale,
-        to_ego_frame(rel_v, psi) / config.speed_scale,
-        np.stack([np.cos(heading - psi), np.sin(heading - psi)], -1)], -1)
-    kin[1:1 + len(near)] = np.clip(rows, -1.0, 1.0)
+    near = nearest_others(ego, others, config)
+    if len(near):
+        kin[1:1 + len(near)] = relative_rows(ego, others[near], config)
     return kin
 
 

@@ -217,3 +217,59 @@ def test_label_accuracy_scores_a_fit_on_held_out_iterations(tmp_path):
     assert record["history"][0]["updates"] == 0
     assert record["history"][0]["test_accuracy"] == round(float((given == test_labels).mean()), 4)
     assert record["network"]["image_features"] == 64 and record["history"][-1]["updates"] >= 2
+
+
+@pytest.mark.slow
+def test_parallel_collection_gives_the_serial_data_and_both_teachers_labels(tmp_path):
+    """``workers=2`` drives the same episodes as one process, to the last bit; ``also_label``
+    records the observed-state teacher's label of every state, ``history_frames`` the motion blocks."""
+    import numpy as np
+
+    from agents.training.train_dagger import DaggerConfig, collect
+
+    learner = tmp_path / "learner"
+    train_dagger.main(["--out-dir", str(learner), "--iterations", "1", "--eval-episodes", "0", *TINY[:-2]])
+    config = DaggerConfig(episodes=3, beta_start=0.5, scenarios=("merge", "intersection", "roundabout"),
+                          also_label=("observed",), history_frames=3, traffic_profiles=("paper",))
+    serial = collect(config, 1, str(learner / "final_model.zip"))
+    parallel = collect(DaggerConfig(**{**config.__dict__, "workers": 2}), 1, str(learner / "final_model.zip"))
+    assert set(serial) == set(parallel) >= {"label", "label_observed", "motion", "expert_executed"}
+    for key in serial:
+        np.testing.assert_array_equal(serial[key], parallel[key], err_msg=key)
+    n = len(serial["label"])
+    assert serial["kinematics"].shape == (n, 10, 7) and serial["motion"].shape == (n, 10, 14)
+    assert 0 < serial["expert_executed"].mean() < 1  # the mixture: beta 0.5 ** 1 * 0.5
+    assert (serial["label"] != serial["label_observed"]).any()  # two teachers, not one twice
+
+
+@pytest.mark.slow
+def test_a_killed_collection_resumes_after_its_saved_episodes(tmp_path, monkeypatch):
+    """The roll-outs of an unfinished iteration are saved every ``SAVE_EVERY``; ``--resume`` drives
+    only the rest, and the iteration's data equal an uninterrupted run's."""
+    import numpy as np
+
+    monkeypatch.setattr(train_dagger, "SAVE_EVERY", 2)
+    args = ["--iterations", "1", "--episodes", "5", "--updates", "1", "--eval-episodes", "0",
+            "--scenarios", "straight"]
+    whole = tmp_path / "whole"
+    train_dagger.main(["--out-dir", str(whole), *args])
+    real_episode, driven = train_dagger.EpisodeCollector.episode, []
+
+    def killed_at_the_fifth(self, episode):
+        driven.append(episode)
+        if episode == 4 and len(driven) == 5:
+            raise KeyboardInterrupt
+        return real_episode(self, episode)
+
+    monkeypatch.setattr(train_dagger.EpisodeCollector, "episode", killed_at_the_fifth)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train_dagger.main(["--out-dir", str(out), *args])
+    assert (out / "data" / "iteration_0.partial.npz").exists()
+    train_dagger.main(["--out-dir", str(out), "--resume", *args])
+    assert driven == [0, 1, 2, 3, 4, 4]  # episodes 0-3 saved, only 4 driven again
+    assert not (out / "data" / "iteration_0.partial.npz").exists()
+    with np.load(whole / "data" / "iteration_0.npz") as a, np.load(out / "data" / "iteration_0.npz") as b:
+        assert set(a.files) == set(b.files)
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)

@@ -61,14 +61,17 @@ from agents.training.resume import parse_run, resumable_parser
 from agents.training.runs import NonFiniteTraining, run_errors_exit, zip_problem
 from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, remove_stale_temporaries, write_atomically,
                                          write_json_atomically)
-from agents.training.expert import TrafficAwareExpert
+from agents.training.expert import ObservedStateExpert, TrafficAwareExpert
 from agents.training.dagger_data import OBSERVATION_KEYS, load_extra_data, load_npz, read_npz, save_npz
 from agents.training.train_bc import fit_labels, new_prior
+from holo_env.observation import KINEMATICS_FEATURES
 from holo_env.validation import check_int, check_real
 
 NEW_STATUS = {"iterations_done": 0, "timesteps": 0, "wall_time_s": 0.0}  # status.json of a run not started
 ROLLOUT_SCENARIOS = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the data's scenario indices
 EVAL_SEED = 10_000  # the held-out evaluation episodes of every training CLI (agents.training.sb3_trainer.evaluate)
+TEACHERS = {"privileged": TrafficAwareExpert, "observed": ObservedStateExpert}
+EPISODE_KEYS = ("success", "scenario", "traffic_profile")  # one value per roll-out; the other keys one per state
 
 
 @dataclass
@@ -89,6 +92,12 @@ class DaggerConfig:
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
     extra_data: tuple[str, ...] = ()  # other runs' labelled states to fit too: RUN_DIR (all its iterations) or RUN_DIR:A-B
+    # whose labels are fitted and executed: "privileged" (TrafficAwareExpert: reads the other drivers'
+    # routes and IDM accelerations from the simulator) or "observed" (ObservedStateExpert: what a car sees)
+    teacher: str = "privileged"
+    also_label: tuple[str, ...] = ()  # teachers whose labels are recorded beside it (label_<name>), never fitted
+    history_frames: int = 1  # >1: also record holo_env.history.MotionHistory's past blocks (data key "motion")
+    workers: int = 1  # processes driving the roll-outs (the data equal one process's, episode for episode)
     # the prior's network: the paper's sizes, the goal scaled by 20 (docs/training.md#the-policy-network:
     # 63.2 +- 1.7% on the benchmark against 59.3 +- 8.5% unscaled, four seeds each)
     network: NetworkConfig = field(default_factory=lambda: NetworkConfig(goal_input_scale=20.0))
@@ -101,6 +110,11 @@ class DaggerConfig:
         check_int("DaggerConfig", "episodes", self.episodes, 1, 1000)
         check_int("DaggerConfig", "seed", self.seed, 0, 4000)  # training_seed below 2**32
         check_int("DaggerConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
+        check_int("DaggerConfig", "history_frames", self.history_frames, 1, 100)
+        check_int("DaggerConfig", "workers", self.workers, 1, 256)
+        for name in (self.teacher, *self.also_label):
+            if name not in TEACHERS:
+                raise ValueError(f"DaggerConfig: a teacher is one of {', '.join(TEACHERS)}, got {name!r}")
         for name in ("beta_decay", "beta_start"):
             check_real("DaggerConfig", name, getattr(self, name), 0.0, 1.0)
         check_real("DaggerConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
@@ -146,45 +160,142 @@ def beta(config: DaggerConfig, iteration: int) -> float:
     return config.beta_start * config.beta_decay ** iteration
 
 
-def collect(config: DaggerConfig, iteration: int, learner) -> dict[str, np.ndarray]:
-    """One iteration's roll-outs with the beta-mixture (``learner`` None: the expert alone), episode
-    ``e`` in ``config.episode_env(e)`` (scenario, traffic profile); every state labelled by the expert.
+def collect(config: DaggerConfig, iteration: int, learner: str | None, run: "DaggerRun | None" = None,
+            resume: bool = False) -> dict[str, np.ndarray]:
+    """One iteration's roll-outs with the beta-mixture (``learner``, a model path, None: the expert
+    alone), episode ``e`` in ``config.episode_env(e)`` (scenario, traffic profile), on
+    ``config.workers`` processes; every state labelled by the teacher (and ``also_label``'s).
+
+    With ``run``, the episodes done so far are saved every ``SAVE_EVERY`` (``DaggerRun.partial_path``)
+    and with ``resume`` the collection starts after those saved: each episode depends on its seed alone.
 
     :return: ``kinematics (N, 10, 7)``, ``image (N, 1, 80, 80)``, ``goal (N, 2)``, ``label (N,)``,
-        ``expert_executed (N,)`` and the roll-outs' ``success (E,)``, ``scenario (E,)`` (indices into
-        ``ROLLOUT_SCENARIOS``) and ``traffic_profile (E,)`` (into ``holo_env.TRAFFIC_PROFILES``).
+        ``expert_executed (N,)``, ``label_<teacher> (N,)`` of ``also_label``, ``motion (N, 10, 7 (k - 1))``
+        with ``history_frames`` k > 1, and the roll-outs' ``success (E,)``, ``scenario (E,)`` (indices
+        into ``ROLLOUT_SCENARIOS``) and ``traffic_profile (E,)`` (into ``holo_env.TRAFFIC_PROFILES``).
     """
-    mixture = beta(config, iteration)
-    rng = np.random.default_rng([config.seed, iteration])
-    pairs = dict.fromkeys(config.episode_env(e) for e in range(config.episodes))  # each once, in a fixed order
-    envs = {(name, profile): gym.make(holo_env.scenario_env_id(name), action_type="high", traffic_profile=profile)
-            for name, profile in pairs}
-    experts = {key: TrafficAwareExpert(env) for key, env in envs.items()}
-    rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed")}
-    success, scenario, traffic = [], [], []
-    for episode in tqdm(range(config.episodes), desc=f"iteration {iteration} roll-outs (beta {mixture:.3f})",
-                        file=sys.stderr, leave=False):
+    done = run.partial(iteration) if run and resume else []
+    todo = range(len(done), config.episodes)
+    desc = f"iteration {iteration} roll-outs (beta {beta(config, iteration):.3f})"
+    with tqdm(total=config.episodes, initial=len(done), desc=desc, file=sys.stderr, leave=False) as bar:
+        for episode in episode_results(config, iteration, learner, todo):
+            done.append(episode)
+            bar.update()
+            if run and (len(done) % SAVE_EVERY == 0) and len(done) < config.episodes:
+                run.save_partial(iteration, done)
+    return merge_episodes(done)
+
+
+SAVE_EVERY = 16  # roll-outs between saves of an iteration's partial data (a kill loses at most these)
+
+
+def episode_results(config: DaggerConfig, iteration: int, learner: str | None, episodes):
+    """Each of ``episodes``' data (``EpisodeCollector.episode``) in order, from ``config.workers`` processes."""
+    if config.workers == 1 or len(episodes) < 2:
+        collector = EpisodeCollector(config, iteration, learner)
+        try:
+            yield from map(collector.episode, episodes)
+        finally:
+            collector.close()
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(config.workers, len(episodes)), mp_context=mp.get_context("forkserver"),
+                             initializer=_start_worker, initargs=(config, iteration, learner)) as pool:
+        yield from pool.map(_worker_episode, episodes)
+
+
+_WORKER: "EpisodeCollector | None" = None
+
+
+def _start_worker(config: DaggerConfig, iteration: int, learner: str | None) -> None:
+    global _WORKER
+    torch.set_num_threads(1)
+    _WORKER = EpisodeCollector(config, iteration, learner)
+
+
+def _worker_episode(episode: int) -> dict[str, np.ndarray]:
+    return _WORKER.episode(episode)
+
+
+class EpisodeCollector:
+    """Drives single roll-out episodes of one iteration: the envs and teachers of each (scenario,
+    profile), made when first needed, and the learner read from its file."""
+
+    def __init__(self, config: DaggerConfig, iteration: int, learner: str | None):
+        self.config, self.iteration = config, iteration
+        self.learner = None
+        if learner is not None:
+            from agents.model_files import load_sb3_model
+
+            self.learner = load_sb3_model("prior", learner, option="--init")
+        self.envs: dict = {}
+
+    def _env(self, name: str, profile: str):
+        if (name, profile) not in self.envs:
+            from holo_env.history import MotionHistory
+
+            env = MotionHistory(gym.make(holo_env.scenario_env_id(name), action_type="high", traffic_profile=profile),
+                                frames=self.config.history_frames)
+            teachers = {t: TEACHERS[t](env.unwrapped) for t in (self.config.teacher, *self.config.also_label)}
+            self.envs[name, profile] = env, teachers
+        return self.envs[name, profile]
+
+    def episode(self, episode: int) -> dict[str, np.ndarray]:
+        """The states of roll-out ``episode`` and their labels (``collect``'s keys, E = 1)."""
+        config = self.config
         name, profile = config.episode_env(episode)
-        env, expert = envs[name, profile], experts[name, profile]
-        obs, _ = env.reset(seed=training_seed(config, iteration, episode))
+        env, teachers = self._env(name, profile)
+        rng = np.random.default_rng([config.seed, self.iteration, episode])  # the mixture's draws
+        mixture = beta(config, self.iteration)
+        others = [t for t in config.also_label if t != config.teacher]
+        rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed", *(f"label_{t}" for t in others))}
+        width = len(KINEMATICS_FEATURES)
+        obs, _ = env.reset(seed=training_seed(config, self.iteration, episode))
         done = False
         while not done:
-            label = expert()
-            use_expert = learner is None or rng.uniform() < mixture
-            action = label if use_expert else int(learner.predict(obs, deterministic=True)[0])
+            label = teachers[config.teacher]()
+            use_expert = self.learner is None or rng.uniform() < mixture
+            action = label if use_expert else int(self.learner.predict(learner_view(self.learner, obs),
+                                                                     deterministic=True)[0])
             for key in OBSERVATION_KEYS:
-                rows[key].append(obs[key])
+                rows[key].append(obs[key][:, :width] if key == "kinematics" else obs[key])
+            for t in others:
+                rows[f"label_{t}"].append(teachers[t]())
             rows["label"].append(label)
             rows["expert_executed"].append(use_expert)
+            if config.history_frames > 1:
+                rows.setdefault("motion", []).append(obs["kinematics"][:, width:])
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
-        success.append(bool(info["is_success"]))
-        scenario.append(ROLLOUT_SCENARIOS.index(name))
-        traffic.append(holo_env.TRAFFIC_PROFILES.index(profile))
-    for env in envs.values():
-        env.close()
-    return {**{k: np.asarray(v) for k, v in rows.items()}, "success": np.asarray(success),
-            "scenario": np.asarray(scenario), "traffic_profile": np.asarray(traffic)}
+        return {**{k: np.asarray(v) for k, v in rows.items()}, "success": np.asarray([bool(info["is_success"])]),
+                "scenario": np.asarray([ROLLOUT_SCENARIOS.index(name)]),
+                "traffic_profile": np.asarray([holo_env.TRAFFIC_PROFILES.index(profile)])}
+
+    def close(self) -> None:
+        for env, _ in self.envs.values():
+            env.close()
+
+
+def learner_view(model, obs: dict) -> dict:
+    """``obs`` as ``model`` reads it: a single-frame prior sees the first block of a ``MotionHistory``
+    observation (the env's own kinematics), a history prior all of it."""
+    width = model.observation_space["kinematics"].shape[-1]
+    return {**obs, "kinematics": obs["kinematics"][..., :width]}
+
+
+def merge_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """One data set of episodes' arrays, in their order (every key concatenated)."""
+    return {key: np.concatenate([e[key] for e in episodes]) for key in episodes[0]}
+
+
+def split_episodes(data: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """``merge_episodes`` undone, by the states per episode that ``data["episode_lengths"]`` holds."""
+    ends = np.cumsum(data["episode_lengths"])
+    starts = ends - data["episode_lengths"]
+    return [{**{k: v[a:b] for k, v in data.items() if k not in EPISODE_KEYS + ("episode_lengths",)},
+             **{k: data[k][e:e + 1] for k in EPISODE_KEYS}} for e, (a, b) in enumerate(zip(starts, ends))]
 
 
 def evaluate_learner(model, episodes: int, pairs=None) -> dict[str, float]:
@@ -223,6 +334,20 @@ class DaggerRun:
 
     def data_path(self, i: int) -> Path:
         return self.out / "data" / f"iteration_{i}.npz"
+
+    def partial_path(self, i: int) -> Path:
+        return self.out / "data" / f"iteration_{i}.partial.npz"
+
+    def save_partial(self, i: int, episodes: list[dict[str, np.ndarray]]) -> None:
+        """The roll-outs of iteration ``i`` done so far (``partial`` reads them back)."""
+        lengths = np.asarray([len(e["label"]) for e in episodes])
+        save_npz(self.partial_path(i), {**merge_episodes(episodes), "episode_lengths": lengths})
+
+    def partial(self, i: int) -> list[dict[str, np.ndarray]]:
+        """The roll-outs ``save_partial`` kept of iteration ``i``, one dict per episode (none if
+        there is no whole file)."""
+        data = load_npz(self.partial_path(i))
+        return split_episodes(data) if data is not None and "episode_lengths" in data else []
 
     def model_path(self, i: int) -> Path:
         return self.out / "iterations" / f"model_{i}.zip"
@@ -358,8 +483,10 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
         start = time.time()
         collected = load_npz(run.data_path(i)) if resume else None  # collected before a kill
         if collected is None:
-            collected = collect(config, i, model if i > 0 or config.init else None)
+            learner = str(run.model_path(i - 1)) if i else (config.init or None)
+            collected = collect(config, i, learner, run, resume)
             save_npz(run.data_path(i), collected)
+            run.partial_path(i).unlink(missing_ok=True)
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
         labels = np.concatenate([d["label"] for d in data + extra])
