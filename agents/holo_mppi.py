@@ -51,6 +51,12 @@ class HoloMPPI(MPPIPolicy):
             raise TypeError(f"HoloMPPI: world_model takes the residual network, got {type(world_model).__name__} "
                             f"{world_model!r}: load a file with agents.model_files.load_world_model(path)")
         check_finite_weights("world_model", world_model)
+        space = getattr(policy, "observation_space", None)
+        if space is not None and "kinematics" in getattr(space, "spaces", {}) and \
+                space["kinematics"].shape != env.unwrapped.observation_space["kinematics"].shape:
+            raise ValueError(f"HoloMPPI: the prior reads kinematics of shape {space['kinematics'].shape} (a motion "
+                             f"history, holo_env.history), the world model predicts "
+                             f"{env.unwrapped.observation_space['kinematics'].shape}: a history prior drives alone")
         super().__init__(policy, env, **refiner_kwargs)
         self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend,
                                       compiled=self.refiner.compiled)

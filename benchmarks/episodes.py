@@ -182,8 +182,10 @@ def make_policy(method: str, env, models: dict, cost: DrivingCostConfig | None =
         planner = MPPIPolicy(None, env, setup=setup, seed=sampler_seed)
         return lambda obs: planner.predict(obs)[0]
     if method == "Prior":
-        model = models["prior"]
-        return lambda obs: u.meta_action_control(int(model.predict(obs, deterministic=True)[0]))
+        from holo_env.history import MotionTracker, history_frames
+
+        model, tracker = models["prior"], MotionTracker(history_frames(models["prior"]))  # (a new episode's)
+        return lambda obs: u.meta_action_control(int(model.predict(tracker.observe(env, obs), deterministic=True)[0]))
     if method == "Expert":
         from agents.training.expert import TrafficAwareExpert
 

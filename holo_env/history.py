@@ -38,42 +38,37 @@ DEFAULT_FRAMES = 4  # the current frame and three past ones, 1.2 s back in all..
 DEFAULT_STRIDE = 2
 
 
-class MotionHistory(gym.ObservationWrapper):
-    """Adds the recent past of each kinematics row (module docstring) to a ``holo_env`` env.
+class MotionTracker:
+    """The history of one episode: ``observe`` after each reset and step (``clear`` between episodes).
 
     :param frames: blocks per row (1: the env's observation unchanged).
     :param stride: control steps between blocks.
     """
 
-    def __init__(self, env: gym.Env, frames: int = DEFAULT_FRAMES, stride: int = DEFAULT_STRIDE):
-        super().__init__(env)
+    def __init__(self, frames: int = DEFAULT_FRAMES, stride: int = DEFAULT_STRIDE):
         for name, value in (("frames", frames), ("stride", stride)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= 100:
                 raise ValueError(f"MotionHistory: {name} must be an integer in 1..100, got {value!r}")
         self.frames, self.stride = int(frames), int(stride)
-        kin = env.observation_space["kinematics"]
-        self.observation_space = spaces.Dict({
-            **env.observation_space.spaces,
-            "kinematics": spaces.Box(-1.0, 1.0, (kin.shape[0], kin.shape[1] * self.frames), np.float32)})
         # past snapshots, newest last: {vehicle object: [px, py, psi, v]} (keyed by the object
         # itself, so that a vehicle removed from the road cannot hand its history to a new one)
         self._past: deque[dict] = deque(maxlen=(self.frames - 1) * self.stride + 1)
 
-    def reset(self, **kwargs):
+    def clear(self) -> None:
         self._past.clear()
-        return super().reset(**kwargs)
 
-    def observation(self, observation: dict) -> dict:
+    def observe(self, env, observation: dict) -> dict:
+        """``observation`` (the ``HoloDrivingEnv`` ``env``'s, of its state now) with the past blocks."""
         if self.frames == 1:
             return observation
-        env = self.env.unwrapped
+        env = env.unwrapped
         users = road_users(env.road, env.ego)
         ego, others = vehicle_state(env.ego), kinematic_states(users)[0]
         self._past.append({"ego": ego, **dict(zip(users, others))})
         near = nearest_others(ego, others, env.config)  # the rows of the env's own observation
         keys, now = ["ego"] + [users[i] for i in near], np.concatenate([ego[None], others[near]])
         width = len(KINEMATICS_FEATURES)
-        kinematics = np.zeros(self.observation_space["kinematics"].shape, np.float32)
+        kinematics = np.zeros((len(observation["kinematics"]), width * self.frames), np.float32)
         kinematics[:, :width] = observation["kinematics"]
         for j in range(1, self.frames):
             back = min(j * self.stride, len(self._past) - 1)
@@ -87,3 +82,31 @@ class MotionHistory(gym.ObservationWrapper):
             if key in snapshot:
                 return snapshot[key]
         return now
+
+
+class MotionHistory(gym.ObservationWrapper):
+    """Adds the recent past of each kinematics row (module docstring) to a ``holo_env`` env.
+
+    :param frames: blocks per row (1: the env's observation unchanged).
+    :param stride: control steps between blocks.
+    """
+
+    def __init__(self, env: gym.Env, frames: int = DEFAULT_FRAMES, stride: int = DEFAULT_STRIDE):
+        super().__init__(env)
+        self.tracker = MotionTracker(frames, stride)
+        kin = env.observation_space["kinematics"]
+        self.observation_space = spaces.Dict({
+            **env.observation_space.spaces,
+            "kinematics": spaces.Box(-1.0, 1.0, (kin.shape[0], kin.shape[1] * frames), np.float32)})
+
+    def reset(self, **kwargs):
+        self.tracker.clear()
+        return super().reset(**kwargs)
+
+    def observation(self, observation: dict) -> dict:
+        return self.tracker.observe(self.env, observation)
+
+
+def history_frames(model) -> int:
+    """The frames an SB3 prior's kinematics input holds (1: the paper's single frame)."""
+    return model.observation_space["kinematics"].shape[-1] // len(KINEMATICS_FEATURES)

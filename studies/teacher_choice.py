@@ -3,8 +3,8 @@ observed-state one (``agents.training.expert``), at the same budget and seed.
 
 ``studies.imitation_split`` shows the observed-state expert below the privileged one (82.0 against 90.5
 on the paper traffic) but never crashing, where the prior crashes often: a teacher the student can
-follow may teach it more. Each run is ``agents.training.train_dagger`` from scratch with its expert
-replaced; the final priors then drive the same benchmark episodes as ``studies.imitation_split``.
+follow may teach it more. Each run is ``agents.training.train_dagger --teacher`` from scratch; the
+final priors then drive the same benchmark episodes as ``studies.imitation_split``.
 
     python -m studies.teacher_choice train --teacher observed --out-dir runs/teacher_observed
     python -m studies.teacher_choice train --teacher privileged --out-dir runs/teacher_privileged
@@ -28,11 +28,9 @@ SCENARIOS = ("straight", "merge", "roundabout", "intersection")
 
 def train(teacher: str, out_dir: str, seed: int, iterations: int, resume: bool) -> None:
     import agents.training.train_dagger as dagger
-    from agents.training.expert import ObservedStateExpert, TrafficAwareExpert
 
-    dagger.TrafficAwareExpert = ObservedStateExpert if teacher == "observed" else TrafficAwareExpert
-    dagger.main(["--out-dir", out_dir, "--seed", str(seed), "--iterations", str(iterations), *DAGGER_OPTIONS]
-                + (["--resume"] if resume else []))
+    dagger.main(["--out-dir", out_dir, "--seed", str(seed), "--iterations", str(iterations), "--teacher", teacher,
+                 *DAGGER_OPTIONS] + (["--resume"] if resume else []))
 
 
 def run_prior(job: tuple[str, str, int]) -> dict:

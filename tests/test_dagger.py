@@ -265,10 +265,10 @@ def test_a_killed_collection_resumes_after_its_saved_episodes(tmp_path, monkeypa
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
         train_dagger.main(["--out-dir", str(out), *args])
-    assert (out / "data" / "iteration_0.partial.npz").exists()
+    assert sorted(p.name for p in (out / "data" / "iteration_0.partial").iterdir()) == ["chunk_0.npz", "chunk_1.npz"]
     train_dagger.main(["--out-dir", str(out), "--resume", *args])
     assert driven == [0, 1, 2, 3, 4, 4]  # episodes 0-3 saved, only 4 driven again
-    assert not (out / "data" / "iteration_0.partial.npz").exists()
+    assert not (out / "data" / "iteration_0.partial").exists()
     with np.load(whole / "data" / "iteration_0.npz") as a, np.load(out / "data" / "iteration_0.npz") as b:
         assert set(a.files) == set(b.files)
         for key in a.files:

@@ -44,7 +44,8 @@ def data_files(spec: str) -> list[Path]:
     """A DAgger data set, ``RUN_DIR`` (all its ``data/iteration_*.npz``) or ``RUN_DIR:A-B``
     (iterations A to B; ``RUN_DIR:A`` one), as its files in order; SystemExit naming it if none."""
     run, _, span = spec.partition(":")
-    files = sorted((Path(run) / "data").glob("iteration_*.npz"), key=lambda p: int(p.stem.rpartition("_")[2]))
+    files = sorted((p for p in (Path(run) / "data").glob("iteration_*.npz") if p.stem.rpartition("_")[2].isdigit()),
+                   key=lambda p: int(p.stem.rpartition("_")[2]))  # (not an unfinished iteration's chunks)
     if span:
         first, _, last = span.partition("-")
         wanted = range(int(first), int(last or first) + 1)

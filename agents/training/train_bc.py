@@ -82,16 +82,22 @@ def new_prior(env, seed: int, learning_rate: float, network: NetworkConfig = Net
 
 
 def fit_labels(model, observations: dict[str, np.ndarray], labels: np.ndarray, epochs: int, batch_size: int,
-               optimiser: torch.optim.Optimizer, generator: torch.Generator, desc: str = "epochs") -> list[dict]:
+               optimiser: torch.optim.Optimizer, generator: torch.Generator, desc: str = "epochs",
+               class_weight: np.ndarray | None = None) -> list[dict]:
     """Cross-entropy of ``model``'s Q-values (as logits) on meta-action labels, ``epochs`` passes.
 
-    :param observations: the Dict observation's arrays, each ``(N, ...)``; ``labels``: ``(N,)``.
-    :return: per epoch ``{"epoch", "loss", "accuracy"}``. The target network is synced at the end
-        and exploration switched off, so the model acts greedily as saved.
+    :param observations: the Dict observation's arrays, each ``(N, ...)``; ``labels``: ``(N,)``
+        meta-actions, or ``(N, 5)`` probabilities over them (several teachers' labels mixed).
+    :param class_weight: ``(5,)`` the loss weight of each meta-action's label (None: all 1).
+    :return: per epoch ``{"epoch", "loss", "accuracy"}`` (accuracy against the most probable label).
+        The target network is synced at the end and exploration switched off, so the model acts
+        greedily as saved.
     """
     q_net = model.policy.q_net
     data = {k: torch.as_tensor(v) for k, v in observations.items()}
     target = torch.as_tensor(labels)
+    hard = target if target.ndim == 1 else target.argmax(-1)
+    weight = None if class_weight is None else torch.as_tensor(class_weight, dtype=torch.float32)
     history = []
     for epoch in tqdm(range(epochs), desc=desc, file=sys.stderr, leave=False):
         order = torch.randperm(len(target), generator=generator)
@@ -100,12 +106,12 @@ def fit_labels(model, observations: dict[str, np.ndarray], labels: np.ndarray, e
             idx = order[i:i + batch_size]
             batch = model.policy.obs_to_tensor({k: v[idx].numpy() for k, v in data.items()})[0]
             logits = q_net(batch)
-            loss = torch.nn.functional.cross_entropy(logits, target[idx])
+            loss = torch.nn.functional.cross_entropy(logits, target[idx], weight=weight)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
             total_loss += loss.item() * len(idx)
-            correct += int((logits.argmax(-1) == target[idx]).sum())
+            correct += int((logits.argmax(-1) == hard[idx]).sum())
         history.append({"epoch": epoch, "loss": total_loss / len(target), "accuracy": correct / len(target)})
     model.policy.q_net_target.load_state_dict(q_net.state_dict())
     model.exploration_rate = 0.0

@@ -44,6 +44,7 @@ import json
 import math
 import pickle
 import shlex
+import shutil
 import sys
 import time
 import warnings
@@ -92,9 +93,9 @@ class DaggerConfig:
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
     extra_data: tuple[str, ...] = ()  # other runs' labelled states to fit too: RUN_DIR (all its iterations) or RUN_DIR:A-B
-    # whose labels are fitted and executed: "privileged" (TrafficAwareExpert: reads the other drivers'
-    # routes and IDM accelerations from the simulator) or "observed" (ObservedStateExpert: what a car sees)
-    teacher: str = "privileged"
+    # the expert whose labels are fitted and executed (TEACHERS): privileged reads the other drivers' routes and
+    # IDM accelerations from the simulator; observed sees their poses and speeds only (studies/results/teacher_choice.md)
+    teacher: str = "privileged"  # whose labels are fitted and executed: privileged or observed (TEACHERS)
     also_label: tuple[str, ...] = ()  # teachers whose labels are recorded beside it (label_<name>), never fitted
     history_frames: int = 1  # >1: also record holo_env.history.MotionHistory's past blocks (data key "motion")
     workers: int = 1  # processes driving the roll-outs (the data equal one process's, episode for episode)
@@ -181,7 +182,7 @@ def collect(config: DaggerConfig, iteration: int, learner: str | None, run: "Dag
         for episode in episode_results(config, iteration, learner, todo):
             done.append(episode)
             bar.update()
-            if run and (len(done) % SAVE_EVERY == 0) and len(done) < config.episodes:
+            if run and len(done) % SAVE_EVERY == 0 and len(done) < config.episodes:
                 run.save_partial(iteration, done)
     return merge_episodes(done)
 
@@ -336,18 +337,26 @@ class DaggerRun:
         return self.out / "data" / f"iteration_{i}.npz"
 
     def partial_path(self, i: int) -> Path:
-        return self.out / "data" / f"iteration_{i}.partial.npz"
+        """The folder of iteration ``i``'s roll-outs while it collects: ``chunk_<k>.npz`` the k-th
+        ``SAVE_EVERY`` episodes (each written once: saving costs no more as the iteration grows)."""
+        return self.out / "data" / f"iteration_{i}.partial"
 
     def save_partial(self, i: int, episodes: list[dict[str, np.ndarray]]) -> None:
-        """The roll-outs of iteration ``i`` done so far (``partial`` reads them back)."""
-        lengths = np.asarray([len(e["label"]) for e in episodes])
-        save_npz(self.partial_path(i), {**merge_episodes(episodes), "episode_lengths": lengths})
+        """The last ``SAVE_EVERY`` of ``episodes``, iteration ``i``'s done so far (``partial`` reads them back)."""
+        chunk = episodes[-SAVE_EVERY:]
+        self.partial_path(i).mkdir(exist_ok=True)
+        save_npz(self.partial_path(i) / f"chunk_{len(episodes) // SAVE_EVERY - 1}.npz",
+                 {**merge_episodes(chunk), "episode_lengths": np.asarray([len(e["label"]) for e in chunk])})
 
     def partial(self, i: int) -> list[dict[str, np.ndarray]]:
-        """The roll-outs ``save_partial`` kept of iteration ``i``, one dict per episode (none if
-        there is no whole file)."""
-        data = load_npz(self.partial_path(i))
-        return split_episodes(data) if data is not None and "episode_lengths" in data else []
+        """The roll-outs ``save_partial`` kept of iteration ``i``, one dict per episode, up to the
+        first chunk missing or cut."""
+        episodes = []
+        for k in range(10**6):
+            data = load_npz(self.partial_path(i) / f"chunk_{k}.npz")
+            if data is None or "episode_lengths" not in data:
+                return episodes
+            episodes += split_episodes(data)
 
     def model_path(self, i: int) -> Path:
         return self.out / "iterations" / f"model_{i}.zip"
@@ -434,7 +443,8 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
 
     from agents.training.curves import plot_learning_curves
 
-    remove_stale_temporaries(run.out, run.out / "data", run.out / "iterations")  # what a kill left of a write
+    remove_stale_temporaries(run.out, run.out / "data", run.out / "iterations",  # what a kill left of a write
+                             *(run.out / "data").glob("*.partial"))
     status = run.status() if resume else dict(NEW_STATUS, history=[])
     done = status["iterations_done"]
     initial = None
@@ -486,7 +496,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
             learner = str(run.model_path(i - 1)) if i else (config.init or None)
             collected = collect(config, i, learner, run, resume)
             save_npz(run.data_path(i), collected)
-            run.partial_path(i).unlink(missing_ok=True)
+            shutil.rmtree(run.partial_path(i), ignore_errors=True)
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
         labels = np.concatenate([d["label"] for d in data + extra])
