@@ -28,7 +28,9 @@ from agents.networks.inference import compiled_policy
 from agents.planning.compiled_meta_action import meta_action_control_one
 from agents.planning.mppi_policy import MPPIPolicy
 from agents.networks.world_model import HybridWorldModel, ImageResidualNet
+from holo_env.history import MotionTracker, history_frames, stacked_kinematics
 from holo_env.meta_actions import meta_action_control
+from holo_env.observation import KINEMATICS_FEATURES, kinematics_observation
 from holo_env.planning_state import PlanningState
 
 
@@ -51,20 +53,21 @@ class HoloMPPI(MPPIPolicy):
             raise TypeError(f"HoloMPPI: world_model takes the residual network, got {type(world_model).__name__} "
                             f"{world_model!r}: load a file with agents.model_files.load_world_model(path)")
         check_finite_weights("world_model", world_model)
-        space = getattr(policy, "observation_space", None)
-        if space is not None and "kinematics" in getattr(space, "spaces", {}) and \
-                space["kinematics"].shape != env.unwrapped.observation_space["kinematics"].shape:
-            raise ValueError(f"HoloMPPI: the prior reads kinematics of shape {space['kinematics'].shape} (a motion "
-                             f"history, holo_env.history), the world model predicts "
-                             f"{env.unwrapped.observation_space['kinematics'].shape}: a history prior drives alone")
         super().__init__(policy, env, **refiner_kwargs)
         self.world = HybridWorldModel(world_model, env.unwrapped.config, backend=inference_backend,
                                       compiled=self.refiner.compiled)
         self._traced = compiled_policy(policy, inference_backend) if policy is not None else None
+        # a prior that reads a motion history (holo_env.history) gets the real past, then the world's predictions
+        space = getattr(policy, "observation_space", None)
+        frames = history_frames(policy) if space is not None and "kinematics" in getattr(space, "spaces", {}) else 1
+        self.tracker = MotionTracker(frames) if frames > 1 else None
+        self._window = None  # (ego (B + 1, 4), others (B + 1, M, 4)): b steps back at index b, from the query's step
         self._bound = None  # (call, output, the world's buffers it reads): the prior on them, without conversions
 
     def _prior_action(self, deterministic: bool):
         """The prior's action on the world model's current prediction."""
+        if self.tracker is not None:
+            return self._history_prior_action(deterministic)
         if self._traced is not None and deterministic:
             if self.world.compiled and hasattr(self._traced, "bind"):
                 if self._bound is None or self._bound[2] is not self.world.buffers:
@@ -77,11 +80,29 @@ class HoloMPPI(MPPIPolicy):
             return self._prior_units(action.numpy())
         return self._agent_action(self.world.obs, deterministic)
 
+    def _history_prior_action(self, deterministic: bool):
+        """The history prior on the world's prediction: its kinematics beside the rows' states back
+        in the window (predicted, then the real past)."""
+        ego_past, others_past = self._window
+        cfg = self.world.config
+        current = kinematics_observation(ego_past[0], others_past[0], cfg)
+        kinematics = stacked_kinematics(current, ego_past, others_past, self.tracker.frames, self.tracker.stride, cfg)
+        if self._traced is not None and deterministic:
+            with torch.no_grad():
+                action = self._traced(torch.from_numpy(kinematics)[None], self.world.image,
+                                      self.world.goal_observation)[0]
+            return self._prior_units(action.numpy())
+        return self._agent_action({**self.world.obs, "kinematics": kinematics}, deterministic)
+
     def rollout_prior(self, obs: dict, deterministic: bool = True, state: PlanningState | None = None) -> np.ndarray:
         """Phase 1.1: ``U_prior`` ``(H, 2)`` from the policy rolled out through the world model,
         starting from ``obs`` and ``state`` (default: the env's now)."""
         state = state or self.refiner.observe()
-        self.world.reset(obs, state.ego, state.neighbours, state.goal)
+        width = len(KINEMATICS_FEATURES)  # (a MotionHistory env's observation: the world model reads the first block)
+        self.world.reset({**obs, "kinematics": np.asarray(obs["kinematics"])[..., :width]}, state.ego,
+                         state.neighbours, state.goal)
+        if self.tracker is not None:
+            self._window = self.tracker.record(self.refiner.env)
         controls = []
         horizon = self.refiner.mppi_config.horizon
         goal_branch, meta_action = self.refiner.goal_branch(state), self.refiner.meta_action(state)
@@ -100,6 +121,10 @@ class HoloMPPI(MPPIPolicy):
             controls.append(control)
             if t + 1 < horizon:  # the last prediction would feed no further query
                 self.world.advance(control)
+                if self.tracker is not None:
+                    ego_past, others_past = self._window
+                    self._window = (np.concatenate([self.world.ego[None], ego_past]),
+                                    np.concatenate([self.world.neighbours[None], others_past]))
         return np.stack(controls)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):

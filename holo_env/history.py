@@ -38,8 +38,30 @@ DEFAULT_FRAMES = 4  # the current frame and three past ones, 1.2 s back in all..
 DEFAULT_STRIDE = 2
 
 
+def stacked_kinematics(current: np.ndarray, ego_past: np.ndarray, others_past: np.ndarray, frames: int,
+                       stride: int, config) -> np.ndarray:
+    """The history observation: ``current`` ``(V, 7)`` (the env's kinematics of ``ego_past[0]`` and
+    ``others_past[0]``) with each row's vehicle ``j * stride`` steps back beside it.
+
+    :param ego_past: ``(B + 1, 4)`` the ego's ``[px, py, psi, v]``, ``b`` steps back at index ``b``;
+        ``others_past``: ``(B + 1, M, 4)`` the others' (in one order). Further back than ``B``: ``B``.
+    :return: ``(V, 7 * frames)`` float32.
+    """
+    width = len(KINEMATICS_FEATURES)
+    out = np.zeros((len(current), width * frames), np.float32)
+    out[:, :width] = current
+    ego = ego_past[0]
+    near = nearest_others(ego, others_past[0], config)  # the rows of ``current``
+    for j in range(1, frames):
+        back = min(j * stride, len(ego_past) - 1)
+        past = np.concatenate([ego_past[back][None], others_past[back][near]])
+        out[:1 + len(near), j * width:(j + 1) * width] = relative_rows(ego, past, config)
+    return out
+
+
 class MotionTracker:
-    """The history of one episode: ``observe`` after each reset and step (``clear`` between episodes).
+    """The history of the episode an env runs: ``observe`` once per step (each reset and step);
+    a new episode (``HoloDrivingEnv.episode``) starts a new history.
 
     :param frames: blocks per row (1: the env's observation unchanged).
     :param stride: control steps between blocks.
@@ -53,35 +75,42 @@ class MotionTracker:
         # past snapshots, newest last: {vehicle object: [px, py, psi, v]} (keyed by the object
         # itself, so that a vehicle removed from the road cannot hand its history to a new one)
         self._past: deque[dict] = deque(maxlen=(self.frames - 1) * self.stride + 1)
+        self._moment = None  # (episode, step) of the newest snapshot
 
     def clear(self) -> None:
         self._past.clear()
+        self._moment = None
 
-    def observe(self, env, observation: dict) -> dict:
-        """``observation`` (the ``HoloDrivingEnv`` ``env``'s, of its state now) with the past blocks."""
-        if self.frames == 1:
-            return observation
+    def record(self, env) -> tuple[np.ndarray, np.ndarray]:
+        """The states now and back (``stacked_kinematics``' ``ego_past``, ``others_past``, the others
+        in ``env.neighbour_states()``'s order; a vehicle tracked for less long repeats its oldest
+        state). Recording twice in one step keeps one snapshot."""
         env = env.unwrapped
         users = road_users(env.road, env.ego)
         ego, others = vehicle_state(env.ego), kinematic_states(users)[0]
-        self._past.append({"ego": ego, **dict(zip(users, others))})
-        near = nearest_others(ego, others, env.config)  # the rows of the env's own observation
-        keys, now = ["ego"] + [users[i] for i in near], np.concatenate([ego[None], others[near]])
-        width = len(KINEMATICS_FEATURES)
-        kinematics = np.zeros((len(observation["kinematics"]), width * self.frames), np.float32)
-        kinematics[:, :width] = observation["kinematics"]
-        for j in range(1, self.frames):
-            back = min(j * self.stride, len(self._past) - 1)
-            past = np.stack([self._state_back(key, back, state) for key, state in zip(keys, now)])
-            kinematics[:len(keys), j * width:(j + 1) * width] = relative_rows(ego, past, env.config)
-        return {**observation, "kinematics": kinematics}
+        moment = (env.episode, env.steps)
+        if self._moment is not None and moment[0] != self._moment[0]:
+            self._past.clear()
+        if moment != self._moment:
+            self._past.append({"ego": ego, **dict(zip(users, others))})
+        else:
+            self._past[-1] = {"ego": ego, **dict(zip(users, others))}
+        self._moment = moment
+        ego_past, others_past = [ego], [others]
+        for snapshot in list(self._past)[-2::-1]:  # one step back, two, ...
+            ego_past.append(snapshot["ego"])
+            others_past.append(np.array([snapshot.get(u, newer) for u, newer in zip(users, others_past[-1])])
+                               .reshape(-1, 4))
+        return np.stack(ego_past), np.stack(others_past)
 
-    def _state_back(self, key, back: int, now: np.ndarray) -> np.ndarray:
-        """``(4,)``: ``key``'s state ``back`` snapshots ago, or the oldest one tracked since."""
-        for snapshot in list(self._past)[-1 - back:]:  # oldest first
-            if key in snapshot:
-                return snapshot[key]
-        return now
+    def observe(self, env, observation: dict) -> dict:
+        """``observation`` (``env``'s, of its state now) with the past blocks."""
+        if self.frames == 1:
+            return observation
+        ego_past, others_past = self.record(env)
+        kinematics = stacked_kinematics(observation["kinematics"], ego_past, others_past, self.frames, self.stride,
+                                        env.unwrapped.config)
+        return {**observation, "kinematics": kinematics}
 
 
 class MotionHistory(gym.ObservationWrapper):

@@ -94,11 +94,9 @@ def test_a_prior_network_reads_the_history_observation():
     assert env.action_space.contains(int(model.predict(obs, deterministic=True)[0]))
 
 
-def test_the_benchmark_feeds_a_history_prior_its_history_and_holo_mppi_refuses_one():
-    """``benchmarks.episodes``' Prior tracks the motion of the episode it drives (what the prior reads
-    equals MotionHistory's observation of the same episode); HOLO-MPPI's world model predicts single
-    frames: refused."""
-    from agents.holo_mppi import HoloMPPI
+def test_the_benchmark_feeds_a_history_prior_its_history():
+    """``benchmarks.episodes``' Prior tracks the motion of the episode it drives: what the prior reads
+    equals MotionHistory's observation of the same episode."""
     from agents.training.train_bc import new_prior
     from benchmarks.episodes import make_policy
 
@@ -118,5 +116,44 @@ def test_the_benchmark_feeds_a_history_prior_its_history_and_holo_mppi_refuses_o
     assert len(seen) == 5 and seen[0].shape == (10, 28)
     for got, expected in zip(seen, want):
         np.testing.assert_allclose(got, expected, atol=1e-6)
-    with pytest.raises(ValueError, match="history prior drives alone"):
-        HoloMPPI(model, plain)
+
+
+def test_holo_mppi_rolls_a_history_prior_out_on_the_real_past_then_its_predictions():
+    """The roll-out's first query is the prior on MotionHistory's real observation; later ones see
+    the world model's predicted states in the newest blocks; a second episode starts a new history."""
+    from agents.holo_mppi import HoloMPPI
+    from agents.training.train_bc import new_prior
+
+    wrapped = MotionHistory(gym.make("holo/Roundabout-v0"), frames=4)
+    model = new_prior(MotionHistory(gym.make("holo/Roundabout-v0", action_type="high"), frames=4), 0, 1e-3)
+    planner = HoloMPPI(model, wrapped.env, num_threads=1)
+    queries = []
+    egos = []  # the world model's ego at each query
+
+    def prior(obs, deterministic):
+        queries.append(obs["kinematics"])
+        egos.append(planner.world.ego.copy())
+        return np.asarray(1)
+
+    planner._agent_action = prior
+    obs, _ = wrapped.reset(seed=4)
+    for _ in range(4):
+        queries.clear(), egos.clear()
+        control = planner.predict(obs, deterministic=False)[0]
+        np.testing.assert_allclose(queries[0], obs["kinematics"], atol=1e-5)
+        obs, *_ = wrapped.step(control)
+    horizon = planner.refiner.mppi_config.horizon
+    assert len(queries) == horizon and all(q.shape == (10, 28) for q in queries)
+    from holo_env.observation import relative_rows
+
+    config = wrapped.unwrapped.config
+    for t in range(2, horizon):  # the ego row's block 1 (2 steps back): its own prediction at t - 2
+        np.testing.assert_allclose(queries[t][0, W:2 * W], relative_rows(egos[t], egos[t - 2][None], config)[0],
+                                   atol=1e-5)
+    assert not np.allclose(egos[horizon - 1], egos[0])  # (the ego moved in the prediction)
+    assert len(planner.tracker._past) == 4  # one snapshot per planned step
+    obs, _ = wrapped.reset(seed=5)
+    queries.clear()
+    planner.predict(obs, deterministic=False)
+    np.testing.assert_allclose(queries[0], obs["kinematics"], atol=1e-5)
+    assert len(planner.tracker._past) == 1
