@@ -58,8 +58,7 @@ class HoloMPPI(MPPIPolicy):
                                       compiled=self.refiner.compiled)
         self._traced = compiled_policy(policy, inference_backend) if policy is not None else None
         # a prior that reads a motion history (holo_env.history) gets the real past, then the world's predictions
-        space = getattr(policy, "observation_space", None)
-        frames = history_frames(policy) if space is not None and "kinematics" in getattr(space, "spaces", {}) else 1
+        frames = history_frames(policy)
         self.tracker = MotionTracker(frames) if frames > 1 else None
         self._window = None  # (ego (B + 1, 4), others (B + 1, M, 4)): b steps back at index b, from the query's step
         self._bound = None  # (call, output, the world's buffers it reads): the prior on them, without conversions

@@ -137,5 +137,7 @@ class MotionHistory(gym.ObservationWrapper):
 
 
 def history_frames(model) -> int:
-    """The frames an SB3 prior's kinematics input holds (1: the paper's single frame)."""
-    return model.observation_space["kinematics"].shape[-1] // len(KINEMATICS_FEATURES)
+    """The frames an SB3 prior's kinematics input holds (1: the paper's single frame, or a prior
+    without a ``Dict`` observation space, e.g. a plain callable)."""
+    space = getattr(getattr(model, "observation_space", None), "spaces", {}).get("kinematics")
+    return 1 if space is None else space.shape[-1] // len(KINEMATICS_FEATURES)

@@ -72,7 +72,8 @@ def widened(model, like) -> dict:
     return out
 
 
-def fit(run: str, variant: str, out: Path, updates: int, batch_size: int, learning_rate: float, seed: int) -> None:
+def fit(run: str, variant: str, out: Path, updates: int, batch_size: int, learning_rate: float, seed: int,
+        init: str = INIT, name: str = "") -> None:
     import gymnasium as gym
     import torch
     from stable_baselines3 import DQN
@@ -102,26 +103,27 @@ def fit(run: str, variant: str, out: Path, updates: int, batch_size: int, learni
         frequency = np.bincount(hard, minlength=5) / len(hard)
         weight = 1.0 / np.sqrt(np.maximum(frequency, 1e-3))
         weight /= (weight * frequency).sum()  # the mean weight of a state is 1
-    init = DQN.load(INIT, device="cpu")
+    start_from = DQN.load(init, device="cpu")
     env = MotionHistory(gym.make("holo/MultiScenario-v0", action_type="high"), frames=frames)
-    model = new_prior(env, seed, learning_rate, prior_network(init))
-    model.policy.load_state_dict(widened(init, model))
+    model = new_prior(env, seed, learning_rate, prior_network(start_from))
+    model.policy.load_state_dict(widened(start_from, model))
     optimiser = torch.optim.Adam(model.policy.q_net.parameters(), lr=learning_rate)
     epochs = max(1, round(updates / np.ceil(len(hard) / batch_size)))
     start = time.time()
     history = fit_labels(model, observations, target, epochs, batch_size, optimiser,
                          torch.Generator().manual_seed(seed), desc=variant, class_weight=weight)
     out.mkdir(parents=True, exist_ok=True)
-    model.save(out / f"{variant}.zip")
+    name = name or variant
+    model.save(out / f"{name}.zip")
     record = {"variant": variant, "run": run, "states": int(len(hard)), "epochs": epochs, "updates": updates,
-              "batch_size": batch_size, "learning_rate": learning_rate, "seed": seed, "init": INIT,
+              "batch_size": batch_size, "learning_rate": learning_rate, "seed": seed, "init": init,
               "class_weight": None if weight is None else weight.round(3).tolist(),
               "label_shares": (np.bincount(hard, minlength=5) / len(hard)).round(3).tolist(),
               "teachers_agree": float((data["label"] == data["label_observed"]).mean()),
               "final_accuracy": history[-1]["accuracy"], "final_loss": history[-1]["loss"],
               "wall_time_s": round(time.time() - start, 1), "commit": git_commit(),
               "command": " ".join(["python", "-m", "studies.prior_levers", *sys.argv[1:]])}
-    (out / f"{variant}.json").write_text(json.dumps(record, indent=1) + "\n")
+    (out / f"{name}.json").write_text(json.dumps(record, indent=1) + "\n")
     print(json.dumps({k: record[k] for k in ("variant", "states", "epochs", "final_accuracy", "wall_time_s")}))
 
 
@@ -160,8 +162,8 @@ def report(folder: Path, episodes: int, workers: int, out: Path) -> str:
     start = time.time()
     with ProcessPoolExecutor(workers) as pool:
         results = list(pool.map(drive, jobs, chunksize=4))
-    rows = ["| prior | " + " | ".join(f"{s[:5]}." for s in SCENARIOS) + " | default | "
-            + " | ".join(f"{s[:5]}." for s in SCENARIOS) + " | paper | crashes (paper) | fit accuracy |",
+    rows = ["| prior | " + " | ".join(SCENARIOS) + " | **default** | " + " | ".join(SCENARIOS)
+            + " | **paper** | crashes (paper) | fit accuracy |",
             "|---|" + "---|" * (2 * len(SCENARIOS) + 4)]
     for path in paths:
         mine = [r for r in results if r["model"] == path]
@@ -169,7 +171,8 @@ def report(folder: Path, episodes: int, workers: int, out: Path) -> str:
         for profile in PROFILES:
             here = [r for r in mine if r["profile"] == profile]
             cells += [f"{100 * np.mean([r['success'] for r in here if r['scenario'] == s]):.0f}" for s in SCENARIOS]
-            cells.append(f"**{100 * np.mean([r['success'] for r in here]):.1f}**")
+            rate = np.mean([r["success"] for r in here])
+            cells.append(f"**{100 * rate:.1f}** ± {196 * np.sqrt(rate * (1 - rate) / len(here)):.1f}")
         crashes = np.mean([r["crashed"] for r in mine if r["profile"] == "paper"])
         record = Path(path).with_suffix(".json")
         accuracy = f"{json.loads(record.read_text())['final_accuracy']:.3f}" if path != INIT else "(shipped)"
@@ -183,7 +186,8 @@ def report(folder: Path, episodes: int, workers: int, out: Path) -> str:
         f"`python -m studies.prior_levers report {folder} --episodes {episodes} --workers {workers}`; the fits "
         "and the collection: the module docstring. Success in % of "
         f"{episodes} validation episodes per scenario and profile (seeds {VALIDATION_SEED} + 1000 * scenario + i, "
-        "not the benchmark's); the prior alone, greedy, on the high-level interface.",
+        "not the benchmark's); the prior alone, greedy, on the high-level interface; the first four columns the "
+        "default traffic, the next four the paper's; ± the normal 95% interval of the profile's rate.",
         "",
         *rows,
         "",
@@ -210,6 +214,8 @@ def main(argv=None) -> None:
     f.add_argument("--batch-size", type=int, default=256)
     f.add_argument("--learning-rate", type=float, default=3e-4)
     f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--init", default=INIT, help="the prior the fit starts from")
+    f.add_argument("--name", default="", help="the saved model's name (default: the variant's)")
     r = sub.add_parser("report")
     r.add_argument("folder", type=Path)
     r.add_argument("--episodes", type=int, default=50)
@@ -217,7 +223,8 @@ def main(argv=None) -> None:
     r.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "prior_levers.md")
     args = parser.parse_args(argv)
     if args.command == "fit":
-        fit(args.run, args.variant, args.out, args.updates, args.batch_size, args.learning_rate, args.seed)
+        fit(args.run, args.variant, args.out, args.updates, args.batch_size, args.learning_rate, args.seed,
+            args.init, args.name)
     else:
         print(report(args.folder, args.episodes, args.workers, args.out))
 

@@ -21,6 +21,15 @@ After each iteration the learner drives ``--eval-episodes`` held-out episodes pe
 every profile of the mix: ``eval.csv`` (one row per iteration and scenario, ``name/paper`` on the paper
 profile; ``timesteps`` is the number of labelled states) and ``learning_curves.png``.
 
+``--teacher observed`` labels with ``ObservedStateExpert`` (the search on observed poses and speeds)
+instead of the privileged ``TrafficAwareExpert``; ``--also-label observed`` records that teacher's label of
+every state too (``label_observed``, never fitted), and ``--history-frames k`` the state's motion
+history (``holo_env.history.MotionHistory``, key ``motion``): one roll-out, several fits to compare
+(``studies.prior_levers``). ``--workers N`` drives the roll-outs on N processes (forkserver); each
+episode's mixture draws its own generator (``[seed, iteration, episode]``), so the data equal one
+process's, episode for episode. The episodes of an unfinished iteration are saved every
+``SAVE_EVERY`` (``data/iteration_<i>.partial/``) and a resumed run drives only the rest.
+
 A ``--batch-size`` larger than the aggregated data set is all of it: each pass is then one
 full-batch step (``--updates`` passes), so small first data sets and short test runs need no
 batch size of their own.
