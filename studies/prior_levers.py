@@ -89,7 +89,8 @@ def fit(run: str, variant: str, out: Path, updates: int, batch_size: int, learni
     data = {}
     for file in files:
         for key, value in read_npz(file).items():
-            data.setdefault(key, []).append(value)
+            if value.ndim:  # (not the 0-d name of the teacher)
+                data.setdefault(key, []).append(value)
     data = {k: np.concatenate(v) for k, v in data.items()}
     observations = {"kinematics": data["kinematics"], "image": data["image"], "goal": data["goal"]}
     frames = 1
@@ -156,8 +157,8 @@ def drive(job: tuple[str, str, str, int]) -> dict:
             "success": bool(info["is_success"]), "crashed": bool(info["crashed"])}
 
 
-def report(folder: Path, episodes: int, workers: int, out: Path) -> str:
-    paths = [INIT] + [str(folder / f"{v}.zip") for v in VARIANTS if (folder / f"{v}.zip").exists()]
+def report(folder: Path, episodes: int, workers: int, out: Path, also: tuple[str, ...] = ()) -> str:
+    paths = [INIT, *also] + [str(folder / f"{v}.zip") for v in VARIANTS if (folder / f"{v}.zip").exists()]
     jobs = [(p, s, f, i) for p in paths for f in PROFILES for s in SCENARIOS for i in range(episodes)]
     start = time.time()
     with ProcessPoolExecutor(workers) as pool:
@@ -175,15 +176,16 @@ def report(folder: Path, episodes: int, workers: int, out: Path) -> str:
             cells.append(f"**{100 * rate:.1f}** ± {196 * np.sqrt(rate * (1 - rate) / len(here)):.1f}")
         crashes = np.mean([r["crashed"] for r in mine if r["profile"] == "paper"])
         record = Path(path).with_suffix(".json")
-        accuracy = f"{json.loads(record.read_text())['final_accuracy']:.3f}" if path != INIT else "(shipped)"
-        name = Path(path).stem if path != INIT else f"`{INIT}` (the start)"
+        accuracy = f"{json.loads(record.read_text())['final_accuracy']:.3f}" if record.exists() else "-"
+        name = f"`{path}`" + (" (the start)" if path == INIT else "") if path in (INIT, *also) else Path(path).stem
         rows.append(f"| {name} | " + " | ".join(cells) + f" | {100 * crashes:.0f}% | {accuracy} |")
-    fits = [json.loads(Path(p).with_suffix(".json").read_text()) for p in paths[1:]]
+    fits = [json.loads(Path(p).with_suffix(".json").read_text()) for p in paths[1 + len(also):]]
     lines = [
         "# What moves the prior: teacher, loss weights, motion history",
         "",
         f"Commit `{git_commit()}`, {cpu_model()}, {workers} workers, {time.time() - start:.0f} s. Remade by "
-        f"`python -m studies.prior_levers report {folder} --episodes {episodes} --workers {workers}`; the fits "
+        f"`python -m studies.prior_levers report {folder} --episodes {episodes} --workers {workers}"
+        + "".join(f" --also {a}" for a in also) + "`; the fits "
         "and the collection: the module docstring. Success in % of "
         f"{episodes} validation episodes per scenario and profile (seeds {VALIDATION_SEED} + 1000 * scenario + i, "
         "not the benchmark's); the prior alone, greedy, on the high-level interface; the first four columns the "
@@ -220,13 +222,14 @@ def main(argv=None) -> None:
     r.add_argument("folder", type=Path)
     r.add_argument("--episodes", type=int, default=50)
     r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--also", action="append", default=[], help="another prior to drive beside the variants")
     r.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "prior_levers.md")
     args = parser.parse_args(argv)
     if args.command == "fit":
         fit(args.run, args.variant, args.out, args.updates, args.batch_size, args.learning_rate, args.seed,
             args.init, args.name)
     else:
-        print(report(args.folder, args.episodes, args.workers, args.out))
+        print(report(args.folder, args.episodes, args.workers, args.out, tuple(args.also)))
 
 
 if __name__ == "__main__":

@@ -273,3 +273,23 @@ def test_a_killed_collection_resumes_after_its_saved_episodes(tmp_path, monkeypa
         assert set(a.files) == set(b.files)
         for key in a.files:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_a_fit_takes_each_data_sets_labels_of_the_runs_teacher():
+    """``teacher_labels``: a set's own labels when its teacher is the run's (sets from before the
+    ``teacher`` key are the privileged expert's), the ones recorded beside them otherwise, and a
+    one-line refusal naming the set when it has none of that teacher."""
+    import numpy as np
+
+    from agents.training.dagger_data import teacher_labels
+
+    old = {"label": np.array([1, 1, 4])}
+    both = {"label": np.array([1, 1, 4]), "label_observed": np.array([4, 1, 4])}
+    observed = {"label": np.array([0, 1, 2]), "teacher": np.asarray("observed")}
+    assert teacher_labels(old, "privileged", "old").tolist() == [1, 1, 4]
+    assert teacher_labels(both, "observed", "both").tolist() == [4, 1, 4]
+    assert teacher_labels(observed, "observed", "obs").tolist() == [0, 1, 2]
+    with pytest.raises(SystemExit, match="runs/x.*privileged teacher's, none of the observed"):
+        teacher_labels(old, "observed", "runs/x")
+    with pytest.raises(SystemExit, match="observed teacher's, none of the privileged"):
+        teacher_labels(observed, "privileged", "obs")

@@ -56,21 +56,36 @@ def data_files(spec: str) -> list[Path]:
 
 
 
-def labelled_states(file: Path) -> dict[str, np.ndarray] | None:
-    """The observations and labels of one DAgger data file; None if it is not a whole one."""
+def teacher_labels(arrays: dict[str, np.ndarray], teacher: str, source) -> np.ndarray:
+    """``(N,)`` the labels ``teacher`` gave the states of a data set: ``label`` if it was that set's
+    teacher (``teacher`` key; a set without one is the privileged expert's, every set before the
+    key), else ``label_<teacher>`` recorded beside it; ``SystemExit`` naming ``source`` if neither."""
+    own = str(arrays["teacher"]) if "teacher" in arrays else "privileged"
+    if own == teacher:
+        return arrays["label"]
+    if f"label_{teacher}" in arrays:
+        return arrays[f"label_{teacher}"]
+    raise SystemExit(f"{source}: its labels are the {own} teacher's, none of the {teacher} one's "
+                     f"(a run with --also-label {teacher} records them)")
+
+
+def labelled_states(file: Path, teacher: str = "privileged") -> dict[str, np.ndarray] | None:
+    """The observations and ``teacher``'s labels (``teacher_labels``) of one DAgger data file; None if
+    it is not a whole one."""
     arrays = load_npz(file)
     if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
         return None
-    return {k: arrays[k] for k in (*OBSERVATION_KEYS, "label")}
+    return {**{k: arrays[k] for k in OBSERVATION_KEYS}, "label": teacher_labels(arrays, teacher, file)}
 
 
 
-def load_data(specs) -> list[dict[str, np.ndarray]]:
-    """The observations and labels of the DAgger data sets ``specs`` (``data_files``), one dict per file."""
+def load_data(specs, teacher: str = "privileged") -> list[dict[str, np.ndarray]]:
+    """The observations and ``teacher``'s labels of the DAgger data sets ``specs`` (``data_files``),
+    one dict per file."""
     data = []
     for spec in specs:
         for file in data_files(spec):
-            arrays = labelled_states(file)
+            arrays = labelled_states(file, teacher)
             if arrays is None:
                 raise SystemExit(f"{file} is not a whole DAgger data file")
             data.append(arrays)
@@ -78,8 +93,8 @@ def load_data(specs) -> list[dict[str, np.ndarray]]:
 
 
 
-def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndarray]]:
-    """The labelled states of other DAgger runs (``--extra-data``: ``data_files`` specs).
+def load_extra_data(specs: tuple[str, ...], own: Path, teacher: str = "privileged") -> list[dict[str, np.ndarray]]:
+    """The states of other DAgger runs (``--extra-data``: ``data_files`` specs) with ``teacher``'s labels.
 
     Why: the prior generalises poorly from one run's ~34k states (89% training against 79% held-out
     label accuracy); fitted to the four shipped runs' ~126k, held-out accuracy was 87%
@@ -87,4 +102,4 @@ def load_extra_data(specs: tuple[str, ...], own: Path) -> list[dict[str, np.ndar
     for spec in specs:
         if Path(spec.partition(":")[0]).resolve() == own.resolve():
             raise SystemExit(f"--extra-data {spec}: that is this run's own out dir")
-    return load_data(specs)
+    return load_data(specs, teacher)

@@ -72,7 +72,8 @@ from agents.training.runs import NonFiniteTraining, run_errors_exit, zip_problem
 from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, remove_stale_temporaries, write_atomically,
                                          write_json_atomically)
 from agents.training.expert import ObservedStateExpert, TrafficAwareExpert
-from agents.training.dagger_data import OBSERVATION_KEYS, load_extra_data, load_npz, read_npz, save_npz
+from agents.training.dagger_data import (OBSERVATION_KEYS, load_extra_data, load_npz, read_npz, save_npz,
+                                        teacher_labels)
 from agents.training.train_bc import fit_labels, new_prior
 from holo_env.observation import KINEMATICS_FEATURES
 from holo_env.validation import check_int, check_real
@@ -193,7 +194,7 @@ def collect(config: DaggerConfig, iteration: int, learner: str | None, run: "Dag
             bar.update()
             if run and len(done) % SAVE_EVERY == 0 and len(done) < config.episodes:
                 run.save_partial(iteration, done)
-    return merge_episodes(done)
+    return {**merge_episodes(done), "teacher": np.asarray(config.teacher)}
 
 
 SAVE_EVERY = 16  # roll-outs between saves of an iteration's partial data (a kill loses at most these)
@@ -496,7 +497,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
                 group["lr"] = config.learning_rate
             generator.set_state(state["generator"])
         print(f"resumed after iteration {done - 1} ({status['timesteps']} labelled states)", file=sys.stderr)
-    extra = load_extra_data(config.extra_data, run.out)
+    extra = load_extra_data(config.extra_data, run.out, config.teacher)
     for i in tqdm(range(done, config.iterations), desc="DAgger iterations", file=sys.stderr,
                   initial=done, total=config.iterations):
         start = time.time()
@@ -508,7 +509,8 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
             shutil.rmtree(run.partial_path(i), ignore_errors=True)
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
-        labels = np.concatenate([d["label"] for d in data + extra])
+        labels = np.concatenate([teacher_labels(d, config.teacher, run.data_path(j)) for j, d in enumerate(data)]
+                                + [d["label"] for d in extra])
         epochs = max(1, round(config.updates / math.ceil(len(labels) / config.batch_size)))
         fit = fit_labels(model, observations, labels, epochs, config.batch_size, optimiser, generator,
                          desc=f"iteration {i} epochs")
