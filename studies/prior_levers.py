@@ -159,10 +159,19 @@ def drive(job: tuple[str, str, str, int]) -> dict:
 
 def report(folder: Path, episodes: int, workers: int, out: Path, also: tuple[str, ...] = ()) -> str:
     paths = [INIT, *also] + [str(folder / f"{v}.zip") for v in VARIANTS if (folder / f"{v}.zip").exists()]
-    jobs = [(p, s, f, i) for p in paths for f in PROFILES for s in SCENARIOS for i in range(episodes)]
+    # every model's episodes interleaved: a report cut short compares the models on the same episodes
+    jobs = [(p, s, f, i) for i in range(episodes) for f in PROFILES for s in SCENARIOS for p in paths]
     start = time.time()
-    with ProcessPoolExecutor(workers) as pool:
-        results = list(pool.map(drive, jobs, chunksize=4))
+    log = folder / "episodes.jsonl"  # every episode driven, kept: a report run again drives only the missing
+    results = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    done = {(r["model"], r["scenario"], r["profile"], r["episode"]) for r in results}
+    with ProcessPoolExecutor(workers) as pool, log.open("a") as f:
+        for result in pool.map(drive, [j for j in jobs if j not in done], chunksize=4):
+            f.write(json.dumps(result) + "\n")
+            f.flush()
+            results.append(result)
+    wanted = set(jobs)
+    results = [r for r in results if (r["model"], r["scenario"], r["profile"], r["episode"]) in wanted]
     rows = ["| prior | " + " | ".join(SCENARIOS) + " | **default** | " + " | ".join(SCENARIOS)
             + " | **paper** | crashes (paper) | fit accuracy |",
             "|---|" + "---|" * (2 * len(SCENARIOS) + 4)]
@@ -176,7 +185,8 @@ def report(folder: Path, episodes: int, workers: int, out: Path, also: tuple[str
             cells.append(f"**{100 * rate:.1f}** ± {196 * np.sqrt(rate * (1 - rate) / len(here)):.1f}")
         crashes = np.mean([r["crashed"] for r in mine if r["profile"] == "paper"])
         record = Path(path).with_suffix(".json")
-        accuracy = f"{json.loads(record.read_text())['final_accuracy']:.3f}" if record.exists() else "-"
+        accuracy = json.loads(record.read_text()).get("final_accuracy") if record.exists() else None
+        accuracy = "-" if accuracy is None else f"{accuracy:.3f}"
         name = f"`{path}`" + (" (the start)" if path == INIT else "") if path in (INIT, *also) else Path(path).stem
         rows.append(f"| {name} | " + " | ".join(cells) + f" | {100 * crashes:.0f}% | {accuracy} |")
     fits = [json.loads(Path(p).with_suffix(".json").read_text()) for p in paths[1 + len(also):]]

@@ -293,3 +293,33 @@ def test_a_fit_takes_each_data_sets_labels_of_the_runs_teacher():
         teacher_labels(old, "observed", "runs/x")
     with pytest.raises(SystemExit, match="observed teacher's, none of the privileged"):
         teacher_labels(observed, "privileged", "obs")
+
+
+@pytest.mark.slow
+def test_the_mixed_teacher_fits_half_of_each_experts_label(tmp_path, monkeypatch):
+    """``--teacher mixed``: both experts label every state (the privileged one's executed and saved as
+    ``label``), and the fit's targets put half on each; extra data without observed labels is refused."""
+    import numpy as np
+
+    fitted = {}
+    real_fit = train_dagger.fit_labels
+
+    def spy(model, observations, labels, *args, **kwargs):
+        fitted["targets"] = labels
+        return real_fit(model, observations, labels, *args, **kwargs)
+
+    monkeypatch.setattr(train_dagger, "fit_labels", spy)
+    out = tmp_path / "run"
+    train_dagger.main(["--out-dir", str(out), "--iterations", "1", "--teacher", "mixed", "--scenarios", "intersection",
+                       "--traffic-profiles", "paper", "--eval-episodes", "0", "--episodes", "1", "--updates", "2"])
+    with np.load(out / "data" / "iteration_0.npz") as data:
+        assert str(data["teacher"]) == "privileged" and data["label_observed"].shape == data["label"].shape
+        want = np.zeros((len(data["label"]), 5))
+        want[np.arange(len(want)), data["label"]] += 0.5
+        want[np.arange(len(want)), data["label_observed"]] += 0.5
+    np.testing.assert_allclose(fitted["targets"], want)
+    plain = tmp_path / "plain"
+    train_dagger.main(["--out-dir", str(plain), "--iterations", "1", "--eval-episodes", "0", "--episodes", "1",
+                       "--updates", "1"])
+    with pytest.raises(SystemExit, match="none of the observed"):
+        train_dagger.main(["--out-dir", str(tmp_path / "c"), "--teacher", "mixed", "--extra-data", str(plain), *TINY])

@@ -69,13 +69,26 @@ def teacher_labels(arrays: dict[str, np.ndarray], teacher: str, source) -> np.nd
                      f"(a run with --also-label {teacher} records them)")
 
 
+def fit_targets(arrays: dict[str, np.ndarray], teacher: str, source) -> np.ndarray:
+    """What a fit on ``teacher`` learns of a data set: ``(N,)`` that teacher's labels
+    (``teacher_labels``), or for ``"mixed"`` ``(N, 5)`` probabilities, half on the privileged expert's
+    label and half on the observed-state one's (one label where they agree)."""
+    if teacher != "mixed":
+        return teacher_labels(arrays, teacher, source)
+    rows = np.arange(len(arrays["label"]))
+    mixed = np.zeros((len(rows), 5), np.float32)
+    for one in ("privileged", "observed"):
+        np.add.at(mixed, (rows, teacher_labels(arrays, one, source)), 0.5)
+    return mixed
+
+
 def labelled_states(file: Path, teacher: str = "privileged") -> dict[str, np.ndarray] | None:
-    """The observations and ``teacher``'s labels (``teacher_labels``) of one DAgger data file; None if
-    it is not a whole one."""
+    """The observations and ``teacher``'s labels (``fit_targets``) of one DAgger data file; None if it
+    is not a whole one."""
     arrays = load_npz(file)
     if arrays is None or not {*OBSERVATION_KEYS, "label"} <= set(arrays):
         return None
-    return {**{k: arrays[k] for k in OBSERVATION_KEYS}, "label": teacher_labels(arrays, teacher, file)}
+    return {**{k: arrays[k] for k in OBSERVATION_KEYS}, "label": fit_targets(arrays, teacher, file)}
 
 
 

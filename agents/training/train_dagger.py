@@ -22,7 +22,8 @@ every profile of the mix: ``eval.csv`` (one row per iteration and scenario, ``na
 profile; ``timesteps`` is the number of labelled states) and ``learning_curves.png``.
 
 ``--teacher observed`` labels with ``ObservedStateExpert`` (the search on observed poses and speeds)
-instead of the privileged ``TrafficAwareExpert``; ``--also-label observed`` records that teacher's label of
+instead of the privileged ``TrafficAwareExpert``, ``--teacher mixed`` fits half of each label (the
+privileged one executed); ``--also-label observed`` records that teacher's label of
 every state too (``label_observed``, never fitted), and ``--history-frames k`` the state's motion
 history (``holo_env.history.MotionHistory``, key ``motion``): one roll-out, several fits to compare
 (``studies.prior_levers``). ``--workers N`` drives the roll-outs on N processes (forkserver); each
@@ -73,7 +74,7 @@ from agents.training.state_files import (NPZ_ERRORS, claim_folder, first_line, r
                                          write_json_atomically)
 from agents.training.expert import ObservedStateExpert, TrafficAwareExpert
 from agents.training.dagger_data import (OBSERVATION_KEYS, load_extra_data, load_npz, read_npz, save_npz,
-                                        teacher_labels)
+                                        fit_targets)
 from agents.training.train_bc import fit_labels, new_prior
 from holo_env.observation import KINEMATICS_FEATURES
 from holo_env.validation import check_int, check_real
@@ -105,8 +106,9 @@ class DaggerConfig:
     extra_data: tuple[str, ...] = ()  # other runs' labelled states to fit too: RUN_DIR (all its iterations) or RUN_DIR:A-B
     # the expert whose labels are fitted and executed (TEACHERS): privileged reads the other drivers' routes and
     # IDM accelerations from the simulator; observed sees their poses and speeds only (studies/results/teacher_choice.md)
-    teacher: str = "privileged"  # whose labels are fitted and executed: privileged or observed (TEACHERS)
-    also_label: tuple[str, ...] = ()  # teachers whose labels are recorded beside it (label_<name>), never fitted
+    # mixed: half of each (the privileged expert's label executed); studies/results/prior_levers.md
+    teacher: str = "privileged"  # whose labels are fitted and executed: privileged, observed or mixed
+    also_label: tuple[str, ...] = ()  # teachers whose labels are recorded beside it (label_<name>), not fitted
     history_frames: int = 1  # >1: also record holo_env.history.MotionHistory's past blocks (data key "motion")
     workers: int = 1  # processes driving the roll-outs (the data equal one process's, episode for episode)
     # the prior's network: the paper's sizes, the goal scaled by 20 (docs/training.md#the-policy-network:
@@ -123,7 +125,9 @@ class DaggerConfig:
         check_int("DaggerConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
         check_int("DaggerConfig", "history_frames", self.history_frames, 1, 100)
         check_int("DaggerConfig", "workers", self.workers, 1, 256)
-        for name in (self.teacher, *self.also_label):
+        if self.teacher not in (*TEACHERS, "mixed"):
+            raise ValueError(f"DaggerConfig: teacher is one of {', '.join(TEACHERS)}, mixed; got {self.teacher!r}")
+        for name in self.also_label:
             if name not in TEACHERS:
                 raise ValueError(f"DaggerConfig: a teacher is one of {', '.join(TEACHERS)}, got {name!r}")
         for name in ("beta_decay", "beta_start"):
@@ -141,6 +145,17 @@ class DaggerConfig:
         if unknown or not self.traffic_profiles:
             raise ValueError(f"DaggerConfig.traffic_profiles must name some of {', '.join(holo_env.TRAFFIC_PROFILES)}, "
                              f"got {' '.join(self.traffic_profiles) or 'none'}")
+
+    @property
+    def driver(self) -> str:
+        """The teacher whose label is executed and saved as ``label`` (mixed: the privileged one)."""
+        return "privileged" if self.teacher == "mixed" else self.teacher
+
+    @property
+    def labellers(self) -> tuple[str, ...]:
+        """Every teacher that labels the states: the driver first."""
+        mixed = ("observed",) if self.teacher == "mixed" else ()
+        return tuple(dict.fromkeys((self.driver, *mixed, *self.also_label)))
 
     def episode_env(self, episode: int) -> tuple[str, str]:
         """``(scenario, traffic profile)`` of a roll-out episode: the scenarios cycle, and each cycle
@@ -194,7 +209,7 @@ def collect(config: DaggerConfig, iteration: int, learner: str | None, run: "Dag
             bar.update()
             if run and len(done) % SAVE_EVERY == 0 and len(done) < config.episodes:
                 run.save_partial(iteration, done)
-    return {**merge_episodes(done), "teacher": np.asarray(config.teacher)}
+    return {**merge_episodes(done), "teacher": np.asarray(config.driver)}
 
 
 SAVE_EVERY = 16  # roll-outs between saves of an iteration's partial data (a kill loses at most these)
@@ -249,7 +264,7 @@ class EpisodeCollector:
 
             env = MotionHistory(gym.make(holo_env.scenario_env_id(name), action_type="high", traffic_profile=profile),
                                 frames=self.config.history_frames)
-            teachers = {t: TEACHERS[t](env.unwrapped) for t in (self.config.teacher, *self.config.also_label)}
+            teachers = {t: TEACHERS[t](env.unwrapped) for t in self.config.labellers}
             self.envs[name, profile] = env, teachers
         return self.envs[name, profile]
 
@@ -260,13 +275,13 @@ class EpisodeCollector:
         env, teachers = self._env(name, profile)
         rng = np.random.default_rng([config.seed, self.iteration, episode])  # the mixture's draws
         mixture = beta(config, self.iteration)
-        others = [t for t in config.also_label if t != config.teacher]
+        others = config.labellers[1:]
         rows = {key: [] for key in (*OBSERVATION_KEYS, "label", "expert_executed", *(f"label_{t}" for t in others))}
         width = len(KINEMATICS_FEATURES)
         obs, _ = env.reset(seed=training_seed(config, self.iteration, episode))
         done = False
         while not done:
-            label = teachers[config.teacher]()
+            label = teachers[config.driver]()
             use_expert = self.learner is None or rng.uniform() < mixture
             action = label if use_expert else int(self.learner.predict(learner_view(self.learner, obs),
                                                                      deterministic=True)[0])
@@ -509,7 +524,7 @@ def _train(config: DaggerConfig, run: DaggerRun, resume: bool, argv):
             shutil.rmtree(run.partial_path(i), ignore_errors=True)
         data.append(collected)
         observations = {k: np.concatenate([d[k] for d in data + extra]) for k in OBSERVATION_KEYS}
-        labels = np.concatenate([teacher_labels(d, config.teacher, run.data_path(j)) for j, d in enumerate(data)]
+        labels = np.concatenate([fit_targets(d, config.teacher, run.data_path(j)) for j, d in enumerate(data)]
                                 + [d["label"] for d in extra])
         epochs = max(1, round(config.updates / math.ceil(len(labels) / config.batch_size)))
         fit = fit_labels(model, observations, labels, epochs, config.batch_size, optimiser, generator,
