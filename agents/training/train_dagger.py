@@ -104,10 +104,9 @@ class DaggerConfig:
     learning_rate: float = 3e-4  # Adam's step size
     eval_episodes: int = 10  # held-out episodes per scenario after each iteration (eval.csv)
     extra_data: tuple[str, ...] = ()  # other runs' labelled states to fit too: RUN_DIR (all its iterations) or RUN_DIR:A-B
-    # the expert whose labels are fitted and executed (TEACHERS): privileged reads the other drivers' routes and
-    # IDM accelerations from the simulator; observed sees their poses and speeds only (studies/results/teacher_choice.md)
-    # mixed: half of each (the privileged expert's label executed); studies/results/prior_levers.md
-    teacher: str = "privileged"  # whose labels are fitted and executed: privileged, observed or mixed
+    # TEACHERS: privileged reads the other drivers' routes and IDM accelerations from the simulator, observed
+    # sees their poses and speeds only; mixed fits half of each (studies/results/prior_levers.md)
+    teacher: str = "privileged"  # whose labels are fitted: privileged, observed or mixed (the privileged one drives)
     also_label: tuple[str, ...] = ()  # teachers whose labels are recorded beside it (label_<name>), not fitted
     history_frames: int = 1  # >1: also record holo_env.history.MotionHistory's past blocks (data key "motion")
     workers: int = 1  # processes driving the roll-outs (the data equal one process's, episode for episode)
