@@ -14,8 +14,10 @@ gives), nothing of their routes or controllers.
 observation unchanged, block ``j`` the row's vehicle ``j * stride`` steps ago; row 0 (the ego) in
 block ``j > 0`` is the ego's own past state relative to now, in the others' format. A vehicle
 not tracked that far back (the episode's first steps, a vehicle that came into view since) repeats
-its oldest tracked state: the first observation of an episode is its frame repeated ``frames``
-times, deterministically. An absent row stays zero in every block. ``reset`` clears the history.
+its oldest tracked state: in the first observation of an episode every block holds each row's
+vehicle now, deterministically. An absent row stays zero in every block. ``reset`` clears the
+history. ``MotionTracker`` keeps it outside a wrapper (the benchmark's Prior, HOLO-MPPI's roll-out,
+which continues it with the world model's predicted states), ``stacked_kinematics`` is the math.
 
 The network needs nothing new: ``agents.networks.policy.EgoAttentionEncoder`` embeds rows of
 any width, and the output stays ``Discrete(5)`` for the high-level interface.
