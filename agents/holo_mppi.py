@@ -84,6 +84,8 @@ class HoloMPPI(MPPIPolicy):
         in the window (predicted, then the real past)."""
         ego_past, others_past = self._window
         cfg = self.world.config
+        # block 0 from the same states as the past blocks' rows (nearest_others), not the world's own
+        # buffer: the compiled world step sorts the rows itself and a tie could order them otherwise
         current = kinematics_observation(ego_past[0], others_past[0], cfg)
         kinematics = stacked_kinematics(current, ego_past, others_past, self.tracker.frames, self.tracker.stride, cfg)
         if self._traced is not None and deterministic:

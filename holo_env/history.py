@@ -33,6 +33,7 @@ from gymnasium import spaces
 
 from holo_env.observation import KINEMATICS_FEATURES, nearest_others, relative_rows
 from holo_env.planning_state import kinematic_states, road_users, vehicle_state
+from holo_env.validation import check_int
 
 DEFAULT_FRAMES = 4  # the current frame and three past ones, 1.2 s back in all...
 # ...0.4 s apart at the 5 Hz control: a 5 m/s^2 braking is then a 2 m/s step (0.1 in the
@@ -70,9 +71,8 @@ class MotionTracker:
     """
 
     def __init__(self, frames: int = DEFAULT_FRAMES, stride: int = DEFAULT_STRIDE):
-        for name, value in (("frames", frames), ("stride", stride)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= 100:
-                raise ValueError(f"MotionHistory: {name} must be an integer in 1..100, got {value!r}")
+        check_int("MotionHistory", "frames", frames, 1, 100)
+        check_int("MotionHistory", "stride", stride, 1, 100)
         self.frames, self.stride = int(frames), int(stride)
         # past snapshots, newest last: {vehicle object: [px, py, psi, v]} (keyed by the object
         # itself, so that a vehicle removed from the road cannot hand its history to a new one)

@@ -43,18 +43,6 @@ PROFILES = ("default", "paper")
 VALIDATION_SEED = 100_000  # benchmarks.evaluate's validation episodes
 
 
-def targets(data: dict, labels: str) -> np.ndarray:
-    """``(N,)`` labels of one teacher, or ``(N, 5)`` probabilities for ``mixed``."""
-    if labels == "privileged":
-        return data["label"]
-    if labels == "observed":
-        return data["label_observed"]
-    mixed = np.zeros((len(data["label"]), 5), np.float32)
-    np.add.at(mixed, (np.arange(len(mixed)), data["label"]), 0.5)
-    np.add.at(mixed, (np.arange(len(mixed)), data["label_observed"]), 0.5)
-    return mixed
-
-
 def widened(model, like) -> dict:
     """``model``'s weights for the network of ``like``, whose first kinematics layers read more
     columns: the extra columns zero, so the wider network computes ``model``'s function."""
@@ -78,26 +66,23 @@ def fit(run: str, variant: str, out: Path, updates: int, batch_size: int, learni
     import torch
     from stable_baselines3 import DQN
 
-    from agents.training.dagger_data import data_files, read_npz
+    from agents.training.dagger_data import data_files, fit_targets, read_npz
     from agents.training.train_bc import fit_labels, new_prior
     from agents.training.runs import prior_network
     from holo_env.history import MotionHistory
 
     torch.set_num_threads(1)
     labels, *extensions = variant.split("+")
-    files = data_files(run)
-    data = {}
-    for file in files:
-        for key, value in read_npz(file).items():
-            if value.ndim:  # (not the 0-d name of the teacher)
-                data.setdefault(key, []).append(value)
-    data = {k: np.concatenate(v) for k, v in data.items()}
+    parts = {file: read_npz(file) for file in data_files(run)}
+    # (N,) one teacher's labels, (N, 5) mixed: each file's own, as its teacher (0-d) says
+    target = np.concatenate([fit_targets(part, labels, file) for file, part in parts.items()])
+    data = {key: np.concatenate([part[key] for part in parts.values()]) for key in next(iter(parts.values()))
+            if key != "teacher"}
     observations = {"kinematics": data["kinematics"], "image": data["image"], "goal": data["goal"]}
     frames = 1
     if "history" in extensions:
         observations["kinematics"] = np.concatenate([data["kinematics"], data["motion"]], -1)
         frames = observations["kinematics"].shape[-1] // data["kinematics"].shape[-1]
-    target = targets(data, labels)
     hard = target if target.ndim == 1 else target.argmax(-1)
     weight = None
     if "weights" in extensions:

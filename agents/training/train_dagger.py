@@ -77,7 +77,7 @@ from agents.training.dagger_data import (OBSERVATION_KEYS, load_extra_data, load
                                         fit_targets)
 from agents.training.train_bc import fit_labels, new_prior
 from holo_env.observation import KINEMATICS_FEATURES
-from holo_env.validation import check_int, check_real
+from holo_env.validation import check_choice, check_int, check_real
 
 NEW_STATUS = {"iterations_done": 0, "timesteps": 0, "wall_time_s": 0.0}  # status.json of a run not started
 ROLLOUT_SCENARIOS = holo_env.SCENARIOS + holo_env.UNSEEN_SCENARIOS  # the data's scenario indices
@@ -124,11 +124,9 @@ class DaggerConfig:
         check_int("DaggerConfig", "eval_episodes", self.eval_episodes, 0, 1000)  # 0: no evaluation
         check_int("DaggerConfig", "history_frames", self.history_frames, 1, 100)
         check_int("DaggerConfig", "workers", self.workers, 1, 256)
-        if self.teacher not in (*TEACHERS, "mixed"):
-            raise ValueError(f"DaggerConfig: teacher is one of {', '.join(TEACHERS)}, mixed; got {self.teacher!r}")
+        check_choice("DaggerConfig", "teacher", self.teacher, (*TEACHERS, "mixed"))
         for name in self.also_label:
-            if name not in TEACHERS:
-                raise ValueError(f"DaggerConfig: a teacher is one of {', '.join(TEACHERS)}, got {name!r}")
+            check_choice("DaggerConfig", "also_label", name, tuple(TEACHERS))
         for name in ("beta_decay", "beta_start"):
             check_real("DaggerConfig", name, getattr(self, name), 0.0, 1.0)
         check_real("DaggerConfig", "learning_rate", self.learning_rate, 0.0, low_open=True)
