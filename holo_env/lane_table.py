@@ -73,6 +73,8 @@ class LaneTable:
                 self.start_phase[i] = lane.start_phase
                 self.sense[i] = lane.direction
         self.has_circular, self.has_sine, self.has_other = ((self.kind == k).any() for k in (CIRCULAR, SINE, OTHER))
+        # the lane arrays in the argument order of holo_env.traffic_kernels' lane queries
+        self.kernel_arrays = (self.kind, self.origin, self.axis, self.radius, self.start_phase, self.sense, self.wave)
 
     def local_coordinates(self, lane: int, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(s, lateral)``, each ``(N,)``, of ``points`` ``(N, 2)`` on lane number ``lane``."""

@@ -35,6 +35,7 @@ from highway_env.utils import not_zero
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
+from holo_env import traffic_kernels as kernels
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, rectangles_overlap
 from holo_env.lane_graph import LaneGraph
 from holo_env.lane_table import LaneTable
@@ -605,6 +606,10 @@ class FastRoad(Road):
         self.steps = 0
         self.lane_table = LaneTable(lane_graph.lanes)
         self._candidates = [np.array(c, dtype=int) for c in lane_graph.local_candidates]
+        width = max(len(c) for c in lane_graph.local_candidates)
+        self._candidate_table = np.array([list(c) + [0] * (width - len(c)) for c in lane_graph.local_candidates],
+                                         dtype=np.int64)  # (L, C): each lane's candidates, padded
+        self._candidate_count = np.array([len(c) for c in lane_graph.local_candidates], dtype=np.int64)
         self.neighbour_index: NeighbourIndex | None = None  # set while the traffic decides
         self.stepping = False  # set while the vehicles move: their lane search is the road's
 
@@ -682,23 +687,37 @@ class FastRoad(Road):
                 v.on_state_update()
         if not known:
             return
-        candidates = [self._candidates[graph.lane_number[v.lane_index]] for v in known]
-        counts = [len(c) for c in candidates]
-        owner = np.repeat(np.arange(len(known)), counts)
-        lanes = np.concatenate(candidates)
+        own = np.array([graph.lane_number[v.lane_index] for v in known])
         state = np.array([(*v.position, v.heading) for v in known], dtype=float)
-        distance = self.lane_table.distance_with_heading(lanes, state[owner, :2], state[owner, 2]).tolist()
-        start = 0
-        for v, count in zip(known, counts):
-            own = distance[start:start + count]
-            best = own.index(min(own))  # the first of equal distances, as np.argmin
-            if own[best] < LOCAL_SEARCH_LIMIT:
-                lane = int(lanes[start + best])
+        table = self.lane_table
+        if table.has_sine or table.has_other:  # headings of numpy's arctan, or lanes of their own
+            best = self._closest_candidates_numpy(own, state)
+        else:
+            best = kernels.closest_candidates(*table.kernel_arrays, table.heading,
+                                              table.length, self._candidate_table[own], self._candidate_count[own],
+                                              np.ascontiguousarray(state[:, :2]), state[:, 2].copy(),
+                                              LOCAL_SEARCH_LIMIT).tolist()
+        for v, lane in zip(known, best):
+            if lane >= 0:
                 v.lane_index = graph.lane_ids[lane]
                 v.lane = graph.lanes[lane]
             else:
                 v.on_state_update()  # lost its lane: the map-wide search
+
+    def _closest_candidates_numpy(self, own: np.ndarray, state: np.ndarray) -> list[int]:
+        """``traffic_kernels.closest_candidates`` on ``LaneTable``'s numpy queries."""
+        candidates = [self._candidates[lane] for lane in own.tolist()]
+        counts = [len(c) for c in candidates]
+        owner = np.repeat(np.arange(len(own)), counts)
+        lanes = np.concatenate(candidates)
+        distance = self.lane_table.distance_with_heading(lanes, state[owner, :2], state[owner, 2]).tolist()
+        best, start = [], 0
+        for count in counts:
+            mine = distance[start:start + count]
+            k = mine.index(min(mine))  # the first of equal distances, as np.argmin
+            best.append(int(lanes[start + k]) if mine[k] < LOCAL_SEARCH_LIMIT else -1)
             start += count
+        return best
 
     def _poses(self, objects):
         position = np.array([o.position for o in objects]).reshape(-1, 2)
@@ -711,14 +730,7 @@ class FastRoad(Road):
         objects = [o for o in self.vehicles + self.objects if o.collidable and o.solid]
         if len(objects) < 2:
             return
-        position, heading, size = self._poses(objects)
-        near = np.linalg.norm(position[:, None] - position[None], axis=-1) < 0.5 * (
-            np.hypot(size[:, None, 0], size[:, None, 1]) + np.hypot(size[None, :, 0], size[None, :, 1]))
-        i, j = np.nonzero(np.triu(near, k=1))
-        if len(i) == 0:
-            return
-        hit = rectangles_overlap(position[i], heading[i], size[i], position[j], heading[j], size[j])
-        for a, b in zip(i[hit], j[hit]):
+        for a, b in kernels.overlapping_pairs(*self._poses(objects)).tolist():
             objects[a].crashed = True
             objects[b].crashed = True
 

@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from holo_env import traffic_kernels as kernels
 from holo_env.lane_table import LaneTable, elementwise
 from holo_env.neighbours import NeighbourIndex
 
@@ -76,42 +77,28 @@ def idm_acceleration(behaviour: np.ndarray, speed: np.ndarray, heading: np.ndarr
 def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane_numbers: dict) -> None:
     """Set ``action`` (steering, acceleration) of the traffic ``vehicles``, as highway-env's
     ``IDMVehicle.act`` after its lane decisions: steer to the target lane, IDM behind the leader on
-    the current lane, the lower of that and the target lane's while changing lanes, clipped."""
+    the current lane, the lower of that and the target lane's while changing lanes, clipped
+    (``holo_env.traffic_kernels.steer_and_accelerate``; numpy's power and lane headings passed in)."""
     kind = type(vehicles[0])
     rows = np.array([index.row[id(v)] for v in vehicles])
     lanes = [v.lane_index for v in vehicles]
     targets = [v.target_lane_index for v in vehicles]
     index.prefetch(lanes + targets)
-    s = np.array([index.along(t)[r] for t, r in zip(targets, rows.tolist())])
-    lateral = np.array([index.lateral(t)[r] for t, r in zip(targets, rows.tolist())])
-    steer = steering(vehicles, index.speeds[rows], index.headings[rows], np.array([lane_numbers[t] for t in targets]),
-                     s, lateral, table).tolist()
-
-    # IDM queries: each vehicle behind its leader on its lane, and on its target lane while it changes
-    query_vehicle, front_rows, gaps = [], [], []
-    for i, (v, row, lane, target) in enumerate(zip(vehicles, rows.tolist(), lanes, targets)):
-        along = index.along(lane)  # the gap is measured on the vehicle's own lane, as lane_distance_to
-        for searched in (lane,) if lane == target else (lane, target):
-            front, _ = index.neighbour_rows(row, searched)
-            query_vehicle.append(i)
-            front_rows.append(front)
-            gaps.append(along[front] - along[row] if front >= 0 else 1.0)
-    query_vehicle, front_rows = np.array(query_vehicle), np.array(front_rows)
+    lane_k = np.array([index.slot[lane] for lane in lanes])
+    target_k = np.array([index.slot[target] for target in targets])
+    speeds = index.speeds[rows]
+    heading_ahead = table.heading_at(np.array([lane_numbers[t] for t in targets]),
+                                     index.own_s[target_k, rows] + speeds * kind.TAU_PURSUIT)
     behaviour = np.array([(_target_speed(v), v.DELTA, v.COMFORT_ACC_MAX, v.COMFORT_ACC_MIN, v.DISTANCE_WANTED,
-                           v.TIME_WANTED) for v in vehicles], dtype=float)
-    own = rows[query_vehicle]
-    has_front = front_rows >= 0
-    front = np.where(has_front, front_rows, own)
-    acceleration = idm_acceleration(behaviour[query_vehicle], index.speeds[own], index.headings[own],
-                                    np.array(gaps), index.speeds[front], index.headings[front], has_front).tolist()
-    q = 0
-    for v, lane, target, steering_angle in zip(vehicles, lanes, targets, steer):
-        a = acceleration[q]
-        q += 1
-        if lane != target:
-            a = min(a, acceleration[q])
-            q += 1
-        v.action = {"steering": steering_angle, "acceleration": min(max(a, -kind.ACC_MAX), kind.ACC_MAX)}
+                           v.TIME_WANTED, v.LENGTH) for v in vehicles], dtype=float)
+    target_speed, delta, acc_max = behaviour[:, 0], behaviour[:, 1], behaviour[:, 2]
+    free = acc_max * (1 - np.power(np.maximum(speeds, 0) / np.abs(not_zero(target_speed)), delta))
+    steering, acceleration = kernels.steer_and_accelerate(
+        rows, lane_k, target_k, index.own_s, index.candidate_s, index.matched, index.lateral_s, heading_ahead,
+        index.speeds, index.headings, behaviour[:, 6].copy(), free, np.ascontiguousarray(behaviour[:, 2:6]),
+        kind.KP_LATERAL, kind.KP_HEADING, kind.MAX_STEERING_ANGLE, kind.ACC_MAX)
+    for v, steering_angle, a in zip(vehicles, steering.tolist(), acceleration.tolist()):
+        v.action = {"steering": steering_angle, "acceleration": a}
 
 
 def _target_speed(vehicle) -> float:
@@ -127,19 +114,9 @@ def move(vehicles, dt: float) -> None:
     kinematic bicycle, a crashed vehicle braking to a stop), the speed kept >= 0 (IDM asked to stop
     brakes at up to ACC_MAX, and highway-env would let traffic reverse into the vehicles behind)."""
     state = np.array([(*v.position, v.heading, v.speed, v.action["steering"], v.action["acceleration"],
-                       v.crashed, v.MAX_SPEED, v.MIN_SPEED, v.LENGTH) for v in vehicles], dtype=float)
-    x, y, heading, speed, steer, accel, crashed, max_speed, min_speed, length = state.T
-    crashed = crashed > 0
-    steer = np.where(crashed, 0.0, steer)
-    accel = np.where(crashed, -1.0 * speed, accel)
-    accel = np.where(speed > max_speed, np.minimum(accel, 1.0 * (max_speed - speed)),
-                     np.where(speed < min_speed, np.maximum(accel, 1.0 * (min_speed - speed)), accel))
-    beta = elementwise(math.atan, 0.5 * elementwise(math.tan, steer))
-    step = speed * dt
-    x = x + step * np.cos(heading + beta)
-    y = y + step * np.sin(heading + beta)
-    heading = heading + speed * np.sin(beta) / (length / 2) * dt
-    speed = np.maximum(speed + accel * dt, 0.0)
+                       v.crashed, v.MAX_SPEED, v.MIN_SPEED, v.LENGTH) for v in vehicles], dtype=float).T.copy()
+    x, y, heading, speed, steer, accel, crashed, max_speed, min_speed, length = state
+    kernels.move(x, y, heading, speed, steer, accel, crashed > 0, max_speed, min_speed, length, dt)
     for v, xi, yi, hi, si, steer_i, accel_i in zip(vehicles, x.tolist(), y.tolist(), heading.tolist(),
                                                    speed.tolist(), steer.tolist(), accel.tolist()):
         v.timer += dt
