@@ -10,6 +10,8 @@ vehicles highway-env's scan returns, ties broken as it breaks them.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 from highway_env.vehicle.objects import Landmark
 
@@ -110,18 +112,13 @@ class NeighbourIndex:
         """``(own_s, candidate_s, matched, lateral)``, each ``(M,)``, on one lane: an entity matched on
         the lane or else on the first of the next / previous lanes it is on, its s shifted into the
         lane's frame, as highway-env's ``neighbour_vehicles_connected_lanes``."""
-        table, lane_number = self.table, self.lane_numbers[lane_index]
-        own_s = own_lateral = None
-        along = np.full(len(self.entities), np.nan)
-        matched = np.zeros(len(self.entities), dtype=bool)
-        for number, offset in [(lane_number, 0.0), *self._connected(lane_index)]:
-            s, lateral = table.local_coordinates(number, self.points)
-            if own_s is None:
-                own_s, own_lateral = s, lateral
-            hit = table.on_lane(number, s, lateral, NEIGHBOUR_MARGIN) & ~matched
-            along[hit] = s[hit] + offset
-            matched |= hit
-        return own_s, along, matched, own_lateral
+        chains = _CHAINS.setdefault(self.road.network, {})
+        if lane_index not in chains:
+            found = [(self.lane_numbers[lane_index], 0.0), *self._connected(lane_index)]
+            chains[lane_index] = (np.array([n for n, _ in found], dtype=np.int64), np.array([o for _, o in found]))
+        table = self.table
+        return kernels.project_connected(*table.kernel_arrays, table.length, table.half_width, table.vehicle_length,
+                                         *chains[lane_index], self.points, NEIGHBOUR_MARGIN)
 
     def _connected(self, lane_index):
         """highway-env's next and previous lanes of ``lane_index`` with their s offsets."""
@@ -139,3 +136,8 @@ class NeighbourIndex:
                 k = _id if _id < len(lanes) else 0
                 found.append((self.lane_numbers[(_prev, _from, k)], -self.table.length[self.lane_numbers[(_prev, _from, k)]]))
         return found
+
+
+# road network -> {lane index: (the lane and its connected lanes' numbers, their s offsets)}: a map's
+# lanes do not change once built
+_CHAINS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -591,7 +591,7 @@ class FastRoad(Road):
     # Below this many traffic vehicles their act and step run per vehicle in scalar math: numpy's cost
     # per call (~1.5 us, some 100 calls a sub-step) outweighs a Python method per vehicle (measured
     # by benchmarks.env_speed --vehicles; both give the same numbers, tests/test_traffic_step.py).
-    BATCH_MIN = 12
+    BATCH_MIN = 1
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
     REGULATION_INTERVAL = 0.4  # [s] between conflict checks (highway-env's 2 Hz gives 0.4 s at 5 Hz)

@@ -285,3 +285,28 @@ def _rectangles_overlap(xa, ya, ca, sa, la, wa, xb, yb, cb, sb, lb, wb):
         if abs(dx * ax + dy * ay) > radius_a + radius_b:
             return False
     return True
+
+
+@njit(cache=True)
+def project_connected(kind, origin, axis, radius, start_phase, sense, wave, length, half_width, vehicle_length,
+                      chain, offsets, points, margin):
+    """Every point on lane ``chain[0]`` as highway-env's ``neighbour_vehicles_connected_lanes`` finds
+    it: ``(own_s, candidate_s, matched, lateral)``, each ``(M,)``; a point is matched on the lane or
+    else on the first lane of ``chain`` (its next and previous lanes) it is on, at its s there
+    plus the lane's ``offsets`` entry (``own_s``, ``lateral``: on ``chain[0]`` itself)."""
+    m = len(points)
+    own_s, lateral = np.empty(m), np.empty(m)
+    candidate_s = np.full(m, np.nan)
+    matched = np.zeros(m, dtype=np.bool_)
+    for c in range(len(chain)):
+        lane = chain[c]
+        for j in range(m):
+            s, r = lane_coordinates(kind, origin, axis, radius, start_phase, sense, wave, lane,
+                                    points[j, 0], points[j, 1])
+            if c == 0:
+                own_s[j], lateral[j] = s, r
+            if not matched[j] and (abs(r) <= half_width[lane] + margin and -vehicle_length[lane] <= s
+                                   and s < length[lane] + vehicle_length[lane]):
+                candidate_s[j] = s + offsets[c]
+                matched[j] = True
+    return own_s, candidate_s, matched, lateral
