@@ -572,8 +572,14 @@ def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times:
     rows = np.arange(n)[:, None]
     on_lanes = lanes[rows, index].ravel()
     s = (s - offsets[rows, index]).ravel()
-    xy = graph.position(on_lanes, s).reshape(n, len(times), 2)
-    return xy, graph.lane_heading(on_lanes, s).reshape(n, len(times))
+    xy, heading = kernels.lane_poses(*(getattr(graph, name) for name in _LANE_POSE_ARRAYS), on_lanes, s)
+    return xy.reshape(n, len(times), 2), heading.reshape(n, len(times))
+
+
+# LaneGraph's arrays in the argument order of traffic_kernels.lane_poses (its position and lane_heading)
+_LANE_POSE_ARRAYS = ("seg_start", "seg_dir", "seg_len", "seg_s0", "seg_heading", "seg_heading_change", "seg_is_arc",
+                     "seg_centre", "seg_radius", "seg_phase", "seg_sense", "seg_global_s0", "lengths", "lane_offset",
+                     "lane_first_segment")
 
 
 class FastRoad(Road):
@@ -759,13 +765,9 @@ class FastRoad(Road):
             return
         xy, heading_t = self.predict(vehicles, self.YIELD_STEP, len(self.YIELD_HORIZON),
                                      at_cruise_speed=self.priority_only)
-        close = np.linalg.norm(xy[:, None] - xy[None], axis=-1) < VEHICLE_LENGTH  # (N, N, T)
-        size = np.array([1.5 * VEHICLE_LENGTH, 0.9 * VEHICLE_WIDTH])
-        i, j = np.nonzero(np.triu(close.any(-1), k=1))
-        if len(i) == 0:
-            return
-        overlap = rectangles_overlap(xy[i], heading_t[i], size, xy[j], heading_t[j], size).any(-1)
-        for a, b in zip(i[overlap], j[overlap]):
+        # pairs that come within a vehicle length, then whose grown boxes overlap, at some time
+        for a, b in kernels.conflicting_pairs(xy, heading_t, VEHICLE_LENGTH, 1.5 * VEHICLE_LENGTH,
+                                              0.9 * VEHICLE_WIDTH).tolist():
             yielding = self._yielding_vehicle(vehicles[a], vehicles[b])
             if isinstance(yielding, TrafficVehicle):
                 yielding.target_speed = 0.0

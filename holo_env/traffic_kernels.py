@@ -310,3 +310,57 @@ def project_connected(kind, origin, axis, radius, start_phase, sense, wave, leng
                 candidate_s[j] = s + offsets[c]
                 matched[j] = True
     return own_s, candidate_s, matched, lateral
+
+
+@njit(cache=True)
+def lane_poses(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre,
+               seg_radius, seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, lanes, s):
+    """Centre-line position ``(N, 2)`` and heading ``(N,)`` at ``s`` ``(N,)`` on ``lanes`` ``(N,)``
+    (``s`` clamped to the lane), as ``LaneGraph.position`` and ``LaneGraph.lane_heading`` in numpy."""
+    n = len(lanes)
+    xy = np.empty((n, 2))
+    heading = np.empty(n)
+    for i in range(n):
+        lane = lanes[i]
+        si = min(max(s[i], 0.0), lengths[lane])
+        seg = np.searchsorted(seg_global_s0, lane_offset[lane] + si, side="right") - 1
+        seg = min(max(seg, lane_first_segment[lane]), lane_first_segment[lane + 1] - 1)
+        t = si - seg_s0[seg]
+        if seg_is_arc[seg]:
+            phi = seg_phase[seg] + seg_sense[seg] * t / seg_radius[seg]
+            xy[i, 0] = seg_centre[seg, 0] + seg_radius[seg] * math.cos(phi)
+            xy[i, 1] = seg_centre[seg, 1] + seg_radius[seg] * math.sin(phi)
+        else:
+            xy[i, 0] = seg_start[seg, 0] + t * seg_dir[seg, 0] + 0.0 * -seg_dir[seg, 1]
+            xy[i, 1] = seg_start[seg, 1] + t * seg_dir[seg, 1] + 0.0 * seg_dir[seg, 0]
+        along = min(max(t, 0.0), seg_len[seg])
+        heading[i] = seg_heading[seg] + seg_heading_change[seg] * along / seg_len[seg]
+    return xy, heading
+
+
+@njit(cache=True)
+def conflicting_pairs(xy, heading, distance, length, width):
+    """Pairs ``(i, j)``, i < j, of predicted trajectories ``xy`` ``(N, T, 2)``, ``heading`` ``(N, T)``
+    that come within ``distance`` of each other at some time and whose ``length`` x ``width``
+    boxes overlap at some time (``FastRoad.enforce_road_rules``' test): ``(P, 2)`` rows."""
+    n, steps = xy.shape[0], xy.shape[1]
+    cos, sin = np.cos(heading), np.sin(heading)
+    pairs = np.empty((n * (n - 1) // 2, 2), dtype=np.int64)
+    found = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            close = False
+            for t in range(steps):
+                dx, dy = xy[i, t, 0] - xy[j, t, 0], xy[i, t, 1] - xy[j, t, 1]
+                if math.sqrt(dx * dx + dy * dy) < distance:
+                    close = True
+                    break
+            if not close:
+                continue
+            for t in range(steps):
+                if _rectangles_overlap(xy[i, t, 0], xy[i, t, 1], cos[i, t], sin[i, t], length, width,
+                                       xy[j, t, 0], xy[j, t, 1], cos[j, t], sin[j, t], length, width):
+                    pairs[found, 0], pairs[found, 1] = i, j
+                    found += 1
+                    break
+    return pairs[:found]
