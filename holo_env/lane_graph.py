@@ -128,6 +128,8 @@ class LaneGraph:
                   if np.linalg.norm(self.seg_start[first[j]] - self.seg_end[last[i]]) < CONTINUITY_TOLERANCE)
             for i, (_from, _to, _id) in enumerate(lane_ids)
         )
+        # the roads (from, to) each lane leads onto: a route's next road is one of them or not
+        self.successor_roads = tuple(frozenset(lane_ids[j][:2] for j in nxt) for nxt in self.successors)
         left, right = [], []
         for _from, _to, _id in lane_ids:
             n_road = len(network.graph[_from][_to])

@@ -316,7 +316,8 @@ def add_vehicle(road: "FastRoad", rng: np.random.Generator, lane_index, lane, po
     ``behaviour``, its speed a share of its target speed (``speed_share``, else drawn from
     ``speed_range``), its route to one of ``destinations`` (drawn) if any. The draws come in that
     order, whichever scenario places it (the recorded default episodes depend on it)."""
-    vehicle = TrafficVehicle(road, position, heading, 0.0)
+    vehicle = TrafficVehicle(None, position, heading, 0.0)  # made off the road: its lane is given, not searched
+    vehicle.road = road
     vehicle.set_behaviour(rng, behaviour)
     share = rng.uniform(*speed_range) if speed_share is None else speed_share
     vehicle.speed = share * vehicle.target_speed
@@ -470,15 +471,17 @@ class TrafficVehicle(IDMVehicle):
         # highway-env's policy does nothing unless a lane change is under way or its timer is due
         if self.lane_index != self.target_lane_index or self.LANE_CHANGE_DELAY < self.timer:
             super().change_lane_policy()
-        graph: LaneGraph = self.road.lane_graph
-        next_road = self._next_road()
-        if next_road is None or self.lane_index != self.target_lane_index:
+        if self.lane_index != self.target_lane_index or not self.route:
             return
+        next_road = self._next_road()
+        if next_road is None:
+            return
+        graph: LaneGraph = self.road.lane_graph
         lane = graph.lane_number[self.lane_index]
-        if any(graph.lane_ids[j][:2] == next_road for j in graph.successors[lane]):
+        if next_road in graph.successor_roads[lane]:
             return
         for side in (graph.left_neighbour[lane], graph.right_neighbour[lane]):
-            if side >= 0 and any(graph.lane_ids[j][:2] == next_road for j in graph.successors[side]):
+            if side >= 0 and next_road in graph.successor_roads[side]:
                 self.target_lane_index = graph.lane_ids[side]
                 return
 
@@ -645,9 +648,10 @@ class FastRoad(Road):
         """highway-env's ``after_end`` of each vehicle's target lane (``follow_road``'s test)."""
         if not traffic:
             return []
-        end_s = self.lane_table.end_s
-        return [index.along(v.target_lane_index)[index.row[id(v)]] > end_s[self.lane_graph.lane_number[v.target_lane_index]]
-                for v in traffic]
+        numbers = self.lane_graph.lane_number
+        targets = [v.target_lane_index for v in traffic]
+        s = index.own_s[[index.slot[t] for t in targets], [index.row[id(v)] for v in traffic]]
+        return (s > self.lane_table.end_s[[numbers[t] for t in targets]]).tolist()
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
         """highway-env's ``Road.neighbour_vehicles``: from the snapshot while the traffic decides."""
