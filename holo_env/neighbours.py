@@ -37,12 +37,13 @@ class NeighbourIndex:
         self.road = road
         self.table = table
         self.lane_numbers = lane_numbers
-        self.entities = [v for v in road.vehicles + road.objects if not isinstance(v, Landmark)]
-        self.row = {id(v): i for i, v in enumerate(self.entities)}
-        state = np.array([(*v.position, v.heading, v.speed) for v in self.entities], dtype=float).reshape(-1, 4)
-        self.points, self.headings, self.speeds = np.ascontiguousarray(state[:, :2]), state[:, 2].copy(), state[:, 3].copy()
+        self.entities = entities = [v for v in road.vehicles + road.objects if not isinstance(v, Landmark)]
+        self.row = {id(v): i for i, v in enumerate(entities)}
+        m = len(entities)
+        self.points = np.array([v.position for v in entities], dtype=float).reshape(m, 2)
+        self.headings = np.fromiter([v.heading for v in entities], float, m)
+        self.speeds = np.fromiter([v.speed for v in entities], float, m)
         self.slot: dict = {}
-        m = len(self.entities)
         self.own_s, self.candidate_s, self.lateral_s = np.empty((0, m)), np.empty((0, m)), np.empty((0, m))
         self.matched = np.empty((0, m), dtype=bool)
 

@@ -698,7 +698,9 @@ class FastRoad(Road):
         if not known:
             return
         own = np.array([graph.lane_number[v.lane_index] for v in known])
-        state = np.array([(*v.position, v.heading) for v in known], dtype=float)
+        state = np.empty((len(known), 3))
+        state[:, :2] = [v.position for v in known]
+        state[:, 2] = [v.heading for v in known]
         table = self.lane_table
         if table.has_sine or table.has_other:  # headings of numpy's arctan, or lanes of their own
             best = self._closest_candidates_numpy(own, state)

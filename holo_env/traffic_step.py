@@ -113,9 +113,11 @@ def move(vehicles, dt: float) -> None:
     """highway-env's ``Vehicle.clip_actions`` and ``Vehicle.step`` for all ``vehicles`` (the
     kinematic bicycle, a crashed vehicle braking to a stop), the speed kept >= 0 (IDM asked to stop
     brakes at up to ACC_MAX, and highway-env would let traffic reverse into the vehicles behind)."""
-    state = np.array([(*v.position, v.heading, v.speed, v.action["steering"], v.action["acceleration"],
-                       v.crashed, v.MAX_SPEED, v.MIN_SPEED, v.LENGTH) for v in vehicles], dtype=float).T.copy()
-    x, y, heading, speed, steer, accel, crashed, max_speed, min_speed, length = state
+    n = len(vehicles)
+    x, y = np.array([v.position for v in vehicles], dtype=float).reshape(n, 2).T.copy()
+    heading, speed, steer, accel, crashed, max_speed, min_speed, length = np.array(
+        [(v.heading, v.speed, v.action["steering"], v.action["acceleration"], v.crashed, v.MAX_SPEED, v.MIN_SPEED,
+          v.LENGTH) for v in vehicles], dtype=float).reshape(n, 8).T.copy()
     kernels.move(x, y, heading, speed, steer, accel, crashed > 0, max_speed, min_speed, length, dt)
     for v, xi, yi, hi, si, steer_i, accel_i in zip(vehicles, x.tolist(), y.tolist(), heading.tolist(),
                                                    speed.tolist(), steer.tolist(), accel.tolist()):
