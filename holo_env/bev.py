@@ -20,7 +20,10 @@ from __future__ import annotations
 from collections import OrderedDict
 from hashlib import blake2b
 
+import math
+
 import numpy as np
+from numba import njit
 from highway_env.road.lane import LineType
 
 from holo_env.lane_graph import LaneGraph
@@ -154,22 +157,35 @@ class BirdsEyeView:
         return view[None]
 
     def _stamp(self, view, center, positions, headings, sizes, values):
-        n, half, scale = self.size, self.size // 2, self.scale
-        offsets = self._offsets(sizes)
-        pix = ego_pixel(positions, scale)  # (N, 2)
-        visible = np.all(np.abs(pix - center) <= half + self._stamp_radius, axis=1)
-        if not visible.any():
-            return
-        pix, positions, headings, sizes, values = (a[visible] for a in (pix, positions, headings, sizes, values))
-        cells = pix[:, None, :] + offsets[None]  # (N, P, 2)
-        rel = (cells + 0.5) * scale - positions[:, None, :]
-        c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
-        along = c * rel[..., 0] + s * rel[..., 1]
-        across = -s * rel[..., 0] + c * rel[..., 1]
-        inside = (np.abs(along) <= 0.5 * sizes[:, None, 0]) & (np.abs(across) <= 0.5 * sizes[:, None, 1])
-        col = cells[..., 0] - center[0] + half
-        row = cells[..., 1] - center[1] + half
-        inside &= (col >= 0) & (col < n) & (row >= 0) & (row < n)
-        grey = np.broadcast_to(values[:, None], inside.shape)
-        # Later objects win where two overlap: numpy's fancy assignment keeps the last write.
-        view[row[inside], col[inside]] = grey[inside]
+        self._offsets(sizes)  # grows the stamp radius to cover the largest object
+        _stamp_boxes(view, center[0], center[1], self.size // 2, self._stamp_radius, self.scale,
+                     ego_pixel(positions, self.scale), positions.astype(float), headings.astype(float),
+                     sizes.astype(float), values.astype(np.uint8))
+
+
+@njit(cache=True)
+def _stamp_boxes(view, center_x, center_y, half, radius, scale, pixels, positions, headings, sizes, values):
+    """Draw each box (centre ``positions`` ``(N, 2)`` in world pixel ``pixels``, ``headings``,
+    ``sizes`` ``[length, width]``) into ``view`` centred on world pixel ``(center_x, center_y)``: every
+    pixel within ``radius`` of its own whose centre lies inside the box gets its ``values`` entry,
+    later boxes over earlier ones. Boxes whose pixel is farther than ``half + radius`` from the
+    centre on either axis are skipped."""
+    n = view.shape[0]
+    for i in range(len(positions)):
+        px, py = pixels[i, 0], pixels[i, 1]
+        if abs(px - center_x) > half + radius or abs(py - center_y) > half + radius:
+            continue
+        c, s = math.cos(headings[i]), math.sin(headings[i])
+        half_length, half_width = 0.5 * sizes[i, 0], 0.5 * sizes[i, 1]
+        for oy in range(-radius, radius + 1):
+            row = py + oy - center_y + half
+            if row < 0 or row >= n:
+                continue
+            rel_y = (py + oy + 0.5) * scale - positions[i, 1]
+            for ox in range(-radius, radius + 1):
+                col = px + ox - center_x + half
+                if col < 0 or col >= n:
+                    continue
+                rel_x = (px + ox + 0.5) * scale - positions[i, 0]
+                if abs(c * rel_x + s * rel_y) <= half_length and abs(-s * rel_x + c * rel_y) <= half_width:
+                    view[row, col] = values[i]
