@@ -364,3 +364,23 @@ def conflicting_pairs(xy, heading, distance, length, width):
                     found += 1
                     break
     return pairs[:found]
+
+
+@njit(cache=True)
+def lane_headings(kind, heading, radius, start_phase, sense, lanes, s):
+    """``(N,)`` highway-env's ``heading_at`` at ``s`` ``(N,)`` on straight or circular ``lanes`` ``(N,)``."""
+    out = np.empty(len(lanes))
+    for i in range(len(lanes)):
+        out[i] = heading_at(kind, heading, radius, start_phase, sense, lanes[i], s[i])
+    return out
+
+
+@njit(cache=True)
+def speed_ratio(speeds, target_speeds):
+    """``max(v, 0) / |not_zero(v0)|``, ``(N,)``: the base of IDM's free-road power."""
+    out = np.empty(len(speeds))
+    for i in range(len(speeds)):
+        target = target_speeds[i]
+        target = target if abs(target) > 1e-2 else (1e-2 if target >= 0 else -1e-2)
+        out[i] = max(speeds[i], 0.0) / abs(target)
+    return out

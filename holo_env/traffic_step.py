@@ -87,12 +87,17 @@ def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane
     lane_k = np.array([index.slot[lane] for lane in lanes])
     target_k = np.array([index.slot[target] for target in targets])
     speeds = index.speeds[rows]
-    heading_ahead = table.heading_at(np.array([lane_numbers[t] for t in targets]),
-                                     index.own_s[target_k, rows] + speeds * kind.TAU_PURSUIT)
+    target_lanes = np.array([lane_numbers[t] for t in targets])
+    s_ahead = index.own_s[target_k, rows] + speeds * kind.TAU_PURSUIT
+    if table.has_sine or table.has_other:  # numpy's arctan, or lanes of their own
+        heading_ahead = table.heading_at(target_lanes, s_ahead)
+    else:
+        heading_ahead = kernels.lane_headings(table.kind, table.heading, table.radius, table.start_phase, table.sense,
+                                              target_lanes, s_ahead)
     behaviour = np.array([(_target_speed(v), v.DELTA, v.COMFORT_ACC_MAX, v.COMFORT_ACC_MIN, v.DISTANCE_WANTED,
                            v.TIME_WANTED, v.LENGTH) for v in vehicles], dtype=float)
-    target_speed, delta, acc_max = behaviour[:, 0], behaviour[:, 1], behaviour[:, 2]
-    free = acc_max * (1 - np.power(np.maximum(speeds, 0) / np.abs(not_zero(target_speed)), delta))
+    # IDM's free-road term with numpy's power, as highway-env's: its SIMD kernel rounds otherwise than libm
+    free = behaviour[:, 2] * (1 - np.power(kernels.speed_ratio(speeds, behaviour[:, 0].copy()), behaviour[:, 1]))
     steering, acceleration = kernels.steer_and_accelerate(
         rows, lane_k, target_k, index.own_s, index.candidate_s, index.matched, index.lateral_s, heading_ahead,
         index.speeds, index.headings, behaviour[:, 6].copy(), free, np.ascontiguousarray(behaviour[:, 2:6]),
