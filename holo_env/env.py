@@ -45,7 +45,7 @@ from gymnasium import spaces
 
 from holo_env.bev import BirdsEyeView
 from holo_env.config import EnvConfig
-from holo_env.geometry import point_segment_distance
+from holo_env.geometry import point_segment_distance_scalar
 from holo_env.lane_graph import LaneGraph
 from holo_env.meta_actions import meta_action_control
 from holo_env.planning_state import PlanningState, kinematic_states, road_users, vehicle_state
@@ -119,7 +119,7 @@ class HoloDrivingEnv(gym.Env):
             road.act()  # the ego keeps its action; traffic recomputes IDM / MOBIL at every substep
             road.step(cfg.simulation_dt)
             # swept over the substep's segment, so that a fast pass cannot skip the goal
-            arrived = bool(point_segment_distance(self.goal, start, ego.position) <= cfg.arrival_radius)
+            arrived = point_segment_distance_scalar(self.goal, start, ego.position) <= cfg.arrival_radius
             crashed = bool(ego.crashed)
             offroad = not ego.is_on_road
             if arrived or crashed or offroad:

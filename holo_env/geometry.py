@@ -158,6 +158,18 @@ def rectangle_corners(center, heading, size):
     return xp.stack(corners, -2)
 
 
+def point_segment_distance_scalar(point, seg_start, seg_end) -> float:
+    """``point_segment_distance`` of one point and one segment (2-sequences), in its order of
+    operations on floats: the env's arrival test each sub-step, where numpy's per-call cost was most of it."""
+    px, py = float(point[0]), float(point[1])
+    sx, sy = float(seg_start[0]), float(seg_start[1])
+    dx, dy = float(seg_end[0]) - sx, float(seg_end[1]) - sy
+    length_sq = dx * dx + dy * dy
+    t = min(max(((px - sx) * dx + (py - sy) * dy) / (length_sq if length_sq > 0 else 1.0), 0.0), 1.0)
+    ex, ey = px - (sx + t * dx), py - (sy + t * dy)
+    return math.sqrt(ex * ex + ey * ey)
+
+
 def point_segment_distance(points, seg_start, seg_end):
     """Euclidean distance from points to segments.
 
