@@ -17,9 +17,9 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
-def _run_text(args: Sequence[str]) -> str:
+def _run_text(args: Sequence[str], cwd=REPO_ROOT) -> str:
     try:
-        return subprocess.run(list(args), capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.strip()
+        return subprocess.run(list(args), capture_output=True, text=True, check=True, cwd=cwd).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -44,11 +44,12 @@ def command_line(module: str, argv) -> str:
     return shlex.join(["python", "-m", module, *(relative_path(w) for w in words)])
 
 
-def git_commit() -> str:
-    """Short commit of the working tree, ``+dirty`` when its code (``*.py``, packaging) differs from it."""
-    commit = _run_text(["git", "rev-parse", "--short", "HEAD"])
+def git_commit(tree=REPO_ROOT) -> str:
+    """Short commit of the working tree (this repository's, or the checkout ``tree``), ``+dirty`` when
+    its code (``*.py``, packaging) differs from it."""
+    commit = _run_text(["git", "rev-parse", "--short", "HEAD"], tree)
     dirty = _run_text(["git", "status", "--porcelain", "--untracked-files=no", "--", "*.py", "setup.cfg",
-                       "pyproject.toml"])
+                       "pyproject.toml"], tree)
     return commit + ("+dirty" if dirty and dirty != "unknown" else "")
 
 

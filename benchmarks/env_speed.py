@@ -22,9 +22,12 @@ Envs:
    default (15 Hz, but 5 Hz for ``highway-fast-v0``), so one env step is 3 simulator sub-steps
    (1 for ``highway-fast-v0``); the table lists it.
 
-Also: the traffic sub-step alone at 10-80 vehicles on the Straight (``--vehicles``: its cost per
-vehicle, which a leader search of O(N) per vehicle would grow with N), and SB3's ``SubprocVecEnv``
-against ``DummyVecEnv`` on the multi-scenario envs (``--vector-envs`` processes, unpinned).
+Also: the traffic sub-step alone at 1-80 vehicles on the Straight (``--vehicles``: its cost per
+vehicle, which a leader search of O(N) per vehicle would grow with N), compiled against the
+per-vehicle reference; SB3's ``SubprocVecEnv`` against ``DummyVecEnv`` on the multi-scenario envs
+(``--vector-envs`` processes, unpinned); and with ``--evaluate-baseline DIR`` (a checkout of
+another commit, e.g. a ``git worktree``), ``benchmarks.evaluate`` with MPPI and HOLO-MPPI on the
+paper traffic run end to end from that checkout and from this one, alternately (episodes per minute).
 
 The process is pinned to one core (``--cpu``) and BLAS/OpenMP/torch are limited to one thread
 (``torch.set_num_threads(1)`` is called if anything imported torch; neither ``holo_env`` nor this
@@ -49,7 +52,9 @@ import math
 import platform
 import shlex
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from collections import Counter
@@ -283,6 +288,27 @@ def time_vector(env_id: str, n_envs: int, steps: int, seed: int) -> tuple[float,
     return rates[0], rates[1]
 
 
+# MPPI and HOLO-MPPI ("ours", the no-oracle prediction) on the paper traffic, as Table I's report runs them
+EVALUATE_ARGS = ("--methods", "MPPI", "HOLO-MPPI", "--prior", "models/prior_dagger.zip", "--world-model",
+                 "models/world_model.pt", "--setup", "ours", "--traffic-profile", "paper", "--set",
+                 "cost.neighbour_prediction=lanes")
+
+
+def time_evaluate(tree: Path, episodes: int, workers: int) -> float:
+    """Wall-clock seconds of ``python -m benchmarks.evaluate`` (``EVALUATE_ARGS``, ``episodes`` per
+    scenario, ``workers`` processes) run from the checkout ``tree``, its run folder thrown away."""
+    with tempfile.TemporaryDirectory() as out:
+        command = [sys.executable, "-m", "benchmarks.evaluate", *EVALUATE_ARGS, "--episodes", str(episodes),
+                   "--workers", str(workers), "--out", str(Path(out) / "run")]
+        start = time.perf_counter()
+        done = subprocess.run(command, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)},
+                              capture_output=True, text=True)
+        seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"benchmarks.evaluate failed in {tree}:\n{done.stderr[-3000:]}")
+    return seconds
+
+
 # ---------------------------------------------------------------------------------------- report
 def machine_info(cpu: int | None) -> list[str]:
     import pygame
@@ -314,7 +340,7 @@ def episodes_text(result: Result) -> str:
 
 
 def render_report(ours: list[Result], stock: list[Result], header: list[str], traffic: list[tuple[int, float, float, float]],
-                  vector: list[tuple[str, float, float]], vector_envs: int) -> str:
+                  vector: list[tuple[str, float, float]], vector_envs: int, evaluate: dict | None = None) -> str:
     lines = ["# Env speed: holo_env vs. stock highway-env (one core, random actions)", ""]
     lines += [f"- {item}" for item in header]
     lines += ["", f"Goals: >= {GOAL_PAPER_STEPS_PER_S:.0f} steps/s in every scenario on the paper profile, "
@@ -354,10 +380,11 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str], tr
                   "The traffic sub-step (`FastRoad.act` + `FastRoad.step`, 1/15 s) of N vehicles on the 4-lane "
                   "Straight of the paper profile (no inflow, no ego), spread evenly over its first 230 m; the "
                   "mean count over the timed sub-steps (vehicles leave at the road's end).", "",
-                  "Batched: the array sub-step; per vehicle: highway-env's methods, which the road runs below "
-                  "`FastRoad.BATCH_MIN` traffic vehicles.", "",
-                  "| vehicles | mean count | batched sub-steps/s (median) | µs per vehicle and sub-step | per vehicle "
-                  "sub-steps/s | batched / per vehicle |", "|---:|---:|---:|---:|---:|---:|"]
+                  "Compiled: the road's sub-step (`holo_env.traffic_step`, `holo_env.traffic_kernels`); per "
+                  "vehicle: `TrafficVehicle`'s methods (highway-env's, in scalar math), the reference the tests "
+                  "hold it to (`FastRoad.BATCH_MIN` forced past the count).", "",
+                  "| vehicles | mean count | compiled sub-steps/s (median) | µs per vehicle and sub-step | per vehicle "
+                  "sub-steps/s | compiled / per vehicle |", "|---:|---:|---:|---:|---:|---:|"]
         lines += [f"| {n} | {mean:.1f} | {rate:.0f} | {1e6 / rate / mean:.0f} | {scalar:.0f} | {rate / scalar:.2f}x |"
                   for n, rate, scalar, mean in traffic]
     if vector:
@@ -366,6 +393,18 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str], tr
                   f"| env | `DummyVecEnv`, 1 env | `SubprocVecEnv`, {vector_envs} envs | ratio |", "|---|---:|---:|---:|"]
         lines += [f"| `{env_id}` | {one:.0f} | {many:.0f} | {many / one:.2f}x |" for env_id, one, many in vector]
 
+    if evaluate:
+        episodes = 2 * 4 * evaluate["episodes"]  # two methods, four scenarios
+        lines += ["", "## End to end: `benchmarks.evaluate` on the paper traffic", "",
+                  f"`python -m benchmarks.evaluate {' '.join(EVALUATE_ARGS)} --episodes {evaluate['episodes']} "
+                  f"--workers {evaluate['workers']}` ({episodes} episodes), from a checkout of `{evaluate['commit']}` "
+                  f"and from this one, alternately, {len(evaluate['ours'])} times each; wall-clock, every core.", "",
+                  "| checkout | runs (s) | episodes / min (median) |", "|---|---|---:|"]
+        for name, key in ((f"`{evaluate['commit']}` (before)", "baseline"), ("this one", "ours")):
+            runs = evaluate[key]
+            lines.append(f"| {name} | {', '.join(f'{s:.0f}' for s in runs)} | {60 * episodes / statistics.median(runs):.1f} |")
+        ratio = statistics.median(evaluate["baseline"]) / statistics.median(evaluate["ours"])
+        lines += ["", f"- Speed-up: **{ratio:.2f}x** (goal >= 1.5x: **{'met' if ratio >= 1.5 else 'not met'}**)"]
     lines += ["", "## Notes", "",
               "- Timed: N `env.step` calls with actions pre-drawn from `env.action_space.sample()`, plus an "
               "`env.reset()` whenever an episode ends (\"reset share\" = fraction of the time spent in "
@@ -395,10 +434,14 @@ class EnvSpeedOptions:
     cpu: int | None = None  # core to pin the process to (default: the first core it may run on)
     no_stock: bool = False  # time our envs only
     profiles: tuple[str, ...] = option(PROFILES, choices=PROFILES)  # the traffic profiles of our envs
-    vehicles: tuple[int, ...] = option((3, 6, 10, 20, 40, 80), low=1, high=1000)  # traffic counts timed alone (none: skip)
+    vehicles: tuple[int, ...] = option((1, 3, 6, 10, 20, 40, 80), low=1, high=1000)  # traffic counts timed alone (none: skip)
     traffic_substeps: int = option(45, low=1, high=10**6)  # timed traffic sub-steps per repeat (3 s at 15 Hz)
     vector_envs: int = option(2, low=0, high=64)  # SubprocVecEnv processes (0: skip the vectorised rows)
     vector_steps: int = option(1000, low=1, high=10**7)  # timed vectorised steps
+    evaluate_baseline: Path | None = None  # a checkout of the commit to time benchmarks.evaluate against (none: skip)
+    evaluate_episodes: int = option(10, low=1, high=1000)  # per scenario, for the end-to-end timing
+    evaluate_repeats: int = option(2, low=1, high=100)  # runs of each checkout, alternating
+    evaluate_workers: int = option(2, low=1, high=64)  # benchmarks.evaluate --workers
     out: Path = DEFAULT_OUT  # markdown report to write
 
 
@@ -450,7 +493,18 @@ def main(argv: Sequence[str] | None = None) -> None:
         vector = [(env_id, *time_vector(env_id, args.vector_envs, args.vector_steps, args.seed))
                   for env_id in ("holo/MultiScenario-v0", "holo/MultiScenario-PaperTraffic-v0")]
 
-    report = render_report(ours, stock, header, traffic, vector, args.vector_envs)
+    evaluate = None
+    if args.evaluate_baseline is not None:
+        if hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        baseline = args.evaluate_baseline.resolve()
+        evaluate = {"episodes": args.evaluate_episodes, "workers": args.evaluate_workers, "baseline": [], "ours": [],
+                    "commit": git_commit(baseline)}
+        for _ in tqdm(range(args.evaluate_repeats), desc="benchmarks.evaluate", unit="pair", file=sys.stderr):
+            for key, tree in (("baseline", baseline), ("ours", REPO_ROOT)):
+                evaluate[key].append(time_evaluate(tree, args.evaluate_episodes, args.evaluate_workers))
+
+    report = render_report(ours, stock, header, traffic, vector, args.vector_envs, evaluate)
     write_report(report, args.out)
     print(f"wrote {args.out}", file=sys.stderr)
 

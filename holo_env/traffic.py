@@ -12,9 +12,10 @@ highway-env is the base here, overridden only where it is slow or leaks state:
 - ``IntersectionEnv`` sets IDM parameters on the *class*, for the whole process. Here every
   behaviour parameter is an instance attribute drawn per vehicle (``BehaviourRanges``).
 - ``Road.act`` / ``Road.step`` call each vehicle in turn and ``Road.neighbour_vehicles`` scans every
-  vehicle per query (O(N^2) per sub-step). From ``FastRoad.BATCH_MIN`` traffic vehicles up the sub-step
-  runs over arrays (``holo_env.traffic_step``, leaders from ``holo_env.neighbours``), with the same
-  results bit for bit; below, the per-vehicle methods in scalar math.
+  vehicle per query (O(N^2) per sub-step). ``FastRoad``'s sub-step runs over arrays of all its
+  traffic in compiled loops (``holo_env.traffic_step``, ``holo_env.traffic_kernels``, leaders from
+  ``holo_env.neighbours``), with the same results bit for bit as ``TrafficVehicle``'s per-vehicle
+  methods (highway-env's, in scalar math), which stay as the reference the tests hold it to.
 
 Two traffic profiles (``EnvConfig.traffic_profile``): ``"default"``, this project's traffic since
 its start (placed once, gentle, with a "committed" right of way), and ``"paper"``
@@ -597,9 +598,10 @@ class FastRoad(Road):
     ``inflow``: an ``Inflow`` the road steps after its vehicles (``None``: no inflow).
     """
 
-    # Below this many traffic vehicles their act and step run per vehicle in scalar math: numpy's cost
-    # per call (~1.5 us, some 100 calls a sub-step) outweighs a Python method per vehicle (measured
-    # by benchmarks.env_speed --vehicles; both give the same numbers, tests/test_traffic_step.py).
+    # Traffic counts from which the sub-step runs on arrays (``holo_env.traffic_step``): all of
+    # them. The compiled loops cost less than a Python method per vehicle from one vehicle up
+    # (benchmarks.env_speed --vehicles); tests set it past any count to run the per-vehicle
+    # reference and compare (tests/test_traffic_step.py, tests/test_traffic_profile.py).
     BATCH_MIN = 1
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
@@ -626,7 +628,7 @@ class FastRoad(Road):
         """Every vehicle decides (highway-env's ``Road.act``); nothing moves meanwhile, so the
         leader / follower queries of IDM and MOBIL are answered from one snapshot."""
         traffic = [v for v in self.vehicles if type(v) is TrafficVehicle and not v.crashed]
-        if len(traffic) < self.BATCH_MIN:  # a few: highway-env's scan costs less than an index
+        if len(traffic) < self.BATCH_MIN:  # the per-vehicle reference
             for vehicle in self.vehicles:
                 vehicle.act()
             return

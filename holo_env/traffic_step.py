@@ -1,77 +1,26 @@
-"""The traffic's sub-step as array operations over all its vehicles at once.
+"""The traffic's sub-step over all its vehicles at once: their states read into arrays, the
+compiled loops of ``holo_env.traffic_kernels`` run, the results written back.
 
-highway-env runs IDM, its steering controller and the bicycle model as methods of each vehicle,
-in numpy calls on scalars. Here the same formulas, operation for operation, run once per sub-step
-over arrays of all traffic vehicles:
+highway-env runs IDM, its steering controller and the bicycle model as methods of each vehicle:
 
 - ``steer_and_accelerate``: ``ControlledVehicle.steering_control`` on each vehicle's target lane and
   ``IDMVehicle.acceleration`` behind its leader on its lane (and on its target lane while it changes
   lanes), the leaders from one ``NeighbourIndex`` of the road.
 - ``move``: ``Vehicle.clip_actions`` and ``Vehicle.step`` (the kinematic bicycle), speeds kept >= 0.
 
-``FastRoad`` runs these from ``FastRoad.BATCH_MIN`` traffic vehicles up (below, the per-vehicle
-methods of ``TrafficVehicle``: numpy's cost per call outweighs them for a few vehicles). The lane
-decisions (highway-env's ``follow_road``, MOBIL) stay per vehicle: they are rare (MOBIL
-runs once a second per vehicle) and read the decisions of the vehicles before them in the road's
-order. Results equal the per-vehicle methods' bit for bit: the functions numpy's SIMD kernels round
-otherwise than ``math`` (tan, arctan, arcsin) run through ``math`` element by element
-(``holo_env.lane_table.elementwise``), and IDM's power is numpy's, as highway-env's.
+``FastRoad`` runs these for its traffic; the lane decisions (highway-env's ``follow_road``, MOBIL)
+stay per vehicle: they are rare (MOBIL runs once a second per vehicle) and read the decisions of
+the vehicles before them in the road's order. Results equal the per-vehicle methods of
+``TrafficVehicle`` bit for bit (``tests/test_traffic_step.py``; the kernels' module says how).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from holo_env import traffic_kernels as kernels
-from holo_env.lane_table import LaneTable, elementwise
+from holo_env.lane_table import LaneTable
 from holo_env.neighbours import NeighbourIndex
-
-
-def not_zero(x: np.ndarray, eps: float = 1e-2) -> np.ndarray:
-    """highway-env's ``utils.not_zero`` (which takes one float), element-wise: ``x`` kept at least ``eps`` away from 0."""
-    return np.where(np.abs(x) > eps, x, np.where(x >= 0, eps, -eps))
-
-
-def wrap_to_pi(angle: np.ndarray) -> np.ndarray:
-    """highway-env's ``utils.wrap_to_pi`` (by ``%``; ``holo_env.geometry``'s rounds, another last bit)."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
-def steering(vehicles, speed: np.ndarray, heading: np.ndarray, target_lanes: np.ndarray, s: np.ndarray,
-             lateral: np.ndarray, table: LaneTable) -> np.ndarray:
-    """``(N,)`` highway-env's ``ControlledVehicle.steering_control`` of ``vehicles`` with ``speed``
-    and ``heading`` ``(N,)``, at ``(s, lateral)`` on their ``target_lanes`` (lane numbers): lateral
-    and heading proportional control, clipped to the steering range."""
-    kind = type(vehicles[0])
-    heading_ahead = table.heading_at(target_lanes, s + speed * kind.TAU_PURSUIT)
-    speed = not_zero(speed)
-    heading_command = elementwise(math.asin, np.clip(-kind.KP_LATERAL * lateral / speed, -1.0, 1.0))
-    heading_ref = heading_ahead + np.clip(heading_command, -math.pi / 4, math.pi / 4)
-    length = np.array([v.LENGTH for v in vehicles], dtype=float)
-    slip = elementwise(math.asin, np.clip(length / 2 / speed * kind.KP_HEADING * wrap_to_pi(heading_ref - heading),
-                                          -1.0, 1.0))
-    steer = elementwise(math.atan, 2 * elementwise(math.tan, slip))
-    return np.clip(steer, -kind.MAX_STEERING_ANGLE, kind.MAX_STEERING_ANGLE)
-
-
-def idm_acceleration(behaviour: np.ndarray, speed: np.ndarray, heading: np.ndarray, gap: np.ndarray,
-                     front_speed: np.ndarray, front_heading: np.ndarray, has_front: np.ndarray) -> np.ndarray:
-    """highway-env's ``IDMVehicle.acceleration``, ``(Q,)``, of vehicles each with its own parameters.
-
-    :param behaviour: ``(Q, 6)`` ``[target speed (clipped to the lane's limit), DELTA, COMFORT_ACC_MAX,
-        COMFORT_ACC_MIN, DISTANCE_WANTED, TIME_WANTED]``.
-    :param gap: ``(Q,)`` the leader's s minus the vehicle's on the vehicle's lane [m]; the leader's
-        ``front_speed`` and ``front_heading``; rows without a leader (``has_front`` False) are free.
-    """
-    target, delta, acc_max, acc_min, distance_wanted, time_wanted = behaviour.T
-    free = acc_max * (1 - np.power(np.maximum(speed, 0) / np.abs(not_zero(target)), delta))
-    cos, sin = np.cos(heading), np.sin(heading)
-    dv = (speed * cos - front_speed * np.cos(front_heading)) * cos + (speed * sin - front_speed * np.sin(front_heading)) * sin
-    desired = distance_wanted + speed * time_wanted + speed * dv / (2 * np.sqrt(-acc_max * acc_min))
-    interaction = acc_max * np.power(desired / not_zero(np.where(has_front, gap, 1.0)), 2)
-    return np.where(has_front, free - interaction, free)
 
 
 def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane_numbers: dict) -> None:
