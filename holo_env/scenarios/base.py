@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Callable
@@ -91,19 +92,22 @@ def spawn_traffic(road: FastRoad, rng: np.random.Generator, config: EnvConfig,
     ego) so that no episode starts in a collision; a draw that cannot satisfy it is skipped.
     ``behaviour``: their IDM / MOBIL ranges (``None``: ``config.behaviour``, the default profile's).
     """
+    placed = [(float(v.position[0]), float(v.position[1])) for v in road.vehicles]
     for _ in range(count):
         for _attempt in range(10):
             lane_index, s_min, s_max = slots[rng.integers(len(slots))]
             lane = road.network.get_lane(lane_index)
             s = rng.uniform(s_min, s_max)
             position = lane.position(s, 0.0)
-            others = [v.position for v in road.vehicles]
-            if others and np.min(np.linalg.norm(np.asarray(others) - position, axis=1)) < min_gap:
+            x, y = float(position[0]), float(position[1])
+            # the distances as np.linalg.norm computes them, on floats
+            if any(math.sqrt((x - px) * (x - px) + (y - py) * (y - py)) < min_gap for px, py in placed):
                 continue
             if keep_clear is not None and np.linalg.norm(position - keep_clear) < clear_radius:
                 continue
             add_vehicle(road, rng, lane_index, lane, position, lane.heading_at(s),
                         config.behaviour if behaviour is None else behaviour, (0.6, 1.0), destinations)
+            placed.append((x, y))
             break
 
 
