@@ -317,7 +317,11 @@ def add_vehicle(road: "FastRoad", rng: np.random.Generator, lane_index, lane, po
     ``behaviour``, its speed a share of its target speed (``speed_share``, else drawn from
     ``speed_range``), its route to one of ``destinations`` (drawn) if any. The draws come in that
     order, whichever scenario places it (the recorded default episodes depend on it)."""
-    vehicle = TrafficVehicle(None, position, heading, 0.0)  # made off the road: its lane is given, not searched
+    # made off the road: its lane is given, not searched; IDMVehicle's timer (np.sum(position) * pi
+    # % LANE_CHANGE_DELAY) on floats, numpy's sum of two being their sum
+    x, y = float(position[0]), float(position[1])
+    timer = ((x + y) * np.pi) % TrafficVehicle.LANE_CHANGE_DELAY
+    vehicle = TrafficVehicle(None, position, heading, 0.0, timer=timer)
     vehicle.road = road
     vehicle.set_behaviour(rng, behaviour)
     share = rng.uniform(*speed_range) if speed_share is None else speed_share
