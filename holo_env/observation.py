@@ -7,8 +7,11 @@ relative to the ego and rotated into its frame (x forward, y to its right); the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from holo_env.bev import EGO, OTHER
 from holo_env.config import EnvConfig
@@ -54,12 +57,37 @@ def kinematics_observation(ego: np.ndarray, others: np.ndarray, config: EnvConfi
 
     :param ego: ``(4,)`` ``[px, py, psi, v]``; ``others``: ``(M, 4)`` the other vehicles and obstacles.
     """
-    _, _, psi, v = ego
-    kin = np.zeros((config.max_vehicles, len(KINEMATICS_FEATURES)), np.float32)
-    kin[0] = [1.0, 0.0, 0.0, v / config.speed_scale, 0.0, np.cos(psi), np.sin(psi)]
-    near = nearest_others(ego, others, config)
-    if len(near):
-        kin[1:1 + len(near)] = relative_rows(ego, others[near], config)
+    return _kinematics_rows(np.asarray(ego, dtype=float), np.asarray(others, dtype=float).reshape(-1, 4),
+                            config.max_vehicles, float(config.perception_range), float(config.position_scale),
+                            float(config.speed_scale))
+
+
+@njit(cache=True)
+def _kinematics_rows(ego, others, max_vehicles, perception_range, position_scale, speed_scale):
+    """``kinematics_observation`` in one compiled loop: ``nearest_others`` and ``relative_rows``
+    in their numpy order of operations (the same float32 rows; ``tests/test_observation.py``)."""
+    px, py, psi, v = ego[0], ego[1], ego[2], ego[3]
+    kin = np.zeros((max_vehicles, 7), np.float32)
+    c, s = math.cos(psi), math.sin(psi)
+    kin[0, 0], kin[0, 3], kin[0, 5], kin[0, 6] = 1.0, v / speed_scale, c, s
+    distance = np.empty(len(others))
+    for i in range(len(others)):
+        distance[i] = math.hypot(others[i, 0] - px, others[i, 1] - py)
+    order = np.argsort(distance, kind="mergesort")  # stable: of equal distances, the first listed
+    ego_vx, ego_vy = v * c, v * s
+    row = 1
+    for i in order:
+        if row >= max_vehicles or not distance[i] <= perception_range:
+            break
+        rx, ry = others[i, 0] - px, others[i, 1] - py
+        dvx = others[i, 3] * math.cos(others[i, 2]) - ego_vx
+        dvy = others[i, 3] * math.sin(others[i, 2]) - ego_vy
+        values = (1.0, (c * rx + s * ry) / position_scale, (-s * rx + c * ry) / position_scale,
+                  (c * dvx + s * dvy) / speed_scale, (-s * dvx + c * dvy) / speed_scale,
+                  math.cos(others[i, 2] - psi), math.sin(others[i, 2] - psi))
+        for k in range(7):
+            kin[row, k] = min(max(values[k], -1.0), 1.0)
+        row += 1
     return kin
 
 

@@ -280,7 +280,7 @@ class Inflow:
         if p <= 0:
             return
         for i, (lane_index, destinations) in enumerate(self.sources):
-            if self.rng.uniform() < p:
+            if self.rng.random() < p:  # uniform() on [0, 1): the same draw, a quarter of its cost
                 self.attempts_by_source[i] += 1
                 if spawn_vehicle(road, self.rng, self.traffic, lane_index, self.traffic.inflow_s,
                                  destinations, self.traffic.inflow_gap) is not None:
@@ -602,11 +602,11 @@ class FastRoad(Road):
     ``inflow``: an ``Inflow`` the road steps after its vehicles (``None``: no inflow).
     """
 
-    # Traffic counts from which the sub-step runs on arrays (``holo_env.traffic_step``): all of
-    # them. The compiled loops cost less than a Python method per vehicle from one vehicle up
-    # (benchmarks.env_speed --vehicles); tests set it past any count to run the per-vehicle
-    # reference and compare (tests/test_traffic_step.py, tests/test_traffic_profile.py).
-    BATCH_MIN = 1
+    # From this many traffic vehicles the sub-step runs on arrays in compiled loops
+    # (holo_env.traffic_step); below, TrafficVehicle's methods, the reference the tests set it past
+    # any count to compare with (tests/test_traffic_step.py, tests/test_traffic_profile.py). Both
+    # cost the same at 3 vehicles, one or two run faster per vehicle (benchmarks.env_speed --vehicles).
+    BATCH_MIN = 3
     YIELD_STEP = 0.25  # [s] prediction step of the conflict check
     YIELD_HORIZON = np.arange(YIELD_STEP, 3.0, YIELD_STEP)  # [s] prediction times, as highway-env's
     REGULATION_INTERVAL = 0.4  # [s] between conflict checks (highway-env's 2 Hz gives 0.4 s at 5 Hz)
@@ -636,28 +636,25 @@ class FastRoad(Road):
             for vehicle in self.vehicles:
                 vehicle.act()
             return
-        index = self.neighbour_index = NeighbourIndex(self, self.lane_table, self.lane_graph.lane_number)
+        numbers = self.lane_graph.lane_number
+        index = self.neighbour_index = NeighbourIndex(self, self.lane_table, numbers)
         try:
-            index.prefetch([v.lane_index for v in traffic] + [v.target_lane_index for v in traffic])
-            past_end = iter(self._past_target_end(traffic, index))
+            lanes = [v.lane_index for v in traffic]  # the decisions change target lanes only
+            targets = [v.target_lane_index for v in traffic]
+            index.prefetch(lanes + targets)
+            rows = [index.row[id(v)] for v in traffic]
+            # highway-env's follow_road test (after_end of the target lane) for all at once
+            s = index.own_s[[index.slot[t] for t in targets], rows]
+            past_end = iter((s > self.lane_table.end_s[[numbers[t] for t in targets]]).tolist())
             for vehicle in self.vehicles:  # lane decisions in road order: each reads those before it
                 if type(vehicle) is TrafficVehicle and not vehicle.crashed:
                     vehicle.decide_lane(next(past_end))
                 else:
                     vehicle.act()
             if traffic:
-                steer_and_accelerate(traffic, index, self.lane_table, self.lane_graph.lane_number)
+                steer_and_accelerate(traffic, index, self.lane_table, numbers, rows=rows, lanes=lanes)
         finally:
             self.neighbour_index = None
-
-    def _past_target_end(self, traffic, index: NeighbourIndex) -> list[bool]:
-        """highway-env's ``after_end`` of each vehicle's target lane (``follow_road``'s test)."""
-        if not traffic:
-            return []
-        numbers = self.lane_graph.lane_number
-        targets = [v.target_lane_index for v in traffic]
-        s = index.own_s[[index.slot[t] for t in targets], [index.row[id(v)] for v in traffic]]
-        return (s > self.lane_table.end_s[[numbers[t] for t in targets]]).tolist()
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
         """highway-env's ``Road.neighbour_vehicles``: from the snapshot while the traffic decides."""
@@ -680,10 +677,13 @@ class FastRoad(Road):
                 for vehicle in self.vehicles:
                     if type(vehicle) is not TrafficVehicle:
                         vehicle.step(dt)
-                move(traffic, dt)
+                poses = move(traffic, dt)
             finally:
                 self.stepping = False
-            self.update_traffic_lanes()
+            self.update_traffic_lanes(traffic, poses)
+            others = [v for v in self.vehicles if isinstance(v, TrafficVehicle) and type(v) is not TrafficVehicle]
+            if others:  # subclasses, which stepped themselves
+                self.update_traffic_lanes(others)
         else:
             for vehicle in self.vehicles:
                 vehicle.step(dt)
@@ -692,21 +692,31 @@ class FastRoad(Road):
         if self.inflow is not None:
             self.inflow.step(self, dt)
 
-    def update_traffic_lanes(self) -> None:
-        """``TrafficVehicle.on_state_update`` for every traffic vehicle at once: the closest of its
-        lane's local candidates by highway-env's ``distance_with_heading``, else a map-wide search."""
+    def update_traffic_lanes(self, traffic=None, poses: np.ndarray | None = None) -> None:
+        """``TrafficVehicle.on_state_update`` for every traffic vehicle at once (or for ``traffic``,
+        at ``poses`` ``(N, 3)`` ``[x, y, heading]`` if given): the closest of its lane's local
+        candidates by highway-env's ``distance_with_heading``, else a map-wide search."""
         graph = self.lane_graph
-        traffic = [v for v in self.vehicles if isinstance(v, TrafficVehicle)]
-        known = [v for v in traffic if getattr(v, "lane_index", None) in graph.lane_number]
-        for v in traffic:
-            if getattr(v, "lane_index", None) not in graph.lane_number:
+        if traffic is None:
+            traffic = [v for v in self.vehicles if isinstance(v, TrafficVehicle)]
+        known, own, rows = [], [], []
+        for i, v in enumerate(traffic):
+            lane = graph.lane_number.get(getattr(v, "lane_index", None))
+            if lane is None:
                 v.on_state_update()
+            else:
+                known.append(v)
+                own.append(lane)
+                rows.append(i)
         if not known:
             return
-        own = np.array([graph.lane_number[v.lane_index] for v in known])
-        state = np.empty((len(known), 3))
-        state[:, :2] = [v.position for v in known]
-        state[:, 2] = [v.heading for v in known]
+        own = np.array(own)
+        if poses is None:
+            state = np.empty((len(known), 3))
+            state[:, :2] = [v.position for v in known]
+            state[:, 2] = [v.heading for v in known]
+        else:
+            state = poses[rows]
         table = self.lane_table
         if table.has_sine or table.has_other:  # headings of numpy's arctan, or lanes of their own
             best = self._closest_candidates_numpy(own, state)

@@ -23,14 +23,16 @@ from holo_env.lane_table import LaneTable
 from holo_env.neighbours import NeighbourIndex
 
 
-def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane_numbers: dict) -> None:
+def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane_numbers: dict,
+                         rows: list[int] | None = None, lanes: list | None = None) -> None:
     """Set ``action`` (steering, acceleration) of the traffic ``vehicles``, as highway-env's
     ``IDMVehicle.act`` after its lane decisions: steer to the target lane, IDM behind the leader on
     the current lane, the lower of that and the target lane's while changing lanes, clipped
-    (``holo_env.traffic_kernels.steer_and_accelerate``; numpy's power and lane headings passed in)."""
+    (``holo_env.traffic_kernels.steer_and_accelerate``; numpy's power and lane headings passed in).
+    ``rows`` (the vehicles' rows in ``index``) and ``lanes`` (their lane indices): if known."""
     kind = type(vehicles[0])
-    rows = np.array([index.row[id(v)] for v in vehicles])
-    lanes = [v.lane_index for v in vehicles]
+    rows = np.array([index.row[id(v)] for v in vehicles] if rows is None else rows)
+    lanes = [v.lane_index for v in vehicles] if lanes is None else lanes
     targets = [v.target_lane_index for v in vehicles]
     index.prefetch(lanes + targets)
     lane_k = np.array([index.slot[lane] for lane in lanes])
@@ -63,24 +65,27 @@ def _target_speed(vehicle) -> float:
     return target
 
 
-def move(vehicles, dt: float) -> None:
+def move(vehicles, dt: float) -> np.ndarray:
     """highway-env's ``Vehicle.clip_actions`` and ``Vehicle.step`` for all ``vehicles`` (the
     kinematic bicycle, a crashed vehicle braking to a stop), the speed kept >= 0 (IDM asked to stop
-    brakes at up to ACC_MAX, and highway-env would let traffic reverse into the vehicles behind)."""
+    brakes at up to ACC_MAX, and highway-env would let traffic reverse into the vehicles behind).
+    Returns their poses after it, ``(N, 3)`` ``[x, y, heading]`` (the lane search's input)."""
     n = len(vehicles)
     x, y = np.array([v.position for v in vehicles], dtype=float).reshape(n, 2).T.copy()
     heading, speed, steer, accel, crashed, max_speed, min_speed, length = np.array(
         [(v.heading, v.speed, v.action["steering"], v.action["acceleration"], v.crashed, v.MAX_SPEED, v.MIN_SPEED,
           v.LENGTH) for v in vehicles], dtype=float).reshape(n, 8).T.copy()
     kernels.move(x, y, heading, speed, steer, accel, crashed > 0, max_speed, min_speed, length, dt)
-    for v, xi, yi, hi, si, steer_i, accel_i in zip(vehicles, x.tolist(), y.tolist(), heading.tolist(),
-                                                   speed.tolist(), steer.tolist(), accel.tolist()):
+    for i, (v, xi, yi, hi, si, steer_i, accel_i) in enumerate(zip(vehicles, x.tolist(), y.tolist(), heading.tolist(),
+                                                                  speed.tolist(), steer.tolist(), accel.tolist())):
         v.timer += dt
         v.action["steering"], v.action["acceleration"] = steer_i, accel_i  # as clip_actions leaves them
         position = v.position
         position[0], position[1] = xi, yi
         if v.impact is not None:
             position += v.impact
+            x[i], y[i] = position
             v.crashed = True
             v.impact = None
         v.heading, v.speed = hi, si
+    return np.stack([x, y, heading], -1)
