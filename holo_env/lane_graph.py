@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numba import njit
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
@@ -141,6 +142,7 @@ class LaneGraph:
         # chosen its branch, e.g. it is inside the intersection or on the ring past an exit.
         self.after_fork = np.asarray([len(network.graph[index[0]]) > 1 for index in lane_ids])
         self._tensor_cache: dict = {}
+        self._fast_query_order: np.ndarray | None = None  # project_point's candidates (broadcast case)
         self._goal_lane_cache: dict = {}  # lane_changes_to's and the goal's tables, shared with local views
         self._local_index: np.ndarray | None = None  # set on views made by ``local``
         self._local_cache: dict = {}
@@ -389,6 +391,7 @@ class LaneGraph:
         view._local_index = index
         view._query_has_arcs = bool(self.seg_is_arc[index].any())
         view._local_cache = {}  # the full arrays' cache stays shared with the parent
+        view._fast_query_order = None
         return view
 
     def _build_grid(self) -> None:
@@ -485,6 +488,34 @@ class LaneGraph:
         projection, distance, seg, arr = self._project(points, heading, None)
         margin = distance - 0.5 * self._take(arr, "seg_width", seg)
         return projection, (margin.amin(-1) if is_torch(points) else margin.min(-1)) <= 0.0
+
+    def project_point(self, point, heading: float) -> tuple[LaneProjection, bool]:
+        """``project_with_on_road`` of one numpy point ``(2,)`` with its heading: the same projection
+        (``(1,)`` arrays) and on-road flag, from compiled loops over the same candidate segments in
+        the same order (the ego's lane search each step; numpy's cost per call was most of it).
+        Each candidate's numbers are the numpy formulas' in their order of operations, the arcs'
+        angle from numpy's own ``arctan2`` (whose SIMD kernel rounds otherwise than the C library)."""
+        point = np.asarray(point, dtype=np.float64).reshape(2)
+        if self._local_index is not None or len(self.seg_len) <= BROADCAST_SEGMENTS:
+            candidates = self._query_order()
+        else:
+            candidates = self._candidates(point[None], self._arrays(point))[0]
+        rotated_y, rotated_x = _arc_rotations(point[0], point[1], candidates, self.seg_is_arc, self.seg_centre,
+                                              self.seg_mid_cos, self.seg_mid_sin)
+        best, t, d, lane_heading, distance, on_road = _project_candidates(
+            point[0], point[1], float(heading), candidates, np.arctan2(rotated_y, rotated_x), self.seg_is_arc,
+            self.seg_start, self.seg_dir, self.seg_len, self.seg_centre, self.seg_radius, self.seg_sense,
+            self.seg_phase, self.seg_heading, self.seg_heading_change, self.seg_width, HEADING_WEIGHT)
+        projection = LaneProjection(lane=self.seg_lane[best:best + 1], s=self.seg_s0[best:best + 1] + t,
+                                    d=np.array([d]), heading=np.array([lane_heading]), distance=np.array([distance]))
+        return projection, on_road
+
+    def _query_order(self) -> np.ndarray:
+        """The segments a broadcast projection scores, in its order: the view's lines, then its arcs."""
+        if self._fast_query_order is None:
+            index = np.arange(len(self.seg_len)) if self._local_index is None else self._local_index
+            self._fast_query_order = np.concatenate([index[~self.seg_is_arc[index]], index[self.seg_is_arc[index]]])
+        return self._fast_query_order
 
     def _project(self, points, heading, lanes):
         self._check_points(points)
@@ -652,3 +683,54 @@ def _centre_line(lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
 
 
 __all__ = ["LaneGraph", "LaneProjection", "LineType"]
+
+
+@njit(cache=True)
+def _arc_rotations(px, py, candidates, is_arc, centre, mid_cos, mid_sin):
+    """The two arguments of ``_arc_coordinates``' arctan2 for each arc of ``candidates`` (0 for lines)."""
+    y = np.zeros(len(candidates))
+    x = np.zeros(len(candidates))
+    for k in range(len(candidates)):
+        j = candidates[k]
+        if is_arc[j]:
+            to_x, to_y = px - centre[j, 0], py - centre[j, 1]
+            y[k] = to_y * mid_cos[j] - to_x * mid_sin[j]
+            x[k] = to_x * mid_cos[j] + to_y * mid_sin[j]
+    return y, x
+
+
+@njit(cache=True)
+def _project_candidates(px, py, heading, candidates, from_mid, is_arc, start, direction, length, centre, radius,
+                        sense, phase, seg_heading, heading_change, width, heading_weight):
+    """``LaneGraph._project`` and the on-road margin of one point over ``candidates``, each
+    candidate's numbers as ``_line_coordinates`` / ``_arc_coordinates`` compute them (``from_mid``:
+    the arcs' angles): the best segment (the first of equal scores), its ``t``, ``d``, lane heading
+    and distance, and whether some candidate is within half its width."""
+    best, best_score = -1, np.inf
+    best_t = best_d = best_heading = best_distance = 0.0
+    margin = np.inf
+    for k in range(len(candidates)):
+        j = candidates[k]
+        if is_arc[j]:
+            to_x, to_y = px - centre[j, 0], py - centre[j, 1]
+            sweep = length[j] / radius[j]
+            travelled = min(max(sense[j] * from_mid[k] + sweep / 2, 0.0), sweep)
+            phi = phase[j] + sense[j] * travelled
+            ex, ey = to_x - radius[j] * np.cos(phi), to_y - radius[j] * np.sin(phi)
+            distance = np.sqrt(ex * ex + ey * ey)
+            t = radius[j] * travelled
+            d = sense[j] * (radius[j] - np.sqrt(to_x * to_x + to_y * to_y))
+        else:
+            rel_x, rel_y = px - start[j, 0], py - start[j, 1]
+            along = rel_x * direction[j, 0] + rel_y * direction[j, 1]
+            d = direction[j, 0] * rel_y - direction[j, 1] * rel_x
+            t = min(max(along, 0.0), length[j])
+            distance = np.sqrt(d * d + (along - t) * (along - t))
+        lane_heading = seg_heading[j] + heading_change[j] * t / length[j]
+        angle = heading - lane_heading
+        score = distance + heading_weight * abs(angle - (2 * np.pi) * np.rint(angle / (2 * np.pi)))
+        if score < best_score:
+            best, best_score = k, score
+            best_t, best_d, best_heading, best_distance = t, d, lane_heading, distance
+        margin = min(margin, distance - 0.5 * width[j])
+    return candidates[best], best_t, best_d, best_heading, best_distance, margin <= 0.0

@@ -359,8 +359,8 @@ class EgoVehicle(Vehicle):
                 self.is_on_road = True  # projection and lane are refreshed at the control step's end
                 return
         graph: LaneGraph = self.road.lane_graph
-        self.projection, on_road = graph.project_with_on_road(self.position[None], np.array([self.heading]))
-        self.is_on_road = bool(on_road[0])  # the env's off-road rule, from the same lane search
+        self.projection, on_road = graph.project_point(self.position, self.heading)
+        self.is_on_road = bool(on_road)  # the env's off-road rule, from the same lane search
         lane = int(self.projection.lane[0])
         self.lane_index = graph.lane_ids[lane]
         self.lane = graph.lanes[lane]

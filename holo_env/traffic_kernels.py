@@ -376,11 +376,14 @@ def lane_headings(kind, heading, radius, start_phase, sense, lanes, s):
 
 
 @njit(cache=True)
-def speed_ratio(speeds, target_speeds):
-    """``max(v, 0) / |not_zero(v0)|``, ``(N,)``: the base of IDM's free-road power."""
+def speed_ratio(speeds, target_speeds, speed_limits):
+    """``max(v, 0) / |not_zero(v0)|``, ``(N,)``: the base of IDM's free-road power, the target speed
+    ``v0`` clipped to ``[0, limit]`` where the lane has a speed limit (``nan``: none)."""
     out = np.empty(len(speeds))
     for i in range(len(speeds)):
-        target = target_speeds[i]
+        target, limit = target_speeds[i], speed_limits[i]
+        if not math.isnan(limit):
+            target = min(max(target, 0.0), limit)
         target = target if abs(target) > 1e-2 else (1e-2 if target >= 0 else -1e-2)
         out[i] = max(speeds[i], 0.0) / abs(target)
     return out

@@ -16,6 +16,8 @@ the vehicles before them in the road's order. Results equal the per-vehicle meth
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 import numpy as np
 
 from holo_env import traffic_kernels as kernels
@@ -32,9 +34,11 @@ def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane
     ``rows`` (the vehicles' rows in ``index``) and ``lanes`` (their lane indices): if known."""
     kind = type(vehicles[0])
     rows = np.array([index.row[id(v)] for v in vehicles] if rows is None else rows)
-    lanes = [v.lane_index for v in vehicles] if lanes is None else lanes
     targets = [v.target_lane_index for v in vehicles]
-    index.prefetch(lanes + targets)
+    if lanes is None:
+        lanes = [v.lane_index for v in vehicles]
+        index.prefetch(lanes)
+    index.prefetch(targets)
     lane_k = np.array([index.slot[lane] for lane in lanes])
     target_k = np.array([index.slot[target] for target in targets])
     speeds = index.speeds[rows]
@@ -45,24 +49,21 @@ def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane
     else:
         heading_ahead = kernels.lane_headings(table.kind, table.heading, table.radius, table.start_phase, table.sense,
                                               target_lanes, s_ahead)
-    behaviour = np.array([(_target_speed(v), v.DELTA, v.COMFORT_ACC_MAX, v.COMFORT_ACC_MIN, v.DISTANCE_WANTED,
-                           v.TIME_WANTED, v.LENGTH) for v in vehicles], dtype=float)
+    # [target speed, its lane's speed limit (None: nan), DELTA, COMFORT_ACC_MAX, COMFORT_ACC_MIN,
+    # DISTANCE_WANTED, TIME_WANTED, LENGTH]
+    behaviour = np.array(list(map(_BEHAVIOUR, vehicles)), dtype=float).T.copy()
     # IDM's free-road term with numpy's power, as highway-env's: its SIMD kernel rounds otherwise than libm
-    free = behaviour[:, 2] * (1 - np.power(kernels.speed_ratio(speeds, behaviour[:, 0].copy()), behaviour[:, 1]))
+    free = behaviour[3] * (1 - np.power(kernels.speed_ratio(speeds, behaviour[0], behaviour[1]), behaviour[2]))
     steering, acceleration = kernels.steer_and_accelerate(
         rows, lane_k, target_k, index.own_s, index.candidate_s, index.matched, index.lateral_s, heading_ahead,
-        index.speeds, index.headings, behaviour[:, 6].copy(), free, np.ascontiguousarray(behaviour[:, 2:6]),
+        index.speeds, index.headings, behaviour[7], free, np.ascontiguousarray(behaviour[3:7].T),
         kind.KP_LATERAL, kind.KP_HEADING, kind.MAX_STEERING_ANGLE, kind.ACC_MAX)
     for v, steering_angle, a in zip(vehicles, steering.tolist(), acceleration.tolist()):
         v.action = {"steering": steering_angle, "acceleration": a}
 
 
-def _target_speed(vehicle) -> float:
-    """The IDM target speed: the vehicle's, clipped to its lane's speed limit where it has one."""
-    target, lane = getattr(vehicle, "target_speed", 0), vehicle.lane
-    if lane and lane.speed_limit is not None:
-        return min(max(target, 0), lane.speed_limit)
-    return target
+_BEHAVIOUR = attrgetter("target_speed", "lane.speed_limit", "DELTA", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN",
+                        "DISTANCE_WANTED", "TIME_WANTED", "LENGTH")
 
 
 def move(vehicles, dt: float) -> np.ndarray:

@@ -1,9 +1,11 @@
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from highway_env.road.lane import CircularLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
+import holo_env
 from holo_env.lane_graph import LaneGraph
 
 
@@ -134,3 +136,24 @@ def test_fast_lanes_match_highway_env():
         fast = FastCircularLane([3.0, -2.0], 12.0, start, end, clockwise=clockwise)
         for p in rng.uniform(-30, 30, (200, 2)):
             np.testing.assert_allclose(fast.local_coordinates(p), slow.local_coordinates(p), atol=1e-9)
+
+
+@pytest.mark.parametrize("env_id", sorted(holo_env.SCENARIO_ENV_IDS.values()))
+def test_project_point_is_project_with_on_road_for_one_point(env_id):
+    """The ego's compiled lane search: the same lane, s, d, heading, distance and on-road flag as the
+    numpy projection, on the full graph (grid candidates or all segments) and on a local view."""
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    graph = env.unwrapped.lane_graph
+    rng = np.random.default_rng(7)
+    lo, hi = graph.bounds
+    for view in (graph, graph.local(env.unwrapped.ego.position, 40.0)):
+        for _ in range(300):
+            point, heading = rng.uniform(lo - 5.0, hi + 5.0), float(rng.uniform(-4.0, 4.0))
+            want, want_on_road = view.project_with_on_road(point[None], np.array([heading]))
+            got, got_on_road = view.project_point(point, heading)
+            assert got_on_road == bool(want_on_road[0])
+            assert got.lane.tolist() == want.lane.tolist()
+            for field in ("s", "d", "heading", "distance"):
+                np.testing.assert_allclose(getattr(got, field), getattr(want, field), rtol=0, atol=1e-12)
+    env.close()
