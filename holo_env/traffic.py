@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -381,6 +382,16 @@ class TrafficVehicle(IDMVehicle):
         self.LANE_CHANGE_MIN_ACC_GAIN = rng.uniform(*ranges.lane_change_min_acc_gain)
         self.cruise_speed = self.target_speed
 
+    def plan_route_to(self, destination: str) -> "TrafficVehicle":
+        """highway-env's ``ControlledVehicle.plan_route_to``, its breadth-first shortest path looked up
+        once per map and pair of nodes (a search was a fifth of placing a vehicle)."""
+        try:
+            path = _shortest_path(self.road.network, self.lane_index[1], destination)
+        except KeyError:
+            path = ()
+        self.route = [self.lane_index] + [(path[i], path[i + 1], None) for i in range(len(path) - 1)]
+        return self
+
     def steering_control(self, target_lane_index) -> float:
         """highway-env's ``ControlledVehicle.steering_control``, steps 1-4 unchanged, in scalar math
         (its numpy calls on scalars were a tenth of the env step); ``traffic_step.steering`` is the
@@ -542,6 +553,18 @@ class TrafficVehicle(IDMVehicle):
                 lane = int(graph.closest_lane(self.position[None], np.array([self.heading]))[0])
         self.lane_index = graph.lane_ids[lane]
         self.lane = graph.lanes[lane]
+
+
+# road network -> {(start, goal): the shortest path}: a map's roads do not change once built
+_PATHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _shortest_path(network, start: str, goal: str) -> tuple[str, ...]:
+    """``RoadNetwork.shortest_path(start, goal)``, remembered per network."""
+    paths = _PATHS.setdefault(network, {})
+    if (start, goal) not in paths:
+        paths[start, goal] = tuple(network.shortest_path(start, goal))
+    return paths[start, goal]
 
 
 def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times: np.ndarray,
