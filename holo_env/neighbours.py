@@ -44,6 +44,7 @@ class NeighbourIndex:
         self.headings = np.fromiter([v.heading for v in entities], float, m)
         self.speeds = np.fromiter([v.speed for v in entities], float, m)
         self.slot: dict = {}
+        self.slot_of_lane = np.full(len(table.length), -1, dtype=np.int64)  # lane number -> slot
         self.own_s, self.candidate_s, self.lateral_s = np.empty((0, m)), np.empty((0, m)), np.empty((0, m))
         self.matched = np.empty((0, m), dtype=bool)
 
@@ -88,7 +89,9 @@ class NeighbourIndex:
             own_s, lateral, matched = self._project(lanes)
             candidate_s = own_s
         first = len(self.slot)
-        self.slot.update((lane_index, first + k) for k, lane_index in enumerate(todo))
+        for k, lane_index in enumerate(todo):
+            self.slot[lane_index] = first + k
+            self.slot_of_lane[self.lane_numbers[lane_index]] = first + k
         if first == 0:
             self.own_s, self.candidate_s, self.matched, self.lateral_s = own_s, candidate_s, matched, lateral
         else:

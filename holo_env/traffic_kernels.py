@@ -145,10 +145,41 @@ def neighbours(own_s, candidate_s, matched, row):
     return front, rear
 
 
+# columns of the ``behaviour`` rows of ``idm_inputs`` and ``steer_and_accelerate``: highway-env's names
+TARGET_SPEED, SPEED_LIMIT, DELTA, COMFORT_ACC_MAX, COMFORT_ACC_MIN, DISTANCE_WANTED, TIME_WANTED, LENGTH = range(8)
+
+
+@njit(cache=True)
+def idm_inputs(rows, lanes, target_lanes, slot, own_s, speeds, behaviour, tau_pursuit, kind, heading, radius,
+               start_phase, sense):
+    """What ``steer_and_accelerate`` needs before numpy's power, for N traffic vehicles: the slots
+    of their lane and target lane in the projections (``slot``: lane number -> row of ``own_s``),
+    where steering aims on the target lane (``s + TAU_PURSUIT * speed``), the lane heading there
+    (straight and circular lanes; a sine lane's is ``LaneTable``'s), and the base of IDM's free-road
+    power, ``max(v, 0) / |not_zero(v0)|``, the target speed ``v0`` clipped to ``[0, limit]`` where
+    the lane has a speed limit (``nan``: none).
+
+    :param behaviour: ``(N, 8)`` rows of the columns ``TARGET_SPEED`` ... ``LENGTH``.
+    """
+    n = len(rows)
+    lane_k, target_k = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    s_ahead, heading_ahead, ratio = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        lane_k[i], target_k[i] = slot[lanes[i]], slot[target_lanes[i]]
+        speed = speeds[rows[i]]
+        s_ahead[i] = own_s[target_k[i], rows[i]] + speed * tau_pursuit
+        heading_ahead[i] = heading_at(kind, heading, radius, start_phase, sense, target_lanes[i], s_ahead[i])
+        target, limit = behaviour[i, TARGET_SPEED], behaviour[i, SPEED_LIMIT]
+        if not math.isnan(limit):
+            target = min(max(target, 0.0), limit)
+        target = target if abs(target) > 1e-2 else (1e-2 if target >= 0 else -1e-2)
+        ratio[i] = max(speed, 0.0) / abs(target)
+    return lane_k, target_k, s_ahead, heading_ahead, ratio
+
+
 @njit(cache=True)
 def steer_and_accelerate(rows, lane_k, target_k, own_s, candidate_s, matched, lateral, heading_ahead,
-                         speeds, headings, lengths, free, behaviour, kp_lateral, kp_heading, max_steering,
-                         acc_max):
+                         speeds, headings, power, behaviour, kp_lateral, kp_heading, max_steering, acc_max):
     """Steering and acceleration ``(N,)`` of N traffic vehicles, as highway-env's ``IDMVehicle.act``
     after its lane decisions: ``steering_control`` to the target lane; IDM behind the leader on the
     current lane, the lower of that and the target lane's while changing lanes, clipped to ``acc_max``.
@@ -157,9 +188,9 @@ def steer_and_accelerate(rows, lane_k, target_k, own_s, candidate_s, matched, la
         its lane and its target lane in the projections ``own_s``, ``candidate_s``, ``matched``,
         ``lateral`` ``(K, M)`` (``neighbours``; ``lateral`` from the lane's own projection).
     :param heading_ahead: ``(N,)`` the target lane's heading at ``TAU_PURSUIT * speed`` ahead.
-    :param speeds, headings: ``(M,)`` every entity's; ``lengths``: ``(N,)``.
-    :param free: ``(N,)`` IDM's free-road term ``COMFORT_ACC_MAX (1 - (v / v0)^DELTA)`` (numpy's power).
-    :param behaviour: ``(N, 4)`` ``[COMFORT_ACC_MAX, COMFORT_ACC_MIN, DISTANCE_WANTED, TIME_WANTED]``.
+    :param speeds, headings: ``(M,)`` every entity's.
+    :param power: ``(N,)`` ``(v / v0)^DELTA`` of IDM's free-road term (numpy's power, of ``idm_inputs``' base).
+    :param behaviour: ``(N, 8)`` rows of the columns ``TARGET_SPEED`` ... ``LENGTH``.
     """
     n = len(rows)
     steering = np.empty(n)
@@ -171,17 +202,18 @@ def steer_and_accelerate(rows, lane_k, target_k, own_s, candidate_s, matched, la
         v = speed if abs(speed) > 1e-2 else (1e-2 if speed >= 0 else -1e-2)  # utils.not_zero
         command = math.asin(min(max(-kp_lateral * lateral[target_k[i], row] / v, -1.0), 1.0))
         reference = heading_ahead[i] + min(max(command, -math.pi / 4), math.pi / 4)
-        slip = math.asin(min(max(lengths[i] / 2 / v * kp_heading * wrap(reference - heading), -1.0), 1.0))
+        slip = math.asin(min(max(behaviour[i, LENGTH] / 2 / v * kp_heading * wrap(reference - heading), -1.0), 1.0))
         steering[i] = min(max(math.atan(2 * math.tan(slip)), -max_steering), max_steering)
         # IDMVehicle.acceleration behind the leader of each lane; gaps on the vehicle's own lane
-        comfort_max, comfort_min, distance_wanted, time_wanted = (behaviour[i, 0], behaviour[i, 1],
-                                                                  behaviour[i, 2], behaviour[i, 3])
+        comfort_max, comfort_min = behaviour[i, COMFORT_ACC_MAX], behaviour[i, COMFORT_ACC_MIN]
+        distance_wanted, time_wanted = behaviour[i, DISTANCE_WANTED], behaviour[i, TIME_WANTED]
+        free = comfort_max * (1 - power[i])
         best = 0.0
         searches = 1 if lane_k[i] == target_k[i] else 2
         for q in range(searches):
             k = lane_k[i] if q == 0 else target_k[i]
             front, _ = neighbours(own_s[k], candidate_s[k], matched[k], row)
-            a = free[i]
+            a = free
             if front >= 0:
                 own = own_s[lane_k[i]]
                 gap = own[front] - own[row]
@@ -364,26 +396,3 @@ def conflicting_pairs(xy, heading, distance, length, width):
                     found += 1
                     break
     return pairs[:found]
-
-
-@njit(cache=True)
-def lane_headings(kind, heading, radius, start_phase, sense, lanes, s):
-    """``(N,)`` highway-env's ``heading_at`` at ``s`` ``(N,)`` on straight or circular ``lanes`` ``(N,)``."""
-    out = np.empty(len(lanes))
-    for i in range(len(lanes)):
-        out[i] = heading_at(kind, heading, radius, start_phase, sense, lanes[i], s[i])
-    return out
-
-
-@njit(cache=True)
-def speed_ratio(speeds, target_speeds, speed_limits):
-    """``max(v, 0) / |not_zero(v0)|``, ``(N,)``: the base of IDM's free-road power, the target speed
-    ``v0`` clipped to ``[0, limit]`` where the lane has a speed limit (``nan``: none)."""
-    out = np.empty(len(speeds))
-    for i in range(len(speeds)):
-        target, limit = target_speeds[i], speed_limits[i]
-        if not math.isnan(limit):
-            target = min(max(target, 0.0), limit)
-        target = target if abs(target) > 1e-2 else (1e-2 if target >= 0 else -1e-2)
-        out[i] = max(speeds[i], 0.0) / abs(target)
-    return out

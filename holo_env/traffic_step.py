@@ -39,29 +39,24 @@ def steer_and_accelerate(vehicles, index: NeighbourIndex, table: LaneTable, lane
         lanes = [v.lane_index for v in vehicles]
         index.prefetch(lanes)
     index.prefetch(targets)
-    lane_k = np.array([index.slot[lane] for lane in lanes])
-    target_k = np.array([index.slot[target] for target in targets])
-    speeds = index.speeds[rows]
     target_lanes = np.array([lane_numbers[t] for t in targets])
-    s_ahead = index.own_s[target_k, rows] + speeds * kind.TAU_PURSUIT
+    behaviour = np.array(list(map(_BEHAVIOUR, vehicles)), dtype=float).reshape(len(vehicles), 8)
+    lane_k, target_k, s_ahead, heading_ahead, ratio = kernels.idm_inputs(
+        rows, np.array([lane_numbers[lane] for lane in lanes]), target_lanes, index.slot_of_lane, index.own_s,
+        index.speeds, behaviour, kind.TAU_PURSUIT, table.kind, table.heading, table.radius, table.start_phase,
+        table.sense)
     if table.has_sine or table.has_other:  # numpy's arctan, or lanes of their own
         heading_ahead = table.heading_at(target_lanes, s_ahead)
-    else:
-        heading_ahead = kernels.lane_headings(table.kind, table.heading, table.radius, table.start_phase, table.sense,
-                                              target_lanes, s_ahead)
-    # [target speed, its lane's speed limit (None: nan), DELTA, COMFORT_ACC_MAX, COMFORT_ACC_MIN,
-    # DISTANCE_WANTED, TIME_WANTED, LENGTH]
-    behaviour = np.array(list(map(_BEHAVIOUR, vehicles)), dtype=float).T.copy()
-    # IDM's free-road term with numpy's power, as highway-env's: its SIMD kernel rounds otherwise than libm
-    free = behaviour[3] * (1 - np.power(kernels.speed_ratio(speeds, behaviour[0], behaviour[1]), behaviour[2]))
+    # IDM's free-road power is numpy's, as highway-env's: its SIMD kernel rounds otherwise than libm
     steering, acceleration = kernels.steer_and_accelerate(
         rows, lane_k, target_k, index.own_s, index.candidate_s, index.matched, index.lateral_s, heading_ahead,
-        index.speeds, index.headings, behaviour[7], free, np.ascontiguousarray(behaviour[3:7].T),
+        index.speeds, index.headings, np.power(ratio, behaviour[:, kernels.DELTA]), behaviour,
         kind.KP_LATERAL, kind.KP_HEADING, kind.MAX_STEERING_ANGLE, kind.ACC_MAX)
     for v, steering_angle, a in zip(vehicles, steering.tolist(), acceleration.tolist()):
         v.action = {"steering": steering_angle, "acceleration": a}
 
 
+# a vehicle's row of traffic_kernels' behaviour columns (a lane without a speed limit: None, read as nan)
 _BEHAVIOUR = attrgetter("target_speed", "lane.speed_limit", "DELTA", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN",
                         "DISTANCE_WANTED", "TIME_WANTED", "LENGTH")
 
