@@ -26,7 +26,6 @@ vanilla MPPI against the paper's Table I (``studies/results/paper_traffic.md``).
 
 from __future__ import annotations
 
-import itertools
 import math
 import weakref
 from dataclasses import dataclass, replace
@@ -579,14 +578,9 @@ def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times:
     :return: positions ``(F, T, 2)`` and headings ``(F, T)``. Past the last lane known the
         vehicle stays at its end.
     """
-    n = len(vehicles)
     chains = [v.lanes_ahead(lanes_ahead) for v in vehicles]
     width = max(len(c) for c in chains)
-    lanes = np.array([c + [c[-1]] * (width - len(c)) for c in chains])  # (F, C)
-    # where each lane of the chain starts along the route; inf pads chains that end early
-    lengths = graph.lengths.tolist()
-    offsets = np.array([[0.0, *itertools.accumulate(lengths[j] for j in c[:-1])] + [math.inf] * (width - len(c))
-                        for c in chains])
+    lanes = np.array([c + [c[-1]] * (width - len(c)) for c in chains], dtype=np.int64)  # (F, C)
     # highway-env's own longitudinal coordinate: equal to the polyline's for straight and circular lanes
     s0 = np.array([v.lane.local_coordinates(v.position)[0] for v in vehicles])
     speed = np.array([max(v.speed, 0.0) for v in vehicles]) if speeds is None else np.asarray(speeds, float)
@@ -598,13 +592,8 @@ def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times:
         distance = np.cumsum(0.5 * (speeds[:, 1:] + speeds[:, :-1]) * np.diff(t)[None], axis=1)
     else:
         distance = speed[:, None] * times[None]
-    s = s0[:, None] + distance  # (F, T) along the chain
-    index = (s[..., None] > offsets[:, None, 1:]).sum(-1)  # which lane of the chain
-    rows = np.arange(n)[:, None]
-    on_lanes = lanes[rows, index].ravel()
-    s = (s - offsets[rows, index]).ravel()
-    xy, heading = kernels.lane_poses(*(getattr(graph, name) for name in _LANE_POSE_ARRAYS), on_lanes, s)
-    return xy.reshape(n, len(times), 2), heading.reshape(n, len(times))
+    return kernels.route_poses(*(getattr(graph, name) for name in _LANE_POSE_ARRAYS), lanes,
+                               np.array([len(c) for c in chains], dtype=np.int64), s0[:, None] + distance)
 
 
 # LaneGraph's arrays in the argument order of traffic_kernels.lane_poses (its position and lane_heading)

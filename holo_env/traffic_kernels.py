@@ -344,6 +344,25 @@ def project_connected(kind, origin, axis, radius, start_phase, sense, wave, leng
     return own_s, candidate_s, matched, lateral
 
 
+@njit(cache=True, inline="always")
+def _lane_pose(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre,
+               seg_radius, seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, lane, s):
+    """``(x, y, heading)`` at ``s`` on ``lane`` (clamped to it), as ``LaneGraph.position`` and ``lane_heading``."""
+    s = min(max(s, 0.0), lengths[lane])
+    seg = np.searchsorted(seg_global_s0, lane_offset[lane] + s, side="right") - 1
+    seg = min(max(seg, lane_first_segment[lane]), lane_first_segment[lane + 1] - 1)
+    t = s - seg_s0[seg]
+    if seg_is_arc[seg]:
+        phi = seg_phase[seg] + seg_sense[seg] * t / seg_radius[seg]
+        x = seg_centre[seg, 0] + seg_radius[seg] * math.cos(phi)
+        y = seg_centre[seg, 1] + seg_radius[seg] * math.sin(phi)
+    else:
+        x = seg_start[seg, 0] + t * seg_dir[seg, 0] + 0.0 * -seg_dir[seg, 1]
+        y = seg_start[seg, 1] + t * seg_dir[seg, 1] + 0.0 * seg_dir[seg, 0]
+    along = min(max(t, 0.0), seg_len[seg])
+    return x, y, seg_heading[seg] + seg_heading_change[seg] * along / seg_len[seg]
+
+
 @njit(cache=True)
 def lane_poses(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre,
                seg_radius, seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, lanes, s):
@@ -353,20 +372,37 @@ def lane_poses(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_cha
     xy = np.empty((n, 2))
     heading = np.empty(n)
     for i in range(n):
-        lane = lanes[i]
-        si = min(max(s[i], 0.0), lengths[lane])
-        seg = np.searchsorted(seg_global_s0, lane_offset[lane] + si, side="right") - 1
-        seg = min(max(seg, lane_first_segment[lane]), lane_first_segment[lane + 1] - 1)
-        t = si - seg_s0[seg]
-        if seg_is_arc[seg]:
-            phi = seg_phase[seg] + seg_sense[seg] * t / seg_radius[seg]
-            xy[i, 0] = seg_centre[seg, 0] + seg_radius[seg] * math.cos(phi)
-            xy[i, 1] = seg_centre[seg, 1] + seg_radius[seg] * math.sin(phi)
-        else:
-            xy[i, 0] = seg_start[seg, 0] + t * seg_dir[seg, 0] + 0.0 * -seg_dir[seg, 1]
-            xy[i, 1] = seg_start[seg, 1] + t * seg_dir[seg, 1] + 0.0 * seg_dir[seg, 0]
-        along = min(max(t, 0.0), seg_len[seg])
-        heading[i] = seg_heading[seg] + seg_heading_change[seg] * along / seg_len[seg]
+        xy[i, 0], xy[i, 1], heading[i] = _lane_pose(
+            seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre, seg_radius,
+            seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, lanes[i], s[i])
+    return xy, heading
+
+
+@njit(cache=True)
+def route_poses(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre,
+                seg_radius, seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, chains,
+                chain_length, s):
+    """Poses along chains of lanes: ``(F, T, 2)`` positions and ``(F, T)`` headings at ``s`` ``(F, T)``
+    along each chain ``chains`` ``(F, C)`` (its first ``chain_length`` lanes; a lane starts where the
+    ones before it end, their lengths summed in order), on the lane each ``s`` falls in, past the
+    last one at its end."""
+    f_count, steps = s.shape
+    xy = np.empty((f_count, steps, 2))
+    heading = np.empty((f_count, steps))
+    starts = np.empty(chains.shape[1])
+    for f in range(f_count):
+        starts[0] = 0.0
+        for c in range(1, chain_length[f]):
+            starts[c] = starts[c - 1] + lengths[chains[f, c - 1]]
+        for t in range(steps):
+            k = 0
+            for c in range(1, chain_length[f]):
+                if s[f, t] > starts[c]:
+                    k += 1
+            xy[f, t, 0], xy[f, t, 1], heading[f, t] = _lane_pose(
+                seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre,
+                seg_radius, seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment,
+                chains[f, k], s[f, t] - starts[k])
     return xy, heading
 
 

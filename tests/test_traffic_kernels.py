@@ -120,3 +120,29 @@ def test_every_scenario_layout_runs_on_the_compiled_lane_queries():
         env.reset(seed=0)
         assert not (env.unwrapped.road.lane_table.kind == OTHER).any(), env_id
         env.close()
+
+
+def test_route_poses_follow_the_chain_as_the_lane_graph_does():
+    """Each s along a chain of lanes on the lane it falls in (the lane lengths summed in order), past
+    the last one at its end: the lane graph's position and heading there."""
+    env = gym.make("holo/Intersection-v0", traffic_profile="paper")
+    env.reset(seed=0)
+    graph = env.unwrapped.lane_graph
+    rng = np.random.default_rng(5)
+    chains, lengths = [], []
+    for _ in range(40):  # chains of 1-3 lanes along successors
+        chain = [int(rng.integers(graph.num_lanes))]
+        while len(chain) < rng.integers(1, 4) and graph.successors[chain[-1]]:
+            chain.append(int(rng.choice(graph.successors[chain[-1]])))
+        chains.append(chain + [chain[-1]] * (3 - len(chain)))
+        lengths.append(len(chain))
+    chains, lengths = np.array(chains), np.array(lengths)
+    s = rng.uniform(-3.0, 150.0, (len(chains), 11))
+    xy, heading = kernels.route_poses(*(getattr(graph, name) for name in _LANE_POSE_ARRAYS), chains, lengths, s)
+    for f, (chain, count) in enumerate(zip(chains.tolist(), lengths.tolist())):
+        starts = np.r_[0.0, np.cumsum(graph.lengths[chain[:count - 1]])]
+        k = (s[f][:, None] > starts[None, 1:]).sum(-1)
+        lanes, along = np.array(chain)[k], s[f] - starts[k]
+        np.testing.assert_allclose(xy[f], graph.position(lanes, along), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(heading[f], graph.lane_heading(lanes, along), rtol=0, atol=1e-12)
+    env.close()
