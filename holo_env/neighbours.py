@@ -121,8 +121,20 @@ class NeighbourIndex:
             found = [(self.lane_numbers[lane_index], 0.0), *self._connected(lane_index)]
             chains[lane_index] = (np.array([n for n, _ in found], dtype=np.int64), np.array([o for _, o in found]))
         table = self.table
-        return kernels.project_connected(*table.kernel_arrays, table.length, table.half_width, table.vehicle_length,
-                                         *chains[lane_index], self.points, NEIGHBOUR_MARGIN)
+        if not table.has_other:
+            return kernels.project_connected(*table.kernel_arrays, table.length, table.half_width,
+                                             table.vehicle_length, *chains[lane_index], self.points, NEIGHBOUR_MARGIN)
+        own_s = own_lateral = None  # lanes of their own kind: LaneTable's queries, lane by lane
+        along = np.full(len(self.entities), np.nan)
+        matched = np.zeros(len(self.entities), dtype=bool)
+        for number, offset in zip(*(a.tolist() for a in chains[lane_index])):
+            s, lateral = table.local_coordinates(number, self.points)
+            if own_s is None:
+                own_s, own_lateral = s, lateral
+            hit = table.on_lane(number, s, lateral, NEIGHBOUR_MARGIN) & ~matched
+            along[hit] = s[hit] + offset
+            matched |= hit
+        return own_s, along, matched, own_lateral
 
     def _connected(self, lane_index):
         """highway-env's next and previous lanes of ``lane_index`` with their s offsets."""

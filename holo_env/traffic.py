@@ -12,10 +12,10 @@ highway-env is the base here, overridden only where it is slow or leaks state:
 - ``IntersectionEnv`` sets IDM parameters on the *class*, for the whole process. Here every
   behaviour parameter is an instance attribute drawn per vehicle (``BehaviourRanges``).
 - ``Road.act`` / ``Road.step`` call each vehicle in turn and ``Road.neighbour_vehicles`` scans every
-  vehicle per query (O(N^2) per sub-step). ``FastRoad``'s sub-step runs over arrays of all its
-  traffic in compiled loops (``holo_env.traffic_step``, ``holo_env.traffic_kernels``, leaders from
-  ``holo_env.neighbours``), with the same results bit for bit as ``TrafficVehicle``'s per-vehicle
-  methods (highway-env's, in scalar math), which stay as the reference the tests hold it to.
+  vehicle per query (O(N^2) per sub-step). From ``FastRoad.BATCH_MIN`` traffic vehicles up the
+  sub-step runs over arrays of all of them in compiled loops (``holo_env.traffic_step``,
+  ``holo_env.traffic_kernels``, leaders from ``holo_env.neighbours``), with the same results bit for
+  bit as ``TrafficVehicle``'s per-vehicle methods (highway-env's, in scalar math), which run below.
 
 Two traffic profiles (``EnvConfig.traffic_profile``): ``"default"``, this project's traffic since
 its start (placed once, gentle, with a "committed" right of way), and ``"paper"``
@@ -393,7 +393,7 @@ class TrafficVehicle(IDMVehicle):
 
     def steering_control(self, target_lane_index) -> float:
         """highway-env's ``ControlledVehicle.steering_control``, steps 1-4 unchanged, in scalar math
-        (its numpy calls on scalars were a tenth of the env step); ``traffic_step.steering`` is the
+        (its numpy calls on scalars were a tenth of the env step); ``traffic_kernels.steer_and_accelerate`` is the
         same for many vehicles at once."""
         lane = self.road.network.get_lane(target_lane_index)
         s, lateral = lane.local_coordinates(self.position)

@@ -37,11 +37,14 @@ def perturbed_road(env_id: str, seed: int, profile: str = "paper"):
     return env, road, rng
 
 
+@pytest.mark.parametrize("lane_queries", ["compiled", "numpy"])
 @pytest.mark.parametrize("env_id", SCENARIO_IDS)
-def test_the_neighbour_index_finds_the_vehicles_highway_env_finds(env_id):
-    """Front and rear of every vehicle on every lane of the map, as highway-env's scan (the same objects)."""
+def test_the_neighbour_index_finds_the_vehicles_highway_env_finds(env_id, lane_queries):
+    """Front and rear of every vehicle on every lane of the map, as highway-env's scan (the same objects);
+    also with ``LaneTable``'s numpy queries, which a road with lanes of another kind takes."""
     for seed in (0, 1):
         env, road, _ = perturbed_road(env_id, seed)
+        road.lane_table.has_other = lane_queries == "numpy"
         index = NeighbourIndex(road, road.lane_table, road.lane_graph.lane_number)
         for vehicle in road.vehicles:
             for lane_index in road.lane_graph.lane_ids:
