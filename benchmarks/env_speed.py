@@ -184,49 +184,57 @@ def end_reason(info: dict[str, Any], truncated: bool) -> str:
     return "truncated" if truncated else "terminated"
 
 
-def time_env(label: str, env_id: str, make: Callable[[], gym.Env], image_of: Callable[[Any], np.ndarray],
-             steps: int, repeats: int, warmup: int, seed: int, bar: tqdm, profile: str = "stock") -> Result:
-    """Warm up, then time ``repeats`` loops of ``steps`` random-action steps (resets included)."""
-    env = make()
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    result = Result(label, env_id, simulation_substeps(env), steps, profile)
-    images = [image_of(obs)]
-    episode_length = 0
+class EnvTimer:
+    """One env warmed up (``warmup`` random-action steps, untimed), then timed one repeat at a time:
+    ``repeat()`` runs ``steps`` random-action steps (resets included); ``finish()`` closes it and
+    returns the ``Result``. The benchmark runs the repeats of all envs in turn, so that a slow phase
+    of the machine (this VM's speed drifts by tens of percent over minutes) hits every env alike."""
 
-    def run(n: int, record: bool) -> None:
-        nonlocal obs, episode_length
+    def __init__(self, label: str, env_id: str, make: Callable[[], gym.Env], image_of: Callable[[Any], np.ndarray],
+                 steps: int, warmup: int, seed: int, profile: str = "stock"):
+        self.env = make()
+        self.env.action_space.seed(seed)
+        self.obs, _ = self.env.reset(seed=seed)
+        self.image_of, self.steps = image_of, steps
+        self.result = Result(label, env_id, simulation_substeps(self.env), steps, profile)
+        self.images = [image_of(self.obs)]
+        self.episode_length = 0
+        self._run(warmup, record=False)
+        self.episode_length = 0
+
+    def _run(self, n: int, record: bool) -> None:
+        env, result = self.env, self.result
         actions = [env.action_space.sample() for _ in range(n)]
         reset_seconds = 0.0
         start = time.perf_counter()
         for action in actions:
-            obs, _, terminated, truncated, info = env.step(action)
-            episode_length += 1
+            self.obs, _, terminated, truncated, info = env.step(action)
+            self.episode_length += 1
             if terminated or truncated:
                 if record:
-                    result.episode_lengths.append(episode_length)
+                    result.episode_lengths.append(self.episode_length)
                     result.end_reasons[end_reason(info, truncated)] += 1
-                episode_length = 0
+                self.episode_length = 0
                 reset_start = time.perf_counter()
-                obs, _ = env.reset()
+                self.obs, _ = env.reset()
                 reset_seconds += time.perf_counter() - reset_start
         elapsed = time.perf_counter() - start
         if record:
             result.rates.append(n / elapsed)
             result.total_seconds += elapsed
             result.reset_seconds += reset_seconds
-        images.append(image_of(obs))
+        self.images.append(self.image_of(self.obs))
 
-    run(warmup, record=False)
-    episode_length = 0
-    for _ in range(repeats):
-        run(steps, record=True)
-        bar.set_postfix_str(f"{env_id}: {result.rates[-1]:.0f} steps/s")
-        bar.update()
-    env.close()
-    result.image_nonzero = all(bool(np.any(image)) for image in images)
-    result.image_mean = float(np.mean([np.mean(image) for image in images]))
-    return result
+    def repeat(self) -> float:
+        """One timed repeat; its steps per second."""
+        self._run(self.steps, record=True)
+        return self.result.rates[-1]
+
+    def finish(self) -> Result:
+        self.env.close()
+        self.result.image_nonzero = all(bool(np.any(image)) for image in self.images)
+        self.result.image_mean = float(np.mean([np.mean(image) for image in self.images]))
+        return self.result
 
 
 def time_traffic(count: int, substeps: int, repeats: int, seed: int) -> tuple[float, float, float]:
@@ -408,7 +416,9 @@ def render_report(ours: list[Result], stock: list[Result], header: list[str], tr
     lines += ["", "## Notes", "",
               "- Timed: N `env.step` calls with actions pre-drawn from `env.action_space.sample()`, plus an "
               "`env.reset()` whenever an episode ends (\"reset share\" = fraction of the time spent in "
-              "those resets, and the mean cost of one). Median over repeats after an untimed warm-up; one env instance per row.",
+              "those resets, and the mean cost of one). Median over repeats after an untimed warm-up; one env instance per row; "
+              "the repeats run in turn over all envs (each repeat of every env, then the next), so that a slow phase "
+              "of the machine hits every env alike.",
               "- Stock config: `TupleObservation(Kinematics (its defaults: 5 vehicles x 5 features), GrayscaleObservation 80x80, stack 1)`, "
               "`ContinuousAction`, `policy_frequency` 5, `offscreen_rendering` True, `simulation_frequency` "
               "left at the env default (15 Hz; `highway-fast-v0` defaults to 5 Hz). Env ids the v0 ones "
@@ -475,16 +485,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     jobs = [(label, env_id, profile) for profile in args.profiles for label, env_id in holo_env.SCENARIO_ENV_IDS.items()]
     if not args.no_stock:
         jobs += [(label, stock_id, "stock") for label, stock_id in STOCK.items()]
-    ours: list[Result] = []
-    stock: list[Result] = []
+    timers = [EnvTimer(label, env_id, (lambda env_id=env_id: make_stock(env_id)) if profile == "stock"
+                       else (lambda env_id=env_id, profile=profile: make_ours(env_id, profile)),
+                       image_stock if profile == "stock" else image_ours,
+                       args.stock_steps if profile == "stock" else args.steps, args.warmup, args.seed, profile)
+              for label, env_id, profile in tqdm(jobs, desc="making envs", unit="env", file=sys.stderr)]
     with tqdm(total=len(jobs) * args.repeats, desc="env speed", unit="repeat", file=sys.stderr) as bar:
-        for label, env_id, profile in jobs:
-            if profile == "stock":
-                stock.append(time_env(label, env_id, lambda: make_stock(env_id), image_stock, args.stock_steps,
-                                      args.repeats, args.warmup, args.seed, bar))
-            else:
-                ours.append(time_env(label, env_id, lambda: make_ours(env_id, profile), image_ours, args.steps,
-                                     args.repeats, args.warmup, args.seed, bar, profile))
+        for _ in range(args.repeats):  # in turn: each repeat of every env, then the next
+            for (_, env_id, _), timer in zip(jobs, timers):
+                bar.set_postfix_str(f"{env_id}: {timer.repeat():.0f} steps/s")
+                bar.update()
+    results = [timer.finish() for timer in timers]
+    ours = [r for r in results if r.profile != "stock"]
+    stock = [r for r in results if r.profile == "stock"]
     traffic = [(n, *time_traffic(n, args.traffic_substeps, args.repeats, args.seed)) for n in args.vehicles]
     vector = []
     if args.vector_envs:
