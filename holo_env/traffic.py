@@ -596,7 +596,7 @@ def predict_along_route(graph: LaneGraph, vehicles: list[TrafficVehicle], times:
                                np.array([len(c) for c in chains], dtype=np.int64), s0[:, None] + distance)
 
 
-# LaneGraph's arrays in the argument order of traffic_kernels.lane_poses (its position and lane_heading)
+# LaneGraph's arrays in the argument order of traffic_kernels.route_poses (its position and lane_heading)
 _LANE_POSE_ARRAYS = ("seg_start", "seg_dir", "seg_len", "seg_s0", "seg_heading", "seg_heading_change", "seg_is_arc",
                      "seg_centre", "seg_radius", "seg_phase", "seg_sense", "seg_global_s0", "lengths", "lane_offset",
                      "lane_first_segment")

@@ -1,9 +1,10 @@
 """The traffic sub-step's arithmetic, compiled (numba): loops over a road's vehicles in one call each.
 
-``holo_env.traffic_step`` runs highway-env's per-vehicle formulas over arrays; with a few dozen
-vehicles numpy's cost per call (~1.5 us, some hundred calls a sub-step) is most of the time. These
-kernels run the same formulas as loops, operation for operation, so that the results equal
-highway-env's methods bit for bit:
+highway-env's per-vehicle formulas as numpy operations over arrays spent most of their time in
+numpy's cost per call (~1.5 us, some hundred calls a sub-step, for a few dozen vehicles). These
+kernels run the same formulas as loops (``holo_env.traffic_step`` and ``FastRoad`` read the states
+in and write the results back), operation for operation, so that the results equal highway-env's
+methods bit for bit:
 
 - ``math`` functions compile to the C library's, which are Python's ``math`` ones too, except
   ``math.hypot``: CPython computes it itself (``py_hypot`` is its algorithm).
@@ -361,21 +362,6 @@ def _lane_pose(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_cha
         y = seg_start[seg, 1] + t * seg_dir[seg, 1] + 0.0 * seg_dir[seg, 0]
     along = min(max(t, 0.0), seg_len[seg])
     return x, y, seg_heading[seg] + seg_heading_change[seg] * along / seg_len[seg]
-
-
-@njit(cache=True)
-def lane_poses(seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre,
-               seg_radius, seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, lanes, s):
-    """Centre-line position ``(N, 2)`` and heading ``(N,)`` at ``s`` ``(N,)`` on ``lanes`` ``(N,)``
-    (``s`` clamped to the lane), as ``LaneGraph.position`` and ``LaneGraph.lane_heading`` in numpy."""
-    n = len(lanes)
-    xy = np.empty((n, 2))
-    heading = np.empty(n)
-    for i in range(n):
-        xy[i, 0], xy[i, 1], heading[i] = _lane_pose(
-            seg_start, seg_dir, seg_len, seg_s0, seg_heading, seg_heading_change, seg_is_arc, seg_centre, seg_radius,
-            seg_phase, seg_sense, seg_global_s0, lengths, lane_offset, lane_first_segment, lanes[i], s[i])
-    return xy, heading
 
 
 @njit(cache=True)

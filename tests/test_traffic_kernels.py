@@ -52,9 +52,10 @@ def test_lane_poses_equal_the_lane_graphs(env_id):
     rng = np.random.default_rng(2)
     lanes = rng.integers(graph.num_lanes, size=2000)
     s = rng.uniform(-5.0, 1.1 * graph.lengths[lanes] + 5.0)
-    xy, heading = kernels.lane_poses(*(getattr(graph, name) for name in _LANE_POSE_ARRAYS), lanes, s)
-    np.testing.assert_allclose(xy, graph.position(lanes, s), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(heading, graph.lane_heading(lanes, s), rtol=0, atol=1e-12)
+    xy, heading = kernels.route_poses(*(getattr(graph, name) for name in _LANE_POSE_ARRAYS), lanes[:, None],
+                                      np.ones(len(lanes), dtype=np.int64), s[:, None])  # chains of one lane
+    np.testing.assert_allclose(xy[:, 0], graph.position(lanes, s), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(heading[:, 0], graph.lane_heading(lanes, s), rtol=0, atol=1e-12)
     env.close()
 
 
