@@ -292,30 +292,31 @@ def overlapping_pairs(position, heading, size):
             dx, dy = position[i, 0] - position[j, 0], position[i, 1] - position[j, 1]
             if not math.sqrt(dx * dx + dy * dy) < 0.5 * (reach[i] + reach[j]):
                 continue
-            if _rectangles_overlap(position[i, 0], position[i, 1], cos[i], sin[i], size[i, 0], size[i, 1],
-                                   position[j, 0], position[j, 1], cos[j], sin[j], size[j, 0], size[j, 1]):
+            if boxes_overlap(position[i, 0], position[i, 1], cos[i], sin[i], 0.5 * size[i, 0], 0.5 * size[i, 1],
+                             position[j, 0], position[j, 1], cos[j], sin[j], 0.5 * size[j, 0], 0.5 * size[j, 1]):
                 pairs[found, 0], pairs[found, 1] = i, j
                 found += 1
     return pairs[:found]
 
 
-@njit(cache=True, inline="always")
-def _rectangles_overlap(xa, ya, ca, sa, la, wa, xb, yb, cb, sb, lb, wb):
-    """``holo_env.geometry.rectangles_overlap`` of two rectangles, in its order of operations."""
-    half_la, half_wa, half_lb, half_wb = 0.5 * la, 0.5 * wa, 0.5 * lb, 0.5 * wb
-    dx, dy = xb - xa, yb - ya
-    for a in range(4):
-        if a == 0:
-            ax, ay = ca, sa
-        elif a == 1:
-            ax, ay = -sa, ca
-        elif a == 2:
-            ax, ay = cb, sb
+@njit(cache=True)
+def boxes_overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_half_l, b_half_w):
+    """``holo_env.geometry.rectangles_overlap`` of two rectangles (centre, heading's cos and sin, half
+    length and width), in its order of operations: touching overlaps. The planner's compiled cost
+    tests its collisions with it too."""
+    dx, dy = bx - ax, by - ay
+    for k in range(4):
+        if k == 0:
+            nx, ny = a_cos, a_sin
+        elif k == 1:
+            nx, ny = -a_sin, a_cos
+        elif k == 2:
+            nx, ny = b_cos, b_sin
         else:
-            ax, ay = -sb, cb
-        radius_a = half_la * abs(ca * ax + sa * ay) + half_wa * abs(-sa * ax + ca * ay)
-        radius_b = half_lb * abs(cb * ax + sb * ay) + half_wb * abs(-sb * ax + cb * ay)
-        if abs(dx * ax + dy * ay) > radius_a + radius_b:
+            nx, ny = -b_sin, b_cos
+        ra = a_half_l * abs(a_cos * nx + a_sin * ny) + a_half_w * abs(-a_sin * nx + a_cos * ny)
+        rb = b_half_l * abs(b_cos * nx + b_sin * ny) + b_half_w * abs(-b_sin * nx + b_cos * ny)
+        if abs(dx * nx + dy * ny) > ra + rb:
             return False
     return True
 
@@ -412,8 +413,8 @@ def conflicting_pairs(xy, heading, distance, length, width):
             if not close:
                 continue
             for t in range(steps):
-                if _rectangles_overlap(xy[i, t, 0], xy[i, t, 1], cos[i, t], sin[i, t], length, width,
-                                       xy[j, t, 0], xy[j, t, 1], cos[j, t], sin[j, t], length, width):
+                if boxes_overlap(xy[i, t, 0], xy[i, t, 1], cos[i, t], sin[i, t], 0.5 * length, 0.5 * width,
+                                 xy[j, t, 0], xy[j, t, 1], cos[j, t], sin[j, t], 0.5 * length, 0.5 * width):
                     pairs[found, 0], pairs[found, 1] = i, j
                     found += 1
                     break

@@ -32,26 +32,7 @@ from agents.planning.driving_cost import (UNREACHABLE_DISTANCE, DrivingCostConfi
                                           goal_lane_tables, uses_goal_lane)
 from holo_env.geometry import HALF_WHEELBASE, VEHICLE_LENGTH, VEHICLE_WIDTH, constant_velocity
 from holo_env.lane_graph import LaneGraph
-
-
-@njit(cache=True)
-def _overlap(ax, ay, a_cos, a_sin, a_half_l, a_half_w, bx, by, b_cos, b_sin, b_half_l, b_half_w):
-    """SAT of two oriented rectangles (``holo_env.geometry.rectangles_overlap``, touching overlaps)."""
-    dx, dy = bx - ax, by - ay
-    for k in range(4):
-        if k == 0:
-            nx, ny = a_cos, a_sin
-        elif k == 1:
-            nx, ny = -a_sin, a_cos
-        elif k == 2:
-            nx, ny = b_cos, b_sin
-        else:
-            nx, ny = -b_sin, b_cos
-        ra = a_half_l * abs(a_cos * nx + a_sin * ny) + a_half_w * abs(-a_sin * nx + a_cos * ny)
-        rb = b_half_l * abs(b_cos * nx + b_sin * ny) + b_half_w * abs(-b_sin * nx + b_cos * ny)
-        if abs(dx * nx + dy * ny) > ra + rb:
-            return False
-    return True
+from holo_env.traffic_kernels import boxes_overlap
 
 
 @njit(cache=True)
@@ -151,7 +132,7 @@ def rollout_costs(state, controls, seg, others, sizes, ego_size, goal, weights, 
             if n:
                 for i in range(n):
                     dx, dy = px - others[t, i, 0], py - others[t, i, 1]
-                    if dx * dx + dy * dy <= reach_sq[i] and _overlap(
+                    if dx * dx + dy * dy <= reach_sq[i] and boxes_overlap(
                             px, py, cos_psi, sin_psi, ego_half_l, ego_half_w, others[t, i, 0], others[t, i, 1],
                             cos_n[t, i], sin_n[t, i], 0.5 * sizes[i, 0], 0.5 * sizes[i, 1]):
                         collision = True
